@@ -1,0 +1,23 @@
+"""cdmp: composite (position + orientation) dynamic movement primitives with certified velocity limits.
+
+Fit one demonstration, replay it toward new and moving goals, and keep the generated
+linear and angular velocities inside a safe range. See README.md and DESIGN.md.
+"""
+
+from .errors import (CdmpError, CdmpWarning, CompilationError, InfeasibleLimitsError,
+                     InvalidDemonstrationError, InvalidInputError, InvalidParameterError,
+                     ModelFileError, ProblemError, SolverError, UnreachableError)
+from .demonstration import Demonstration
+from .limits import Envelope, Limits
+from .dmp import CompositeDMP, DMPParams, Trajectory, fit
+from . import quaternion
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CdmpError", "CdmpWarning", "CompilationError", "InfeasibleLimitsError",
+    "InvalidDemonstrationError", "InvalidInputError", "InvalidParameterError", "ModelFileError",
+    "ProblemError", "SolverError", "UnreachableError",
+    "Demonstration", "Limits", "Envelope", "CompositeDMP", "DMPParams", "Trajectory", "fit",
+    "quaternion", "__version__",
+]

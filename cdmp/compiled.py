@@ -1,0 +1,224 @@
+"""CasADi functions as compiled C, cached on disk, called through ``ctypes``.
+
+:func:`compile_function` generates C code for a ``casadi.Function`` with
+CasADi's code generator, compiles it once with the system C compiler into a
+shared library cached under :func:`cache_dir` (keyed by a SHA-256 of the
+generated code and the compiler command, so a changed model never loads a
+stale library), and returns a :class:`CompiledFunction` that calls it with
+NumPy buffers via ``ctypes`` (about 1 µs of call overhead, against ~20 µs for a
+Python-level ``casadi.Function`` call).
+
+When no C compiler is present, compilation fails, or ``CDMP_NO_COMPILE=1`` is
+set, the same object evaluates the interpreted ``casadi.Function`` instead
+(``backend == "interpreted"``): same inputs, same outputs, slower.
+
+Environment
+-----------
+``CDMP_CACHE_DIR``  where the libraries go (default ``~/.cache/cdmp``).
+``CDMP_NO_COMPILE`` set to 1 to force the interpreted fallback.
+``CC``              the C compiler (default ``cc``, then ``gcc``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+import warnings
+
+import casadi as ca
+import numpy as np
+
+from .errors import CdmpWarning
+
+__all__ = ["CompiledFunction", "compile_function", "cache_dir", "compiler"]
+
+_CFLAGS = ["-O2", "-fPIC", "-shared", "-fno-math-errno"]
+_lock = threading.Lock()
+_loaded: dict[str, "CompiledFunction"] = {}
+_warned = False
+
+
+def cache_dir() -> str:
+    """Folder of the compiled libraries (``CDMP_CACHE_DIR`` or ``~/.cache/cdmp``)."""
+    d = os.environ.get("CDMP_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "cdmp")
+    return d
+
+
+def compiler() -> str | None:
+    """The C compiler that will be used, or None when there is none."""
+    for c in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if c and shutil.which(c):
+            return shutil.which(c)
+    return None
+
+
+class CompiledFunction:
+    """Call a CasADi function with dense NumPy arrays, compiled when possible.
+
+    Parameters
+    ----------
+    fn : casadi.Function with dense inputs and outputs.
+    lib_path : path of a compiled shared library exporting ``fn.name()``, or None
+        for the interpreted fallback.
+
+    Call ``f(*inputs)`` with arrays (shapes as CasADi's, column-major for matrices) to get
+    a tuple of output arrays, or :meth:`call_into` with preallocated buffers in a hot loop.
+    """
+
+    def __init__(self, fn: ca.Function, lib_path: str | None = None):
+        self.fn = fn
+        self.name = fn.name()
+        self.n_in, self.n_out = fn.n_in(), fn.n_out()
+        self.in_shapes = [fn.size_in(i) for i in range(self.n_in)]
+        self.out_shapes = [fn.size_out(i) for i in range(self.n_out)]
+        self.lib_path = lib_path
+        self.backend = "interpreted"
+        if lib_path is not None:
+            self._load(lib_path)
+
+    def _load(self, path):
+        lib = ctypes.CDLL(path)
+        f = getattr(lib, self.name)
+        work = getattr(lib, self.name + "_work")
+        ll = ctypes.c_longlong
+        sz = [ll(), ll(), ll(), ll()]
+        work(*[ctypes.byref(x) for x in sz])
+        n_arg, n_res, n_iw, n_w = (int(x.value) for x in sz)
+        self._lib = lib
+        self._iw = np.zeros(max(n_iw, 1), dtype=np.int64)
+        self._w = np.zeros(max(n_w, 1))
+        self._arg = (ctypes.c_void_p * max(n_arg, self.n_in))()
+        self._res = (ctypes.c_void_p * max(n_res, self.n_out))()
+        f.restype = ctypes.c_int
+        f.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int]
+        self._f = f
+        self._iw_p = self._iw.ctypes.data
+        self._w_p = self._w.ctypes.data
+        self.backend = "compiled"
+
+    def new_outputs(self):
+        """Preallocated output buffers (Fortran order) for :meth:`call_into`."""
+        return [np.zeros(s, order="F") for s in self.out_shapes]
+
+    def call_into(self, inputs, outputs) -> None:
+        """Evaluate into preallocated ``outputs``; inputs must be contiguous float64 arrays.
+
+        With the compiled backend this is one C call and no allocation.
+        """
+        if self.backend == "compiled":
+            arg, res = self._arg, self._res
+            for i, a in enumerate(inputs):
+                arg[i] = a.ctypes.data
+            for i, r in enumerate(outputs):
+                res[i] = r.ctypes.data
+            if self._f(arg, res, self._iw_p, self._w_p, 0):
+                raise FloatingPointError(f"{self.name}: evaluation failed")
+        else:
+            outs = self.fn.call([ca.DM(np.asarray(a).reshape(s, order="F")) for a, s in
+                                 zip(inputs, self.in_shapes)])
+            for r, o in zip(outputs, outs):
+                r[...] = np.asarray(o.full()).reshape(r.shape, order="F")
+
+    def bind(self, inputs, outputs):
+        """A zero-argument callable evaluating ``inputs`` -> ``outputs`` (fixed buffers).
+
+        The pointers are taken once, so a call costs one C call (~0.3 µs of overhead).
+        Mutate the input arrays in place between calls; never rebind them.
+        """
+        if self.backend != "compiled":
+            return lambda: self.call_into(inputs, outputs)
+        arg = (ctypes.c_void_p * len(self._arg))()
+        res = (ctypes.c_void_p * len(self._res))()
+        for i, a in enumerate(inputs):
+            if not (a.flags.f_contiguous and a.dtype == np.float64):
+                raise ValueError("bind needs contiguous float64 buffers")
+            arg[i] = a.ctypes.data
+        for i, r in enumerate(outputs):
+            res[i] = r.ctypes.data
+        iw = np.zeros_like(self._iw)
+        w = np.zeros_like(self._w)
+        keep = (inputs, outputs, iw, w)   # keep the buffers alive with the closure
+        f, iwp, wp = self._f, iw.ctypes.data, w.ctypes.data
+
+        def call(_keep=keep):
+            if f(arg, res, iwp, wp, 0):
+                raise FloatingPointError(f"{self.name}: evaluation failed")
+        return call
+
+    def __call__(self, *inputs):
+        ins = []
+        for a, s in zip(inputs, self.in_shapes):
+            a = np.asarray(a, dtype=float)
+            if a.size != s[0] * s[1]:
+                if a.size == 1:
+                    a = np.full(s, float(a.ravel()[0]))
+                else:
+                    raise ValueError(f"{self.name}: input of size {a.size}, expected {s}")
+            ins.append(np.asfortranarray(a.reshape(s, order="F")))
+        outs = self.new_outputs()
+        self.call_into(ins, outs)
+        return tuple(outs)
+
+
+def _build_library(fn: ca.Function, cc: str) -> str:
+    global _warned
+    with tempfile.TemporaryDirectory(prefix="cdmp-cg-") as tmp:
+        cname = fn.name() + ".c"
+        cg = ca.CodeGenerator(cname, {"with_header": False, "casadi_int": "long long"})
+        cg.add(fn)
+        cg.generate(tmp + os.sep)
+        src = os.path.join(tmp, cname)
+        with open(src, "rb") as f:
+            code = f.read()
+        key = hashlib.sha256(code + " ".join([cc] + _CFLAGS).encode() + ca.__version__.encode())
+        folder = cache_dir()
+        lib = os.path.join(folder, f"{fn.name()}_{key.hexdigest()[:20]}.so")
+        if os.path.exists(lib):
+            return lib
+        os.makedirs(folder, exist_ok=True)
+        out_tmp = os.path.join(tmp, "out.so")
+        r = subprocess.run([cc, *_CFLAGS, "-o", out_tmp, src, "-lm"], capture_output=True, text=True)
+        if r.returncode != 0:
+            raise RuntimeError(f"{cc} failed: {r.stderr[-2000:]}")
+        final_tmp = lib + f".{os.getpid()}.tmp"
+        shutil.copyfile(out_tmp, final_tmp)
+        os.replace(final_tmp, lib)       # atomic: concurrent builders never see half a library
+        return lib
+
+
+def compile_function(fn: ca.Function, compile: bool | None = None) -> CompiledFunction:
+    """Compiled (or, failing that, interpreted) callable for ``fn``; cached per process and on disk.
+
+    Parameters
+    ----------
+    fn : casadi.Function
+    compile : force (True) or forbid (False) compilation; default: compile unless
+        ``CDMP_NO_COMPILE=1`` or no C compiler is found.
+    """
+    global _warned
+    if compile is None:
+        compile = os.environ.get("CDMP_NO_COMPILE", "") not in ("1", "true", "yes")
+    if not compile:
+        return CompiledFunction(fn, None)
+    key = fn.name() + ":" + hashlib.sha256(fn.serialize().encode()).hexdigest()
+    with _lock:
+        if key in _loaded:
+            return _loaded[key]
+        cc = compiler()
+        try:
+            if cc is None:
+                raise RuntimeError("no C compiler found (set CC or install gcc)")
+            cf = CompiledFunction(fn, _build_library(fn, cc))
+        except (RuntimeError, OSError) as e:
+            if not _warned:
+                warnings.warn(f"cdmp: using interpreted CasADi functions (slower): {e}",
+                              CdmpWarning, stacklevel=2)
+                _warned = True
+            cf = CompiledFunction(fn, None)
+        _loaded[key] = cf
+        return cf

@@ -1,0 +1,151 @@
+"""Safety limits and task envelopes (plain validated data)."""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field, asdict
+
+import numpy as np
+
+from .errors import InvalidParameterError
+
+__all__ = ["Limits", "Envelope"]
+
+
+def _positive_or_none(name, v):
+    if v is None:
+        return None
+    try:
+        v = float(v)
+    except (TypeError, ValueError) as e:
+        raise InvalidParameterError(f"{name} must be a number (or None), got {v!r}") from e
+    if not np.isfinite(v) or v <= 0:
+        raise InvalidParameterError(f"{name} must be > 0 (or None for no limit), got {v}")
+    return v
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Bounds on the generated motion (SI units; ``None`` = unbounded).
+
+    Parameters
+    ----------
+    linear_velocity : m/s, bound on the Euclidean norm ``|p'|``
+    angular_velocity : rad/s, bound on ``|omega|``
+    linear_acceleration : m/s², bound on ``|p''|`` (Euclidean norm)
+    angular_acceleration : rad/s², bound on ``|omega'|``
+    """
+
+    linear_velocity: float | None = None
+    angular_velocity: float | None = None
+    linear_acceleration: float | None = None
+    angular_acceleration: float | None = None
+
+    def __post_init__(self):
+        for k in ("linear_velocity", "angular_velocity", "linear_acceleration", "angular_acceleration"):
+            object.__setattr__(self, k, _positive_or_none(k, getattr(self, k)))
+
+    def items(self):
+        """``(name, bound)`` for every bound that is set."""
+        return [(k, v) for k, v in asdict(self).items() if v is not None]
+
+    def to_dict(self) -> dict:
+        return {k: v for k, v in asdict(self).items() if v is not None}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Limits":
+        unknown = set(d) - set(cls.__dataclass_fields__)
+        if unknown:
+            raise InvalidParameterError(f"unknown limit(s) {sorted(unknown)}; "
+                                        f"valid: {sorted(cls.__dataclass_fields__)}")
+        return cls(**d)
+
+
+def _box(name, b):
+    if b is None:
+        return None
+    try:
+        lo, hi = (np.asarray(x, dtype=float).reshape(3) for x in b)
+    except (TypeError, ValueError) as e:
+        raise InvalidParameterError(f"{name} must be (lower (3,), upper (3,)), got {b!r}") from e
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()) or (hi < lo).any():
+        raise InvalidParameterError(f"{name}: need finite lower <= upper, got {lo} / {hi}")
+    return lo, hi
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """A set of tasks: boxes of start and goal positions, a cone of goal orientations,
+    a range of time scales and a goal speed.
+
+    Parameters
+    ----------
+    start_box, goal_box : (lower (3,), upper (3,)) absolute positions in m, or None (nominal)
+    goal_rotation : rad, half-angle of the cone of goal orientations around the nominal one
+    time_scale : (min, max) of kappa, or a single value
+    goal_speed : m/s, largest speed of a moving goal
+    samples : extra scenarios as dicts with keys of :meth:`scenarios`
+    """
+
+    start_box: tuple | None = None
+    goal_box: tuple | None = None
+    goal_rotation: float = 0.0
+    time_scale: tuple | float = (1.0, 1.0)
+    goal_speed: float = 0.0
+    samples: tuple = field(default_factory=tuple)
+
+    def __post_init__(self):
+        object.__setattr__(self, "start_box", _box("start_box", self.start_box))
+        object.__setattr__(self, "goal_box", _box("goal_box", self.goal_box))
+        ts = self.time_scale
+        ts = (float(ts), float(ts)) if np.isscalar(ts) else tuple(float(v) for v in ts)
+        if len(ts) != 2 or not (0 < ts[0] <= ts[1]) or not np.isfinite(ts).all():
+            raise InvalidParameterError(f"time_scale must be (min, max) with 0 < min <= max, got {ts}")
+        object.__setattr__(self, "time_scale", ts)
+        for k in ("goal_rotation", "goal_speed"):
+            v = float(getattr(self, k))
+            if not np.isfinite(v) or v < 0:
+                raise InvalidParameterError(f"{k} must be >= 0, got {v}")
+            object.__setattr__(self, k, v)
+        if self.goal_rotation > np.pi:
+            raise InvalidParameterError(f"goal_rotation must be <= pi rad, got {self.goal_rotation}")
+        object.__setattr__(self, "samples", tuple(dict(s) for s in self.samples))
+
+    def vertices(self, nominal_start, nominal_goal) -> list[dict]:
+        """Corner scenarios: every combination of box corners and time-scale extremes.
+
+        Each scenario is ``{"start_position", "goal_position", "time_scale"}``.
+        Orientation and goal speed are not enumerated here (they are not linear parts).
+        """
+        def corners(box, nominal):
+            if box is None:
+                return [np.asarray(nominal, float)]
+            lo, hi = box
+            return [np.where(np.array(c, bool), hi, lo) for c in itertools.product((0, 1), repeat=3)]
+        ks = sorted(set(self.time_scale))
+        out = []
+        for p0 in corners(self.start_box, nominal_start):
+            for g in corners(self.goal_box, nominal_goal):
+                for k in ks:
+                    out.append({"start_position": p0, "goal_position": g, "time_scale": k})
+        return out
+
+    def sample(self, rng, n, nominal_start, nominal_goal) -> list[dict]:
+        """``n`` uniform random scenarios from inside the boxes and the time-scale range."""
+        def draw(box, nominal):
+            if box is None:
+                return np.tile(np.asarray(nominal, float), (n, 1))
+            lo, hi = box
+            return lo + (hi - lo) * rng.random((n, 3))
+        P0, G = draw(self.start_box, nominal_start), draw(self.goal_box, nominal_goal)
+        K = self.time_scale[0] + (self.time_scale[1] - self.time_scale[0]) * rng.random(n)
+        return [{"start_position": P0[i], "goal_position": G[i], "time_scale": float(K[i])}
+                for i in range(n)]
+
+    def to_dict(self) -> dict:
+        d = {"goal_rotation": self.goal_rotation, "time_scale": list(self.time_scale),
+             "goal_speed": self.goal_speed}
+        for k in ("start_box", "goal_box"):
+            b = getattr(self, k)
+            d[k] = None if b is None else [b[0].tolist(), b[1].tolist()]
+        return d

@@ -1,0 +1,397 @@
+"""The composite DMP as one symbolic CasADi model (DESIGN §1), and everything derived from it.
+
+The dynamics are written once here, as CasADi ``SX`` expressions of
+
+- the state ``s = [x, tau, e_p(3), z_p(3), e_o(3), z_o(3)]`` (14; position-only: 8),
+- the goal input ``u = [g(3), g_dot(3), q_g(4), omega_g(3)]`` (13; position-only: 6),
+- the parameter vector ``P`` (weights, basis, gains, start pose, demonstration
+  displacements: see :class:`ParamLayout`), so that compiled code does not
+  depend on a particular model's numbers, only on its :class:`Structure`.
+
+From them :func:`build` derives CasADi functions for the fitting basis, the
+continuous dynamics, the outputs, one RK4 step (goal extrapolated at its given
+velocity inside the step), the initial state from a pose and twist, and the
+``mapaccum`` rollout chunk. The rollout, the online planner, fitting and
+certification all use these functions: there is no second copy of the maths.
+
+Equations (DESIGN §1; paper eqs. 11, 16, 20–22, 27–28 with its sign errors fixed)::
+
+    tau xdot   = -alpha_x x
+    tau e_p'   = z_p,   tau z_p' = -alpha_z (beta_z e_p + z_p) - S_p f_p(x)
+    tau e_o'   = z_o,   tau z_o' = -alpha_z (beta_z e_o + z_o) - S_o f_o(x)
+    p = g - e_p,        p'  = g' - z_p / tau,   p'' = -z_p'/tau + z_p tau'/tau²
+    q = exp(-e_o/2) * q_g,   omega = 2 vec(q' * conj(q))
+    tau' = -gamma (tau - tau_a) + tau_a',  tau_a = kappa tau_d |W e| / |W e_d|
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from . import quaternion as Q
+
+__all__ = ["Structure", "ParamLayout", "SymbolicModel", "build", "STATE_NAMES", "OUTPUT_NAMES"]
+
+SCALINGS = ("diagonal", "rotation", "none")
+BASES = ("normalized", "plain")
+
+#: Scalar gains in the parameter vector, in order.
+SCALARS = ("alpha_z", "beta_z", "alpha_x", "gamma", "rho", "tau_d", "kappa", "tau_min_ratio", "adapt")
+
+
+@dataclass(frozen=True)
+class Structure:
+    """What the compiled code depends on: everything else is a parameter."""
+
+    n_basis: int
+    orientation: bool
+    spatial_scaling: str = "diagonal"
+    basis: str = "normalized"
+
+    @property
+    def n_state(self) -> int:
+        return 14 if self.orientation else 8
+
+    @property
+    def n_goal(self) -> int:
+        return 13 if self.orientation else 6
+
+    @property
+    def n_out(self) -> int:
+        return 21 if self.orientation else 11
+
+    def key(self) -> str:
+        s = f"{self.n_basis}-{int(self.orientation)}-{self.spatial_scaling}-{self.basis}"
+        return hashlib.sha256(s.encode()).hexdigest()[:12]
+
+
+def STATE_NAMES(orientation: bool):
+    """Names of the state entries, in order."""
+    n = ["x", "tau", "e_p0", "e_p1", "e_p2", "z_p0", "z_p1", "z_p2"]
+    if orientation:
+        n += ["e_o0", "e_o1", "e_o2", "z_o0", "z_o1", "z_o2"]
+    return n
+
+
+def OUTPUT_NAMES(orientation: bool):
+    """Slices of the output vector: name -> (start, stop)."""
+    d = {"position": (0, 3), "velocity": (3, 6), "acceleration": (6, 9)}
+    k = 9
+    if orientation:
+        d.update(orientation=(9, 13), angular_velocity=(13, 16), angular_acceleration=(16, 19))
+        k = 19
+    d.update(tau=(k, k + 1), phase=(k + 1, k + 2))
+    return d
+
+
+class ParamLayout:
+    """Named slices of the flat parameter vector ``P``.
+
+    Entries: ``centers``, ``widths`` (N each), ``w_p`` (3N, axis-major), ``w_o`` (3N),
+    the scalars of :data:`SCALARS`, ``p0`` (3, run-time start position), ``dp_d`` (3,
+    demonstrated ``g_d - p_0d``), ``mask_p`` (3, 1 where that axis is spatially scaled),
+    ``q0`` (4, run-time start orientation), ``do_d`` (3, demonstrated
+    ``2 log(q_gd * conj(q_0d))``), ``mask_o`` (3).
+    """
+
+    def __init__(self, st: Structure):
+        N = st.n_basis
+        items = [("centers", N), ("widths", N), ("w_p", 3 * N)]
+        if st.orientation:
+            items.append(("w_o", 3 * N))
+        items += [(s, 1) for s in SCALARS]
+        items += [("p0", 3), ("dp_d", 3), ("mask_p", 3)]
+        if st.orientation:
+            items += [("q0", 4), ("do_d", 3), ("mask_o", 3)]
+        self.slices = {}
+        k = 0
+        for name, n in items:
+            self.slices[name] = (k, k + n)
+            k += n
+        self.size = k
+
+    def pack(self, **values) -> np.ndarray:
+        """Flat vector from named values (every entry required)."""
+        P = np.zeros(self.size)
+        for name, (a, b) in self.slices.items():
+            if name not in values:
+                raise KeyError(f"parameter {name!r} missing")
+            v = np.asarray(values[name], dtype=float).ravel()
+            if v.size != b - a:
+                raise ValueError(f"parameter {name!r} needs {b - a} values, got {v.size}")
+            P[a:b] = v
+        return P
+
+    def split(self, P):
+        """Named views (NumPy) or sub-expressions (CasADi) of ``P``."""
+        return {n: P[a:b] for n, (a, b) in self.slices.items()}
+
+
+# --------------------------------------------------------------------------- pieces
+def _norm_smooth(v, eps=1e-12):
+    return ca.sqrt(ca.dot(v, v) + eps)
+
+
+def _basis(x, c, h, kind):
+    psi = ca.exp(-h * (x - c) ** 2)
+    if kind == "plain":          # the paper's eqs. 23-24
+        return psi
+    return x * psi / (ca.sum1(psi) + 1e-300)
+
+
+def _minimal_rotation(a, b):
+    """Matrix of the smallest rotation taking direction ``a`` onto direction ``b`` (both nonzero)."""
+    a = a / _norm_smooth(a)
+    b = b / _norm_smooth(b)
+    v = ca.cross(a, b)
+    c = ca.dot(a, b)
+    K = ca.skew(v)
+    near_anti = c < -1.0 + 1e-9
+    Rg = ca.SX.eye(3) + K + K @ K / ca.if_else(near_anti, 1.0, 1.0 + c)
+    # antiparallel: rotate by pi about an axis perpendicular to a
+    e = ca.if_else(ca.fabs(a[0]) < 0.9, ca.vertcat(1, 0, 0), ca.vertcat(0, 1, 0))
+    n = ca.cross(a, e)
+    n = n / _norm_smooth(n)
+    Rpi = 2.0 * (n @ n.T) - ca.SX.eye(3)
+    return ca.if_else(near_anti, Rpi, Rg)
+
+
+@dataclass
+class SymbolicModel:
+    """CasADi functions derived from the one model (see module docstring)."""
+
+    structure: Structure
+    layout: ParamLayout
+    basis: ca.Function          # (x, P) -> phi (N,)
+    scaling: ca.Function        # (u, P) -> S_p (3x3), S_o (3x3)      [at run time]
+    scaling_demo: ca.Function   # (P) -> S_pd, S_od                    [at fit time]
+    deriv: ca.Function          # (s, u, P) -> ds
+    output: ca.Function         # (s, u, P) -> y
+    step: ca.Function           # (s, u, dt, P) -> (s_next, y(s))
+    init_state: ca.Function     # (pose, twist, u, P) -> s0       pose = [p, q], twist = [v, w]
+    sync_state: ca.Function     # (s, pose, twist, u, P) -> s     keeps x and tau, sets e, z
+    tau_a: ca.Function          # (u, P) -> (tau_a, tau_a_dot)
+
+    def rollout_chunk(self, K: int) -> ca.Function:
+        """``step`` accumulated over ``K`` steps: (s0, U (n_goal x K), dt, P) -> (S, Y).
+
+        ``S[:, k]`` is the state after step k, ``Y[:, k]`` the outputs at the state before it.
+        """
+        st = self.structure
+        s0 = ca.MX.sym("s0", st.n_state)
+        U = ca.MX.sym("U", st.n_goal, K)
+        dt = ca.MX.sym("dt")
+        P = ca.MX.sym("P", self.layout.size)
+        S, Y = self.step.mapaccum("cdmp_acc", K)(s0, U, dt, P)
+        return ca.Function(f"cdmp_roll{K}", [s0, U, dt, P], [S, Y])
+
+
+@lru_cache(maxsize=32)
+def build(st: Structure) -> SymbolicModel:
+    """Build (once per structure) the symbolic model and its functions."""
+    if st.spatial_scaling not in SCALINGS:
+        raise ValueError(f"spatial_scaling must be one of {SCALINGS}")
+    if st.basis not in BASES:
+        raise ValueError(f"basis must be one of {BASES}")
+    L = ParamLayout(st)
+    P = ca.SX.sym("P", L.size)
+    p = L.split(P)
+    N = st.n_basis
+    ori = st.orientation
+    az, bz, ax, gam, rho = p["alpha_z"], p["beta_z"], p["alpha_x"], p["gamma"], p["rho"]
+    tau_d, kappa, tmin, adapt = p["tau_d"], p["kappa"], p["tau_min_ratio"], p["adapt"]
+    Wp = ca.reshape(p["w_p"], N, 3).T                  # (3, N), axis-major storage
+    Wo = ca.reshape(p["w_o"], N, 3).T if ori else None
+
+    s = ca.SX.sym("s", st.n_state)
+    u = ca.SX.sym("u", st.n_goal)
+    xs = ca.SX.sym("x")
+
+    def unpack_s(s):
+        d = {"x": s[0], "tau": s[1], "ep": s[2:5], "zp": s[5:8]}
+        if ori:
+            d.update(eo=s[8:11], zo=s[11:14])
+        return d
+
+    def unpack_u(u):
+        d = {"g": u[0:3], "gd": u[3:6]}
+        if ori:
+            d.update(qg=u[6:10], wg=u[10:13])
+        return d
+
+    phi = _basis(xs, p["centers"], p["widths"], st.basis)
+    f_basis = ca.Function("cdmp_basis", [xs, P], [phi])
+
+    # ---- spatial scaling ------------------------------------------------------
+    def S_position(disp, demo: bool):
+        if st.spatial_scaling == "none":
+            return ca.SX.eye(3)
+        if st.spatial_scaling == "diagonal":
+            m = p["mask_p"]
+            return ca.diag(m * disp + (1 - m))
+        # rotation: S = |disp|/|d| R(d -> disp); identity at fit time
+        if demo:
+            return ca.SX.eye(3)
+        d = p["dp_d"]
+        nd2 = ca.dot(d, d)
+        nn2 = ca.dot(disp, disp)
+        degenerate_d = nd2 < 1e-12
+        small_n = nn2 < 1e-24
+        scale = ca.sqrt(nn2) / ca.sqrt(ca.if_else(degenerate_d, 1.0, nd2))
+        R = _minimal_rotation(ca.if_else(degenerate_d, ca.vertcat(1, 0, 0), d),
+                              ca.if_else(small_n, ca.vertcat(1, 0, 0), disp))
+        return ca.if_else(degenerate_d, ca.SX.eye(3), ca.if_else(small_n, ca.SX.zeros(3, 3), scale * R))
+
+    def S_orientation(e0):
+        m = p["mask_o"]
+        return ca.diag(m * e0 + (1 - m))
+
+    def goal_terms(uu):
+        """Run-time displacements of the goal from the start: position and rotation vector."""
+        U = unpack_u(uu)
+        dp = U["g"] - p["p0"]
+        if not ori:
+            return U, dp, None
+        do = Q.log_error(U["qg"], p["q0"])
+        return U, dp, do
+
+    def scaling_of(uu):
+        U, dp, do = goal_terms(uu)
+        Sp = S_position(dp, demo=False)
+        So = S_orientation(do) if ori else ca.SX.zeros(3, 3)
+        return Sp, So
+
+    Sp_u, So_u = scaling_of(u)
+    f_scaling = ca.Function("cdmp_scaling", [u, P], [Sp_u, So_u])
+    Spd = S_position(p["dp_d"], demo=True)
+    Sod = S_orientation(p["do_d"]) if ori else ca.SX.zeros(3, 3)
+    f_scaling_demo = ca.Function("cdmp_scaling_demo", [P], [Spd, Sod])
+
+    # ---- temporal scaling law (paper eqs. 20-22) --------------------------------
+    def tau_law(uu):
+        U, dp, do = goal_terms(uu)
+        w6 = ca.vertcat(1, 1, 1, rho, rho, rho) if ori else ca.SX.ones(3)
+        e = ca.vertcat(dp, do) if ori else dp
+        ed = ca.vertcat(p["dp_d"], p["do_d"]) if ori else p["dp_d"]
+        if ori:
+            Qe = Q.multiply(U["qg"], Q.conjugate(p["q0"]))
+            Qdot = 0.5 * Q.multiply(ca.vertcat(0, U["wg"]), Qe)
+            edot = ca.vertcat(U["gd"], ca.jtimes(do, U["qg"], Q.multiply(Qdot, p["q0"])))
+        else:
+            edot = U["gd"]
+        We, Wed = w6 * e, w6 * ed
+        n = _norm_smooth(We)
+        nd2 = ca.dot(Wed, Wed)
+        nd_ok = nd2 > 1e-12
+        nd = ca.sqrt(ca.if_else(nd_ok, nd2, 1.0))
+        ratio = ca.if_else(nd_ok, n / nd, 1.0)
+        dratio = ca.if_else(nd_ok, ca.dot(We, w6 * edot) / (n * nd), 0.0)
+        ta = kappa * tau_d * ratio
+        dta = kappa * tau_d * dratio
+        floor = tmin * kappa * tau_d
+        clipped = ta < floor
+        return ca.if_else(clipped, floor, ta), ca.if_else(clipped, 0.0, dta)
+
+    ta_u, dta_u = tau_law(u)
+    f_tau_a = ca.Function("cdmp_tau_a", [u, P], [ta_u, dta_u])
+
+    # ---- dynamics ---------------------------------------------------------------
+    def deriv(ss, uu):
+        S = unpack_s(ss)
+        x, tau = S["x"], S["tau"]
+        ph = _basis(x, p["centers"], p["widths"], st.basis)
+        Sp, So = scaling_of(uu)
+        dx = -ax * x / tau
+        dep = S["zp"] / tau
+        dzp = (-az * (bz * S["ep"] + S["zp"]) - Sp @ (Wp @ ph)) / tau
+        ta, dta = tau_law(uu)
+        dtau = adapt * (-gam * (tau - ta) + dta)
+        parts = [dx, dtau, dep, dzp]
+        if ori:
+            deo = S["zo"] / tau
+            dzo = (-az * (bz * S["eo"] + S["zo"]) - So @ (Wo @ ph)) / tau
+            parts += [deo, dzo]
+        return ca.vertcat(*parts)
+
+    ds = deriv(s, u)
+    f_deriv = ca.Function("cdmp_deriv", [s, u, P], [ds])
+
+    # angular velocity as a function of (e_o, e_o', omega_g): chain rule through exp
+    eo_s, deo_s, wg_s = ca.SX.sym("eo", 3), ca.SX.sym("deo", 3), ca.SX.sym("wg", 3)
+    E = Q.exp(-eo_s / 2)
+    Edot = ca.jtimes(E, eo_s, deo_s)
+    omega_expr = 2 * Q.multiply(Edot, Q.conjugate(E))[1:4] + Q.rotate(E, wg_s)
+    f_omega = ca.Function("omega", [eo_s, deo_s, wg_s], [omega_expr])
+    f_omega_jac = ca.Function("omega_jac", [eo_s, deo_s, wg_s],
+                              [ca.jacobian(omega_expr, ca.vertcat(eo_s, deo_s))])
+
+    def outputs(ss, uu):
+        S, U = unpack_s(ss), unpack_u(uu)
+        d = deriv(ss, uu)
+        tau, dtau = S["tau"], d[1]
+        pos = U["g"] - S["ep"]
+        vel = U["gd"] - S["zp"] / tau
+        acc = -d[5:8] / tau + S["zp"] * dtau / tau**2
+        parts = [pos, vel, acc]
+        if ori:
+            deo = S["zo"] / tau
+            ddeo = d[11:14] / tau - S["zo"] * dtau / tau**2
+            q = Q.multiply(Q.exp(-S["eo"] / 2), U["qg"])
+            w = f_omega(S["eo"], deo, U["wg"])
+            # omega_g is constant over a step, so d(omega)/dt = J [e_o'; e_o'']
+            wd = f_omega_jac(S["eo"], deo, U["wg"]) @ ca.vertcat(deo, ddeo)
+            parts += [q, w, wd]
+        parts += [tau, S["x"]]
+        return ca.vertcat(*parts)
+
+    y = outputs(s, u)
+    f_output = ca.Function("cdmp_output", [s, u, P], [y])
+
+    # ---- RK4 step with the goal extrapolated at its velocity --------------------
+    dt = ca.SX.sym("dt")
+
+    def goal_at(uu, h):
+        U = unpack_u(uu)
+        parts = [U["g"] + h * U["gd"], U["gd"]]
+        if ori:
+            parts += [Q.multiply(Q.exp(h * U["wg"] / 2), U["qg"]), U["wg"]]
+        return ca.vertcat(*parts)
+
+    u_half, u_full = goal_at(u, dt / 2), goal_at(u, dt)
+    k1 = f_deriv(s, u, P)
+    k2 = f_deriv(s + dt / 2 * k1, u_half, P)
+    k3 = f_deriv(s + dt / 2 * k2, u_half, P)
+    k4 = f_deriv(s + dt * k3, u_full, P)
+    s_next = s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    f_step = ca.Function("cdmp_step", [s, u, dt, P], [ca.cse(s_next), ca.cse(f_output(s, u, P))],
+                         ["s", "u", "dt", "P"], ["s_next", "y"])
+
+    # ---- state from kinematics ----------------------------------------------------
+    pose = ca.SX.sym("pose", 7 if ori else 3)
+    twist = ca.SX.sym("twist", 6 if ori else 3)
+    x_in, tau_in = ca.SX.sym("x_in"), ca.SX.sym("tau_in")
+    U = unpack_u(u)
+    ep0 = U["g"] - pose[0:3]
+    zp0 = tau_in * (U["gd"] - twist[0:3])
+    parts = [x_in, tau_in, ep0, zp0]
+    if ori:
+        qn = pose[3:7] / ca.norm_2(pose[3:7])
+        eo0 = Q.log_error(U["qg"], qn)
+        zero3 = ca.SX.zeros(3)
+        A = ca.jacobian(f_omega(eo0, deo_s, U["wg"]), deo_s)     # omega is affine in e_o'
+        b = f_omega(eo0, zero3, U["wg"])
+        deo0 = ca.solve(A, twist[3:6] - b)
+        parts += [eo0, tau_in * deo0]
+    s_sync = ca.vertcat(*parts)
+    f_sync = ca.Function("cdmp_sync_state", [ca.vertcat(x_in, tau_in), pose, twist, u, P], [s_sync])
+    tau0 = adapt * ta_u + (1 - adapt) * kappa * tau_d
+    s_init = ca.substitute(s_sync, ca.vertcat(x_in, tau_in), ca.vertcat(1.0, tau0))
+    f_init = ca.Function("cdmp_init_state", [pose, twist, u, P], [s_init])
+
+    return SymbolicModel(st, L, f_basis, f_scaling, f_scaling_demo, f_deriv, f_output, f_step,
+                         f_init, f_sync, f_tau_a)
