@@ -1,0 +1,1024 @@
+"""Constrained fitting: DMP weights whose generated velocities stay within bounds (``method="nlp"``).
+
+Problem (DESIGN §1, "Weight fitting")::
+
+    min_W   J_f(W) + mu J_traj(W)                      (paper eq. 29 + optional trajectory error)
+    s.t.    |p'(t_k; W, s)|    <= v_max                for every grid sample t_k and scenario s
+            |omega(t_k; W, s)| <= omega_max            (and the optional acceleration bounds)
+
+with ``J_f = (|Phi W^T - F|^2 + lambda |W|^2) / |F|^2`` the ridge-regularised forcing-term error
+relative to the lstsq targets ``F`` (:func:`cdmp.dmp.forcing_targets`, ``Phi`` =
+:meth:`~cdmp.CompositeDMP.basis_matrix`), minimised exactly by the lstsq weights when no bound
+is active. ``J_traj`` is the mean squared position error (m², relative to the demonstrated
+squared displacement) and log-orientation error of the nominal rollout against the time-scaled
+demonstration. The scenarios are the nominal task (demonstrated start and goal at
+``time_scale``) plus every vertex and sample of the :class:`~cdmp.Envelope`.
+
+How the rollout enters
+----------------------
+The constraints are the model's own symbolic RK4 ``step`` (:mod:`cdmp.model`) iterated over a
+grid of spacing ``dt`` for ``horizon * tau`` seconds. :func:`affine_structure` proves from the
+symbolic step (structural sparsity of its second derivatives) that phase and tau do not depend
+on the weights or the DMP errors and that the state update is *affine* in ``[e, z, W]``. The
+state at every grid sample is then exactly ``s_k(W) = s_k(W0) + A_k (W - W0)``, with the
+sensitivities ``A_{k+1} = M_k A_k + B_k`` from the step Jacobians ``M_k = ds'/ds``,
+``B_k = ds'/dW`` (one mapped CasADi evaluation and a NumPy recursion). So:
+
+- the **position part is linear** in ``W_p`` (fixed or goal-driven tau alike): a convex QP with
+  the Euclidean norm constraints imposed by outer-approximation cuts (Kelley's cutting planes:
+  ``d^T v_k <= v_max`` with ``d`` the current direction of ``v_k``), each QP solved by OSQP
+  (polished) until no sample violates its bound by more than ``tol`` relative: the solution is
+  the exact optimum of the norm-constrained problem, not of a polyhedral approximation;
+- the **orientation part** is nonlinear only through the output map
+  ``omega = omega(e_o, e_o', omega_g)``: an NLP in ``W_o`` (IPOPT via ``casadi.nlpsol``,
+  warm-started from lstsq) whose constraints evaluate the symbolic ``output`` function, mapped
+  over the affine states. Position and orientation weights are decoupled (also checked
+  symbolically), so solving the two parts separately is solving the joint problem.
+
+``solver="ipopt"`` solves the position part with IPOPT too (the QP-vs-NLP test).
+
+Between grid samples
+--------------------
+For a C² velocity ``v(t)`` on ``[t_k, t_k + h]``, ``|v(t) - l(t)| <= h²/8 max|v''|`` with ``l``
+the linear interpolant of the samples, and ``|l(t)| <= max(|v_k|, |v_{k+1}|)``, so
+``|v(t)| <= max_k |v_k| + h²/8 max|v''|``. The bound imposed at the grid samples is
+``v_max - margin`` with ``margin = 2 h²/8 max|v''| + 2 eps_rk4`` (``v'' = p'''`` estimated on a
+dense rollout of the warm start, ``eps_rk4`` the measured grid-vs-dense integration
+difference; factor 2 for the change of weights). After solving, every constraint scenario is
+rolled out at ``verify_dt`` (default ``dt/10``); if a bound is exceeded anywhere (the margin
+estimate was too small) the imposed bound is tightened by the excess and the problem solved
+again; after ``max_refinements`` tries :class:`~cdmp.SolverError` is raised. Weights that
+violate a bound are never returned.
+
+Infeasible limits
+-----------------
+When the solver reports infeasibility, the smallest achievable peak of each limit is computed
+(minimise ``s`` subject to ``|v_k| <= s`` over the same rollouts) and
+:class:`~cdmp.InfeasibleLimitsError` says it, plus the time scale at which the requested bound
+becomes feasible: velocities of a static-goal DMP scale exactly as ``1/tau ∝ 1/time_scale``
+(accelerations as ``1/time_scale²``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from . import quaternion as Q
+from .errors import InfeasibleLimitsError, InvalidParameterError, SolverError
+from .limits import Envelope, Limits
+from .model import OUTPUT_NAMES, Structure, build
+
+__all__ = ["fit_constrained", "affine_structure", "AffineRollout", "affine_rollout", "scenarios",
+           "dense_peaks", "LIMIT_OUTPUTS"]
+
+#: Limit name -> trajectory output it bounds.
+LIMIT_OUTPUTS = {"linear_velocity": "velocity", "angular_velocity": "angular_velocity",
+                 "linear_acceleration": "acceleration", "angular_acceleration": "angular_acceleration"}
+POSITION_LIMITS = ("linear_velocity", "linear_acceleration")
+ORIENTATION_LIMITS = ("angular_velocity", "angular_acceleration")
+UNITS = {"linear_velocity": "m/s", "angular_velocity": "rad/s", "linear_acceleration": "m/s²",
+         "angular_acceleration": "rad/s²"}
+#: Time-derivative order of each limit's quantity (velocity 1, acceleration 2): how it scales
+#: with the time scale.
+ORDER = {"linear_velocity": 1, "angular_velocity": 1, "linear_acceleration": 2, "angular_acceleration": 2}
+#: Relative tolerance of the dense verification (a peak above ``bound * (1 + VERIFY_RTOL)`` fails).
+VERIFY_RTOL = 1e-9
+
+
+# =========================================================================== structure
+@lru_cache(maxsize=16)
+def affine_structure(st: Structure) -> dict:
+    """What the symbolic RK4 step proves about the dependence on the weights.
+
+    Returns
+    -------
+    dict of bools: ``phase_tau_free`` (x and tau do not depend on ``e, z, W``),
+    ``state_affine`` (the state update is affine in ``[e, z, W]``), ``decoupled`` (position
+    states/outputs do not depend on orientation states/weights and vice versa),
+    ``position_affine`` (position outputs affine: the position part is a QP),
+    ``orientation_affine`` (orientation outputs affine; False: the orientation part is an NLP),
+    ``init_free`` (the initial state does not depend on the weights).
+    """
+    sym = build(st)
+    L = sym.layout
+    N = st.n_basis
+    s = ca.SX.sym("s", st.n_state)
+    u = ca.SX.sym("u", st.n_goal)
+    dt = ca.SX.sym("dt")
+    P = ca.SX.sym("P", L.size)
+    s_next, y = sym.step(s, u, dt, P)
+    a, b = L.slices["w_p"]
+    wp = P[a:b]
+    zp = ca.vertcat(s[2:8], wp)
+    names = OUTPUT_NAMES(st.orientation)
+    prow = list(range(*names["position"])) + list(range(*names["velocity"])) + list(range(*names["acceleration"]))
+    if st.orientation:
+        ao, bo = L.slices["w_o"]
+        wo = P[ao:bo]
+        zo = ca.vertcat(s[8:14], wo)
+        z = ca.vertcat(zp, zo)
+        orow = [r for k in ("orientation", "angular_velocity", "angular_acceleration") for r in range(*names[k])]
+    else:
+        zo = None
+        z = zp
+        orow = []
+
+    def affine(expr, var):
+        return not ca.depends_on(ca.jacobian(expr, var), z)
+
+    yp = ca.vertcat(*[y[r] for r in prow])
+    info = {"phase_tau_free": not ca.depends_on(ca.vertcat(s_next[0:2], y[names["tau"][0]], y[names["phase"][0]]), z),
+            "state_affine": affine(s_next[2:], z),
+            "position_affine": affine(yp, z)}
+    if st.orientation:
+        yo = ca.vertcat(*[y[r] for r in orow])
+        info["decoupled"] = (not ca.depends_on(ca.vertcat(s_next[2:8], yp), zo)
+                             and not ca.depends_on(ca.vertcat(s_next[8:14], yo), zp))
+        info["orientation_affine"] = affine(yo, z)
+    else:
+        info["decoupled"] = True
+        info["orientation_affine"] = True
+    pose = ca.SX.sym("pose", 7 if st.orientation else 3)
+    twist = ca.SX.sym("twist", 6 if st.orientation else 3)
+    w_all = P[a:(L.slices["w_o"][1] if st.orientation else b)]
+    info["init_free"] = not ca.depends_on(sym.init_state(pose, twist, u, P), w_all)
+    return info
+
+
+@lru_cache(maxsize=16)
+def _step_jacobians(st: Structure) -> ca.Function:
+    """(s, u, dt, P) -> (M = ds'/ds, B = ds'/dW, C = dy/ds, D = dy/dW), W = [w_p; w_o]."""
+    sym = build(st)
+    L = sym.layout
+    s = ca.SX.sym("s", st.n_state)
+    u = ca.SX.sym("u", st.n_goal)
+    dt = ca.SX.sym("dt")
+    P = ca.SX.sym("P", L.size)
+    s_next, y = sym.step(s, u, dt, P)
+    a = L.slices["w_p"][0]
+    b = L.slices["w_o"][1] if st.orientation else L.slices["w_p"][1]
+    JP_s = ca.jacobian(s_next, P)[:, a:b]
+    JP_y = ca.jacobian(y, P)[:, a:b]
+    return ca.Function("cdmp_step_jac", [s, u, dt, P],
+                       [ca.densify(ca.jacobian(s_next, s)), ca.densify(JP_s),
+                        ca.densify(ca.jacobian(y, s)), ca.densify(JP_y)])
+
+
+# =========================================================================== scenarios
+def scenarios(model, time_scale=1.0, envelope: Envelope | None = None) -> list[dict]:
+    """Constraint scenarios: the nominal task first, then the envelope's vertices and samples.
+
+    Each is a dict with ``start_position``, ``goal_position`` (3,) m, ``time_scale`` and
+    optionally ``start_orientation``, ``goal_orientation`` (4,) wxyz, and ``name``.
+    """
+    out = [{"name": "nominal", "start_position": model.start_position, "goal_position": model.goal_position,
+            "time_scale": float(time_scale)}]
+    if envelope is not None:
+        for i, v in enumerate(envelope.vertices(model.start_position, model.goal_position)):
+            out.append({**v, "name": f"vertex{i}"})
+        for i, v in enumerate(envelope.samples):
+            d = {"start_position": model.start_position, "goal_position": model.goal_position,
+                 "time_scale": float(time_scale), **v, "name": f"sample{i}"}
+            out.append(d)
+    for d in out:
+        k = float(d["time_scale"])
+        if not np.isfinite(k) or k <= 0:
+            raise InvalidParameterError(f"scenario {d['name']}: time_scale must be > 0, got {k}")
+        if d.get("goal_velocity") is not None and np.any(np.asarray(d["goal_velocity"]) != 0):
+            raise InvalidParameterError(
+                f"scenario {d['name']}: moving goals are not supported by constrained fitting; "
+                "use the safety filter (cdmp.Planner) for moving goals")
+    return out
+
+
+def _scenario_inputs(model, scen):
+    ori = model.has_orientation
+    p0 = np.asarray(scen.get("start_position", model.start_position), float).reshape(3)
+    g = np.asarray(scen.get("goal_position", model.goal_position), float).reshape(3)
+    q0 = qg = None
+    if ori:
+        q0 = np.asarray(scen.get("start_orientation", model.start_orientation), float).reshape(4)
+        qg = np.asarray(scen.get("goal_orientation", model.goal_orientation), float).reshape(4)
+        q0, qg = q0 / np.linalg.norm(q0), qg / np.linalg.norm(qg)
+    return p0, g, q0, qg, float(scen["time_scale"])
+
+
+def _rollout_kwargs(model, scen):
+    p0, g, q0, qg, k = _scenario_inputs(model, scen)
+    kw = dict(start_position=p0, goal_position=g, time_scale=k)
+    if model.has_orientation:
+        kw.update(start_orientation=q0, goal_orientation=qg)
+    return kw
+
+
+# =========================================================================== affine rollout
+@dataclass
+class AffineRollout:
+    """The grid rollout of one scenario as an exact affine function of the weights.
+
+    Attributes
+    ----------
+    scenario : dict; t : (K,) s, grid times; dt : s
+    U : (n_goal, K) goal inputs; P : (n_P,) parameter vector at the base weights ``W0``
+    w0 : (6N,) or (3N,) base weights ``[w_p; w_o]`` (axis-major)
+    S0, Y0 : (n_state, K), (n_out, K) states and outputs at ``W0``
+    Gp : (K, 9, 3N) d[position; velocity; acceleration]/dw_p at every sample
+    Ao : (K, 6, 3N) d[e_o; z_o]/dw_o at every sample (None without orientation)
+    """
+
+    scenario: dict
+    t: np.ndarray
+    dt: float
+    U: np.ndarray
+    P: np.ndarray
+    w0: np.ndarray
+    S0: np.ndarray
+    Y0: np.ndarray
+    Gp: np.ndarray
+    Ao: np.ndarray | None
+
+    @property
+    def K(self) -> int:
+        return self.t.size
+
+    def position_outputs(self, w_p) -> np.ndarray:
+        """(K, 9) ``[p, p', p'']`` at weights ``w_p`` (3N,)."""
+        n = self.Gp.shape[2]
+        base = np.vstack([self.Y0[0:9]]).T
+        return base + self.Gp @ (np.asarray(w_p, float) - self.w0[:n])
+
+
+def _grid_states(model, P, s0, U, dt):
+    """States s_0..s_{K-1} and outputs at them, with the compiled rollout chunk."""
+    from .dmp import CHUNK
+    roll = model.compiled("roll")
+    n = U.shape[1]
+    S = np.empty((model.structure.n_state, n))
+    Y = np.empty((model.structure.n_out, n))
+    s = np.asarray(s0, float).ravel()
+    for a in range(0, n, CHUNK):
+        b = min(a + CHUNK, n)
+        Uc = U[:, a:b]
+        if b - a < CHUNK:
+            Uc = np.concatenate([Uc, np.repeat(Uc[:, -1:], CHUNK - (b - a), axis=1)], axis=1)
+        Sn, Yc = roll(s, Uc, dt, P)
+        S[:, a] = s
+        if b - a > 1:
+            S[:, a + 1:b] = Sn[:, : b - a - 1]
+        Y[:, a:b] = Yc[:, : b - a]
+        s = Sn[:, b - a - 1].copy()
+    return S, Y
+
+
+def affine_rollout(model, scen: dict, dt: float, horizon: float) -> AffineRollout:
+    """Grid rollout of ``scen`` over ``horizon * tau`` seconds as an affine map of the weights.
+
+    Uses the symbolic step: the states at ``W0`` from the compiled rollout, the step
+    Jacobians from one mapped CasADi call, the sensitivities by ``A_{k+1} = M_k A_k + B_k``.
+    """
+    st = model.structure
+    ori = st.orientation
+    N = st.n_basis
+    p0, g, q0, qg, k = _scenario_inputs(model, scen)
+    P = model.param_vector(p0, q0, k)
+    pose0 = p0 if not ori else np.concatenate([p0, q0])
+    twist0 = np.zeros(6 if ori else 3)
+    z3 = np.zeros(3)
+    U1 = model.goal_sequence(np.zeros(1), g, qg, z3, z3 if ori else None, None, dt)
+    (s0,) = model.compiled("init_state")(pose0, twist0, U1[:, 0], P)
+    tau0 = float(np.ravel(s0)[1])
+    K = int(math.ceil(horizon * tau0 / dt)) + 1
+    t = np.arange(K) * dt
+    U = model.goal_sequence(t, g, qg, z3, z3 if ori else None, None, dt)
+    S, Y = _grid_states(model, P, s0, U, dt)
+    jac = _step_jacobians(st).map(K)
+    M, B, C, D = (np.asarray(v) for v in jac(S, U, dt, P))
+    ns, ny, nw = st.n_state, st.n_out, B.shape[1] // K
+    M = M.reshape(ns, K, ns).transpose(1, 0, 2)
+    B = B.reshape(ns, K, nw).transpose(1, 0, 2)
+    C = C.reshape(ny, K, ns).transpose(1, 0, 2)
+    D = D.reshape(ny, K, nw).transpose(1, 0, 2)
+    n = 3 * N
+    Gp = np.empty((K, 9, n))
+    Ao = np.empty((K, 6, n)) if ori else None
+    A = np.zeros((ns, nw))
+    for i in range(K):
+        Gp[i] = C[i, 0:9] @ A[:, :n] + D[i, 0:9, :n]
+        if ori:
+            Ao[i] = A[8:14, n:]
+        A = M[i] @ A + B[i]
+    w0 = np.concatenate([model.weights_position.ravel()]
+                        + ([model.weights_orientation.ravel()] if ori else []))
+    return AffineRollout(dict(scen), t, float(dt), U, P, w0, S, Y, Gp, Ao)
+
+
+# =========================================================================== verification
+def dense_peaks(model, scen: dict, duration: float, dt: float, names=None) -> tuple[dict, object]:
+    """Peaks of the bounded quantities on a rollout of ``scen`` at spacing ``dt``.
+
+    Returns ``({limit name: peak}, trajectory)``.
+    """
+    tr = model.rollout(duration=duration, dt=dt, **_rollout_kwargs(model, scen))
+    out = {}
+    for name in (names or LIMIT_OUTPUTS):
+        v = getattr(tr, LIMIT_OUTPUTS[name])
+        if v is not None:
+            out[name] = float(np.linalg.norm(v, axis=1).max())
+    return out, tr
+
+
+def _margins(ar: AffineRollout, tr, names, factor=10):
+    """Grid-to-continuous margin per limit: 2 (h²/8 max|y''| + eps_rk4)."""
+    sl = OUTPUT_NAMES(ar.Ao is not None)
+    out = {}
+    h = ar.dt
+    for name in names:
+        key = LIMIT_OUTPUTS[name]
+        y = getattr(tr, key)
+        dtv = tr.t[1] - tr.t[0]
+        ypp = np.gradient(np.gradient(y, dtv, axis=0), dtv, axis=0)
+        a, b = sl[key]
+        yg = ar.Y0[a:b].T
+        m = min(yg.shape[0], (y.shape[0] - 1) // factor + 1)
+        eps = np.linalg.norm(yg[:m] - y[::factor][:m], axis=1).max()
+        out[name] = 2.0 * (h * h / 8.0 * float(np.linalg.norm(ypp, axis=1).max()) + float(eps))
+    return out
+
+
+# =========================================================================== objective
+def _forcing_objective(model, demo, ridge):
+    """Quadratic forcing-term objective per part: (H (N,N), PhiTF (N,3), FtF, scale)."""
+    from .dmp import forcing_targets
+    x, F_p, F_o = forcing_targets(model, demo)
+    Phi = model.basis_matrix(x)
+    A = Phi.T @ Phi
+    lam = ridge * np.trace(A) / A.shape[0]
+    H = A + lam * np.eye(A.shape[0])
+    parts = {"position": F_p}
+    if F_o is not None:
+        parts["orientation"] = F_o
+    out = {}
+    for k, F in parts.items():
+        scale = max(float(np.sum(F * F)), 1e-300)
+        out[k] = (H, Phi.T @ F, float(np.sum(F * F)), scale)
+    return out
+
+
+def _quad_forcing(obj):
+    """J(w) = (sum_i w_i^T H w_i - 2 w_i^T b_i + F^TF)/scale as (Hq (3N,3N), q (3N,), c)."""
+    H, PtF, FtF, scale = obj
+    Hq = np.kron(np.eye(3), H) / scale
+    q = -PtF.T.ravel() / scale
+    return Hq, q, FtF / scale      # J = w^T Hq w + 2 q^T w + c
+
+
+def _demo_at(demo, t):
+    """Demonstrated positions (and log-errors to the goal) at demo times ``t`` (clamped)."""
+    td = demo.t - demo.t[0]
+    tt = np.clip(t, 0, td[-1])
+    p = np.stack([np.interp(tt, td, demo.position[:, i]) for i in range(3)], axis=1)
+    eo = None
+    if demo.has_orientation:
+        e, _, _ = demo.orientation_error()
+        eo = np.stack([np.interp(tt, td, e[:, i]) for i in range(3)], axis=1)
+    return p, eo
+
+
+# =========================================================================== position: QP
+def _position_blocks(ars, name, n):
+    rows = slice(3, 6) if name == "linear_velocity" else slice(6, 9)
+    out = []
+    for ar in ars:
+        c = ar.Y0[rows].T - ar.Gp[:, rows] @ ar.w0[:n]         # v = c + G w
+        out.append((c, np.ascontiguousarray(ar.Gp[:, rows])))
+    return out
+
+
+def _osqp_solve(Hq, q, rows, ubs, w_start, eps):
+    """OSQP on ``min w^T Hq w + 2 q^T w, rows w <= ubs`` in whitened variables ``z = L^T w``
+    (``Hq = L L^T``), where the objective is isotropic and OSQP converges fast and accurately.
+    Returns (w, result)."""
+    import osqp
+    n = Hq.shape[0]
+    sc = 1.0 / max(float(np.max(np.diag(Hq))), 1e-300)     # objective scaling (same minimiser)
+    L = np.linalg.cholesky(sc * Hq)
+    Linv_T = np.linalg.solve(L.T, np.eye(n))                # w = Linv_T z
+    Pm = sp.csc_matrix(2.0 * sp.eye(n))
+    qq = 2.0 * sc * (Linv_T.T @ q)
+    if rows:
+        Am = sp.csc_matrix(np.vstack(rows) @ Linv_T)
+        u = np.asarray(ubs, float)
+    else:
+        Am = sp.csc_matrix((0, n))
+        u = np.zeros(0)
+    l = np.full(u.shape, -np.inf)
+    solver = osqp.OSQP()
+    solver.setup(Pm, qq, Am, l, u, verbose=False, eps_abs=eps, eps_rel=eps, max_iter=50000,
+                 polishing=True, polish_refine_iter=10, warm_starting=True, adaptive_rho=True)
+    solver.warm_start(x=L.T @ w_start)
+    res = solver.solve()
+    w = None if res.x is None else Linv_T @ np.asarray(res.x, float)
+    return w, res
+
+
+def _local_maxima(y, above):
+    """Indices of the local maxima of ``y`` (K,) that exceed ``above`` (plateaus: every sample)."""
+    yp = np.concatenate([[-np.inf], y, [-np.inf]])
+    m = (y >= yp[:-2]) & (y >= yp[2:]) & (y > above)
+    return np.nonzero(m)[0]
+
+
+def _max_violation(w, blocks, bounds, norm):
+    worst = -np.inf
+    for name, blist in blocks.items():
+        for c, G in blist:
+            v = c + G @ w
+            m = np.linalg.norm(v, axis=1).max() if norm == "euclidean" else np.abs(v).max()
+            worst = max(worst, float(m / bounds[name] - 1.0))
+    return worst
+
+
+def _kkt_polish(Hq, q, A, u, w, y, max_iter=50):
+    """Exact minimiser on the active cuts (active-set steps from OSQP's active set).
+
+    ``min w^T Hq w + 2 q^T w  s.t.  A w <= u``: solves the KKT system of the cuts OSQP marks
+    active, drops negative multipliers, adds violated cuts; accepted only at a KKT point of
+    the cut QP (multipliers >= 0, all cuts satisfied), otherwise OSQP's ``w`` is kept.
+    Returns (w, accepted).
+    """
+    n = w.size
+    rs = np.maximum(np.linalg.norm(A, axis=1), 1e-300)
+    slack = (u - A @ w) / rs
+    act = set(np.nonzero(slack <= 1e-6 * max(1e-300, float(np.abs(slack).max())))[0].tolist())
+    if y is not None:
+        act |= set(np.nonzero(y > 1e-7 * max(1e-300, float(np.abs(y).max())))[0].tolist())
+    for _ in range(max_iter):
+        idx = np.array(sorted(act), dtype=int)
+        m = idx.size
+        KKT = np.zeros((n + m, n + m))
+        KKT[:n, :n] = 2.0 * Hq
+        KKT[:n, n:] = A[idx].T
+        KKT[n:, :n] = A[idx]
+        try:
+            sol = np.linalg.solve(KKT, np.concatenate([-2.0 * q, u[idx]]))
+        except np.linalg.LinAlgError:
+            return w, False
+        wk, lam = sol[:n], sol[n:]
+        viol = (A @ wk - u) / rs
+        if m and lam.min() < 0:
+            act.discard(int(idx[np.argmin(lam)]))
+            continue
+        if viol.max() > 1e-12 * max(1.0, float(np.abs(u / rs).max())):
+            act.add(int(np.argmax(viol)))
+            continue
+        return wk, True
+    return w, False
+
+
+def _local_maxima(y, above):
+    """Indices of the local maxima of ``y`` (K,) that exceed ``above`` (plateaus: every sample)."""
+    yp = np.concatenate([[-np.inf], y, [-np.inf]])
+    m = (y >= yp[:-2]) & (y >= yp[2:]) & (y > above)
+    return np.nonzero(m)[0]
+
+
+def _max_violation(w, blocks, bounds, norm):
+    worst = -np.inf
+    for name, blist in blocks.items():
+        for c, G in blist:
+            v = c + G @ w
+            m = np.linalg.norm(v, axis=1).max() if norm == "euclidean" else np.abs(v).max()
+            worst = max(worst, float(m / bounds[name] - 1.0))
+    return worst
+
+
+def _kkt_polish(Hinv, q, A, u, w, y, max_iter=50):
+    """Exact minimiser on the active cuts (active-set steps from OSQP's active set).
+
+    ``min w^T Hq w + 2 q^T w  s.t.  A w <= u`` with ``Hinv = Hq^-1``: on an active set ``a``,
+    ``w = -Hinv (q + A_a^T mu)``, ``(A_a Hinv A_a^T) mu = -(u_a + A_a Hinv q)``. Drops negative
+    multipliers, adds violated cuts; accepted only at a KKT point of the cut QP (mu >= 0, all
+    cuts satisfied), otherwise OSQP's ``w`` is kept. Returns (w, accepted).
+    """
+    rs = np.maximum(np.linalg.norm(A, axis=1), 1e-300)
+    slack = (u - A @ w) / rs
+    act = set(np.nonzero(slack <= 1e-6 * max(1e-300, float(np.abs(slack).max())))[0].tolist())
+    if y is not None:
+        act |= set(np.nonzero(y > 1e-7 * max(1e-300, float(np.abs(y).max())))[0].tolist())
+    w_unc = -Hinv @ q
+    HA = Hinv @ A.T                                          # (n, m_all)
+    for _ in range(max_iter):
+        idx = np.array(sorted(act), dtype=int)
+        if idx.size:
+            Aa = A[idx]
+            S = Aa @ HA[:, idx]
+            r = -(u[idx] - Aa @ w_unc)
+            try:
+                mu = np.linalg.solve(S, r)
+            except np.linalg.LinAlgError:
+                return w, False
+            wk = w_unc - HA[:, idx] @ mu
+        else:
+            mu, wk = np.zeros(0), w_unc
+        viol = (A @ wk - u) / rs
+        if idx.size and mu.min() < 0:
+            act.discard(int(idx[np.argmin(mu)]))
+            continue
+        if viol.max() > 1e-12 * max(1.0, float(np.abs(u / rs).max())):
+            act.add(int(np.argmax(viol)))
+            continue
+        return wk, True
+    return w, False
+
+
+def _local_maxima(y, above):
+    """Indices of the local maxima of ``y`` (K,) that exceed ``above`` (plateaus: every sample)."""
+    yp = np.concatenate([[-np.inf], y, [-np.inf]])
+    m = (y >= yp[:-2]) & (y >= yp[2:]) & (y > above)
+    return np.nonzero(m)[0]
+
+
+def _max_violation(w, blocks, bounds, norm):
+    worst = -np.inf
+    for name, blist in blocks.items():
+        for c, G in blist:
+            v = c + G @ w
+            m = np.linalg.norm(v, axis=1).max() if norm == "euclidean" else np.abs(v).max()
+            worst = max(worst, float(m / bounds[name] - 1.0))
+    return worst
+
+
+def _kkt_polish(Hq, q, A, u, w, y, max_iter=50):
+    """Exact minimiser on the active cuts (primal active-set steps from OSQP's active set).
+
+    ``min w^T Hq w + 2 q^T w  s.t.  A w <= u``. Accepted only when it is a KKT point of the cut
+    QP (multipliers >= 0, all cuts satisfied); otherwise OSQP's ``w`` is kept.
+    Returns (w, accepted).
+    """
+    n = w.size
+    rs = np.maximum(np.linalg.norm(A, axis=1), 1e-300)
+    slack = (u - A @ w) / rs
+    act = set(np.nonzero(slack <= 1e-6 * max(1e-300, float(np.abs(slack).max())))[0].tolist())
+    if y is not None:
+        act |= set(np.nonzero(y > 1e-7 * max(1e-300, float(np.abs(y).max())))[0].tolist())
+    for _ in range(max_iter):
+        idx = np.array(sorted(act), dtype=int)
+        m = idx.size
+        KKT = np.zeros((n + m, n + m))
+        KKT[:n, :n] = 2.0 * Hq
+        KKT[:n, n:] = A[idx].T
+        KKT[n:, :n] = A[idx]
+        try:
+            sol = np.linalg.solve(KKT, np.concatenate([-2.0 * q, u[idx]]))
+        except np.linalg.LinAlgError:
+            return w, False
+        wk, lam = sol[:n], sol[n:]
+        viol = (A @ wk - u) / rs
+        if m and lam.min() < 0:
+            act.discard(int(idx[np.argmin(lam)]))
+            continue
+        if viol.max() > 1e-12 * max(1.0, float(np.abs(u / rs).max())):
+            act.add(int(np.argmax(viol)))
+            continue
+        return wk, True
+    return w, False
+
+
+def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=200, eps=1e-6):
+    """Cutting-plane QP: exact Euclidean (or per-axis) bounds on the affine rollouts.
+
+    Returns (w, info dict). Raises _Infeasible on primal infeasibility.
+    """
+    rows, ubs = [], []
+    seen = {}
+    w = np.array(w0, float)
+    iters = 0
+    status = "solved"
+    polish = None
+    exact = False
+    for rnd in range(max_rounds):
+        worst = 0.0
+        n_new = 0
+        for name, blist in blocks.items():
+            bnd = bounds[name]
+            for si, (c, G) in enumerate(blist):
+                v = c + G @ w                                   # (K, 3)
+                if norm == "euclidean":
+                    spd = np.linalg.norm(v, axis=1)
+                    worst = max(worst, float(spd.max() / bnd - 1.0))
+                    for k in _local_maxima(spd, bnd * (1.0 + 0.1 * tol)):
+                        d = v[k] / spd[k]
+                        key = (name, si, int(k))
+                        prev = seen.get(key)
+                        if prev is not None and min(float(d @ pd) for pd in prev) > 1.0 - 1e-14 \
+                                and spd[k] <= bnd * (1 + tol):
+                            continue
+                        if prev is not None and spd[k] <= bnd * (1 + tol):
+                            continue
+                        seen.setdefault(key, []).append(d)
+                        rows.append(d @ G[k] / bnd)
+                        ubs.append((bnd - d @ c[k]) / bnd)
+                        n_new += 1
+                else:
+                    worst = max(worst, float(np.abs(v).max() / bnd - 1.0))
+                    for k, j in [(k, j) for j in range(3)
+                                 for k in _local_maxima(np.abs(v[:, j]), bnd * (1.0 + 0.1 * tol))]:
+                        sgn = 1.0 if v[k, j] > 0 else -1.0
+                        key = (name, si, int(k), int(j), sgn)
+                        if key in seen:
+                            continue
+                        seen[key] = True
+                        rows.append(sgn * G[k, j] / bnd)
+                        ubs.append((bnd - sgn * c[k, j]) / bnd)
+                        n_new += 1
+        if worst <= tol and (rnd > 0 or not rows):
+            return w, {"status": status, "iterations": iters, "rounds": rnd, "cuts": len(rows),
+                       "polish": polish, "kkt_exact": exact}
+        if n_new == 0 and worst > tol:
+            raise SolverError(f"cutting-plane QP stalled with a relative violation of {worst:.3g}",
+                              status="stalled")
+        w_new, res = _osqp_solve(Hq, q, rows, ubs, w, eps=eps)
+        status = res.info.status
+        iters += int(res.info.iter)
+        polish = int(res.info.status_polish)
+        if "infeasible" in status.lower():
+            raise _Infeasible(status)
+        if status not in ("solved", "solved inaccurate") or w_new is None or not np.isfinite(w_new).all():
+            raise SolverError(f"OSQP failed on the position QP: status {status!r}", status=status)
+        w, exact = _kkt_polish(Hq, q, np.vstack(rows), np.asarray(ubs), w_new,
+                               None if res.y is None else np.asarray(res.y, float))
+    raise SolverError(f"cutting-plane QP did not converge in {max_rounds} rounds "
+                      f"(relative violation {worst:.3g})", status="max_rounds")
+
+
+class _Infeasible(Exception):
+    def __init__(self, status):
+        super().__init__(status)
+        self.status = status
+
+
+# =========================================================================== NLP (IPOPT)
+def _ipopt(x, f, g, ubg, x0, lbg=None, max_iter=500, tol=1e-10, extra=None):
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+            "ipopt.max_iter": int(max_iter), "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10,
+            "ipopt.acceptable_tol": 1e-8, "ipopt.mu_strategy": "adaptive"}
+    opts.update(extra or {})
+    solver = ca.nlpsol("cdmp_fit", "ipopt", {"x": x, "f": f, "g": g}, opts)
+    lbg = -np.inf * np.ones(np.shape(ubg)) if lbg is None else lbg
+    try:
+        r = solver(x0=x0, lbg=lbg, ubg=ubg)
+    except RuntimeError as e:
+        raise SolverError(f"IPOPT raised: {e}", status="exception") from e
+    st = solver.stats()
+    return np.asarray(r["x"]).ravel(), st
+
+
+def _position_exprs(w, blocks):
+    """MX (3, K) per block from the affine data: v = c + G w."""
+    out = {}
+    for name, blist in blocks.items():
+        out[name] = [ca.DM(c.T) + ca.reshape(ca.mtimes(ca.DM(G.reshape(-1, G.shape[2])), w), 3, c.shape[0])
+                     for c, G in blist]
+    return out
+
+
+def _orientation_exprs(w, ars, names, model):
+    """MX (3, K) of omega (and omega') per scenario: symbolic outputs of the affine states."""
+    sym = model.symbolic
+    L = sym.layout
+    ao, bo = L.slices["w_o"]
+    n = bo - ao
+    sl = OUTPUT_NAMES(True)
+    out = {nm: [] for nm in names}
+    for ar in ars:
+        K = ar.K
+        A = ar.Ao.reshape(K * 6, n)                          # rows k*6 + r
+        dso = ca.reshape(ca.mtimes(ca.DM(A), w - ca.DM(ar.w0[n:])), 6, K)
+        S = ca.vertcat(ca.DM(ar.S0[0:8]), ca.DM(ar.S0[8:14]) + dso)
+        Pw = ca.vertcat(ca.DM(ar.P[:ao]), w, ca.DM(ar.P[bo:]))
+        Y = sym.output.map(K)(S, ca.DM(ar.U), Pw)
+        for nm in names:
+            a, b = sl[LIMIT_OUTPUTS[nm]]
+            out[nm].append(Y[a:b, :])
+    return out
+
+
+def _norm_constraints(exprs, bounds, norm):
+    """Constraint vector and upper bounds (scaled to 1)."""
+    g, ub, lb = [], [], []
+    for name, lst in exprs.items():
+        b = bounds[name]
+        for e in lst:
+            if norm == "euclidean":
+                gi = ca.sum1(e * e).T / (b * b)
+                g.append(gi)
+                ub.append(np.ones(gi.shape[0]))
+                lb.append(-np.inf * np.ones(gi.shape[0]))
+            else:
+                gi = ca.vec(e) / b
+                g.append(gi)
+                ub.append(np.ones(gi.shape[0]))
+                lb.append(-np.ones(gi.shape[0]))
+    return ca.vertcat(*g), np.concatenate(ub), np.concatenate(lb)
+
+
+def _min_peak(w, w_start, J, exprs_one, b_ref, peak0, norm, max_iter=300):
+    """Smallest peak of one bounded quantity any weights reach (over the same rollouts)."""
+    s = ca.MX.sym("s")
+    g, ub, lb = [], [], []
+    for e in exprs_one:
+        if norm == "euclidean":
+            g.append(ca.sum1(e * e).T / (b_ref * b_ref) - s * s)
+            ub.append(np.zeros(e.shape[1]))
+            lb.append(-np.inf * np.ones(e.shape[1]))
+        else:
+            g.append(ca.vertcat(ca.vec(e) / b_ref - s, -ca.vec(e) / b_ref - s))
+            ub.append(np.zeros(2 * e.numel()))
+            lb.append(-np.inf * np.ones(2 * e.numel()))
+    x = ca.vertcat(w, s)
+    f = s + 1e-8 * J
+    xs, st = _ipopt(x, f, ca.vertcat(*g), np.concatenate(ub),
+                    np.concatenate([w_start, [peak0 / b_ref]]), lbg=np.concatenate(lb), max_iter=max_iter,
+                    tol=1e-8)
+    return float(xs[-1]) * b_ref, st["return_status"]
+
+
+# =========================================================================== driver
+def _with_weights(model, Wp, Wo, info):
+    from .dmp import CompositeDMP
+    return CompositeDMP(model.params, Wp, Wo, model.centers, model.widths, model.tau_d,
+                        model.start_position, model.goal_position, model.start_orientation,
+                        model.goal_orientation, model.mask_position, model.mask_orientation, info)
+
+
+def _rmse(model, demo, time_scale):
+    """Position RMSE (m) and orientation RMSE (rad) against the time-scaled demonstration."""
+    td = demo.t - demo.t[0]
+    tr = model.rollout(time_scale=time_scale, duration=time_scale * td[-1], dt=min(1e-3, time_scale * td[-1] / 2000))
+    tq = time_scale * td
+    p = np.stack([np.interp(tq, tr.t, tr.position[:, i]) for i in range(3)], axis=1)
+    rp = float(np.sqrt(np.mean(np.sum((p - demo.position) ** 2, axis=1))))
+    ro = None
+    if model.has_orientation:
+        idx = np.clip(np.round(tq / (tr.t[1] - tr.t[0])).astype(int), 0, tr.t.size - 1)
+        ang = Q.angle_between(tr.orientation[idx], demo.orientation)
+        ro = float(np.sqrt(np.mean(np.asarray(ang) ** 2)))
+    return rp, ro
+
+
+def _infeasible_error(name, requested, bound_eff, peak, scen_ks, time_scale):
+    c = peak / bound_eff
+    fac = c ** (1.0 / ORDER[name])
+    ts = time_scale * fac
+    u = UNITS[name]
+    msg = (f"{name} = {requested:g} {u} cannot be met: the smallest peak any weights reach over the "
+           f"{'nominal task' if len(scen_ks) == 1 else f'{len(scen_ks)} constraint scenarios'} is "
+           f"{peak:.4g} {u} (at time_scale {min(scen_ks):g}"
+           f"{'' if len(scen_ks) == 1 else f'..{max(scen_ks):g}'}). "
+           f"Raise {name} to at least {peak * (1 + 1e-3) + (requested - bound_eff):.4g} {u}, or slow the "
+           f"motion down: velocities scale as 1/time_scale{'²' if ORDER[name] == 2 else ''}, so "
+           f"{requested:g} {u} becomes feasible at time_scale >= {ts:.4g}"
+           + ("" if len(scen_ks) == 1 else f" (every envelope time scale multiplied by {fac:.4g})") + ".")
+    return msg, {name: peak}, ts
+
+
+def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, dt=0.01, horizon=1.5,
+                    trajectory_weight=0.0, ridge=None, norm="euclidean", solver="auto", verify_dt=None,
+                    tol=1e-9, max_refinements=4, max_iter=500):
+    """Constrained weights for a model fitted by lstsq (``cdmp.fit(..., method="nlp")``).
+
+    Parameters
+    ----------
+    model : CompositeDMP with lstsq weights (the warm start)
+    demo : the Demonstration it was fitted to
+    limits : cdmp.Limits (or dict), at least one bound set; angular bounds need orientation
+    time_scale : kappa of the nominal task (0.5: twice as fast)
+    envelope : cdmp.Envelope or None; its vertices and samples are constraint scenarios
+    dt : s, constraint grid and integration step of the constrained rollouts
+    horizon : constrained time per scenario, in units of that scenario's tau
+    trajectory_weight : mu >= 0, weight of the trajectory error (relative units, see module doc)
+    ridge : relative ridge (default the model's ``params.ridge``, i.e. lstsq's)
+    norm : ``"euclidean"`` (``|v| <= v_max``) or ``"box"`` (``|v_i| <= v_max`` per axis)
+    solver : ``"auto"`` (QP for the affine position part, IPOPT for orientation) or ``"ipopt"``
+    verify_dt : s, spacing of the dense verification rollouts (default ``dt / 10``)
+    tol : relative constraint tolerance of the cutting-plane QP
+    max_refinements : re-solves with a tightened bound when the dense verification fails
+    max_iter : IPOPT iteration limit
+
+    Returns
+    -------
+    CompositeDMP with constrained weights; ``fit_info`` records solver status, iterations,
+    seconds, peaks (nominal, envelope; lstsq and nlp), margins and the RMSE growth.
+
+    Raises
+    ------
+    InvalidParameterError : bad options or limits
+    InfeasibleLimitsError : no weights meet a limit (message: the smallest feasible bound and
+        the time scale at which the requested one becomes feasible)
+    SolverError : the solver failed, or a bound still fails the dense verification
+    """
+    t_start = time.perf_counter()
+    if isinstance(limits, dict):
+        limits = Limits.from_dict(limits)
+    if limits is None or not isinstance(limits, Limits) or not limits.items():
+        raise InvalidParameterError("method='nlp' needs limits, e.g. limits=cdmp.Limits(linear_velocity=0.25)")
+    if envelope is not None and not isinstance(envelope, Envelope):
+        raise InvalidParameterError(f"envelope must be a cdmp.Envelope, got {type(envelope).__name__}")
+    ori = model.has_orientation
+    lim = dict(limits.items())
+    if not ori and any(k in lim for k in ORIENTATION_LIMITS):
+        raise InvalidParameterError("angular limits given, but the demonstration has no orientation")
+    for nm, v, lo in (("dt", dt, 0.0), ("horizon", horizon, 1.0), ("trajectory_weight", trajectory_weight, None)):
+        try:
+            v = float(v)
+        except (TypeError, ValueError) as e:
+            raise InvalidParameterError(f"{nm} must be a number, got {v!r}") from e
+        if not np.isfinite(v) or (lo is None and v < 0) or (lo is not None and v <= lo and nm == "dt") \
+                or (nm == "horizon" and v < lo):
+            raise InvalidParameterError(f"{nm} out of range: {v}")
+    dt, horizon, mu = float(dt), float(horizon), float(trajectory_weight)
+    if dt > 0.05:
+        raise InvalidParameterError(f"dt = {dt} s is too coarse for the constraint grid; use <= 0.05 s")
+    if norm not in ("euclidean", "box"):
+        raise InvalidParameterError(f"norm must be 'euclidean' or 'box', got {norm!r}")
+    if solver not in ("auto", "ipopt"):
+        raise InvalidParameterError(f"solver must be 'auto' or 'ipopt', got {solver!r}")
+    ridge = model.params.ridge if ridge is None else float(ridge)
+    if not np.isfinite(ridge) or ridge < 0:
+        raise InvalidParameterError(f"ridge must be >= 0, got {ridge}")
+    verify_dt = dt / 10 if verify_dt is None else float(verify_dt)
+    factor = max(1, int(round(dt / verify_dt)))
+    verify_dt = dt / factor
+
+    aff = affine_structure(model.structure)
+    if not (aff["phase_tau_free"] and aff["state_affine"] and aff["decoupled"] and aff["init_free"]):
+        raise SolverError(f"the model's step is not affine in the weights ({aff}); constrained fitting "
+                          "needs phase and tau independent of the weights", status="structure")
+    N = model.params.n_basis
+    n = 3 * N
+    scen = scenarios(model, time_scale, envelope)
+    ks = [s["time_scale"] for s in scen]
+
+    t0 = time.perf_counter()
+    ars = [affine_rollout(model, s, dt, horizon) for s in scen]
+    t_build = time.perf_counter() - t0
+
+    # dense rollouts of the warm start: lstsq peaks and grid margins
+    names = list(lim)
+    peaks_ls, margins = [], {k: 0.0 for k in names}
+    for ar in ars:
+        pk, tr = dense_peaks(model, ar.scenario, ar.t[-1], verify_dt, names)
+        peaks_ls.append(pk)
+        for k, m in _margins(ar, tr, names, factor).items():
+            margins[k] = max(margins[k], m)
+    bounds = {k: lim[k] - margins[k] for k in names}
+    for k in names:
+        if bounds[k] <= 0:
+            raise InvalidParameterError(f"{k} = {lim[k]} is below the grid margin {margins[k]:.3g}; "
+                                        "use a finer dt")
+
+    objs = _forcing_objective(model, demo, ridge)
+    Hp, qp, cp = _quad_forcing(objs["position"])
+    pos_names = [k for k in names if k in POSITION_LIMITS]
+    ori_names = [k for k in names if k in ORIENTATION_LIMITS]
+    pd, eod = _demo_at(demo, ars[0].t / ars[0].scenario["time_scale"])
+    if mu > 0:
+        G = ars[0].Gp[:, 0:3]                                   # (K, 3, n)
+        c = ars[0].Y0[0:3].T - G @ ars[0].w0[:n] - pd
+        sc = max(float(np.mean(np.sum((demo.position - demo.position[-1]) ** 2, axis=1))), 1e-12)
+        Kn = G.shape[0]
+        Gf = G.reshape(-1, n)
+        Hp = Hp + mu / (Kn * sc) * Gf.T @ Gf
+        qp = qp + mu / (Kn * sc) * Gf.T @ c.ravel()
+        cp = cp + mu / (Kn * sc) * float(c.ravel() @ c.ravel())
+    blocks = {k: _position_blocks(ars, k, n) for k in pos_names}
+
+    w_p = model.weights_position.ravel().copy()
+    w_o = model.weights_orientation.ravel().copy() if ori else None
+    info_solver = {}
+    t_solve = 0.0
+    refinements = 0
+    if ori and ori_names:
+        Ho, qo, co = _quad_forcing(objs["orientation"])
+        wsym_o = ca.MX.sym("w_o", n)
+        Jo = ca.bilin(ca.DM(Ho), wsym_o, wsym_o) + 2 * ca.dot(ca.DM(qo), wsym_o) + co
+        if mu > 0:
+            ar = ars[0]
+            A = ar.Ao[:, 0:3].reshape(-1, n)
+            e0 = ar.S0[8:11].T - eod
+            err = ca.DM(e0.ravel()) + ca.mtimes(ca.DM(A), wsym_o - ca.DM(ar.w0[n:]))
+            sco = max(float(np.mean(np.sum(eod ** 2, axis=1))), 1e-12)
+            Jo = Jo + mu / (ar.K * sco) * ca.sumsqr(err)
+        o_exprs = _orientation_exprs(wsym_o, ars, ori_names, model)
+
+    for refinements in range(max_refinements + 1):
+        ts = time.perf_counter()
+        # ---- position part (linear: QP)
+        if pos_names or mu > 0:
+            if solver == "auto":
+                try:
+                    w_p, inf = _solve_position_qp(Hp, qp, blocks, bounds, w_p, norm, tol)
+                except _Infeasible as e:
+                    _raise_infeasible(pos_names, lim, bounds, blocks, None, w_p, Hp, qp, cp, norm, ks,
+                                      time_scale, peaks_ls, e.status, model)
+                info_solver["position"] = {"solver": "osqp (cutting planes)", **inf}
+            else:
+                wsym = ca.MX.sym("w_p", n)
+                Jp = ca.bilin(ca.DM(Hp), wsym, wsym) + 2 * ca.dot(ca.DM(qp), wsym) + cp
+                g, ub, lb = _norm_constraints(_position_exprs(wsym, blocks), bounds, norm)
+                w_new, st = _ipopt(wsym, Jp, g, ub, w_p, lbg=lb, max_iter=max_iter)
+                status = st["return_status"]
+                if not st["success"]:
+                    _raise_infeasible(pos_names, lim, bounds, blocks, None, w_p, Hp, qp, cp, norm, ks,
+                                      time_scale, peaks_ls, status, model)
+                w_p = w_new
+                info_solver["position"] = {"solver": "ipopt", "status": status, "iterations": st["iter_count"]}
+        # ---- orientation part (NLP)
+        if ori and ori_names:
+            g, ub, lb = _norm_constraints(o_exprs, bounds, norm)
+            w_new, st = _ipopt(wsym_o, Jo, g, ub, w_o, lbg=lb, max_iter=max_iter)
+            status = st["return_status"]
+            if not st["success"]:
+                _raise_infeasible(ori_names, lim, bounds, None, (wsym_o, Jo, o_exprs), w_o, None, None, None,
+                                  norm, ks, time_scale, peaks_ls, status, model)
+            w_o = w_new
+            info_solver["orientation"] = {"solver": "ipopt", "status": status, "iterations": st["iter_count"]}
+        t_solve += time.perf_counter() - ts
+        new = _with_weights(model, w_p.reshape(3, N), None if not ori else w_o.reshape(3, N), {})
+        peaks = [dense_peaks(new, ar.scenario, ar.t[-1], verify_dt, names)[0] for ar in ars]
+        worst = {k: max(p[k] for p in peaks) for k in names}
+        bad = {k: v for k, v in worst.items() if v > lim[k] * (1 + VERIFY_RTOL)}
+        if not bad:
+            break
+        for k, v in bad.items():
+            bounds[k] -= 1.5 * (v - lim[k])
+            if bounds[k] <= 0:
+                raise SolverError(f"{k}: the dense verification keeps failing (peak {v:.6g} > {lim[k]:g}); "
+                                  "use a finer dt", status="verification_failed")
+    else:
+        raise SolverError(f"bounds still violated on the dense verification after {max_refinements} "
+                          f"refinements: {bad}; use a finer dt", status="verification_failed")
+
+    # ---- report
+    info = dict(model.fit_info)
+    rp_ls, ro_ls = _rmse(model, demo, time_scale)
+    rp, ro = _rmse(new, demo, time_scale)
+    from .dmp import forcing_targets
+    x, F_p, F_o = forcing_targets(model, demo)
+    Phi = model.basis_matrix(x)
+    info.update({
+        "method": "nlp", "limits": dict(lim), "time_scale": float(time_scale), "norm": norm,
+        "envelope": None if envelope is None else envelope.to_dict(),
+        "grid_dt": dt, "horizon": horizon, "verify_dt": verify_dt, "trajectory_weight": mu,
+        "n_scenarios": len(scen), "solver": info_solver, "refinements": refinements,
+        "margins": margins, "imposed_bounds": bounds, "structure": dict(aff),
+        "seconds_build": t_build, "seconds_solve": t_solve,
+        "seconds_constrained": time.perf_counter() - t_start,
+        "peak_nominal": peaks[0], "peak_nominal_lstsq": peaks_ls[0],
+        "peak_envelope": {k: max(p[k] for p in peaks) for k in names} if envelope is not None else None,
+        "peak_envelope_lstsq": ({k: max(p[k] for p in peaks_ls) for k in names}
+                                if envelope is not None else None),
+        "rmse_position": rp, "rmse_position_lstsq": rp_ls, "rmse_growth_position": rp - rp_ls,
+        "rmse_orientation": ro, "rmse_orientation_lstsq": ro_ls,
+        "rmse_growth_orientation": None if ro is None else ro - ro_ls,
+        "forcing_rmse_position": float(np.sqrt(np.mean((F_p - Phi @ new.weights_position.T) ** 2))),
+        "forcing_rmse_orientation": (None if not ori else
+                                     float(np.sqrt(np.mean((F_o - Phi @ new.weights_orientation.T) ** 2)))),
+        "forcing_rmse_position_lstsq": model.fit_info.get("forcing_rmse_position"),
+        "forcing_rmse_orientation_lstsq": model.fit_info.get("forcing_rmse_orientation"),
+    })
+    new.fit_info = info
+    return new
+
+
+def _raise_infeasible(names, lim, bounds, blocks, ori_data, w_start, Hp, qp, cp, norm, ks, time_scale,
+                      peaks_ls, status, model):
+    """Compute the smallest feasible peaks; raise InfeasibleLimitsError or SolverError."""
+    n = w_start.size
+    worst = None
+    for name in names:
+        peak0 = max(p[name] for p in peaks_ls)
+        if blocks is not None:
+            w = ca.MX.sym("w", n)
+            J = ca.bilin(ca.DM(Hp), w, w) + 2 * ca.dot(ca.DM(qp), w) + cp
+            ex = _position_exprs(w, {name: blocks[name]})[name]
+        else:
+            w, J, oe = ori_data
+            ex = oe[name]
+        peak, st = _min_peak(w, w_start, J, ex, lim[name], peak0, norm)
+        if peak > bounds[name] * (1 + 1e-6):
+            msg, small, ts = _infeasible_error(name, lim[name], bounds[name], peak, ks, time_scale)
+            if worst is None or peak / bounds[name] > worst[0]:
+                worst = (peak / bounds[name], msg, small, ts)
+    if worst is not None:
+        raise InfeasibleLimitsError(worst[1] + f" (solver status: {status})", smallest_feasible=worst[2],
+                                    feasible_time_scale=worst[3])
+    raise SolverError(f"the constrained fit failed with solver status {status!r}, although each limit "
+                      "alone is feasible; try a coarser dt, fewer scenarios or looser limits", status=status)
