@@ -665,7 +665,7 @@ class _Infeasible(Exception):
 
 
 # =========================================================================== NLP (IPOPT)
-def _ipopt(x, f, g, ubg, x0, lbg=None, max_iter=500, tol=1e-10, extra=None):
+def _ipopt(x, f, g, ubg, x0, lbg=None, max_iter=500, tol=1e-12, extra=None):
     opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
             "ipopt.max_iter": int(max_iter), "ipopt.tol": tol, "ipopt.constr_viol_tol": 1e-10,
             "ipopt.acceptable_tol": 1e-8, "ipopt.mu_strategy": "adaptive"}
@@ -689,25 +689,147 @@ def _position_exprs(w, blocks):
     return out
 
 
-def _orientation_exprs(w, ars, names, model):
-    """MX (3, K) of omega (and omega') per scenario: symbolic outputs of the affine states."""
-    sym = model.symbolic
-    L = sym.layout
-    ao, bo = L.slices["w_o"]
-    n = bo - ao
-    sl = OUTPUT_NAMES(True)
-    out = {nm: [] for nm in names}
-    for ar in ars:
-        K = ar.K
-        A = ar.Ao.reshape(K * 6, n)                          # rows k*6 + r
-        dso = ca.reshape(ca.mtimes(ca.DM(A), w - ca.DM(ar.w0[n:])), 6, K)
-        S = ca.vertcat(ca.DM(ar.S0[0:8]), ca.DM(ar.S0[8:14]) + dso)
-        Pw = ca.vertcat(ca.DM(ar.P[:ao]), w, ca.DM(ar.P[bo:]))
-        Y = sym.output.map(K)(S, ca.DM(ar.U), Pw)
+class _OrientationNLP:
+    """The orientation part as an NLP with lifted states and constraint screening.
+
+    Decision variables: ``w_o`` (3N) and, for the screened samples ``k`` of each scenario,
+    the orientation states ``y_k = [e_o; z_o]`` (6), tied to the weights by the exact affine
+    rollout ``y_k = y_k(W0) + A_k (w_o - w_o0)`` (linear equality constraints). The bounded
+    outputs are the model's symbolic ``output`` function of ``y_k`` (mapped), so the Lagrangian
+    Hessian is block-sparse and cheap. Screening: the samples whose bounded quantities exceed
+    ``screen`` times the bound at the current weights, plus every sample violating the bound
+    after a solve (re-solved, warm-started, until no grid sample violates).
+    """
+
+    def __init__(self, model, ars, names, w_sym, J, norm):
+        self.model, self.ars, self.names, self.w, self.J, self.norm = model, ars, names, w_sym, J, norm
+        sym = model.symbolic
+        L = sym.layout
+        self.ao, self.bo = L.slices["w_o"]
+        self.n = self.bo - self.ao
+        self.sl = OUTPUT_NAMES(True)
+        self.output = sym.output
+        st = model.structure
+        y6, s8 = ca.SX.sym("y6", 6), ca.SX.sym("s8", 8)
+        u = ca.SX.sym("u", st.n_goal)
+        wv = ca.SX.sym("w", self.n)
+        Pr = ca.SX.sym("Pr", L.size - self.n)
+        P = ca.vertcat(Pr[:self.ao], wv, Pr[self.ao:])
+        y = sym.output(ca.vertcat(s8, y6), u, P)
+        rows, self.rows = [], {}
         for nm in names:
-            a, b = sl[LIMIT_OUTPUTS[nm]]
-            out[nm].append(Y[a:b, :])
-    return out
+            a, b = self.sl[LIMIT_OUTPUTS[nm]]
+            self.rows[nm] = (len(rows), len(rows) + b - a)
+            rows += list(range(a, b))
+        yo = ca.vertcat(*[y[r] for r in rows])
+        self.uses_w = bool(ca.depends_on(yo, wv))
+        # bounded orientation outputs from (y6, s8, u, w_o, P without w_o): small Hessian blocks
+        self.fo = ca.Function("cdmp_ori_out", [y6, s8, u, wv, Pr], [yo])
+
+    def _P(self, ar, w):
+        return (ca.vertcat(ca.DM(ar.P[:self.ao]), w, ca.DM(ar.P[self.bo:])) if isinstance(w, ca.MX)
+                else np.concatenate([ar.P[:self.ao], w, ar.P[self.bo:]]))
+
+    def values(self, w) -> list:
+        """Per scenario: {limit name: (K,) norms (or per-axis max abs)} at weights ``w``."""
+        out = []
+        for ar in self.ars:
+            S = ar.S0.copy()
+            S[8:14] += (ar.Ao @ (w - ar.w0[self.n:])).T
+            Y = np.asarray(self.output.map(ar.K)(S, ar.U, self._P(ar, w)))
+            d = {}
+            for nm in self.names:
+                a, b = self.sl[LIMIT_OUTPUTS[nm]]
+                d[nm] = (np.linalg.norm(Y[a:b], axis=0) if self.norm == "euclidean"
+                         else np.abs(Y[a:b]).max(axis=0))
+            out.append(d)
+        return out
+
+    def screen(self, w, bounds, frac):
+        vals = self.values(w)
+        return [np.nonzero(np.any([v[nm] > frac * bounds[nm] for nm in self.names], axis=0))[0]
+                for v in vals], vals
+
+    def solve(self, w_start, bounds, sel, peak_of=None, max_iter=500, extra=None):
+        """IPOPT on the screened samples. ``peak_of``: minimise the peak of that limit instead
+        (extra variable ``s``, constraints ``|y| <= s * bound``). Returns (w, s, stats)."""
+        w = self.w
+        xs, x0, geq, gin, ub, lb = [w], [w_start], [], [], [], []
+        s = ca.MX.sym("s") if peak_of else None
+        for ar, idx in zip(self.ars, sel):
+            m = idx.size
+            if m == 0:
+                continue
+            Ys = ca.MX.sym("y", 6, m)
+            A = ar.Ao[idx].reshape(m * 6, self.n)
+            c = (ar.S0[8:14, idx] - (ar.Ao[idx] @ ar.w0[self.n:]).T).T.ravel()    # rows j*6 + r
+            geq.append(ca.vec(Ys) - ca.DM(c) - ca.mtimes(ca.DM(A), w))
+            xs.append(ca.vec(Ys))
+            S0 = ar.S0.copy()
+            S0[8:14] += (ar.Ao @ (w_start - ar.w0[self.n:])).T
+            x0.append(S0[8:14, idx].T.ravel())
+            Pr = np.concatenate([ar.P[:self.ao], ar.P[self.bo:]])
+            Y = self.fo.map(m)(Ys, ca.DM(ar.S0[0:8, idx]), ca.DM(ar.U[:, idx]),
+                               w if self.uses_w else ca.DM(w_start), ca.DM(Pr))
+            for nm in self.names:
+                if peak_of and nm != peak_of:
+                    continue
+                a, b = self.rows[nm]
+                e = Y[a:b, :] / bounds[nm]
+                if self.norm == "euclidean":
+                    gi = ca.sum1(e * e).T - (s * s if peak_of else 1.0)
+                    gin.append(gi)
+                    ub.append(np.zeros(m))
+                    lb.append(-np.inf * np.ones(m))
+                else:
+                    sv = s if peak_of else 1.0
+                    gin.append(ca.vertcat(ca.vec(e) - sv, -ca.vec(e) - sv))
+                    ub.append(np.zeros(6 * m))
+                    lb.append(-np.inf * np.ones(6 * m))
+        if peak_of:
+            vals = self.values(w_start)
+            s0 = max(float(v[peak_of].max()) for v in vals) / bounds[peak_of]
+            xs.append(s)
+            x0.append([s0])
+            f = s + 1e-8 * self.J
+        else:
+            f = self.J
+        ne = sum(int(g.shape[0]) for g in geq)
+        g = ca.vertcat(*geq, *gin)
+        ubg = np.concatenate([np.zeros(ne)] + ub)
+        lbg = np.concatenate([np.zeros(ne)] + lb)
+        x = ca.vertcat(*xs)
+        xsol, st = _ipopt(x, f, g, ubg, np.concatenate([np.ravel(v) for v in x0]), lbg=lbg,
+                          max_iter=max_iter, extra=extra)
+        return xsol[:self.n], (float(xsol[-1]) if peak_of else None), st
+
+    def run(self, w_start, bounds, tol, max_iter=500, extra=None, screen=0.5, max_rounds=8, peak_of=None):
+        """Screened solve, re-solved with every violating sample until none violates."""
+        sel, _ = self.screen(w_start, bounds, screen)
+        w = w_start
+        iters = 0
+        for rnd in range(max_rounds):
+            w_new, s, st = self.solve(w, bounds, sel, peak_of=peak_of, max_iter=max_iter, extra=extra)
+            iters += int(st["iter_count"])
+            if not st["success"]:
+                return w_new, s, st, iters, rnd + 1
+            w = w_new
+            lim = ({nm: bounds[nm] * (s if peak_of else 1.0) for nm in self.names})
+            vals = self.values(w)
+            add = False
+            new_sel = []
+            for idx, v in zip(sel, vals):
+                viol = np.nonzero(np.any([v[nm] > lim[nm] * (1 + tol) for nm in self.names
+                                          if not peak_of or nm == peak_of], axis=0))[0]
+                near = np.nonzero(np.any([v[nm] > lim[nm] * (1 - 0.05) for nm in self.names
+                                          if not peak_of or nm == peak_of], axis=0))[0]
+                if viol.size and not np.isin(viol, idx).all():
+                    add = True
+                new_sel.append(np.union1d(idx, np.union1d(viol, near)).astype(int))
+            if not add:
+                return w, s, st, iters, rnd + 1
+            sel = new_sel
+        return w, s, {**st, "success": False, "return_status": "screening_not_converged"}, iters, max_rounds
 
 
 def _norm_constraints(exprs, bounds, norm):
@@ -791,7 +913,7 @@ def _infeasible_error(name, requested, bound_eff, peak, scen_ks, time_scale):
 
 def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, dt=0.01, horizon=1.5,
                     trajectory_weight=0.0, ridge=None, norm="euclidean", solver="auto", verify_dt=None,
-                    tol=1e-9, max_refinements=4, max_iter=500):
+                    tol=1e-9, max_refinements=4, max_iter=500, ipopt_options=None):
     """Constrained weights for a model fitted by lstsq (``cdmp.fit(..., method="nlp")``).
 
     Parameters
@@ -811,6 +933,7 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
     tol : relative constraint tolerance of the cutting-plane QP
     max_refinements : re-solves with a tightened bound when the dense verification fails
     max_iter : IPOPT iteration limit
+    ipopt_options : dict of extra IPOPT options (e.g. ``{"ipopt.tol": 1e-12}``)
 
     Returns
     -------
@@ -916,7 +1039,7 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
             err = ca.DM(e0.ravel()) + ca.mtimes(ca.DM(A), wsym_o - ca.DM(ar.w0[n:]))
             sco = max(float(np.mean(np.sum(eod ** 2, axis=1))), 1e-12)
             Jo = Jo + mu / (ar.K * sco) * ca.sumsqr(err)
-        o_exprs = _orientation_exprs(wsym_o, ars, ori_names, model)
+        onlp = _OrientationNLP(model, ars, ori_names, wsym_o, Jo, norm)
 
     for refinements in range(max_refinements + 1):
         ts = time.perf_counter()
@@ -933,7 +1056,7 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
                 wsym = ca.MX.sym("w_p", n)
                 Jp = ca.bilin(ca.DM(Hp), wsym, wsym) + 2 * ca.dot(ca.DM(qp), wsym) + cp
                 g, ub, lb = _norm_constraints(_position_exprs(wsym, blocks), bounds, norm)
-                w_new, st = _ipopt(wsym, Jp, g, ub, w_p, lbg=lb, max_iter=max_iter)
+                w_new, st = _ipopt(wsym, Jp, g, ub, w_p, lbg=lb, max_iter=max_iter, extra=ipopt_options)
                 status = st["return_status"]
                 if not st["success"]:
                     _raise_infeasible(pos_names, lim, bounds, blocks, None, w_p, Hp, qp, cp, norm, ks,
@@ -942,14 +1065,14 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
                 info_solver["position"] = {"solver": "ipopt", "status": status, "iterations": st["iter_count"]}
         # ---- orientation part (NLP)
         if ori and ori_names:
-            g, ub, lb = _norm_constraints(o_exprs, bounds, norm)
-            w_new, st = _ipopt(wsym_o, Jo, g, ub, w_o, lbg=lb, max_iter=max_iter)
+            w_new, _, st, it, rnds = onlp.run(w_o, bounds, tol, max_iter=max_iter, extra=ipopt_options)
             status = st["return_status"]
             if not st["success"]:
-                _raise_infeasible(ori_names, lim, bounds, None, (wsym_o, Jo, o_exprs), w_o, None, None, None,
+                _raise_infeasible(ori_names, lim, bounds, None, onlp, w_o, None, None, None,
                                   norm, ks, time_scale, peaks_ls, status, model)
             w_o = w_new
-            info_solver["orientation"] = {"solver": "ipopt", "status": status, "iterations": st["iter_count"]}
+            info_solver["orientation"] = {"solver": "ipopt", "status": status, "iterations": it,
+                                          "screening_rounds": rnds}
         t_solve += time.perf_counter() - ts
         new = _with_weights(model, w_p.reshape(3, N), None if not ori else w_o.reshape(3, N), {})
         peaks = [dense_peaks(new, ar.scenario, ar.t[-1], verify_dt, names)[0] for ar in ars]
@@ -1009,10 +1132,11 @@ def _raise_infeasible(names, lim, bounds, blocks, ori_data, w_start, Hp, qp, cp,
             w = ca.MX.sym("w", n)
             J = ca.bilin(ca.DM(Hp), w, w) + 2 * ca.dot(ca.DM(qp), w) + cp
             ex = _position_exprs(w, {name: blocks[name]})[name]
+            peak, st = _min_peak(w, w_start, J, ex, lim[name], peak0, norm)
         else:
-            w, J, oe = ori_data
-            ex = oe[name]
-        peak, st = _min_peak(w, w_start, J, ex, lim[name], peak0, norm)
+            b1 = {k: lim[k] for k in ori_data.names}
+            _, sc, st, _, _ = ori_data.run(w_start, b1, 1e-6, max_iter=300, peak_of=name)
+            peak = sc * lim[name]
         if peak > bounds[name] * (1 + 1e-6):
             msg, small, ts = _infeasible_error(name, lim[name], bounds[name], peak, ks, time_scale)
             if worst is None or peak / bounds[name] > worst[0]:
