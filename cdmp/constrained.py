@@ -171,6 +171,14 @@ def _step_jacobians(st: Structure) -> ca.Function:
                         ca.densify(ca.jacobian(y, s)), ca.densify(JP_y)])
 
 
+@lru_cache(maxsize=16)
+def _step_jacobians_chunk(st: Structure):
+    """:func:`_step_jacobians` mapped over a rollout chunk, compiled (cached on disk)."""
+    from .compiled import compile_function
+    from .dmp import CHUNK
+    return compile_function(_step_jacobians(st).map("cdmp_step_jac_map", "serial", CHUNK, [2, 3], []))
+
+
 # =========================================================================== scenarios
 def scenarios(model, time_scale=1.0, envelope: Envelope | None = None) -> list[dict]:
     """Constraint scenarios: the nominal task first, then the envelope's vertices and samples.
@@ -298,8 +306,20 @@ def affine_rollout(model, scen: dict, dt: float, horizon: float) -> AffineRollou
     t = np.arange(K) * dt
     U = model.goal_sequence(t, g, qg, z3, z3 if ori else None, None, dt)
     S, Y = _grid_states(model, P, s0, U, dt)
-    jac = _step_jacobians(st).map(K)
-    M, B, C, D = (np.asarray(v) for v in jac(S, U, dt, P))
+    jac = _step_jacobians_chunk(st)
+    from .dmp import CHUNK
+    parts = [[], [], [], []]
+    for a in range(0, K, CHUNK):
+        b = min(a + CHUNK, K)
+        Sc, Uc = S[:, a:b], U[:, a:b]
+        if b - a < CHUNK:
+            pad = CHUNK - (b - a)
+            Sc = np.concatenate([Sc, np.repeat(Sc[:, -1:], pad, axis=1)], axis=1)
+            Uc = np.concatenate([Uc, np.repeat(Uc[:, -1:], pad, axis=1)], axis=1)
+        for lst, v in zip(parts, jac(Sc, Uc, dt, P)):
+            w_ = v.shape[1] // CHUNK
+            lst.append(v[:, : (b - a) * w_])
+    M, B, C, D = (np.hstack(p) for p in parts)
     ns, ny, nw = st.n_state, st.n_out, B.shape[1] // K
     M = M.reshape(ns, K, ns).transpose(1, 0, 2)
     B = B.reshape(ns, K, nw).transpose(1, 0, 2)
