@@ -62,6 +62,7 @@ becomes feasible: velocities of a static-goal DMP scale exactly as ``1/tau ∝ 1
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -697,6 +698,8 @@ def _ipopt(x, f, g, ubg, x0, lbg=None, max_iter=500, tol=1e-12, extra=None):
     except RuntimeError as e:
         raise SolverError(f"IPOPT raised: {e}", status="exception") from e
     st = solver.stats()
+    if os.environ.get("CDMP_DEBUG_IPOPT"):
+        print({k: v for k, v in st.items() if k.startswith("t_wall")}, st["iter_count"], x.shape, g.shape)
     return np.asarray(r["x"]).ravel(), st
 
 
@@ -720,6 +723,8 @@ class _OrientationNLP:
     ``screen`` times the bound at the current weights, plus every sample violating the bound
     after a solve (re-solved, warm-started, until no grid sample violates).
     """
+
+    lifted = True
 
     def __init__(self, model, ars, names, w_sym, J, norm):
         self.model, self.ars, self.names, self.w, self.J, self.norm = model, ars, names, w_sym, J, norm
@@ -780,14 +785,17 @@ class _OrientationNLP:
             m = idx.size
             if m == 0:
                 continue
-            Ys = ca.MX.sym("y", 6, m)
             A = ar.Ao[idx].reshape(m * 6, self.n)
             c = (ar.S0[8:14, idx] - (ar.Ao[idx] @ ar.w0[self.n:]).T).T.ravel()    # rows j*6 + r
-            geq.append(ca.vec(Ys) - ca.DM(c) - ca.mtimes(ca.DM(A), w))
-            xs.append(ca.vec(Ys))
-            S0 = ar.S0.copy()
-            S0[8:14] += (ar.Ao @ (w_start - ar.w0[self.n:])).T
-            x0.append(S0[8:14, idx].T.ravel())
+            if self.lifted:
+                Ys = ca.MX.sym("y", 6, m)
+                geq.append(ca.vec(Ys) - ca.DM(c) - ca.mtimes(ca.DM(A), w))
+                xs.append(ca.vec(Ys))
+                S0 = ar.S0.copy()
+                S0[8:14] += (ar.Ao @ (w_start - ar.w0[self.n:])).T
+                x0.append(S0[8:14, idx].T.ravel())
+            else:
+                Ys = ca.reshape(ca.DM(c) + ca.mtimes(ca.DM(A), w), 6, m)
             Pr = np.concatenate([ar.P[:self.ao], ar.P[self.bo:]])
             Y = self.fo.map(m)(Ys, ca.DM(ar.S0[0:8, idx]), ca.DM(ar.U[:, idx]),
                                w if self.uses_w else ca.DM(w_start), ca.DM(Pr))
@@ -823,7 +831,7 @@ class _OrientationNLP:
                           max_iter=max_iter, extra=extra)
         return xsol[:self.n], (float(xsol[-1]) if peak_of else None), st
 
-    def run(self, w_start, bounds, tol, max_iter=500, extra=None, screen=0.5, max_rounds=8, peak_of=None):
+    def run(self, w_start, bounds, tol, max_iter=500, extra=None, screen=0.9, max_rounds=8, peak_of=None):
         """Screened solve, re-solved with every violating sample until none violates."""
         sel, _ = self.screen(w_start, bounds, screen)
         w = w_start
