@@ -441,7 +441,7 @@ def _osqp_solve(Hq, q, rows, ubs, w_start, eps):
         u = np.zeros(0)
     l = np.full(u.shape, -np.inf)
     solver = osqp.OSQP()
-    solver.setup(Pm, qq, Am, l, u, verbose=False, eps_abs=eps, eps_rel=eps, max_iter=50000,
+    solver.setup(Pm, qq, Am, l, u, verbose=False, eps_abs=eps, eps_rel=eps, max_iter=4000,
                  polishing=True, polish_refine_iter=10, warm_starting=True, adaptive_rho=True)
     solver.warm_start(x=L.T @ w_start)
     res = solver.solve()
@@ -612,7 +612,7 @@ def _kkt_polish(Hq, q, A, u, w, y, max_iter=50):
     return w, False
 
 
-def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=200, eps=1e-6):
+def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=1e-6):
     """Cutting-plane QP: exact Euclidean (or per-axis) bounds on the affine rollouts.
 
     Returns (w, info dict). Raises _Infeasible on primal infeasibility.
@@ -634,7 +634,8 @@ def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=200, eps
                 if norm == "euclidean":
                     spd = np.linalg.norm(v, axis=1)
                     worst = max(worst, float(spd.max() / bnd - 1.0))
-                    for k in _local_maxima(spd, bnd * (1.0 + 0.1 * tol)):
+                    for k in np.union1d(_local_maxima(spd, bnd * (1.0 + 0.1 * tol)),
+                                        np.nonzero(spd > bnd * (1.0 + 0.1 * tol))[0]):
                         d = v[k] / spd[k]
                         key = (name, si, int(k))
                         prev = seen.get(key)
@@ -671,10 +672,14 @@ def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=200, eps
         polish = int(res.info.status_polish)
         if "infeasible" in status.lower():
             raise _Infeasible(status)
-        if status not in ("solved", "solved inaccurate") or w_new is None or not np.isfinite(w_new).all():
+        if (status not in ("solved", "solved inaccurate", "maximum iterations reached")
+                or w_new is None or not np.isfinite(w_new).all()):
             raise SolverError(f"OSQP failed on the position QP: status {status!r}", status=status)
         w, exact = _kkt_polish(Hq, q, np.vstack(rows), np.asarray(ubs), w_new,
                                None if res.y is None else np.asarray(res.y, float))
+    if worst <= 1e-5:       # Kelley's slow tail near degenerate optima: the dense verification decides
+        return w, {"status": f"cut tolerance {worst:.2g}", "iterations": iters, "rounds": max_rounds,
+                   "cuts": len(rows), "polish": polish, "kkt_exact": exact}
     raise SolverError(f"cutting-plane QP did not converge in {max_rounds} rounds "
                       f"(relative violation {worst:.3g})", status="max_rounds")
 
@@ -805,7 +810,7 @@ class _OrientationNLP:
                 a, b = self.rows[nm]
                 e = Y[a:b, :] / bounds[nm]
                 if self.norm == "euclidean":
-                    gi = ca.sum1(e * e).T - (s * s if peak_of else 1.0)
+                    gi = ca.sum1(e * e).T - (s if peak_of else 1.0)
                     gin.append(gi)
                     ub.append(np.zeros(m))
                     lb.append(-np.inf * np.ones(m))
@@ -817,6 +822,7 @@ class _OrientationNLP:
         if peak_of:
             vals = self.values(w_start)
             s0 = max(float(v[peak_of].max()) for v in vals) / bounds[peak_of]
+            s0 = s0 * s0 if self.norm == "euclidean" else s0
             xs.append(s)
             x0.append([s0])
             f = s + 1e-8 * self.J
@@ -829,7 +835,7 @@ class _OrientationNLP:
         x = ca.vertcat(*xs)
         xsol, st = _ipopt(x, f, g, ubg, np.concatenate([np.ravel(v) for v in x0]), lbg=lbg,
                           max_iter=max_iter, extra=extra)
-        return xsol[:self.n], (float(xsol[-1]) if peak_of else None), st
+        return xsol[:self.n], (float(xsol[-1]) if peak_of else None), st      # s: squared ratio (euclidean)
 
     def run(self, w_start, bounds, tol, max_iter=500, extra=None, screen=0.9, max_rounds=8, peak_of=None):
         """Screened solve, re-solved with every violating sample until none violates."""
@@ -842,7 +848,8 @@ class _OrientationNLP:
             if not st["success"]:
                 return w_new, s, st, iters, rnd + 1
             w = w_new
-            lim = ({nm: bounds[nm] * (s if peak_of else 1.0) for nm in self.names})
+            sr = (math.sqrt(max(s, 0.0)) if self.norm == "euclidean" else s) if peak_of else 1.0
+            lim = {nm: bounds[nm] * sr for nm in self.names}
             vals = self.values(w)
             add = False
             new_sel = []
@@ -885,7 +892,7 @@ def _min_peak(w, w_start, J, exprs_one, b_ref, peak0, norm, max_iter=300):
     g, ub, lb = [], [], []
     for e in exprs_one:
         if norm == "euclidean":
-            g.append(ca.sum1(e * e).T / (b_ref * b_ref) - s * s)
+            g.append(ca.sum1(e * e).T / (b_ref * b_ref) - s)
             ub.append(np.zeros(e.shape[1]))
             lb.append(-np.inf * np.ones(e.shape[1]))
         else:
@@ -894,10 +901,13 @@ def _min_peak(w, w_start, J, exprs_one, b_ref, peak0, norm, max_iter=300):
             lb.append(-np.inf * np.ones(2 * e.numel()))
     x = ca.vertcat(w, s)
     f = s + 1e-8 * J
+    s0 = (peak0 / b_ref) ** 2 if norm == "euclidean" else peak0 / b_ref
     xs, st = _ipopt(x, f, ca.vertcat(*g), np.concatenate(ub),
-                    np.concatenate([w_start, [peak0 / b_ref]]), lbg=np.concatenate(lb), max_iter=max_iter,
+                    np.concatenate([w_start, [s0]]), lbg=np.concatenate(lb), max_iter=max_iter,
                     tol=1e-8)
-    return float(xs[-1]) * b_ref, st["return_status"]
+    sv = float(xs[-1])
+    st = dict(st, weights=xs[:-1])
+    return (math.sqrt(max(sv, 0.0)) if norm == "euclidean" else sv) * b_ref, st
 
 
 # =========================================================================== driver
@@ -1073,14 +1083,18 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
         ts = time.perf_counter()
         # ---- position part (linear: QP)
         if pos_names or mu > 0:
-            if solver == "auto":
+            use_ipopt = solver == "ipopt"
+            fallback = None
+            if not use_ipopt:
                 try:
                     w_p, inf = _solve_position_qp(Hp, qp, blocks, bounds, w_p, norm, tol)
+                    info_solver["position"] = {"solver": "osqp (cutting planes)", **inf}
                 except _Infeasible as e:
                     _raise_infeasible(pos_names, lim, bounds, blocks, None, w_p, Hp, qp, cp, norm, ks,
                                       time_scale, peaks_ls, e.status, model)
-                info_solver["position"] = {"solver": "osqp (cutting planes)", **inf}
-            else:
+                except SolverError as e:          # Kelley's tail on a degenerate problem: IPOPT
+                    use_ipopt, fallback = True, f"{e} ({e.status})"
+            if use_ipopt:
                 wsym = ca.MX.sym("w_p", n)
                 Jp = ca.bilin(ca.DM(Hp), wsym, wsym) + 2 * ca.dot(ca.DM(qp), wsym) + cp
                 g, ub, lb = _norm_constraints(_position_exprs(wsym, blocks), bounds, norm)
@@ -1091,6 +1105,8 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
                                       time_scale, peaks_ls, status, model)
                 w_p = w_new
                 info_solver["position"] = {"solver": "ipopt", "status": status, "iterations": st["iter_count"]}
+                if fallback:
+                    info_solver["position"]["qp_fallback_reason"] = fallback
         # ---- orientation part (NLP)
         if ori and ori_names:
             w_new, _, st, it, rnds = onlp.run(w_o, bounds, tol, max_iter=max_iter, extra=ipopt_options)
@@ -1163,14 +1179,23 @@ def _raise_infeasible(names, lim, bounds, blocks, ori_data, w_start, Hp, qp, cp,
             peak, st = _min_peak(w, w_start, J, ex, lim[name], peak0, norm)
         else:
             b1 = {k: lim[k] for k in ori_data.names}
-            _, sc, st, _, _ = ori_data.run(w_start, b1, 1e-6, max_iter=300, peak_of=name)
-            peak = sc * lim[name]
+            wb, sc, st, _, _ = ori_data.run(w_start, b1, 1e-6, max_iter=300, peak_of=name)
+            st = dict(st, weights=wb)
+            peak = (math.sqrt(max(sc, 0.0)) if norm == "euclidean" else sc) * lim[name]
+        if not st["success"] or not np.isfinite(peak) or peak > peak0 * (1 + 1e-6):
+            # the smallest peak cannot exceed the warm start's: the search failed
+            raise SolverError(f"the constrained fit failed (solver status {status!r}) and the search for "
+                              f"the smallest feasible {name} failed too (status {st['return_status']!r})",
+                              status=status)
         if peak > bounds[name] * (1 + 1e-6):
             msg, small, ts = _infeasible_error(name, lim[name], bounds[name], peak, ks, time_scale)
             if worst is None or peak / bounds[name] > worst[0]:
-                worst = (peak / bounds[name], msg, small, ts)
+                worst = (peak / bounds[name], msg, small, ts, name, st["weights"])
     if worst is not None:
-        raise InfeasibleLimitsError(worst[1] + f" (solver status: {status})", smallest_feasible=worst[2],
+        err = InfeasibleLimitsError(worst[1] + f" (solver status: {status})", smallest_feasible=worst[2],
                                     feasible_time_scale=worst[3])
+        err.limit = worst[4]                   # which limit
+        err.weights = np.asarray(worst[5])     # weights (3N,) that reach the smallest peak (that part)
+        raise err
     raise SolverError(f"the constrained fit failed with solver status {status!r}, although each limit "
                       "alone is feasible; try a coarser dt, fewer scenarios or looser limits", status=status)
