@@ -341,9 +341,10 @@ def affine_rollout(model, scen: dict, dt: float, horizon: float) -> AffineRollou
 
 
 # =========================================================================== verification
-def dense_peaks(model, scen: dict, duration: float, dt: float, names=None) -> tuple[dict, object]:
+def dense_peaks(model, scen: dict, duration: float, dt: float, names=None, norm="euclidean"):
     """Peaks of the bounded quantities on a rollout of ``scen`` at spacing ``dt``.
 
+    ``norm``: ``"euclidean"`` (peak of ``|y|``) or ``"box"`` (peak of ``max_i |y_i|``).
     Returns ``({limit name: peak}, trajectory)``.
     """
     tr = model.rollout(duration=duration, dt=dt, **_rollout_kwargs(model, scen))
@@ -351,7 +352,7 @@ def dense_peaks(model, scen: dict, duration: float, dt: float, names=None) -> tu
     for name in (names or LIMIT_OUTPUTS):
         v = getattr(tr, LIMIT_OUTPUTS[name])
         if v is not None:
-            out[name] = float(np.linalg.norm(v, axis=1).max())
+            out[name] = float(np.linalg.norm(v, axis=1).max() if norm == "euclidean" else np.abs(v).max())
     return out, tr
 
 
@@ -444,7 +445,7 @@ def _osqp_solve(Hq, q, rows, ubs, w_start, eps):
     solver.setup(Pm, qq, Am, l, u, verbose=False, eps_abs=eps, eps_rel=eps, max_iter=4000,
                  polishing=True, polish_refine_iter=10, warm_starting=True, adaptive_rho=True)
     solver.warm_start(x=L.T @ w_start)
-    res = solver.solve()
+    res = solver.solve(raise_error=False)
     w = None if res.x is None else Linv_T @ np.asarray(res.x, float)
     return w, res
 
@@ -1035,7 +1036,7 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
     names = list(lim)
     peaks_ls, margins = [], {k: 0.0 for k in names}
     for ar in ars:
-        pk, tr = dense_peaks(model, ar.scenario, ar.t[-1], verify_dt, names)
+        pk, tr = dense_peaks(model, ar.scenario, ar.t[-1], verify_dt, names, norm)
         peaks_ls.append(pk)
         for k, m in _margins(ar, tr, names, factor).items():
             margins[k] = max(margins[k], m)
@@ -1119,7 +1120,7 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
                                           "screening_rounds": rnds}
         t_solve += time.perf_counter() - ts
         new = _with_weights(model, w_p.reshape(3, N), None if not ori else w_o.reshape(3, N), {})
-        peaks = [dense_peaks(new, ar.scenario, ar.t[-1], verify_dt, names)[0] for ar in ars]
+        peaks = [dense_peaks(new, ar.scenario, ar.t[-1], verify_dt, names, norm)[0] for ar in ars]
         worst = {k: max(p[k] for p in peaks) for k in names}
         bad = {k: v for k, v in worst.items() if v > lim[k] * (1 + VERIFY_RTOL)}
         if not bad:

@@ -1,0 +1,281 @@
+"""Constrained fitting (cdmp.constrained, ``cdmp.fit(method="nlp")``) on the real pouring demonstration.
+
+What is proved here:
+- the symbolic step is affine in the weights (so the position part is a QP) and the affine
+  rollout built from it *is* the model's rollout (random weights, off-nominal task);
+- the grid-to-continuous bound ``|v(t)| <= max_k |v_k| + h²/8 max|v''| + eps_rk4`` holds;
+- issue items 1-4: limits hold on rollouts at 10x finer dt (nominal, envelope vertices and 200
+  random envelope scenarios), QP and IPOPT agree, infeasible limits raise with the smallest
+  feasible peak (achieved by the returned weights, and minimal: 1 % below it is infeasible);
+- failures raise cdmp errors (SolverError with status) and weights are never silently violated.
+"""
+
+import math
+import os
+import time
+
+import numpy as np
+import pytest
+
+import cdmp
+from cdmp import constrained as C
+
+DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "robotasks9", "pouring.npy")
+if not os.path.exists(DATA):
+    DATA = "/work/shared/data/robotasks9/pouring.npy"
+
+N = 10
+KAPPA = 0.5
+V_MAX = 0.25
+#: Relative tolerance of the bounds on the dense rollouts (issue item 1).
+RTOL = 1e-6
+#: Dense verification spacing: 10x finer than the default rollout dt (1 ms) and 100x finer
+#: than the constraint grid (10 ms).
+DENSE_DT = 1e-4
+
+
+@pytest.fixture(scope="module")
+def demo():
+    return cdmp.Demonstration.from_robotasks(DATA, index=0)
+
+
+@pytest.fixture(scope="module")
+def demo_p(demo):
+    return cdmp.Demonstration(demo.t, demo.position)
+
+
+@pytest.fixture(scope="module")
+def lstsq(demo):
+    return cdmp.fit(demo, n_basis=N)
+
+
+@pytest.fixture(scope="module")
+def lstsq_p(demo_p):
+    return cdmp.fit(demo_p, n_basis=N)
+
+
+@pytest.fixture(scope="module")
+def omega_max(lstsq):
+    return 0.8 * lstsq.rollout(time_scale=KAPPA).angular_speed.max()
+
+
+@pytest.fixture(scope="module")
+def nlp(demo, omega_max):
+    return cdmp.fit(demo, n_basis=N, method="nlp", time_scale=KAPPA,
+                    limits=cdmp.Limits(linear_velocity=V_MAX, angular_velocity=omega_max))
+
+
+# ------------------------------------------------------------------ structure and rollout maths
+def test_symbolic_step_is_affine_in_the_weights(lstsq, lstsq_p):
+    for m in (lstsq, lstsq_p):
+        a = C.affine_structure(m.structure)
+        assert a["phase_tau_free"] and a["state_affine"] and a["position_affine"]
+        assert a["decoupled"] and a["init_free"]
+    # omega is a nonlinear function of the orientation state: the NLP part
+    assert not C.affine_structure(lstsq.structure)["orientation_affine"]
+
+
+def test_affine_rollout_is_the_model_rollout(lstsq):
+    rng = np.random.default_rng(3)
+    scen = {"start_position": lstsq.start_position + [0.02, -0.01, 0.0],
+            "goal_position": lstsq.goal_position + [0.05, 0.03, -0.04], "time_scale": 0.7}
+    ar = C.affine_rollout(lstsq, scen, 0.01, 1.2)
+    Wp = lstsq.weights_position * (1 + 0.3 * rng.standard_normal((3, N)))
+    Wo = lstsq.weights_orientation * (1 + 0.3 * rng.standard_normal((3, N)))
+    other = C._with_weights(lstsq, Wp, Wo, {})
+    tr = other.rollout(duration=ar.t[-1], dt=ar.dt, **C._rollout_kwargs(lstsq, scen))
+    y = ar.position_outputs(Wp.ravel())
+    for k, (a, b) in (("position", (0, 3)), ("velocity", (3, 6)), ("acceleration", (6, 9))):
+        ref = getattr(tr, k)
+        assert np.abs(y[:, a:b] - ref).max() <= 1e-9 * (1 + np.abs(ref).max()), k
+    onlp = C._OrientationNLP(lstsq, [ar], ["angular_velocity", "angular_acceleration"], None, None, "euclidean")
+    vals = onlp.values(Wo.ravel())[0]
+    np.testing.assert_allclose(vals["angular_velocity"], tr.angular_speed, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(vals["angular_acceleration"],
+                               np.linalg.norm(tr.angular_acceleration, axis=1), rtol=1e-9, atol=1e-12)
+
+
+def test_grid_bound_covers_what_happens_between_samples(lstsq):
+    """|v(t)| <= max_k |v_k| + h²/8 max|v''| + eps_rk4 (the margin without its safety factor 2)."""
+    h, factor = 0.04, 40
+    scen = C.scenarios(lstsq, KAPPA)[0]
+    ar = C.affine_rollout(lstsq, scen, h, 1.5)
+    peaks, tr = C.dense_peaks(lstsq, scen, ar.t[-1], h / factor)
+    margins = C._margins(ar, tr, list(peaks), factor)
+    sl = cdmp.model.OUTPUT_NAMES(True)
+    for name, peak in peaks.items():
+        a, b = sl[C.LIMIT_OUTPUTS[name]]
+        grid_peak = np.linalg.norm(ar.Y0[a:b], axis=0).max()
+        assert peak <= grid_peak + margins[name] / 2 + 1e-12, name
+        if name.endswith("velocity"):      # (acceleration peaks at t = 0, a grid sample)
+            assert peak > grid_peak        # the grid alone under-estimates: the margin is needed
+
+
+def test_velocity_scales_exactly_as_inverse_time_scale(lstsq):
+    """The basis of the 'feasible time scale' in InfeasibleLimitsError messages."""
+    a = lstsq.rollout(time_scale=0.5, dt=1e-3)
+    b = lstsq.rollout(time_scale=1.5, dt=3e-3)
+    assert math.isclose(a.speed.max() / b.speed.max(), 3.0, rel_tol=1e-9)
+    assert math.isclose(a.angular_speed.max() / b.angular_speed.max(), 3.0, rel_tol=1e-9)
+    acc = lambda tr: np.linalg.norm(tr.acceleration, axis=1).max()  # noqa: E731
+    assert math.isclose(acc(a) / acc(b), 9.0, rel_tol=1e-9)
+
+
+# ------------------------------------------------------------------ issue item 1
+def test_item1_nominal_limits_hold_at_ten_times_finer_dt(lstsq, nlp, omega_max):
+    ls = lstsq.rollout(time_scale=KAPPA)
+    assert ls.speed.max() > 1.2 * V_MAX                     # lstsq breaks the limit at 2x speed
+    duration = 2 * KAPPA * lstsq.tau_d                     # twice the nominal duration: tail included
+    tr = nlp.rollout(time_scale=KAPPA, dt=DENSE_DT, duration=duration)
+    assert tr.speed.max() <= V_MAX * (1 + RTOL)
+    assert tr.angular_speed.max() <= omega_max * (1 + RTOL)
+    # the bounds are active (the margin costs < 1 %): the solver did not over-constrain
+    assert tr.speed.max() >= 0.99 * V_MAX and tr.angular_speed.max() >= 0.99 * omega_max
+    fi = nlp.fit_info
+    assert fi["method"] == "nlp"
+    assert fi["solver"]["position"]["solver"].startswith("osqp")
+    assert fi["solver"]["orientation"]["status"] == "Solve_Succeeded"
+    assert fi["peak_nominal_lstsq"]["linear_velocity"] == pytest.approx(ls.speed.max(), rel=1e-6)
+    assert fi["peak_nominal"]["linear_velocity"] <= V_MAX * (1 + 1e-9)
+    # reproduction error grows (the demo is too fast for the limit) and is reported
+    assert fi["rmse_position"] > fi["rmse_position_lstsq"] and fi["rmse_growth_position"] > 0
+    assert fi["rmse_growth_orientation"] is not None and np.isfinite(fi["rmse_growth_orientation"])
+    # the reported RMSE is the one of a rollout against the time-scaled demonstration
+    rp, _ = C._rmse(nlp, cdmp.Demonstration.from_robotasks(DATA, index=0), KAPPA)
+    assert rp == pytest.approx(fi["rmse_position"], rel=1e-9)
+
+
+def test_item1_model_file_keeps_the_fit_record(nlp, tmp_path):
+    p = tmp_path / "m.json"
+    nlp.save(p)
+    m2 = cdmp.CompositeDMP.load(p)
+    assert m2.fit_info["peak_nominal"] == pytest.approx(nlp.fit_info["peak_nominal"])
+    np.testing.assert_array_equal(m2.weights_orientation, nlp.weights_orientation)
+
+
+# ------------------------------------------------------------------ issue item 2
+def test_item2_envelope_vertices_and_200_random_scenarios(demo, lstsq, omega_max):
+    g = lstsq.goal_position
+    env = cdmp.Envelope(goal_box=(g - 0.10, g + 0.10), time_scale=(0.5, 1.0))
+    lim = cdmp.Limits(linear_velocity=V_MAX, angular_velocity=omega_max)
+    m = cdmp.fit(demo, n_basis=N, method="nlp", limits=lim, time_scale=KAPPA, envelope=env)
+    fi = m.fit_info
+    assert fi["n_scenarios"] == 1 + 16
+    assert fi["peak_envelope_lstsq"]["linear_velocity"] > V_MAX
+    rng = np.random.default_rng(2026)
+    scen = (env.vertices(lstsq.start_position, lstsq.goal_position)
+            + env.sample(rng, 200, lstsq.start_position, lstsq.goal_position))
+    dp_d = np.linalg.norm(lstsq.goal_position - lstsq.start_position)
+    worst = {"linear_velocity": 0.0, "angular_velocity": 0.0}
+    for s in scen:
+        tau = s["time_scale"] * lstsq.tau_d * np.linalg.norm(s["goal_position"] - s["start_position"]) / dp_d
+        peaks, _ = C.dense_peaks(m, s, 1.5 * tau, 1e-3, list(worst))      # 10x finer than the grid
+        for k in worst:
+            worst[k] = max(worst[k], peaks[k])
+    assert worst["linear_velocity"] <= V_MAX * (1 + RTOL)
+    assert worst["angular_velocity"] <= omega_max * (1 + RTOL)
+
+
+# ------------------------------------------------------------------ issue item 3
+def test_item3_qp_and_ipopt_give_the_same_weights(demo_p, lstsq_p):
+    lim = cdmp.Limits(linear_velocity=V_MAX)
+    qp = C.fit_constrained(lstsq_p, demo_p, lim, time_scale=KAPPA)
+    nl = C.fit_constrained(lstsq_p, demo_p, lim, time_scale=KAPPA, solver="ipopt")
+    assert qp.fit_info["solver"]["position"]["solver"].startswith("osqp")
+    assert qp.fit_info["solver"]["position"]["kkt_exact"]
+    assert nl.fit_info["solver"]["position"]["solver"] == "ipopt"
+    a, b = qp.weights_position, nl.weights_position
+    assert np.abs(a - b).max() <= 1e-5 * np.abs(b).max()
+    assert np.abs(a - lstsq_p.weights_position).max() > 1e-2 * np.abs(b).max()   # constraint active
+
+
+# ------------------------------------------------------------------ issue item 4
+def test_item4_infeasible_limit_raises_with_the_smallest_feasible_peak(demo, lstsq):
+    need = lstsq.rollout(time_scale=KAPPA).speed.max()
+    v = need / 10
+    t0 = time.perf_counter()
+    with pytest.raises(cdmp.InfeasibleLimitsError) as ei:
+        cdmp.fit(demo, n_basis=N, method="nlp", limits=cdmp.Limits(linear_velocity=v), time_scale=KAPPA)
+    assert time.perf_counter() - t0 < 30
+    e = ei.value
+    assert isinstance(e, cdmp.CdmpError)
+    small = e.smallest_feasible["linear_velocity"]
+    assert v < small < need
+    assert f"{small:.4g}" in str(e) and f"{e.feasible_time_scale:.4g}" in str(e)
+    # velocities scale as 1/time_scale (test above); the margin makes it a little conservative
+    assert KAPPA * small / v <= e.feasible_time_scale <= 1.05 * KAPPA * small / v
+    # the number is achieved: the min-peak weights reach it on the constraint grid (dense: + margin)
+    best = C._with_weights(lstsq, e.weights.reshape(3, N), lstsq.weights_orientation, {})
+    dense = best.rollout(time_scale=KAPPA, dt=1e-3, duration=1.5 * KAPPA * lstsq.tau_d).speed.max()
+    assert dense <= small * 1.01
+    # ... and it is minimal: 1 % below it is infeasible too
+    with pytest.raises(cdmp.InfeasibleLimitsError):
+        cdmp.fit(demo, n_basis=N, method="nlp", limits=cdmp.Limits(linear_velocity=0.99 * small),
+                 time_scale=KAPPA)
+
+
+# ------------------------------------------------------------------ failures and options
+def test_solver_failure_raises_solver_error_with_status(demo_p, lstsq_p):
+    with pytest.raises(cdmp.SolverError) as ei:
+        C.fit_constrained(lstsq_p, demo_p, cdmp.Limits(linear_velocity=V_MAX), time_scale=KAPPA,
+                          solver="ipopt", max_iter=1)
+    assert ei.value.status == "Maximum_Iterations_Exceeded"
+
+
+def test_too_small_margin_is_caught_by_the_dense_verification(demo_p, lstsq_p, monkeypatch):
+    """With the margin switched off on a coarse grid the first solution violates the bound
+    between samples; the dense check tightens and re-solves: the returned weights comply."""
+    monkeypatch.setattr(C, "_margins", lambda ar, tr, names, factor=10: {k: 0.0 for k in names})
+    m = C.fit_constrained(lstsq_p, demo_p, cdmp.Limits(linear_velocity=V_MAX), time_scale=KAPPA, dt=0.05)
+    assert m.fit_info["refinements"] >= 1
+    tr = m.rollout(time_scale=KAPPA, dt=DENSE_DT, duration=1.5 * KAPPA * lstsq_p.tau_d)
+    assert tr.speed.max() <= V_MAX * (1 + RTOL)
+
+
+def test_verification_failure_raises_rather_than_returning_violated_weights(demo_p, lstsq_p, monkeypatch):
+    monkeypatch.setattr(C, "_margins", lambda ar, tr, names, factor=10: {k: 0.0 for k in names})
+    with pytest.raises(cdmp.SolverError) as ei:
+        C.fit_constrained(lstsq_p, demo_p, cdmp.Limits(linear_velocity=V_MAX), time_scale=KAPPA, dt=0.05,
+                          max_refinements=0)
+    assert ei.value.status == "verification_failed"
+
+
+def test_per_axis_box_limits(demo_p, lstsq_p):
+    b = 0.15
+    m = C.fit_constrained(lstsq_p, demo_p, cdmp.Limits(linear_velocity=b), time_scale=KAPPA, norm="box")
+    tr = m.rollout(time_scale=KAPPA, dt=DENSE_DT, duration=1.5 * KAPPA * lstsq_p.tau_d)
+    assert np.abs(tr.velocity).max() <= b * (1 + RTOL)
+    assert np.abs(tr.velocity).max() >= 0.99 * b     # active
+    ls = lstsq_p.rollout(time_scale=KAPPA)
+    assert np.abs(ls.velocity).max() > b
+
+
+def test_trajectory_weight_trades_forcing_error_for_trajectory_error(demo_p, lstsq_p):
+    lim = cdmp.Limits(linear_velocity=V_MAX)
+    a = C.fit_constrained(lstsq_p, demo_p, lim, time_scale=KAPPA)
+    b = C.fit_constrained(lstsq_p, demo_p, lim, time_scale=KAPPA, trajectory_weight=10.0)
+    assert b.fit_info["rmse_position"] < a.fit_info["rmse_position"]
+    assert b.fit_info["forcing_rmse_position"] > a.fit_info["forcing_rmse_position"]
+
+
+def test_acceleration_bound(demo_p, lstsq_p):
+    ls = lstsq_p.rollout(time_scale=KAPPA)
+    amax = 0.7 * np.linalg.norm(ls.acceleration, axis=1).max()
+    m = C.fit_constrained(lstsq_p, demo_p, cdmp.Limits(linear_velocity=V_MAX, linear_acceleration=amax),
+                          time_scale=KAPPA)
+    tr = m.rollout(time_scale=KAPPA, dt=DENSE_DT, duration=1.5 * KAPPA * lstsq_p.tau_d)
+    assert np.linalg.norm(tr.acceleration, axis=1).max() <= amax * (1 + RTOL)
+    assert tr.speed.max() <= V_MAX * (1 + RTOL)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(limits=None), "needs limits"),
+    (dict(limits=cdmp.Limits(angular_velocity=1.0)), "no orientation"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), norm="inf"), "norm"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), solver="cplex"), "solver"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), dt=0.5), "coarse"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), envelope="box"), "Envelope"),
+])
+def test_invalid_options(demo_p, lstsq_p, kw, match):
+    with pytest.raises(cdmp.InvalidParameterError, match=match):
+        C.fit_constrained(lstsq_p, demo_p, **kw)
