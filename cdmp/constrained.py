@@ -91,6 +91,9 @@ UNITS = {"linear_velocity": "m/s", "angular_velocity": "rad/s", "linear_accelera
 ORDER = {"linear_velocity": 1, "angular_velocity": 1, "linear_acceleration": 2, "angular_acceleration": 2}
 #: Relative tolerance of the dense verification (a peak above ``bound * (1 + VERIFY_RTOL)`` fails).
 VERIFY_RTOL = 1e-9
+#: Cuts are added at the local maxima (in time) of a bounded quantity above ``(1 - CUT_NEAR)``
+#: times its bound (violating or nearly active samples).
+CUT_NEAR = 1e-4
 
 
 # =========================================================================== structure
@@ -635,8 +638,7 @@ def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=
                 if norm == "euclidean":
                     spd = np.linalg.norm(v, axis=1)
                     worst = max(worst, float(spd.max() / bnd - 1.0))
-                    for k in np.union1d(_local_maxima(spd, bnd * (1.0 + 0.1 * tol)),
-                                        np.nonzero(spd > bnd * (1.0 + 0.1 * tol))[0]):
+                    for k in _local_maxima(spd, bnd * (1.0 - CUT_NEAR)):
                         d = v[k] / spd[k]
                         key = (name, si, int(k))
                         prev = seen.get(key)
@@ -652,7 +654,7 @@ def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=
                 else:
                     worst = max(worst, float(np.abs(v).max() / bnd - 1.0))
                     for k, j in [(k, j) for j in range(3)
-                                 for k in _local_maxima(np.abs(v[:, j]), bnd * (1.0 + 0.1 * tol))]:
+                                 for k in _local_maxima(np.abs(v[:, j]), bnd * (1.0 - CUT_NEAR))]:
                         sgn = 1.0 if v[k, j] > 0 else -1.0
                         key = (name, si, int(k), int(j), sgn)
                         if key in seen:
