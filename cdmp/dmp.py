@@ -552,7 +552,7 @@ def _fit_gd(Phi, F, lr, epochs, W0=None):
 
 def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=None, time_scale=1.0,
         envelope=None, *, epochs: int = 200, lr_position: float = 0.1, lr_orientation: float = 0.15,
-        **dmp_params) -> CompositeDMP:
+        nlp_options: dict | None = None, **dmp_params) -> CompositeDMP:
     """Fit a composite DMP to one demonstration.
 
     Parameters
@@ -564,6 +564,8 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=No
         rates ``lr_position`` = lambda_1 and ``lr_orientation`` = lambda_2) or ``"nlp"``
         (constrained fit: ``limits`` hold at ``time_scale`` and over ``envelope``; see
         :mod:`cdmp.constrained`)
+    nlp_options : dict of keyword options of :func:`cdmp.constrained.fit_constrained` for
+        ``method="nlp"`` (``dt``, ``horizon``, ``trajectory_weight``, ``norm``, ``solver``, ...)
     **dmp_params : fields of :class:`DMPParams` (alpha_z, beta_z, gamma, rho, ...)
 
     Returns
@@ -617,6 +619,7 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=No
     model.fit_info = info
     if method == "nlp":
         from .constrained import fit_constrained
-        model = fit_constrained(model, demo, limits=limits, time_scale=time_scale, envelope=envelope)
+        model = fit_constrained(model, demo, limits=limits, time_scale=time_scale, envelope=envelope,
+                                **(nlp_options or {}))
     model.fit_info["seconds"] = time.perf_counter() - t0
     return model
