@@ -954,7 +954,7 @@ def _infeasible_error(name, requested, bound_eff, peak, scen_ks, time_scale):
 
 def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, dt=0.01, horizon=1.5,
                     trajectory_weight=0.0, ridge=None, norm="euclidean", solver="auto", verify_dt=None,
-                    tol=1e-9, max_refinements=4, max_iter=500, ipopt_options=None):
+                    tol=1e-9, max_refinements=4, max_iter=500, ipopt_options=None, **unknown):
     """Constrained weights for a model fitted by lstsq (``cdmp.fit(..., method="nlp")``).
 
     Parameters
@@ -989,6 +989,10 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
     SolverError : the solver failed, or a bound still fails the dense verification
     """
     t_start = time.perf_counter()
+    if unknown:
+        raise InvalidParameterError(
+            f"unknown constrained-fit option(s) {sorted(unknown)}; valid: dt, horizon, trajectory_weight, "
+            "ridge, norm, solver, verify_dt, tol, max_refinements, max_iter, ipopt_options")
     if isinstance(limits, dict):
         limits = Limits.from_dict(limits)
     if limits is None or not isinstance(limits, Limits) or not limits.items():

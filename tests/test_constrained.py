@@ -279,3 +279,14 @@ def test_acceleration_bound(demo_p, lstsq_p):
 def test_invalid_options(demo_p, lstsq_p, kw, match):
     with pytest.raises(cdmp.InvalidParameterError, match=match):
         C.fit_constrained(lstsq_p, demo_p, **kw)
+
+
+def test_options_through_cdmp_fit(demo_p):
+    lim = cdmp.Limits(linear_velocity=V_MAX)
+    m = cdmp.fit(demo_p, n_basis=N, method="nlp", limits=lim, time_scale=KAPPA,
+                 nlp_options={"dt": 0.02, "norm": "box"})
+    assert m.fit_info["grid_dt"] == 0.02 and m.fit_info["norm"] == "box"
+    tr = m.rollout(time_scale=KAPPA, dt=1e-3, duration=1.5 * KAPPA * m.tau_d)
+    assert np.abs(tr.velocity).max() <= V_MAX * (1 + RTOL)
+    with pytest.raises(cdmp.InvalidParameterError, match="unknown constrained-fit option"):
+        cdmp.fit(demo_p, n_basis=N, method="nlp", limits=lim, nlp_options={"grid": 0.01})
