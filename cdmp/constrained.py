@@ -26,14 +26,21 @@ sensitivities ``A_{k+1} = M_k A_k + B_k`` from the step Jacobians ``M_k = ds'/ds
 
 - the **position part is linear** in ``W_p`` (fixed or goal-driven tau alike): a convex QP with
   the Euclidean norm constraints imposed by outer-approximation cuts (Kelley's cutting planes:
-  ``d^T v_k <= v_max`` with ``d`` the current direction of ``v_k``), each QP solved by OSQP
-  (polished) until no sample violates its bound by more than ``tol`` relative: the solution is
-  the exact optimum of the norm-constrained problem, not of a polyhedral approximation;
+  ``d^T v_k <= v_max`` with ``d`` the current direction of ``v_k``, added at the local maxima in
+  time of ``|v_k|`` near or above the bound), each QP solved by OSQP in whitened variables and
+  then made exact by active-set steps on the KKT system of OSQP's active cuts, until no sample
+  violates its bound by more than ``tol`` relative: the solution is the optimum of the
+  norm-constrained problem, not of a polyhedral approximation. (Near degenerate optima, e.g.
+  a bound just above the smallest feasible peak, Kelley's method converges slowly: after 30
+  rounds the position part falls back to IPOPT, recorded in ``fit_info``);
 - the **orientation part** is nonlinear only through the output map
   ``omega = omega(e_o, e_o', omega_g)``: an NLP in ``W_o`` (IPOPT via ``casadi.nlpsol``,
-  warm-started from lstsq) whose constraints evaluate the symbolic ``output`` function, mapped
-  over the affine states. Position and orientation weights are decoupled (also checked
-  symbolically), so solving the two parts separately is solving the joint problem.
+  warm-started from lstsq) whose constraints evaluate the symbolic ``output`` function of the
+  orientation states, which are lifted as variables tied to ``W_o`` by the affine rollout (so
+  the Lagrangian Hessian is block-sparse), on the grid samples whose bounded quantity exceeds
+  90 % of its bound (re-solved with every violating sample until none violates). Position and
+  orientation weights are decoupled (also checked symbolically), so solving the two parts
+  separately is solving the joint problem.
 
 ``solver="ipopt"`` solves the position part with IPOPT too (the QP-vs-NLP test).
 
