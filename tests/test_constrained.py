@@ -258,6 +258,16 @@ def test_trajectory_weight_trades_forcing_error_for_trajectory_error(demo_p, lst
     assert b.fit_info["forcing_rmse_position"] > a.fit_info["forcing_rmse_position"]
 
 
+def test_trajectory_weight_orientation_part(demo, lstsq, nlp, omega_max):
+    b = C.fit_constrained(lstsq, demo, cdmp.Limits(angular_velocity=omega_max), time_scale=KAPPA,
+                          trajectory_weight=10.0)
+    a = nlp.fit_info        # same omega bound (and a velocity bound, which does not touch W_o)
+    assert b.fit_info["rmse_orientation"] < a["rmse_orientation"]
+    assert b.fit_info["forcing_rmse_orientation"] > a["forcing_rmse_orientation"]
+    tr = b.rollout(time_scale=KAPPA, dt=1e-3, duration=1.5 * KAPPA * b.tau_d)
+    assert tr.angular_speed.max() <= omega_max * (1 + RTOL)
+
+
 def test_acceleration_bound(demo_p, lstsq_p):
     ls = lstsq_p.rollout(time_scale=KAPPA)
     amax = 0.7 * np.linalg.norm(ls.acceleration, axis=1).max()
