@@ -100,7 +100,7 @@ ORDER = {"linear_velocity": 1, "angular_velocity": 1, "linear_acceleration": 2, 
 VERIFY_RTOL = 1e-9
 #: Cuts are added at the local maxima (in time) of a bounded quantity above ``(1 - CUT_NEAR)``
 #: times its bound (violating or nearly active samples).
-CUT_NEAR = 1e-4
+CUT_NEAR = 1e-3
 
 
 # =========================================================================== structure
@@ -467,19 +467,23 @@ def _local_maxima(y, above):
     return np.nonzero(m)[0]
 
 
-def _kkt_polish(Hq, q, A, u, w, y, max_iter=50):
+def _kkt_polish(Hq, q, A, u, w, y, max_iter=50, act0=None):
     """Exact minimiser on the active cuts (primal active-set steps from OSQP's active set).
 
     ``min w^T Hq w + 2 q^T w  s.t.  A w <= u``. Accepted only when it is a KKT point of the cut
     QP (multipliers >= 0, all cuts satisfied); otherwise OSQP's ``w`` is kept.
-    Returns (w, accepted).
+    ``act0``: initial active set (default: from OSQP's slacks and multipliers).
+    Returns (w, accepted, active set).
     """
     n = w.size
     rs = np.maximum(np.linalg.norm(A, axis=1), 1e-300)
-    slack = (u - A @ w) / rs
-    act = set(np.nonzero(slack <= 1e-6 * max(1e-300, float(np.abs(slack).max())))[0].tolist())
-    if y is not None:
-        act |= set(np.nonzero(y > 1e-7 * max(1e-300, float(np.abs(y).max())))[0].tolist())
+    if act0 is not None:
+        act = set(act0)
+    else:
+        slack = (u - A @ w) / rs
+        act = set(np.nonzero(slack <= 1e-6 * max(1e-300, float(np.abs(slack).max())))[0].tolist())
+        if y is not None:
+            act |= set(np.nonzero(y > 1e-7 * max(1e-300, float(np.abs(y).max())))[0].tolist())
     for _ in range(max_iter):
         idx = np.array(sorted(act), dtype=int)
         m = idx.size
@@ -490,7 +494,7 @@ def _kkt_polish(Hq, q, A, u, w, y, max_iter=50):
         try:
             sol = np.linalg.solve(KKT, np.concatenate([-2.0 * q, u[idx]]))
         except np.linalg.LinAlgError:
-            return w, False
+            return w, False, []
         wk, lam = sol[:n], sol[n:]
         viol = (A @ wk - u) / rs
         if m and lam.min() < 0:
@@ -499,8 +503,8 @@ def _kkt_polish(Hq, q, A, u, w, y, max_iter=50):
         if viol.max() > 1e-12 * max(1.0, float(np.abs(u / rs).max())):
             act.add(int(np.argmax(viol)))
             continue
-        return wk, True
-    return w, False
+        return wk, True, [int(i) for i in idx]
+    return w, False, []
 
 
 def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=1e-6):
@@ -515,6 +519,7 @@ def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=
     status = "solved"
     polish = None
     exact = False
+    last_active, warm, n_osqp = [], 0, 0
     for rnd in range(max_rounds):
         worst = 0.0
         n_new = 0
@@ -552,11 +557,21 @@ def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=
                         n_new += 1
         if worst <= tol and (rnd > 0 or not rows):
             return w, {"status": status, "iterations": iters, "rounds": rnd, "cuts": len(rows),
-                       "polish": polish, "kkt_exact": exact}
+                       "osqp_solves": n_osqp, "active_set_updates": warm, "polish": polish,
+                       "kkt_exact": exact}
         if n_new == 0 and worst > tol:
             raise SolverError(f"cutting-plane QP stalled with a relative violation of {worst:.3g}",
                               status="stalled")
+        if exact:
+            # warm-started active-set update from the last exact solution plus the new cuts;
+            # OSQP again only when it does not settle
+            act0 = set(last_active) | set(range(len(rows) - n_new, len(rows)))
+            w_try, ok, act = _kkt_polish(Hq, q, np.vstack(rows), np.asarray(ubs), w, None, act0=act0)
+            if ok:
+                w, warm, last_active = w_try, warm + 1, act
+                continue
         w_new, res = _osqp_solve(Hq, q, rows, ubs, w, eps=eps)
+        n_osqp += 1
         status = res.info.status
         iters += int(res.info.iter)
         polish = int(res.info.status_polish)
@@ -565,11 +580,12 @@ def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=
         if (status not in ("solved", "solved inaccurate", "maximum iterations reached")
                 or w_new is None or not np.isfinite(w_new).all()):
             raise SolverError(f"OSQP failed on the position QP: status {status!r}", status=status)
-        w, exact = _kkt_polish(Hq, q, np.vstack(rows), np.asarray(ubs), w_new,
-                               None if res.y is None else np.asarray(res.y, float))
+        w, exact, last_active = _kkt_polish(Hq, q, np.vstack(rows), np.asarray(ubs), w_new,
+                                            None if res.y is None else np.asarray(res.y, float))
     if worst <= 1e-5:       # Kelley's slow tail near degenerate optima: the dense verification decides
         return w, {"status": f"cut tolerance {worst:.2g}", "iterations": iters, "rounds": max_rounds,
-                   "cuts": len(rows), "polish": polish, "kkt_exact": exact}
+                   "cuts": len(rows), "osqp_solves": n_osqp, "active_set_updates": warm, "polish": polish,
+                   "kkt_exact": exact}
     raise SolverError(f"cutting-plane QP did not converge in {max_rounds} rounds "
                       f"(relative violation {worst:.3g})", status="max_rounds")
 

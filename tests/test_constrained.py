@@ -208,7 +208,12 @@ def test_item4_infeasible_limit_raises_with_the_smallest_feasible_peak(demo, lst
     best = C._with_weights(lstsq, e.weights.reshape(3, N), lstsq.weights_orientation, {})
     dense = best.rollout(time_scale=KAPPA, dt=1e-3, duration=1.5 * KAPPA * lstsq.tau_d).speed.max()
     assert dense <= small * 1.01
-    # ... and it is minimal: 1 % below it is infeasible too
+    # the reported time scale works: the requested bound is met there (1 % above it)
+    ts = 1.01 * e.feasible_time_scale
+    m = cdmp.fit(demo, n_basis=N, method="nlp", limits=cdmp.Limits(linear_velocity=v), time_scale=ts)
+    tr = m.rollout(time_scale=ts, dt=1e-3, duration=1.5 * ts * lstsq.tau_d)
+    assert tr.speed.max() <= v * (1 + RTOL)
+    # ... and the smallest peak is minimal: 1 % below it is infeasible
     with pytest.raises(cdmp.InfeasibleLimitsError):
         cdmp.fit(demo, n_basis=N, method="nlp", limits=cdmp.Limits(linear_velocity=0.99 * small),
                  time_scale=KAPPA)
