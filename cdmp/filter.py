@@ -1,0 +1,196 @@
+"""The per-step safety filter: the executed twist closest to the DMP's, within the limits.
+
+At each control step the filter solves the QP (DESIGN §1, "Safety filter")::
+
+    minimise    |v - v_d|² + |w - w_d|²
+    subject to  |v| <= v_max,            |w| <= w_max,
+                |v - v_prev| <= a_max dt, |w - w_prev| <= alpha_max dt   (optional)
+
+where ``(v_d, w_d)`` is the DMP's twist and ``(v_prev, w_prev)`` the previously
+executed one (so the acceleration bounds are bounds on the backward difference of
+the executed velocities). The cost and the constraints separate into a linear and
+an angular part, and each part is the Euclidean projection of a point of R³ onto
+the intersection of two balls ``B(0, r1) ∩ B(c, r2)``. That projection has a
+closed form (:func:`project_two_balls`), so the QP is solved *exactly*, with no
+iterative solver and hence no solver tolerance that could leak into the bound:
+
+1. the point itself, if it lies in both balls;
+2. else its projection onto one ball, if that lies in the other ball (the
+   projection onto a superset that lands in the subset is the projection onto
+   the subset);
+3. else the nearest point of the circle where the two spheres meet.
+
+A final exact scaling ``v <- v min(1, r1/|v|)`` removes any rounding excess, so the
+emitted twist satisfies ``|v| <= v_max`` to within one rounding of a float.
+When the two balls do not intersect (only possible when ``|v_prev| > v_max + a_max dt``,
+e.g. a start velocity above the limit) the velocity bound wins and the point of
+``B(0, r1)`` nearest to ``B(c, r2)`` is returned; the planner reports this.
+
+The projection is written once as CasADi expressions and evaluated as compiled C
+(:mod:`cdmp.compiled`), like the DMP step itself.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import casadi as ca
+import numpy as np
+
+from .compiled import compile_function
+from .errors import InvalidParameterError
+from .limits import Limits
+
+__all__ = ["SafetyFilter", "project_two_balls", "projection_function", "NO_BOUND"]
+
+#: Radius used for an absent bound (its square is still a finite double).
+NO_BOUND = 1e150
+
+
+def _nrm(v):
+    return ca.sqrt(ca.dot(v, v))
+
+
+def _project_two_balls_sx(v, r1, c, r2):
+    """CasADi expression of the projection of ``v`` onto ``B(0, r1) ∩ B(c, r2)``.
+
+    Returns ``(p, feasible)`` where ``feasible`` is 0 when the balls are disjoint.
+    """
+    tiny = 1e-300
+    nv = _nrm(v)
+    d = v - c
+    nd = _nrm(d)
+    in1 = nv <= r1
+    in2 = nd <= r2
+    p1 = ca.if_else(in1, v, v * (r1 / ca.fmax(nv, tiny)))          # onto ball 1
+    p2 = ca.if_else(in2, v, c + d * (r2 / ca.fmax(nd, tiny)))      # onto ball 2
+    p1_in2 = _nrm(p1 - c) <= r2
+    p2_in1 = _nrm(p2) <= r1
+    cn = _nrm(c)
+    cs = ca.fmax(cn, tiny)
+    ch = c / cs
+    # the circle where the spheres meet: plane n.x = h, radius rho
+    h = (r1 * r1 - r2 * r2 + cn * cn) / (2.0 * cs)
+    rho = ca.sqrt(ca.fmax(r1 * r1 - h * h, 0.0))
+    w = v - ca.dot(v, ch) * ch
+    wn = _nrm(w)
+    e = ca.if_else(ca.fabs(ch[0]) < 0.9, ca.vertcat(1.0, 0.0, 0.0), ca.vertcat(0.0, 1.0, 0.0))
+    e = e - ca.dot(e, ch) * ch
+    wdir = ca.if_else(wn > 1e-300, w / ca.fmax(wn, tiny), e / ca.fmax(_nrm(e), tiny))
+    pc = h * ch + rho * wdir
+    disjoint = cn > r1 + r2
+    toward = ch * r1                                                # ball-1 point nearest ball 2
+    p = ca.if_else(in1 * in2, v,
+                   ca.if_else(p1_in2, p1,
+                              ca.if_else(p2_in1, p2,
+                                         ca.if_else(disjoint, toward, pc))))
+    # final exact scaling: the velocity bound holds to one rounding, whatever happened above
+    n = _nrm(p)
+    p = p * ca.fmin(1.0, r1 / ca.fmax(n, tiny))
+    return p, 1 - disjoint
+
+
+@lru_cache(maxsize=4)
+def projection_function(orientation: bool = True) -> ca.Function:
+    """The filter as one CasADi function.
+
+    ``(v_d, w_d, v_prev, w_prev, r) -> (v, w, info)`` with ``r = [v_max, a_max dt,
+    w_max, alpha_max dt]`` (use :data:`NO_BOUND` for an absent bound) and
+    ``info = [active, feasible]`` (active: the twist was changed). Position-only:
+    the ``w`` inputs and output are still present (size 3) and ignored.
+    """
+    vd, wd, vp, wp = (ca.SX.sym(n, 3) for n in ("v_d", "w_d", "v_prev", "w_prev"))
+    r = ca.SX.sym("r", 4)
+    v, fv = _project_two_balls_sx(vd, r[0], vp, r[1])
+    if orientation:
+        w, fw = _project_two_balls_sx(wd, r[2], wp, r[3])
+    else:
+        w, fw = wd, 1.0
+    changed = ca.sum1(ca.fabs(v - vd)) + ca.sum1(ca.fabs(w - wd)) > 0
+    info = ca.vertcat(changed, fv * fw)
+    name = "cdmp_filter" + ("" if orientation else "_p")
+    return ca.Function(name, [vd, wd, vp, wp, r], [v, w, info],
+                       ["v_d", "w_d", "v_prev", "w_prev", "r"], ["v", "w", "info"])
+
+
+def project_two_balls(v, r1, c=None, r2=None):
+    """Euclidean projection of ``v`` (3,) onto ``B(0, r1) ∩ B(c, r2)`` (exact, closed form).
+
+    Parameters
+    ----------
+    v : (3,) point; r1 : radius of the ball at the origin (None: no bound)
+    c : (3,) centre of the second ball; r2 : its radius (None: no second ball)
+
+    Returns
+    -------
+    (3,) the projection (when the balls are disjoint: the point of ``B(0, r1)`` nearest
+    the second ball).
+    """
+    f = compile_function(projection_function(False))
+    z = np.zeros(3)
+    rr = np.array([NO_BOUND if r1 is None else float(r1), NO_BOUND if r2 is None else float(r2), 0, 0])
+    out = f(np.asarray(v, float), z, z if c is None else np.asarray(c, float), z, rr)
+    return out[0].ravel()
+
+
+class SafetyFilter:
+    """The exact per-step QP filter of the executed twist (see the module docstring).
+
+    Parameters
+    ----------
+    limits : cdmp.Limits (None bounds are absent)
+    dt : control period, s (turns acceleration bounds into velocity-difference bounds)
+    orientation : whether there is an angular part
+    compile : passed to :func:`cdmp.compiled.compile_function` (False: interpreted CasADi)
+
+    Use :meth:`project` for single calls; the planner binds the compiled function to its
+    own buffers instead.
+    """
+
+    def __init__(self, limits: Limits | None, dt: float, orientation: bool = True, compile=None):
+        if limits is None:
+            limits = Limits()
+        if not isinstance(limits, Limits):
+            raise InvalidParameterError(f"limits must be a cdmp.Limits, got {type(limits).__name__}")
+        dt = float(dt)
+        if not np.isfinite(dt) or dt <= 0:
+            raise InvalidParameterError(f"dt must be > 0 s, got {dt}")
+        self.limits, self.dt, self.orientation = limits, dt, bool(orientation)
+        self.function = compile_function(projection_function(self.orientation), compile=compile)
+
+    @property
+    def active_bounds(self) -> bool:
+        """Whether any bound is set (without one the filter is the identity)."""
+        L = self.limits
+        return any(b is not None for b in (L.linear_velocity, L.linear_acceleration)) or (
+            self.orientation and any(b is not None for b in (L.angular_velocity, L.angular_acceleration)))
+
+    def radii(self, scale: float = 1.0) -> np.ndarray:
+        """``[v_max, a_max dt, w_max, alpha_max dt]`` with the velocity bounds times ``scale``."""
+        L = self.limits
+
+        def rad(b, k):
+            return NO_BOUND if b is None else b * k
+        return np.array([rad(L.linear_velocity, scale), rad(L.linear_acceleration, self.dt),
+                         rad(L.angular_velocity, scale), rad(L.angular_acceleration, self.dt)])
+
+    def project(self, velocity, angular_velocity=None, previous_velocity=None,
+                previous_angular_velocity=None, scale: float = 1.0):
+        """Filter one twist.
+
+        Parameters
+        ----------
+        velocity, angular_velocity : (3,) the DMP's twist, m/s and rad/s
+        previous_velocity, previous_angular_velocity : (3,) the last executed twist
+            (required when an acceleration bound is set; default zero)
+        scale : multiply the velocity bounds by this (phase stopping uses it)
+
+        Returns
+        -------
+        (v (3,), w (3,) or None, active: bool, feasible: bool)
+        """
+        z = np.zeros(3)
+        arr = lambda a: z if a is None else np.asarray(a, float).reshape(3)  # noqa: E731
+        v, w, info = self.function(arr(velocity), arr(angular_velocity), arr(previous_velocity),
+                                   arr(previous_angular_velocity), self.radii(scale))
+        return (v.ravel(), w.ravel() if self.orientation else None, bool(info[0, 0]), bool(info[1, 0]))
