@@ -46,7 +46,7 @@ import numpy as np
 from . import quaternion as Q
 from .compiled import compile_function
 from .errors import InvalidInputError, InvalidParameterError
-from .filter import NO_BOUND, projection_function
+from .filter import NO_BOUND, _project_two_balls_sx
 from .limits import Limits
 from .model import OUTPUT_NAMES, Structure
 
@@ -64,7 +64,7 @@ TEMPORAL_MARGIN = 1e-9
 
 
 class Reference:
-    """The reference of one planner step (SI units; arrays are copies).
+    """The reference of one planner step (SI units; arrays are the planner's copies).
 
     Attributes
     ----------
@@ -88,9 +88,25 @@ class Reference:
                  "angular_acceleration", "tau", "phase", "filter_active", "time_scaling", "lag",
                  "angular_lag", "tracking_error", "goal_held", "feasible")
 
-    def __init__(self, **kw):
-        for k in self.__slots__:
-            setattr(self, k, kw.get(k))
+    def __init__(self, t, position, orientation, velocity, angular_velocity, acceleration,
+                 angular_acceleration, tau, phase, filter_active, time_scaling, lag, angular_lag,
+                 tracking_error, goal_held, feasible):
+        self.t = t
+        self.position = position
+        self.orientation = orientation
+        self.velocity = velocity
+        self.angular_velocity = angular_velocity
+        self.acceleration = acceleration
+        self.angular_acceleration = angular_acceleration
+        self.tau = tau
+        self.phase = phase
+        self.filter_active = filter_active
+        self.time_scaling = time_scaling
+        self.lag = lag
+        self.angular_lag = angular_lag
+        self.tracking_error = tracking_error
+        self.goal_held = goal_held
+        self.feasible = feasible
 
     def __repr__(self):
         return (f"Reference(t={self.t:.4f}, position={self.position}, velocity={self.velocity}, "
@@ -134,13 +150,19 @@ def _intake_function(ori: bool) -> ca.Function:
 
 
 @lru_cache(maxsize=8)
-def _timing_function(ori: bool) -> ca.Function:
-    """Phase stopping, temporal scaling, speed caps and lags, from the step's outputs.
+def _post_function(ori: bool) -> ca.Function:
+    """Time scaling (phase stopping, temporal), the safety filter and the lags, in one call.
 
-    Inputs: y (outputs at sigma_used), u, measured pose, previous executed twist,
-    c = [sigma_used, use_measured, alpha_ps, rho, v_max, a_max dt, w_max, alpha_max dt,
-    temporal].
-    Output info = [sigma_new, sigma_ps, cap_v, cap_w, lag, angular_lag, tracking_error].
+    Inputs: ``y`` (the step's outputs, computed with τ = τ_nom sigma_used), ``u``, the
+    measured pose, the previous executed twist, and
+    ``c = [sigma_used, use_measured, alpha_ps, rho, v_max, a_max dt, w_max, alpha_max dt,
+    temporal, filter_on]``.
+
+    The DMP's twist is affine in 1/τ (``v = g' - z_p/τ``, ``w = R(E) w_g + J(e_o) z_o/τ``),
+    so the twist at a new ``sigma`` follows from ``y`` exactly, without another step.
+
+    Outputs: the executed twist ``v``, ``w`` and ``info = [sigma_new, sigma_ps, lag,
+    angular_lag, tracking_error, active, feasible, cap_v, cap_w]``.
     """
     sl = OUTPUT_NAMES(ori)
     ny = 21 if ori else 11
@@ -148,8 +170,8 @@ def _timing_function(ori: bool) -> ca.Function:
     y, u = ca.SX.sym("y", ny), ca.SX.sym("u", ng)
     meas = ca.SX.sym("meas", 7 if ori else 3)
     prev = ca.SX.sym("prev", 6 if ori else 3)
-    c = ca.SX.sym("c", 9)
-    sig, use_m, alpha, rho, vmax, adt, wmax, aldt, temporal = (c[i] for i in range(9))
+    c = ca.SX.sym("c", 10)
+    sig, use_m, alpha, rho, vmax, adt, wmax, aldt, temporal, filter_on = (c[i] for i in range(10))
     p = y[sl["position"][0]:sl["position"][1]]
     v = y[sl["velocity"][0]:sl["velocity"][1]]
     g, gd = u[0:3], u[3:6]
@@ -161,10 +183,12 @@ def _timing_function(ori: bool) -> ca.Function:
         qg, wg = u[6:10], u[10:13]
         alag = _angle(qg, q)
         d2 = d2 + (rho * _angle(meas[3:7], q)) ** 2
+        E = Q.multiply(q, Q.conjugate(qg))                 # q = E * q_g
+        wfix = Q.rotate(E, wg)                             # the part of w that τ does not scale
     else:
         alag = ca.SX(0.0)
     d2 = use_m * d2
-    sig_ps = 1.0 + alpha * d2
+    sig_ps = 1.0 + alpha * d2                              # Ijspeert et al. 2013 phase stopping
 
     def cap(bound, dtb, pv):
         # phase stopping lowers the bound, but never faster than the acceleration bound allows
@@ -187,14 +211,29 @@ def _timing_function(ori: bool) -> ca.Function:
     mu = mu_for(v, gd, cap_v)
     if ori:
         cap_w = cap(wmax, aldt, prev[3:6])
-        E = Q.multiply(q, Q.conjugate(qg))                 # q = E * q_g
-        mu = ca.fmin(mu, mu_for(w, Q.rotate(E, wg), cap_w))
+        mu = ca.fmin(mu, mu_for(w, wfix, cap_w))
     else:
         cap_w = ca.SX(NO_BOUND)
     mu = ca.if_else(temporal, ca.fmax(mu, 1e-6 * mu_ps), mu_ps)
     sig_new = sig / mu
-    info = ca.vertcat(sig_new, sig_ps, cap_v, cap_w, lag, alag, ca.sqrt(d2))
-    return ca.Function("cdmp_plan_timing" + ("" if ori else "_p"), [y, u, meas, prev, c], [info])
+    # the twist at sigma_new, then the exact projection onto the bounds
+    v_s = gd + mu * (v - gd)
+    ve, fv = _project_two_balls_sx(v_s, cap_v, prev[0:3], adt)
+    ve = ca.if_else(filter_on, ve, v_s)
+    changed = ca.sum1(ca.fabs(ve - v_s))
+    feasible = ca.if_else(filter_on, fv, 1.0)
+    outs = [ve]
+    if ori:
+        w_s = wfix + mu * (w - wfix)
+        we, fw = _project_two_balls_sx(w_s, cap_w, prev[3:6], aldt)
+        we = ca.if_else(filter_on, we, w_s)
+        changed = changed + ca.sum1(ca.fabs(we - w_s))
+        feasible = feasible * ca.if_else(filter_on, fw, 1.0)
+        outs.append(we)
+    else:
+        outs.append(ca.SX.zeros(3))
+    info = ca.vertcat(sig_new, sig_ps, lag, alag, ca.sqrt(d2), changed > 0, feasible, cap_v, cap_w)
+    return ca.Function("cdmp_plan_post" + ("" if ori else "_p"), [y, u, meas, prev, c], outs + [info])
 
 
 @lru_cache(maxsize=8)
@@ -284,17 +323,16 @@ class Planner:
         self._f_init = get("init_state", sym.init_state)
         self._f_out = get("output", sym.output)
         self._f_intake = get(None, _intake_function(ori))
-        self._f_timing = get(None, _timing_function(ori))
+        self._f_post = get(None, _post_function(ori))
         self._f_adv = get(None, _advance_function(ori))
-        self._f_filter = get(None, projection_function(ori))
         self.backend = self._f_step.backend
 
         L = limits
         self._has_bounds = (L.linear_velocity is not None or L.linear_acceleration is not None or
                             (ori and (L.angular_velocity is not None or L.angular_acceleration is not None)))
         rad = lambda b, k=1.0: NO_BOUND if b is None else b * k  # noqa: E731
-        self._radii0 = np.array([rad(L.linear_velocity), rad(L.linear_acceleration, dt),
-                                 rad(L.angular_velocity), rad(L.angular_acceleration, dt)])
+        self._radii = [rad(L.linear_velocity), rad(L.linear_acceleration, dt),
+                       rad(L.angular_velocity), rad(L.angular_acceleration, dt)]
         self._use_filter = filter != "none" and self._has_bounds
         self._use_timing_scale = (filter == "temporal" and self._has_bounds) or self.phase_stopping
         self._tau_decay = _rk4_decay(model.params.gamma * dt) if model.params.tau_adaptation else 1.0
@@ -317,11 +355,8 @@ class Planner:
         self._pose_next, self._twist_next = z(npose), z(ntw)
         self._meas = z(npose)
         self._prev = z(ntw)
-        self._c = z(9)
-        self._tinfo = z(7)
-        self._vd, self._wd, self._vp, self._wp = z(3), z(3), z(3), z(3)
-        self._ve, self._we, self._finfo = z(3), z(3), z(2)
-        self._radii = self._radii0.copy()
+        self._c = z(10)
+        self._ve, self._we, self._info = z(3), z(3), z(9)
         self._y_ext = z(ny)
         b = lambda f, i, o: f.bind(i, o)  # noqa: E731
         self._call_step = b(self._f_step, [self._s, self._u, self._dt, self._P], [self._s_next, self._y])
@@ -330,16 +365,17 @@ class Planner:
         self._call_out = b(self._f_out, [self._s, self._u_ext, self._P], [self._y_ext])
         self._call_intake = b(self._f_intake, [self._u_raw, self._u_last, self._u_ext, self._dt],
                               [self._u, self._u_ext_next, self._intake_info])
-        self._call_timing = b(self._f_timing, [self._y, self._u, self._meas, self._prev, self._c],
-                              [self._tinfo])
+        self._call_post = b(self._f_post, [self._y, self._u, self._meas, self._prev, self._c],
+                            [self._ve, self._we, self._info])
         self._call_adv = b(self._f_adv, [self._pose, self._twist, self._acc, self._dt],
                            [self._pose_next, self._twist_next])
-        self._call_filter = b(self._f_filter, [self._vd, self._wd, self._vp, self._wp, self._radii],
-                              [self._ve, self._we, self._finfo])
 
     # ------------------------------------------------------------------ reset
     def reset(self, position, orientation=None, velocity=None, angular_velocity=None):
         """Start a new motion from a pose (and twist; default at rest).
+
+        The DMP state is set at the first :meth:`step` (its τ law needs the goal), exactly
+        as :meth:`CompositeDMP.rollout` sets it.
 
         Parameters
         ----------
@@ -378,9 +414,9 @@ class Planner:
         self._reset_done = True
         self.goal_holds = 0
         self.filter_steps = 0
-        c = self._c
-        c[:] = [1.0, 0.0, self.phase_stop_gain if self.phase_stopping else 0.0, self.phase_stop_rho,
-                *self._radii0, 1.0 if self.filter == "temporal" and self._has_bounds else 0.0]
+        self._c[:] = [1.0, 0.0, self.phase_stop_gain if self.phase_stopping else 0.0, self.phase_stop_rho,
+                      *self._radii, 1.0 if self.filter == "temporal" and self._has_bounds else 0.0,
+                      1.0 if self._use_filter else 0.0]
 
     # ------------------------------------------------------------------ step
     def step(self, goal_position, goal_orientation=None, goal_velocity=None, goal_angular_velocity=None,
@@ -423,35 +459,39 @@ class Planner:
             elif goal_orientation is not None or goal_angular_velocity is not None:
                 raise InvalidInputError("goal orientation given, but this is a position-only model")
         except (ValueError, TypeError) as e:
-            raise InvalidInputError(f"goal inputs must be finite vectors of 3 (position, velocities) "
+            raise InvalidInputError(f"goal inputs must be vectors of 3 (position, velocities) "
                                     f"and 4 (quaternion) numbers: {e}") from e
         self._call_intake()
-        info = self._intake_info
-        held = info[0] == 0.0
+        valid, qnorm, jump = self._intake_info.tolist()
+        held = valid == 0.0
         if held:
             if not self._have_goal:
                 raise InvalidInputError("the first goal must be finite (there is no earlier goal to hold)")
             self.goal_holds += 1
-        elif ori and abs(info[1] - 1.0) > UNIT_TOL:
-            raise InvalidInputError(f"goal_orientation must be a unit quaternion [w, x, y, z], "
-                                    f"its norm is {info[1]:.6g}")
-        if not held:
+        else:
+            if ori and abs(qnorm - 1.0) > UNIT_TOL:
+                raise InvalidInputError(f"goal_orientation must be a unit quaternion [w, x, y, z], "
+                                        f"its norm is {qnorm:.6g}")
             self._u_last[:] = self._u
             self._have_goal = True
 
-        use_meas = measured_position is not None
-        if use_meas:
+        c = self._c
+        if measured_position is not None:
+            meas = self._meas
             try:
-                self._meas[0:3] = measured_position
-                if ori:
-                    if measured_orientation is None:
-                        self._meas[3:7] = self._pose[3:7] if self._first else self._y[9:13]
-                    else:
-                        self._meas[3:7] = measured_orientation
+                meas[0:3] = measured_position
+                if ori and measured_orientation is not None:
+                    meas[3:7] = measured_orientation
             except (ValueError, TypeError) as e:
                 raise InvalidInputError(f"measured pose must be 3 (+4) numbers: {e}") from e
-            if not np.isfinite(self._meas).all():
+            if not np.isfinite(meas[0:3]).all() or (
+                    ori and measured_orientation is not None and not np.isfinite(meas[3:7]).all()):
                 raise InvalidInputError("measured pose must be finite")
+            c[1] = 1.0
+            meas_q_ref = ori and measured_orientation is None
+        else:
+            c[1] = 0.0
+            meas_q_ref = False
 
         s = self._s
         sigma = self._sigma
@@ -463,15 +503,15 @@ class Planner:
             self._xt[0] = self._s_next[0]
             self._xt[1] = self._tau_nom * sigma
             self._call_sync()
-        elif info[2] > GOAL_JUMP_TOL:
+        elif jump > GOAL_JUMP_TOL:
             # the goal did not move as its velocity said: re-sync to the current kinematics
             self._call_out()
-            y, sl = self._y_ext, self._sl
-            self._pose[0:3] = y[0:3]
-            self._twist[0:3] = y[3:6]
+            ye = self._y_ext
+            self._pose[0:3] = ye[0:3]
+            self._twist[0:3] = ye[3:6]
             if ori:
-                self._pose[3:7] = y[9:13]
-                self._twist[3:6] = y[13:16]
+                self._pose[3:7] = ye[9:13]
+                self._twist[3:6] = ye[13:16]
             self._xt[0] = s[0]
             self._xt[1] = self._tau_nom * sigma
             self._call_sync()
@@ -479,13 +519,12 @@ class Planner:
             s[1] = self._tau_nom * sigma
         self._call_step()
 
-        # time scaling (temporal filter, phase stopping) and lags
-        c = self._c
+        # time scaling (temporal, phase stopping), safety filter, lags: one compiled call
+        if meas_q_ref:          # no measured orientation: no orientation error
+            self._meas[3:7] = self._y[9:13]
         c[0] = sigma
-        c[1] = 1.0 if use_meas else 0.0
-        self._call_timing()
-        ti = self._tinfo
-        sig_new = ti[0]
+        self._call_post()
+        sig_new, sig_ps, lag, alag, terr, active, feasible, _, _ = self._info.tolist()
         if self._use_timing_scale and sig_new != sigma:
             if abs(sig_new - 1.0) < 1e-12:
                 sig_new = 1.0
@@ -493,44 +532,26 @@ class Planner:
             self._call_step()
             sigma = sig_new
         y = self._y
-        slowed = sigma > ti[1] * (1.0 + 1e-12)
-
-        # safety filter
-        active = False
-        feasible = True
-        if self._use_filter:
-            self._vd[:] = y[3:6]
-            self._vp[:] = self._prev[0:3]
-            if ori:
-                self._wd[:] = y[13:16]
-                self._wp[:] = self._prev[3:6]
-            r = self._radii
-            r[0] = ti[2]
-            r[2] = ti[3]
-            self._call_filter()
-            active = self._finfo[0] != 0.0
-            feasible = self._finfo[1] != 0.0
-            v_out = self._ve
-            w_out = self._we
-        else:
-            v_out = y[3:6]
-            w_out = y[13:16] if ori else None
-
-        # the reference of this instant
+        active = active != 0.0
+        slowed = sigma > sig_ps * (1.0 + 1e-12)
+        yc = y.copy()
+        ve = self._ve.copy()
+        prev = self._prev
         dt = self.dt
-        if active:
-            acc = (v_out - self._prev[0:3]) / dt
-            aacc = (w_out - self._prev[3:6]) / dt if ori else None
+        if ori:
+            we = self._we.copy()
+            if active:
+                acc = (ve - prev[0:3]) / dt
+                aacc = (we - prev[3:6]) / dt
+            else:
+                acc = yc[6:9]
+                aacc = yc[16:19]
+            ref = Reference(self._k * dt, yc[0:3], yc[9:13], ve, we, acc, aacc, s[1], yc[20],
+                            active or slowed, sigma, lag, alag, terr, held, feasible != 0.0)
         else:
-            acc = y[6:9].copy()
-            aacc = y[16:19].copy() if ori else None
-        ref = Reference(
-            t=self._k * dt, position=y[0:3].copy(), orientation=y[9:13].copy() if ori else None,
-            velocity=v_out.copy(), angular_velocity=w_out.copy() if ori else None,
-            acceleration=acc, angular_acceleration=aacc, tau=float(s[1]),
-            phase=float(y[self._sl["phase"][0]]), filter_active=bool(active or slowed),
-            time_scaling=float(sigma), lag=float(ti[4]), angular_lag=float(ti[5]),
-            tracking_error=float(ti[6]), goal_held=bool(held), feasible=feasible)
+            acc = (ve - prev[0:3]) / dt if active else yc[6:9]
+            ref = Reference(self._k * dt, yc[0:3], None, ve, None, acc, None, s[1], yc[10],
+                            active or slowed, sigma, lag, alag, terr, held, feasible != 0.0)
 
         # advance
         if sigma == 1.0:
@@ -538,21 +559,21 @@ class Planner:
         else:
             self._tau_nom = self._s_next[1] - self._tau_nom * (sigma - 1.0) * self._tau_decay
         self._sigma = sigma
-        self._prev[0:3] = v_out
+        prev[0:3] = ve
         if ori:
-            self._prev[3:6] = w_out
+            prev[3:6] = we
         if active:
             self.filter_steps += 1
-            self._pose[0:3] = y[0:3]
-            self._twist[0:3] = v_out
-            self._acc[0:3] = y[6:9]
+            pose, tw, a = self._pose, self._twist, self._acc
+            pose[0:3] = yc[0:3]
+            tw[:] = prev
+            a[0:3] = yc[6:9]
             if ori:
-                self._pose[3:7] = y[9:13]
-                self._twist[3:6] = w_out
-                self._acc[3:6] = y[16:19]
+                pose[3:7] = yc[9:13]
+                a[3:6] = yc[16:19]
             self._call_adv()
-            self._pose[:] = self._pose_next
-            self._twist[:] = self._twist_next
+            pose[:] = self._pose_next
+            tw[:] = self._twist_next
             self._dirty = True
         else:
             s[:] = self._s_next
