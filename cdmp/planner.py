@@ -155,8 +155,9 @@ def _post_function(ori: bool) -> ca.Function:
 
     Inputs: ``y`` (the step's outputs, computed with τ = τ_nom sigma_used), ``u``, the
     measured pose, the previous executed twist, and
+    the state after the step and the goal extrapolated to then, and
     ``c = [sigma_used, use_measured, alpha_ps, rho, v_max, a_max dt, w_max, alpha_max dt,
-    temporal, filter_on]``.
+    temporal, filter_on, dt]``.
 
     The DMP's twist is affine in 1/τ (``v = g' - z_p/τ``, ``w = R(E) w_g + J(e_o) z_o/τ``),
     so the twist at a new ``sigma`` follows from ``y`` exactly, without another step.
@@ -170,8 +171,10 @@ def _post_function(ori: bool) -> ca.Function:
     y, u = ca.SX.sym("y", ny), ca.SX.sym("u", ng)
     meas = ca.SX.sym("meas", 7 if ori else 3)
     prev = ca.SX.sym("prev", 6 if ori else 3)
-    c = ca.SX.sym("c", 10)
-    sig, use_m, alpha, rho, vmax, adt, wmax, aldt, temporal, filter_on = (c[i] for i in range(10))
+    s_next = ca.SX.sym("s_next", 14 if ori else 8)
+    u_next = ca.SX.sym("u_next", ng)
+    c = ca.SX.sym("c", 11)
+    sig, use_m, alpha, rho, vmax, adt, wmax, aldt, temporal, filter_on, dt = (c[i] for i in range(11))
     p = y[sl["position"][0]:sl["position"][1]]
     v = y[sl["velocity"][0]:sl["velocity"][1]]
     g, gd = u[0:3], u[3:6]
@@ -232,8 +235,17 @@ def _post_function(ori: bool) -> ca.Function:
         outs.append(we)
     else:
         outs.append(ca.SX.zeros(3))
-    info = ca.vertcat(sig_new, sig_ps, lag, alag, ca.sqrt(d2), changed > 0, feasible, cap_v, cap_w)
-    return ca.Function("cdmp_plan_post" + ("" if ori else "_p"), [y, u, meas, prev, c], outs + [info])
+    # the DMP's own pose after the step (RK4) must not move further than the bounds allow
+    # either (a sample inside the bound can still accelerate past it within the step); if it
+    # would, the step is executed at the filtered twist instead
+    over = ca.norm_2(u_next[0:3] - s_next[2:5] - p) > cap_v * dt
+    if ori:
+        q_next = Q.multiply(Q.exp(-s_next[8:11] / 2), u_next[6:10])
+        over = ca.logic_or(over, _angle(q_next, q) > cap_w * dt)
+    active = ca.logic_or(changed > 0, filter_on * over)
+    info = ca.vertcat(sig_new, sig_ps, lag, alag, ca.sqrt(d2), active, feasible, cap_v, cap_w)
+    return ca.Function("cdmp_plan_post" + ("" if ori else "_p"), [y, u, meas, prev, s_next, u_next, c],
+                       outs + [info])
 
 
 @lru_cache(maxsize=8)
@@ -355,7 +367,7 @@ class Planner:
         self._pose_next, self._twist_next = z(npose), z(ntw)
         self._meas = z(npose)
         self._prev = z(ntw)
-        self._c = z(10)
+        self._c = z(11)
         self._ve, self._we, self._info = z(3), z(3), z(9)
         self._y_ext = z(ny)
         b = lambda f, i, o: f.bind(i, o)  # noqa: E731
@@ -365,7 +377,8 @@ class Planner:
         self._call_out = b(self._f_out, [self._s, self._u_ext, self._P], [self._y_ext])
         self._call_intake = b(self._f_intake, [self._u_raw, self._u_last, self._u_ext, self._dt],
                               [self._u, self._u_ext_next, self._intake_info])
-        self._call_post = b(self._f_post, [self._y, self._u, self._meas, self._prev, self._c],
+        self._call_post = b(self._f_post, [self._y, self._u, self._meas, self._prev, self._s_next,
+                                           self._u_ext_next, self._c],
                             [self._ve, self._we, self._info])
         self._call_adv = b(self._f_adv, [self._pose, self._twist, self._acc, self._dt],
                            [self._pose_next, self._twist_next])
@@ -416,7 +429,7 @@ class Planner:
         self.filter_steps = 0
         self._c[:] = [1.0, 0.0, self.phase_stop_gain if self.phase_stopping else 0.0, self.phase_stop_rho,
                       *self._radii, 1.0 if self.filter == "temporal" and self._has_bounds else 0.0,
-                      1.0 if self._use_filter else 0.0]
+                      1.0 if self._use_filter else 0.0, self.dt]
 
     # ------------------------------------------------------------------ step
     def step(self, goal_position, goal_orientation=None, goal_velocity=None, goal_angular_velocity=None,
@@ -530,7 +543,9 @@ class Planner:
                 sig_new = 1.0
             s[1] = self._tau_nom * sig_new
             self._call_step()
-            sigma = sig_new
+            sigma = c[0] = sig_new
+            self._call_post()        # filter the twist of this step's outputs, at sigma_new
+            _, sig_ps, lag, alag, terr, active, feasible, _, _ = self._info.tolist()
         y = self._y
         active = active != 0.0
         slowed = sigma > sig_ps * (1.0 + 1e-12)
