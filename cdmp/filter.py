@@ -41,7 +41,7 @@ from .compiled import compile_function
 from .errors import InvalidParameterError
 from .limits import Limits
 
-__all__ = ["SafetyFilter", "project_two_balls", "projection_function", "NO_BOUND"]
+__all__ = ["SafetyFilter", "project_two_balls", "projection_function", "two_ball_projection_sx", "NO_BOUND"]
 
 #: Radius used for an absent bound (its square is still a finite double).
 NO_BOUND = 1e150
@@ -51,7 +51,7 @@ def _nrm(v):
     return ca.sqrt(ca.dot(v, v))
 
 
-def _project_two_balls_sx(v, r1, c, r2):
+def two_ball_projection_sx(v, r1, c, r2):
     """CasADi expression of the projection of ``v`` onto ``B(0, r1) ∩ B(c, r2)``.
 
     Returns ``(p, feasible)`` where ``feasible`` is 0 when the balls are disjoint.
@@ -101,9 +101,9 @@ def projection_function(orientation: bool = True) -> ca.Function:
     """
     vd, wd, vp, wp = (ca.SX.sym(n, 3) for n in ("v_d", "w_d", "v_prev", "w_prev"))
     r = ca.SX.sym("r", 4)
-    v, fv = _project_two_balls_sx(vd, r[0], vp, r[1])
+    v, fv = two_ball_projection_sx(vd, r[0], vp, r[1])
     if orientation:
-        w, fw = _project_two_balls_sx(wd, r[2], wp, r[3])
+        w, fw = two_ball_projection_sx(wd, r[2], wp, r[3])
     else:
         w, fw = wd, 1.0
     changed = ca.sum1(ca.fabs(v - vd)) + ca.sum1(ca.fabs(w - wd)) > 0

@@ -46,7 +46,7 @@ import numpy as np
 from . import quaternion as Q
 from .compiled import compile_function
 from .errors import InvalidInputError, InvalidParameterError
-from .filter import NO_BOUND, _project_two_balls_sx
+from .filter import NO_BOUND, two_ball_projection_sx
 from .limits import Limits
 from .model import OUTPUT_NAMES, Structure
 
@@ -199,36 +199,40 @@ def _post_function(ori: bool) -> ca.Function:
     cap_v = cap(vmax, adt, prev[0:3])
     mu_ps = sig / sig_ps          # velocity scale factor relative to the outputs y
 
-    def mu_for(vel, fixed, bound):
-        # largest mu <= mu_ps with |fixed + mu (vel - fixed)| <= bound (1 - margin)
+    def mu_for(vel, fixed, bound, acc):
+        # largest mu <= mu_ps with |fixed + mu (vel - fixed)| <= bound (1 - margin) - |acc| dt/2:
+        # the DMP's own pose increment over the step then stays within bound dt as well, so
+        # the backstop need not act (acc scales with mu² at most; mu_ps² is conservative)
         wv = vel - fixed
         a = ca.sumsqr(wv)
         b = ca.dot(fixed, wv)
-        cb = bound * (1.0 - TEMPORAL_MARGIN)
+        cb = ca.fmax(bound * (1.0 - TEMPORAL_MARGIN) - 0.5 * dt * ca.norm_2(acc) * mu_ps ** 2,
+                     0.5 * bound)
         cc = ca.sumsqr(fixed) - cb * cb
         ok = ca.norm_2(fixed + mu_ps * wv) <= cb
         disc = ca.fmax(b * b - a * cc, 0.0)
         root = (-b + ca.sqrt(disc)) / ca.fmax(a, 1e-300)
         return ca.if_else(ok, mu_ps, ca.if_else(cc >= 0, mu_ps, ca.fmin(mu_ps, root)))
 
-    mu = mu_for(v, gd, cap_v)
+    mu = mu_for(v, gd, cap_v, y[sl["acceleration"][0]:sl["acceleration"][1]])
     if ori:
         cap_w = cap(wmax, aldt, prev[3:6])
-        mu = ca.fmin(mu, mu_for(w, wfix, cap_w))
+        wdot = y[sl["angular_acceleration"][0]:sl["angular_acceleration"][1]]
+        mu = ca.fmin(mu, mu_for(w, wfix, cap_w, wdot))
     else:
         cap_w = ca.SX(NO_BOUND)
     mu = ca.if_else(temporal, ca.fmax(mu, 1e-6 * mu_ps), mu_ps)
     sig_new = sig / mu
     # the twist at sigma_new, then the exact projection onto the bounds
     v_s = gd + mu * (v - gd)
-    ve, fv = _project_two_balls_sx(v_s, cap_v, prev[0:3], adt)
+    ve, fv = two_ball_projection_sx(v_s, cap_v, prev[0:3], adt)
     ve = ca.if_else(filter_on, ve, v_s)
     changed = ca.sum1(ca.fabs(ve - v_s))
     feasible = ca.if_else(filter_on, fv, 1.0)
     outs = [ve]
     if ori:
         w_s = wfix + mu * (w - wfix)
-        we, fw = _project_two_balls_sx(w_s, cap_w, prev[3:6], aldt)
+        we, fw = two_ball_projection_sx(w_s, cap_w, prev[3:6], aldt)
         we = ca.if_else(filter_on, we, w_s)
         changed = changed + ca.sum1(ca.fabs(we - w_s))
         feasible = feasible * ca.if_else(filter_on, fw, 1.0)

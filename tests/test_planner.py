@@ -161,6 +161,11 @@ def test_randomised_stress_bounds_and_convergence(models):
         sp = np.linalg.norm(arrays(refs, "velocity"), axis=1).max()
         wsp = np.linalg.norm(arrays(refs, "angular_velocity"), axis=1).max()
         ep, eo = final_errors(refs, G, QG)
+        # the reference pose moves no more per step than the bounds allow, either
+        P, QR = arrays(refs, "position"), arrays(refs, "orientation")
+        dp = np.linalg.norm(np.diff(P, axis=0), axis=1).max()
+        dq = Q.angle_between(QR[1:], QR[:-1]).max()
+        assert dp <= V_MAX * dt * (1 + REL) and dq <= W_MAX * dt * (1 + 1e-6), (i, dp, dq)
         assert sp <= V_MAX * (1 + REL), (i, name, kappa, sp)
         assert wsp <= W_MAX * (1 + REL), (i, name, kappa, wsp)
         assert ep <= POS_TOL and eo <= ORI_TOL, (i, name, kappa, ep, eo)
@@ -216,7 +221,10 @@ def test_acceleration_bound_holds_including_release(models, filter):
     assert dv.max() <= a_max * (1 + REL), dv.max()
     assert dw.max() <= al_max * (1 + REL), dw.max()
     # the velocity limit was active and released (so the release instant was covered)
-    at_limit = sp >= V_MAX * (1 - 1e-6)
+    if filter == "qp":
+        at_limit = sp >= V_MAX * (1 - 1e-6)
+    else:                                   # temporal: the limit acts through tau
+        at_limit = arrays(refs, "time_scaling") > 1 + 1e-9
     assert at_limit.any() and np.any(at_limit[:-1] & ~at_limit[1:])
     if filter == "qp":
         # where the filter acted, the reported acceleration is that of the executed velocities
@@ -276,8 +284,9 @@ def test_temporal_keeps_the_path_and_slows_down(models):
     def arrival(P):
         return np.argmax(np.linalg.norm(P - g, axis=1) <= 1e-3) * dt
     assert arrival(Pt) > arrival(Pf) + 0.2
-    # the slow-down was by tau (the QP backstop acted at most at rounding level)
+    # the slow-down was by tau, and the backstop (almost) never had to act
     assert max(r.time_scaling for r in rt) > 1.3
+    assert temp.filter_steps <= 0.01 * len(rt), temp.filter_steps
     ep, eo = final_errors(rt, G2, QG2)
     assert ep <= POS_TOL and eo <= ORI_TOL
 
