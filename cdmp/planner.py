@@ -163,7 +163,7 @@ def _post_function(ori: bool) -> ca.Function:
     so the twist at a new ``sigma`` follows from ``y`` exactly, without another step.
 
     Outputs: the executed twist ``v``, ``w`` and ``info = [sigma_new, sigma_ps, lag,
-    angular_lag, tracking_error, active, feasible, cap_v, cap_w]``.
+    angular_lag, tracking_error, active, feasible, finite, cap_w]``.
     """
     sl = OUTPUT_NAMES(ori)
     ny = 21 if ori else 11
@@ -247,7 +247,8 @@ def _post_function(ori: bool) -> ca.Function:
         q_next = Q.multiply(Q.exp(-s_next[8:11] / 2), u_next[6:10])
         over = ca.logic_or(over, _angle(q_next, q) > cap_w * dt)
     active = ca.logic_or(changed > 0, filter_on * over)
-    info = ca.vertcat(sig_new, sig_ps, lag, alag, ca.sqrt(d2), active, feasible, cap_v, cap_w)
+    finite = ca.fabs(ca.sum1(ca.vertcat(*outs)) + lag + alag + sig_new + ca.sum1(s_next)) < 1e300
+    info = ca.vertcat(sig_new, sig_ps, lag, alag, ca.sqrt(d2), active, feasible, finite, cap_w)
     return ca.Function("cdmp_plan_post" + ("" if ori else "_p"), [y, u, meas, prev, s_next, u_next, c],
                        outs + [info])
 
@@ -310,17 +311,17 @@ class Planner:
             raise InvalidParameterError(f"limits must be a cdmp.Limits or None, got {type(limits).__name__}")
         if filter not in FILTERS:
             raise InvalidParameterError(f"filter must be one of {FILTERS}, got {filter!r}")
-        dt = float(dt)
-        if not np.isfinite(dt) or dt <= 0 or dt > 1.0:
+        dt = _number("dt", dt)
+        if dt <= 0 or dt > 1.0:
             raise InvalidParameterError(f"dt must be in (0, 1] s, got {dt}")
-        ts = float(time_scale)
-        if not np.isfinite(ts) or ts <= 0:
+        ts = _number("time_scale", time_scale)
+        if ts <= 0:
             raise InvalidParameterError(f"time_scale must be > 0, got {time_scale}")
-        gain = float(phase_stop_gain)
-        if not np.isfinite(gain) or gain < 0:
+        gain = _number("phase_stop_gain", phase_stop_gain)
+        if gain < 0:
             raise InvalidParameterError(f"phase_stop_gain must be >= 0 (1/m²), got {phase_stop_gain}")
-        rho = model.params.rho if phase_stop_rho is None else float(phase_stop_rho)
-        if not np.isfinite(rho) or rho < 0:
+        rho = model.params.rho if phase_stop_rho is None else _number("phase_stop_rho", phase_stop_rho)
+        if rho < 0:
             raise InvalidParameterError(f"phase_stop_rho must be >= 0 (m/rad), got {phase_stop_rho}")
         self.model, self.limits, self.dt, self.filter = model, limits, dt, filter
         self.time_scale, self.phase_stopping = ts, bool(phase_stopping)
@@ -388,7 +389,7 @@ class Planner:
                            [self._pose_next, self._twist_next])
 
     # ------------------------------------------------------------------ reset
-    def reset(self, position, orientation=None, velocity=None, angular_velocity=None):
+    def reset(self, position, orientation=None, velocity=None, angular_velocity=None, time_scale=None):
         """Start a new motion from a pose (and twist; default at rest).
 
         The DMP state is set at the first :meth:`step` (its τ law needs the goal), exactly
@@ -398,8 +399,14 @@ class Planner:
         ----------
         position : (3,) m; orientation : (4,) wxyz (required for a composite model)
         velocity : (3,) m/s; angular_velocity : (3,) rad/s
+        time_scale : κ for this motion (default: the planner's ``time_scale``, which is read here)
         """
         ori = self.orientation
+        if time_scale is not None:
+            ts = _number("time_scale", time_scale)
+            if ts <= 0:
+                raise InvalidParameterError(f"time_scale must be > 0, got {time_scale}")
+            self.time_scale = ts
         p = _finite("position", position, 3)
         v = np.zeros(3) if velocity is None else _finite("velocity", velocity, 3)
         if ori:
@@ -541,7 +548,11 @@ class Planner:
             self._meas[3:7] = self._y[9:13]
         c[0] = sigma
         self._call_post()
-        sig_new, sig_ps, lag, alag, terr, active, feasible, _, _ = self._info.tolist()
+        sig_new, sig_ps, lag, alag, terr, active, feasible, finite, _ = self._info.tolist()
+        if finite == 0.0:
+            raise InvalidInputError(
+                f"the DMP step diverged (non-finite values) at t = {self._k * self.dt:g} s; "
+                f"reduce dt (now {self.dt:g} s) or raise time_scale; call reset() to start again")
         if self._use_timing_scale and sig_new != sigma:
             if abs(sig_new - 1.0) < 1e-12:
                 sig_new = 1.0
@@ -549,7 +560,9 @@ class Planner:
             self._call_step()
             sigma = c[0] = sig_new
             self._call_post()        # filter the twist of this step's outputs, at sigma_new
-            _, sig_ps, lag, alag, terr, active, feasible, _, _ = self._info.tolist()
+            _, sig_ps, lag, alag, terr, active, feasible, finite, _ = self._info.tolist()
+            if finite == 0.0:
+                raise InvalidInputError("the DMP step diverged (non-finite values); reduce dt")
         y = self._y
         active = active != 0.0
         slowed = sigma > sig_ps * (1.0 + 1e-12)
@@ -612,6 +625,16 @@ class Planner:
         """A copy of the DMP state ``s`` (see :mod:`cdmp.model`) that the next step starts from
         (before any re-sync)."""
         return self._s.copy()
+
+
+def _number(name, v) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError) as e:
+        raise InvalidParameterError(f"{name} must be a number, got {v!r}") from e
+    if not math.isfinite(x):
+        raise InvalidParameterError(f"{name} must be finite, got {v!r}")
+    return x
 
 
 def _finite(name, v, n):

@@ -466,3 +466,18 @@ def test_position_only_model():
     assert np.linalg.norm(refs[-1].position - g) <= POS_TOL
     with pytest.raises(InvalidInputError):
         pl.step(g, [1.0, 0, 0, 0])
+
+
+def test_divergence_is_reported_not_propagated(models):
+    m = models["pouring"]
+    # dt far beyond RK4's stability limit for alpha_z / tau at this time scale
+    pl = Planner(m, cdmp.Limits(linear_velocity=V_MAX), dt=0.5, time_scale=0.3)
+    pl.reset(m.start_position, m.start_orientation)
+    with pytest.raises(InvalidInputError, match="diverged"):
+        for _ in range(200):
+            r = pl.step(m.goal_position + 0.1, m.goal_orientation)
+            assert np.isfinite(r.velocity).all()
+    with pytest.raises(InvalidParameterError):
+        Planner(m, dt="fast")
+    with pytest.raises(InvalidParameterError):
+        pl.reset(m.start_position, m.start_orientation, time_scale=-1.0)
