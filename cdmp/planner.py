@@ -500,6 +500,8 @@ class Planner:
             self._have_goal = True
 
         c = self._c
+        if measured_position is None and measured_orientation is not None:
+            raise InvalidInputError("measured_orientation needs measured_position as well")
         if measured_position is not None:
             meas = self._meas
             try:

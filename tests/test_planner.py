@@ -419,6 +419,10 @@ def test_goal_input_validation(models):
     with pytest.raises(InvalidInputError):
         pl.step(m.goal_position)                                  # composite needs an orientation
     with pytest.raises(InvalidInputError):
+        pl.step(m.goal_position, m.goal_orientation, measured_orientation=m.goal_orientation)
+    with pytest.raises(InvalidInputError):
+        pl.step(m.goal_position, m.goal_orientation, measured_position=[np.nan, 0.0, 0.0])
+    with pytest.raises(InvalidInputError):
         pl.reset(m.start_position, [1.0, 1.0, 0.0, 0.0])
     with pytest.raises(InvalidParameterError):
         Planner(m, dt=0.0)
