@@ -155,7 +155,7 @@ class JointFilter:
         self._solver = osqp.OSQP()
         self._solver.setup(P=sp.csc_matrix(np.triu(np.ones((n, n)))), q=np.zeros(n),
                            A=sp.csc_matrix(np.ones((self.n_rows, n))), l=self._l, u=self._u,
-                           verbose=False, eps_abs=eps, eps_rel=eps, polishing=True,
+                           verbose=False, eps_abs=eps, eps_rel=eps, polishing=False,
                            warm_starting=True, max_iter=4000)
         self.info = StepInfo()
         self.n_steps = 0
@@ -260,27 +260,29 @@ class JointFilter:
                 info.twist = J @ x
                 return x
         s = self._solver
-        cands = [x] if self.fast_path else []
-        status = "fallback"
+        y = None
         try:
             s.update(q=-g, l=l, u=u, Px=H[self._iu], Ax=A.ravel(order="F"))
             res = s.solve(raise_error=False)
             status = str(res.info.status)
             y = np.asarray(res.x, dtype=float)
-            if np.isfinite(y).all():
-                cands.insert(0, y)
-            if res.info.status_val not in (1, 2):           # neither solved nor solved inaccurate
-                self.n_fallbacks += 1
-                status = "fallback: " + status
-        except Exception as e:  # noqa: BLE001 - any solver trouble: keep the safe candidates
+            solved = res.info.status_val in (1, 2) and np.isfinite(y).all()  # solved (inaccurate)
+        except Exception as e:  # noqa: BLE001 - any solver trouble: use the safe candidates
+            status, solved = f"{type(e).__name__}: {e}", False
+        if solved:
+            best, best_sc = self._feasible_point(y, lb, ub, Jl, Ja)
+        else:
+            # never fail: the best (by the QP's objective) of the projected candidates, where
+            # 0 (standing still) is always feasible
             self.n_fallbacks += 1
-            status = f"fallback: {type(e).__name__}"
-        best, best_val, best_sc = None, np.inf, 1.0
-        for c in cands + [np.zeros(n)]:                     # 0 is always feasible
-            c, sc = self._feasible_point(c, lb, ub, Jl, Ja)
-            val = 0.5 * float(c @ (H @ c)) - float(g @ c)
-            if best is None or val < best_val:
-                best, best_val, best_sc = c, val, sc
+            status = "fallback: " + status
+            cands = ([y] if y is not None and np.isfinite(y).all() else []) + [x, np.zeros(n)]
+            best, best_val, best_sc = None, np.inf, 1.0
+            for c in cands:
+                c, sc = self._feasible_point(c, lb, ub, Jl, Ja)
+                val = 0.5 * float(c @ (H @ c)) - float(g @ c)
+                if best is None or val < best_val:
+                    best, best_val, best_sc = c, val, sc
         info.active, info.scale, info.status = not ok, best_sc, status
         info.twist = J @ best
         return best
