@@ -44,7 +44,7 @@ from . import quaternion as Q
 from .errors import InvalidInputError, InvalidParameterError, UnreachableError
 from .limits import Limits
 
-__all__ = ["JointFilter", "ExecutionReport", "execute", "VIOLATION_TOL", "sphere_directions"]
+__all__ = ["JointFilter", "ExecutionReport", "execute", "plot_execution", "VIOLATION_TOL", "sphere_directions"]
 
 #: Relative tolerance of the violation counters (floating-point rounding, not slack).
 VIOLATION_TOL = 1e-9
@@ -133,6 +133,13 @@ class JointFilter:
         self.qd_max = robot.velocity_limits.copy()
         self.lo, self.hi = robot.lower.copy(), robot.upper.copy()
         self.home = robot.home.copy()
+        self._inv_dt = 1.0 / self.dt
+        self._neg_qd_max = -self.qd_max
+        self._lo_dt, self._hi_dt = self.lo / self.dt, self.hi / self.dt
+        self._unit_w = bool(np.all(self.w == 1.0))
+        self._v2 = None if self.v_max is None else self.v_max ** 2
+        self._w2 = None if self.w_max is None else self.w_max ** 2
+        self._quat, self._log3 = self._pin.Quaternion, self._pin.log3
         self.D = sphere_directions()
         blocks = [c for c in (self.v_max, self.w_max) if c is not None]
         m = self.D.shape[0]
@@ -166,19 +173,20 @@ class JointFilter:
     def bounds(self, q):
         """Box ``(lower, upper)`` (n,) on ``q'``: velocity limits and the joint limits over the
         next step; always contains 0 (standing still is feasible)."""
-        lb = np.maximum(-self.qd_max, (self.lo - q) / self.dt)
-        ub = np.minimum(self.qd_max, (self.hi - q) / self.dt)
-        return np.minimum(lb, 0.0), np.maximum(ub, 0.0)
+        qs = q * self._inv_dt
+        lb = np.maximum(self._neg_qd_max, self._lo_dt - qs)
+        ub = np.minimum(self.qd_max, self._hi_dt - qs)
+        return np.minimum(lb, 0.0, out=lb), np.maximum(ub, 0.0, out=ub)
 
     def command(self, p, R, twist_ref, pose_ref):
         """``t_cmd`` (6,): the reference twist plus the pose-error feedback."""
         t = np.array(twist_ref, dtype=float).reshape(6)
         if pose_ref is not None:
             p_ref, q_ref = pose_ref
-            t[:3] += self.k_p * (np.asarray(p_ref, float) - p)
+            t[:3] += self.k_p * (p_ref - p)
             if q_ref is not None:
-                R_ref = self._pin.Quaternion(Q.to_xyzw(np.asarray(q_ref, float))).toRotationMatrix()
-                t[3:] += self.k_o * self._pin.log3(R_ref @ R.T)
+                R_ref = self._quat(Q.to_xyzw(q_ref)).toRotationMatrix()
+                t[3:] += self.k_o * self._log3(R_ref @ R.T)
         return t
 
     def step(self, q, twist_ref, pose_ref=None) -> np.ndarray:
@@ -217,10 +225,12 @@ class JointFilter:
 
     def _solve(self, q, J, t):
         lam = self.damping
-        JW = J.T * self.w                                  # (n, 6)
+        JW = J.T if self._unit_w else J.T * self.w          # (n, 6)
         H = JW @ J
-        H[np.diag_indices_from(H)] += lam
-        g = JW @ t + (lam * self.k_post) * (self.home - q)
+        H.flat[::self.n + 1] += lam
+        g = JW @ t
+        if self.k_post:
+            g += (lam * self.k_post) * (self.home - q)
         lb, ub = self.bounds(q)
         self.n_steps += 1
         info = self.info
@@ -233,13 +243,16 @@ class JointFilter:
         Jl, Ja = J[:3], J[3:]
         ok = bool((x >= lb).all() and (x <= ub).all())
         box_ok = ok
+        tw = J @ x
         if ok and self.v_max is not None:
-            ok = float(np.dot(Jl @ x, Jl @ x)) <= self.v_max ** 2
+            v = tw[:3]
+            ok = float(v @ v) <= self._v2
         if ok and self.w_max is not None:
-            ok = float(np.dot(Ja @ x, Ja @ x)) <= self.w_max ** 2
+            w = tw[3:]
+            ok = float(w @ w) <= self._w2
         if ok and self.fast_path:
             info.active, info.scale, info.status = False, 1.0, "unconstrained"
-            info.twist = J @ x
+            info.twist = tw
             return x
         if not ok:
             self.n_active += 1
@@ -500,3 +513,85 @@ def execute(robot, reference, dt: float | None = None, limits: Limits | None = N
         joint_velocity_violations=jv, joint_position_violations=jp, cartesian_violations=cv,
         final_position_error=fpe, final_orientation_error=foe, fallbacks=f.n_fallbacks - fb0,
         seconds=seconds, step_seconds=st)
+
+
+def plot_execution(report: ExecutionReport, goal_position=None, path=None, title=None):
+    """Figure of an execution: joint velocities against their limits, the Cartesian path against
+    the reference, Cartesian speeds against their bounds, tracking errors.
+
+    Parameters
+    ----------
+    report : ExecutionReport
+    goal_position : (T, 3) m, the (moving) goal to draw, e.g. ``reference.goal_position``
+    path : write a PNG there (and close the figure) when given
+    title : figure title
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    import matplotlib
+    if path is not None:
+        matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    r = report
+    fig = plt.figure(figsize=(13, 9))
+    ax = fig.add_subplot(2, 2, 1)
+    ratio = r.qdot / r.velocity_limits
+    for i in range(ratio.shape[1]):
+        ax.plot(r.t, ratio[:, i], lw=1, label=f"joint {i + 1} ({r.velocity_limits[i]:.3g} rad/s)")
+    ax.axhline(1, color="k", ls="--", lw=1)
+    ax.axhline(-1, color="k", ls="--", lw=1)
+    ax.set(xlabel="t [s]", ylabel="q'_i / q'_max,i", title="joint velocities / their limits")
+    ax.legend(fontsize=7, ncol=2, loc="lower right")
+    _shade(ax, r)
+
+    ax = fig.add_subplot(2, 2, 2, projection="3d")
+    P, Pr = r.position, r.reference_position
+    ax.plot(*Pr.T, "k--", lw=1.5, label="DMP reference")
+    ax.plot(*P.T, color="C0", lw=1, label=f"{r.robot_name} (FK of executed q)")
+    if goal_position is not None:
+        G = np.asarray(goal_position)
+        ax.plot(*G.T, color="C3", lw=3, alpha=0.6, label="goal (conveyor)")
+    ax.scatter(*P[0], color="g", s=30, label="start")
+    ax.scatter(*P[-1], color="C3", s=30, marker="x", label="end")
+    ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="Cartesian path vs reference")
+    ax.legend(fontsize=7, loc="upper left")
+
+    ax = fig.add_subplot(2, 2, 3)
+    ax.plot(r.t, r.linear_speed, color="C0", label="|v| = |J_v q'| [m/s]")
+    ax.plot(r.t, r.angular_speed, color="C1", label="|w| = |J_w q'| [rad/s]")
+    if r.linear_velocity_limit is not None:
+        ax.axhline(r.linear_velocity_limit, color="C0", ls="--", lw=1, label="v_max")
+    if r.angular_velocity_limit is not None:
+        ax.axhline(r.angular_velocity_limit, color="C1", ls="--", lw=1, label="w_max")
+    ax.set(xlabel="t [s]", title="Cartesian speeds of the commanded twist")
+    ax.legend(fontsize=7)
+    _shade(ax, r)
+
+    ax = fig.add_subplot(2, 2, 4)
+    ax.semilogy(r.t, np.maximum(r.tracking_error_position, 1e-9) * 1e3, label="position [mm]")
+    ax.semilogy(r.t, np.maximum(r.tracking_error_orientation, 1e-9) * 1e3, label="orientation [mrad]")
+    ax.axhline(1.0, color="k", ls=":", lw=1, label="1 mm")
+    ax.axhline(10.0, color="gray", ls=":", lw=1, label="10 mrad")
+    ax.set(xlabel="t [s]", title="tracking error (reference vs FK)")
+    ax.legend(fontsize=7)
+    _shade(ax, r)
+    fig.suptitle(title or f"{r.robot_name}: {r.joint_velocity_violations} joint-velocity, "
+                 f"{r.joint_position_violations} joint-position, {r.cartesian_violations} Cartesian "
+                 "violations (grey: a limit active)")
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig
+
+
+def _shade(ax, r):
+    a = r.limit_active
+    if not a.any():
+        return
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], a.astype(int), [0]])))
+    for s, e in zip(edges[::2], edges[1::2]):
+        ax.axvspan(r.t[s], r.t[min(e, len(r.t) - 1)], color="0.85", zorder=0)
