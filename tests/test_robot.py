@@ -158,7 +158,7 @@ def test_unreachable_says_by_how_far(panda):
     assert ei.value.distance < np.linalg.norm(target - shoulder)
 
 
-def test_execute_rejects_unreachable_goal_and_bad_inputs(panda):
+def test_execute_rejects_unreachable_goal_and_bad_inputs(panda, tmp_path):
     p0, o0 = panda.forward_kinematics(panda.home)
     t = np.arange(0, 0.01 + DT / 2, DT)
     T = t.size
@@ -169,12 +169,20 @@ def test_execute_rejects_unreachable_goal_and_bad_inputs(panda):
                           goal_orientation=np.tile(o0, (T, 1)))
     with pytest.raises(cdmp.UnreachableError, match="goal pose"):
         execute(panda, ref, limits=LIMITS)
+    far = cdmp.Trajectory(**{**ref.__dict__, "position": ref.position + [2.0, 0.0, 0.0]})
+    with pytest.raises(cdmp.UnreachableError, match="start pose") as ei:
+        execute(panda, far, check_goal=False)
+    assert ei.value.distance > 0.5
     with pytest.raises(cdmp.InvalidParameterError, match="spacing"):
         execute(panda, ref, dt=0.002, check_goal=False)
     with pytest.raises(cdmp.InvalidInputError, match="outside the joint limits"):
         execute(panda, ref, q0=panda.upper + 0.1, check_goal=False)
     rep = execute(panda, ref, q0=panda.home, check_goal=False)        # standing still is fine
     assert rep.tracking_error_position.max() < 1e-9 and np.abs(rep.qdot).max() < 1e-9
+    from cdmp.joint_filter import plot_execution
+    png = tmp_path / "run.png"
+    plot_execution(rep, ref.goal_position, png)
+    assert png.stat().st_size > 10_000
 
 
 # ---------------------------------------------------------------------------- the QP
