@@ -4,7 +4,9 @@ Replays the states of a real execution (RoboTasks9 pouring toward a conveyor goa
 |v| <= 0.25 m/s, |w| <= 1 rad/s, the Panda's joint limits) and times each call of
 ``JointFilter.step(q, twist_ref, pose_ref)`` (Pinocchio FK + Jacobian, pose feedback, the QP)
 with ``time.perf_counter_ns``. Baselines in the same process: the Pinocchio kinematics alone
-and the same steps with every QP sent through OSQP (no unconstrained shortcut).
+and the same steps with every QP sent through OSQP (no unconstrained shortcut). Also timed: a
+run with one joint's velocity limit halved (active-set box QP) and one with Cartesian bounds
+below the plan's peaks (OSQP).
 
 Run from the repository root: ``python benchmarks/bench_robot.py``.
 """
@@ -62,7 +64,7 @@ def time_kinematics(robot, qs):
 
 def row(name, s, note=""):
     us = np.asarray(s) * 1e6
-    print(f"| {name:<58} | {np.percentile(us, 50):8.1f} | {np.percentile(us, 99):8.1f} | "
+    print(f"| {name:<62} | {np.percentile(us, 50):8.1f} | {np.percentile(us, 99):8.1f} | "
           f"{us.size:7d} | {note}")
 
 
@@ -80,21 +82,28 @@ def main():
 
     print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}, "
           f"{os.cpu_count()} cores; {ref.t.size} steps of {DT * 1e3:g} ms; times in us")
-    print(f"| {'per call':<58} | {'p50':>8} | {'p99':>8} | {'calls':>7} | note")
-    print(f"|{'-' * 60}|{'-' * 10}|{'-' * 10}|{'-' * 9}|------")
+    print(f"| {"per call":<62} | {'p50':>8} | {'p99':>8} | {'calls':>7} | note")
+    print(f"|{"-" * 64}|{'-' * 10}|{'-' * 10}|{'-' * 9}|------")
     row("baseline: Pinocchio FK + frame Jacobian (robot.kinematics)", time_kinematics(robot, nominal.q))
     s, a = replay(JointFilter(robot, DT, LIMITS), nominal, ref)
     row("JointFilter.step, nominal run (Panda limits)", s, f"{a.mean() * 100:.1f}% steps with a limit active")
     s, a = replay(JointFilter(slow, DT, LIMITS), limited, ref)
     row(f"JointFilter.step, joint {j + 1} limit halved: all steps", s,
         f"{a.mean() * 100:.1f}% steps with a limit active")
-    row(f"JointFilter.step, joint {j + 1} limit halved: active steps only", s[np.tile(a, 1)],
-        "QP solved by OSQP (update + warm start)")
+    row(f"JointFilter.step, joint {j + 1} limit halved: active steps only", s[a],
+        "joint bounds only: exact active-set box QP")
+    cart = cdmp.Limits(0.7 * ref.speed.max(), 0.7 * ref.angular_speed.max())
+    lagging = execute(robot, ref, limits=cart, q0=nominal.q[0])
+    s, a = replay(JointFilter(robot, DT, cart), lagging, ref)
+    row("JointFilter.step, Cartesian bounds at 70% of the peaks: all", s,
+        f"{a.mean() * 100:.1f}% steps with a limit active")
+    row("JointFilter.step, Cartesian bounds at 70%: active steps only", s[a],
+        "OSQP update + warm-started solve")
     s, a = replay(JointFilter(robot, DT, LIMITS, fast_path=False), nominal, ref)
     row("JointFilter.step, nominal run, every step through OSQP", s, "fast_path=False")
     per = nominal.seconds / ref.t.size
     print(f"\nexecute(): whole loop {nominal.seconds:.2f} s for {ref.t.size} steps "
-          f"({per * 1e6:.1f} us per step incl. bookkeeping); {nominal.fallbacks + limited.fallbacks} "
+          f"({per * 1e6:.1f} us per step incl. bookkeeping); {nominal.fallbacks + limited.fallbacks + lagging.fallbacks} "
           "solver fallbacks")
 
 

@@ -21,7 +21,10 @@ How the solution is found, and why the bounds hold *exactly*:
 1. the unconstrained minimiser ``(J^T W J + lambda I)^-1 (...)`` is computed; when it satisfies
    every bound (box and the two Euclidean norms) it *is* the QP's optimum, and is returned
    (``active = False``; the common case);
-2. otherwise OSQP (set up once, updated and warm-started each step) solves the QP with the two
+2. when only the box is violated, the box-constrained QP is solved exactly by an active-set
+   method (:func:`box_qp`); if that point meets both balls it is the QP's optimum
+   (``status == "box"``: the usual case of a binding joint limit);
+3. otherwise OSQP (set up once, updated and warm-started each step) solves the QP with the two
    balls replaced by an outer polyhedral approximation (``|d_k . v| <= v_max`` over 13 direction
    pairs), then the result is clipped to the box and scaled by
    ``s = min(1, v_max/|J_v q'|, omega_max/|J_omega q'|)``. The box contains 0, so scaling keeps it:
@@ -44,7 +47,8 @@ from . import quaternion as Q
 from .errors import InvalidInputError, InvalidParameterError, UnreachableError
 from .limits import Limits
 
-__all__ = ["JointFilter", "ExecutionReport", "execute", "plot_execution", "VIOLATION_TOL", "sphere_directions"]
+__all__ = ["JointFilter", "ExecutionReport", "execute", "plot_execution", "box_qp", "VIOLATION_TOL",
+           "sphere_directions"]
 
 #: Relative tolerance of the violation counters (floating-point rounding, not slack).
 VIOLATION_TOL = 1e-9
@@ -64,6 +68,50 @@ def sphere_directions() -> np.ndarray:
         if first > 0:
             d.append(v / np.linalg.norm(v))
     return np.array(d)
+
+
+def box_qp(H, g, lb, ub, max_iter: int | None = None):
+    """Exact solution of ``min 1/2 x^T H x - g^T x`` s.t. ``lb <= x <= ub`` (H positive definite,
+    small and dense) by block principal pivoting on the active set.
+
+    Each iteration fixes the variables of the current active set at their bounds, solves for the
+    free ones, then moves primal-infeasible free variables to their violated bound and releases
+    bound variables whose multiplier has the wrong sign. It stops when the KKT conditions hold
+    (returns x) or after ``max_iter`` iterations (returns None: the caller uses OSQP).
+
+    Parameters
+    ----------
+    H : (n, n) positive definite; g : (n,); lb, ub : (n,) with lb <= ub
+
+    Returns
+    -------
+    x (n,) or None
+    """
+    n = g.shape[0]
+    max_iter = 3 * n if max_iter is None else max_iter
+    at_lo = np.zeros(n, dtype=bool)
+    at_hi = np.zeros(n, dtype=bool)
+    x = np.linalg.solve(H, g)
+    tol = 1e-12 * (1.0 + np.abs(g).max())
+    for _ in range(max_iter):
+        at_lo |= x < lb
+        at_hi |= x > ub
+        at_lo &= ~at_hi
+        fixed = at_lo | at_hi
+        x = np.where(at_lo, lb, np.where(at_hi, ub, x))
+        free = ~fixed
+        if free.any():
+            rhs = g[free] - H[np.ix_(free, fixed)] @ x[fixed]
+            x[free] = np.linalg.solve(H[np.ix_(free, free)], rhs)
+        grad = H @ x - g                      # KKT: grad_i >= 0 at lower, <= 0 at upper bounds
+        bad_lo = at_lo & (grad < -tol)
+        bad_hi = at_hi & (grad > tol)
+        viol = free & ((x < lb - tol) | (x > ub + tol))
+        if not (bad_lo.any() or bad_hi.any() or viol.any()):
+            return np.minimum(np.maximum(x, lb), ub)
+        at_lo &= ~bad_lo
+        at_hi &= ~bad_hi
+    return None
 
 
 @dataclass
@@ -256,6 +304,18 @@ class JointFilter:
             return x
         if not ok:
             self.n_active += 1
+        if not box_ok and self.fast_path:
+            # only the box violated so far: solve the box-constrained QP exactly (active set);
+            # if that point meets both balls it is the optimum of the whole QP (its feasible set
+            # lies inside the box), with no OSQP call
+            xb = box_qp(H, g, lb, ub)
+            if xb is not None:
+                tb = J @ xb
+                if ((self.v_max is None or float(tb[:3] @ tb[:3]) <= self._v2) and
+                        (self.w_max is None or float(tb[3:] @ tb[3:]) <= self._w2)):
+                    info.active, info.scale, info.status = True, 1.0, "box"
+                    info.twist = tb
+                    return xb
         A, l, u = self._A, self._l, self._u
         n = self.n
         l[:n], u[:n] = lb, ub

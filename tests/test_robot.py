@@ -219,24 +219,51 @@ def test_unconstrained_step_tracks_twist_exactly(panda):
 
 
 def test_box_constrained_step_is_bounded_least_squares_optimum(panda):
-    """Only joint bounds active: compare with scipy's bounded least squares of the same QP."""
+    """Only joint bounds active: both solution paths (active-set box QP, OSQP) agree with
+    SciPy's bounded least squares (BVLS) of the same problem."""
     from scipy.optimize import lsq_linear
     slow = panda.with_limits(velocity_limits=0.2)
     f = JointFilter(slow, DT, None)
+    g = JointFilter(slow, DT, None, fast_path=False)
     rng = np.random.default_rng(5)
     for _ in range(5):
         q = slow.home + 0.2 * rng.standard_normal(7)
         tw = rng.standard_normal(6) * 0.5
         x = f.step(q, tw)
-        assert f.info.active
+        assert f.info.active and f.info.status == "box"
         J = slow.jacobian(q)
         lb, ub = f.bounds(q)
         sw, sl = np.sqrt(f.w), np.sqrt(f.damping)
         A = np.vstack([sw[:, None] * J, sl * np.eye(7)])
         b = np.concatenate([sw * tw, sl * f.k_post * (f.home - q)])
         ref = lsq_linear(A, b, bounds=(lb, ub), tol=1e-12, method="bvls").x
-        assert _objective(f, J, tw, q, x) <= _objective(f, J, tw, q, ref) * (1 + 1e-5) + 1e-12
-        np.testing.assert_allclose(x, ref, atol=1e-4)
+        np.testing.assert_allclose(x, ref, atol=1e-9)
+        np.testing.assert_allclose(g.step(q, tw), ref, atol=1e-4)
+        assert g.info.status == "solved"
+
+
+@settings(max_examples=100, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 9))
+def test_box_qp_meets_kkt(seed, n):
+    """Random positive definite QPs with random boxes (containing 0): box_qp returns the point
+    that satisfies the KKT conditions, the same as BVLS."""
+    from scipy.optimize import lsq_linear
+    from cdmp.joint_filter import box_qp
+    rng = np.random.default_rng(seed)
+    M = rng.standard_normal((n + 3, n))
+    H = M.T @ M + 1e-3 * np.eye(n)
+    g = rng.standard_normal(n) * 3
+    lb, ub = -rng.random(n), rng.random(n)
+    x = box_qp(H, g, lb, ub)
+    assert x is not None
+    assert (x >= lb).all() and (x <= ub).all()
+    grad = H @ x - g
+    free = (x > lb + 1e-9) & (x < ub - 1e-9)
+    assert np.abs(grad[free]).max(initial=0) < 1e-8
+    assert (grad[x <= lb + 1e-9] >= -1e-8).all() and (grad[x >= ub - 1e-9] <= 1e-8).all()
+    L = np.linalg.cholesky(H)                      # 1/2 x'Hx - g'x = 1/2 |L'x - L^-1 g|^2 + c
+    ref = lsq_linear(L.T, np.linalg.solve(L, g), bounds=(lb, ub), method="bvls", tol=1e-12).x
+    np.testing.assert_allclose(x, ref, atol=1e-7)
 
 
 @settings(max_examples=60, deadline=None, derandomize=True,
