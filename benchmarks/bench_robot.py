@@ -82,8 +82,8 @@ def main():
 
     print(f"python {platform.python_version()}, numpy {np.__version__}, {platform.machine()}, "
           f"{os.cpu_count()} cores; {ref.t.size} steps of {DT * 1e3:g} ms; times in us")
-    print(f"| {"per call":<62} | {'p50':>8} | {'p99':>8} | {'calls':>7} | note")
-    print(f"|{"-" * 64}|{'-' * 10}|{'-' * 10}|{'-' * 9}|------")
+    print(f"| {'per call':<62} | {'p50':>8} | {'p99':>8} | {'calls':>7} | note")
+    print(f"|{'-' * 64}|{'-' * 10}|{'-' * 10}|{'-' * 9}|------")
     row("baseline: Pinocchio FK + frame Jacobian (robot.kinematics)", time_kinematics(robot, nominal.q))
     s, a = replay(JointFilter(robot, DT, LIMITS), nominal, ref)
     row("JointFilter.step, nominal run (Panda limits)", s, f"{a.mean() * 100:.1f}% steps with a limit active")
