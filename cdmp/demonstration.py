@@ -83,8 +83,16 @@ def local_polynomial_derivatives(t, y, window: int = DEFAULT_WINDOW, degree: int
     idx = start[:, None] + np.arange(w)[None, :]               # (T, w)
     scale = (t[-1] - t[0]) / max(T - 1, 1)                     # conditioning
     dt = (t[idx] - t[:, None]) / scale                         # (T, w)
-    V = dt[..., None] ** np.arange(degree + 1)                 # (T, w, d+1)
-    coef = np.linalg.pinv(V) @ y[idx]                          # (T, d+1, D)
+    steps = np.diff(t)
+    if np.allclose(steps, steps[0], rtol=1e-9, atol=0.0):
+        # uniform grid: the local fit depends only on the window's offset (w patterns)
+        offset = start - np.arange(T)                          # in [-(w-1), 0]
+        pats, inv = np.unique(offset, return_inverse=True)
+        V = (pats[:, None] + np.arange(w)[None, :]).astype(float)[..., None] ** np.arange(degree + 1)
+        pinv = np.linalg.pinv(V)[inv]                          # (T, d+1, w)
+    else:
+        pinv = np.linalg.pinv(dt[..., None] ** np.arange(degree + 1))
+    coef = np.einsum("tdw,twk->tdk", pinv[:, :3], y[idx])      # value, slope, curvature
     return coef[:, 0], coef[:, 1] / scale, 2.0 * coef[:, 2] / scale**2
 
 

@@ -29,6 +29,7 @@ FORMAT = "cdmp.CompositeDMP"
 VERSION = 1
 CHUNK = 256                 # steps per compiled rollout call
 MAX_ROLLOUT_STEPS = 20_000_000
+_COMPILED: dict = {}        # (Structure, function name) -> CompiledFunction, per process
 
 
 @dataclass(frozen=True)
@@ -259,10 +260,18 @@ class CompositeDMP:
     def compiled(self, name: str):
         """Compiled (cached) callable of a symbolic function: ``"step"``, ``"init_state"``, ...
         or ``"roll"`` for the rollout chunk."""
+        key = (self.structure, name)
+        if key in _COMPILED:
+            return _COMPILED[key]
         if name not in self._compiled:
             sym = self.symbolic
-            fn = sym.rollout_chunk(CHUNK) if name == "roll" else getattr(sym, name)
-            self._compiled[name] = compile_function(fn)
+            if name == "roll":
+                fn = sym.rollout_chunk(CHUNK)
+            elif name == "basis_batch":
+                fn = sym.basis_chunk(CHUNK)
+            else:
+                fn = getattr(sym, name)
+            self._compiled[name] = _COMPILED[key] = compile_function(fn)
         return self._compiled[name]
 
     # ------------------------------------------------------------------ rollout
@@ -384,8 +393,14 @@ class CompositeDMP:
         """``Phi[k, i] = phi_i(x_k)`` from the symbolic model's basis, (T, N)."""
         x = np.asarray(x, float).ravel()
         P = self.param_vector()
-        f = self.symbolic.basis.map(x.size)
-        return np.asarray(f(x[None, :], P)).T
+        f = self.compiled("basis_batch")
+        out = np.empty((x.size, self.params.n_basis))
+        for a in range(0, x.size, CHUNK):
+            b = min(a + CHUNK, x.size)
+            xc = np.zeros(CHUNK)
+            xc[: b - a] = x[a:b]
+            out[a:b] = f(xc[None, :], P)[0][:, : b - a].T
+        return out
 
     def forcing(self, x):
         """Learned forcing terms at phases ``x``: ``f_p`` (T, 3), ``f_o`` (T, 3) or None."""

@@ -177,6 +177,12 @@ class SymbolicModel:
     sync_state: ca.Function     # (s, pose, twist, u, P) -> s     keeps x and tau, sets e, z
     tau_a: ca.Function          # (u, P) -> (tau_a, tau_a_dot)
 
+    def basis_chunk(self, K: int) -> ca.Function:
+        """``basis`` mapped over ``K`` phases: (x (1 x K), P) -> Phi (N x K)."""
+        x = ca.MX.sym("x", 1, K)
+        P = ca.MX.sym("P", self.layout.size)
+        return ca.Function(f"cdmp_basis{K}", [x, P], [self.basis.map(K)(x, P)])
+
     def rollout_chunk(self, K: int) -> ca.Function:
         """``step`` accumulated over ``K`` steps: (s0, U (n_goal x K), dt, P) -> (S, Y).
 
@@ -368,7 +374,7 @@ def build(st: Structure) -> SymbolicModel:
     k3 = f_deriv(s + dt / 2 * k2, u_half, P)
     k4 = f_deriv(s + dt * k3, u_full, P)
     s_next = s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    f_step = ca.Function("cdmp_step", [s, u, dt, P], [ca.cse(s_next), ca.cse(f_output(s, u, P))],
+    f_step = ca.Function("cdmp_step", [s, u, dt, P], ca.cse([s_next, f_output(s, u, P)]),
                          ["s", "u", "dt", "P"], ["s_next", "y"])
 
     # ---- state from kinematics ----------------------------------------------------
