@@ -551,22 +551,34 @@ def _fit_lstsq(Phi, F, ridge):
     return np.linalg.solve(A + lam * np.eye(A.shape[0]), Phi.T @ F).T    # (D, N)
 
 
-def _fit_gd(Phi, F, lr, epochs, W0=None):
-    """The paper's RBFNN gradient descent (eqs. 29-34): per-sample updates
-    ``w <- w + lr (f_d - w.phi) phi`` swept over the demonstration ``epochs`` times."""
+def _fit_gd(Phi, F, lr, epochs, momentum=0.9):
+    """The paper's RBFNN gradient descent on the eq. 29 error (full batch, Nesterov momentum).
+
+    Minimises ``E(w) = 1/(2T) sum_k (f_d,k - w.phi_k)^2`` per degree of freedom with
+    ``epochs`` gradient steps of size ``lr / L`` and Nesterov momentum, in Jacobi-scaled
+    weights (each basis column scaled to unit mean square: the phase gate makes the late
+    columns ~x² smaller, which would otherwise stall plain gradient descent). ``L`` is the
+    largest eigenvalue of the scaled ``Phi^T Phi / T``, so the paper's rates 0.1 / 0.15 are
+    stable for any N. Each epoch uses every sample once.
+    """
     T, N = Phi.shape
-    W = np.zeros((F.shape[1], N)) if W0 is None else W0.copy()
-    lr = np.asarray(lr, float).reshape(-1, 1)
-    for _ in range(epochs):
-        for k in range(T):
-            ph = Phi[k]
-            err = F[k] - W @ ph
-            W += lr * np.outer(err, ph)
-    return W
+    d = 1.0 / np.sqrt(np.maximum(np.einsum("ij,ij->j", Phi, Phi) / T, 1e-300))
+    Ps = Phi * d                                        # Jacobi-scaled basis: unit diagonal
+    A = Ps.T @ Ps / T
+    B = F.T @ Ps / T                                    # (D, N)
+    L = float(np.linalg.eigvalsh(A)[-1])
+    step = np.asarray(lr, float).reshape(-1, 1) / L
+    W = np.zeros((F.shape[1], N))
+    V = np.zeros_like(W)
+    for _ in range(int(epochs)):
+        look = W + momentum * V
+        V = momentum * V - step * (look @ A - B)
+        W = W + V
+    return W * d
 
 
 def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=None, time_scale=1.0,
-        envelope=None, *, epochs: int = 200, lr_position: float = 0.1, lr_orientation: float = 0.15,
+        envelope=None, *, epochs: int = 300, lr_position: float = 0.1, lr_orientation: float = 0.15,
         **dmp_params) -> CompositeDMP:
     """Fit a composite DMP to one demonstration.
 
