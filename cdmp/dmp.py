@@ -331,7 +331,13 @@ class CompositeDMP:
                 if val is not None:
                     raise InvalidInputError(f"{nm} given, but this is a position-only model")
             q0 = qg = wg = w0 = None
-        dt = float(dt)
+        try:
+            time_scale = float(time_scale)
+            dt = float(dt)
+        except (TypeError, ValueError) as e:
+            raise InvalidParameterError(f"time_scale and dt must be numbers: {e}") from e
+        if not np.isfinite(time_scale) or time_scale <= 0:
+            raise InvalidParameterError(f"time_scale (kappa) must be > 0, got {time_scale}")
         if not np.isfinite(dt) or dt <= 0:
             raise InvalidParameterError(f"dt must be > 0 s, got {dt}")
         moving = (np.any(gd != 0) or (ori and np.any(wg != 0)))

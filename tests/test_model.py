@@ -1,0 +1,99 @@
+"""The symbolic model: outputs are consistent derivatives; compiled == interpreted; state round trips."""
+
+import numpy as np
+import pytest
+
+import cdmp
+from cdmp import quaternion as Q
+from cdmp.compiled import compile_function
+
+
+def synthetic_demo(ori=True, T=600, dur=3.0):
+    t = np.linspace(0, dur, T)
+    s = t / dur
+    mj = 10 * s**3 - 15 * s**4 + 6 * s**5
+    p = np.stack([0.3 * mj, 0.1 * np.sin(np.pi * s), 0.05 * mj], 1)
+    q = Q.from_rotation_vector(np.stack([1.2 * mj, 0.3 * np.sin(np.pi * s), -0.2 * mj], 1)) if ori else None
+    return cdmp.Demonstration(t, p, q)
+
+
+@pytest.fixture(scope="module")
+def model():
+    return cdmp.fit(synthetic_demo(), n_basis=15)
+
+
+def test_outputs_are_consistent_derivatives(model):
+    """velocity = d/dt position, acceleration = d/dt velocity, omega = 2 vec(qdot q*),
+    omega_dot = d/dt omega — checked by central differences on a fine moving-goal rollout."""
+    dt = 1e-3
+    tr = model.rollout(goal_position=model.goal_position + [0.05, -0.02, 0.03], goal_velocity=[0.02, 0, 0.01],
+                       goal_angular_velocity=[0.1, -0.05, 0.2], goal_motion_duration=1.0, duration=3.0, dt=dt)
+    c = slice(2, -2)
+    fd = lambda y: np.gradient(y, dt, axis=0)  # noqa: E731
+    # exclude the samples next to the goal's stop (its velocity jumps there)
+    keep = np.abs(tr.t - 1.0) > 3 * dt
+    keep[:2] = keep[-2:] = False
+    assert np.abs(fd(tr.position) - tr.velocity)[keep].max() < 1e-5
+    assert np.abs(fd(tr.velocity) - tr.acceleration)[keep].max() < 1e-4
+    w_fd = 2 * Q.multiply(fd(tr.orientation), Q.conjugate(tr.orientation))[:, 1:]
+    assert np.abs(w_fd - tr.angular_velocity)[keep].max() < 1e-4      # O(dt^2) truncation
+    assert np.abs(fd(tr.angular_velocity) - tr.angular_acceleration)[keep].max() < 1e-3
+    assert np.allclose(np.linalg.norm(tr.orientation, axis=1), 1, atol=1e-12)
+    del c
+
+
+@pytest.mark.parametrize("name", ["step", "init_state", "output"])
+def test_compiled_equals_interpreted(model, name, rng):
+    fn = getattr(model.symbolic, name)
+    comp, interp = compile_function(fn), compile_function(fn, compile=False)
+    assert interp.backend == "interpreted"
+    for _ in range(20):
+        args = []
+        for i in range(fn.n_in()):
+            shape = fn.size_in(i)
+            a = rng.uniform(0.1, 1.0, size=shape)
+            args.append(a)
+        if name != "init_state":
+            args[-1] = model.param_vector()
+        else:
+            args[-1] = model.param_vector()
+            args[0][3:7, 0] = Q.normalize(args[0][3:7, 0])
+        for x, y in zip(comp(*args), interp(*args)):
+            assert np.allclose(x, y, rtol=1e-12, atol=1e-12)
+    if comp.backend != "compiled":
+        pytest.fail("no C compiler: the compiled path was not exercised")
+
+
+def test_init_state_reproduces_pose_and_twist(model, rng):
+    """init_state inverts the output map: outputs at the initial state give back the pose and twist."""
+    P = model.param_vector()
+    f_init, f_out = model.compiled("init_state"), model.compiled("output")
+    for _ in range(20):
+        p = rng.normal(size=3) * 0.2
+        q = Q.normalize(rng.normal(size=4))
+        v, w = rng.normal(size=3) * 0.1, rng.normal(size=3) * 0.5
+        u = np.concatenate([rng.normal(size=3), rng.normal(size=3) * 0.05, Q.normalize(rng.normal(size=4)),
+                            rng.normal(size=3) * 0.1])
+        (s,) = f_init(np.concatenate([p, q]), np.concatenate([v, w]), u, P)
+        (y,) = f_out(s, u, P)
+        y = y.ravel()
+        assert np.allclose(y[0:3], p, atol=1e-12) and np.allclose(y[3:6], v, atol=1e-12)
+        assert Q.angle_between(y[9:13], q) < 1e-7
+        assert np.allclose(y[13:16], w, atol=1e-9)
+
+
+def test_position_only_model_matches_composite_position():
+    d = synthetic_demo()
+    dp = cdmp.Demonstration(d.t, d.position)
+    m_full, m_pos = cdmp.fit(d, n_basis=12), cdmp.fit(dp, n_basis=12)
+    a = m_full.rollout(goal_position=[0.4, 0.1, 0.0], dt=0.005)
+    b = m_pos.rollout(goal_position=[0.4, 0.1, 0.0], dt=0.005)
+    # the tau law weighs orientation too, so compare with tau adaptation off
+    m_full2 = cdmp.fit(d, n_basis=12, tau_adaptation=False)
+    m_pos2 = cdmp.fit(dp, n_basis=12, tau_adaptation=False)
+    a = m_full2.rollout(goal_position=[0.4, 0.1, 0.0], dt=0.005)
+    b = m_pos2.rollout(goal_position=[0.4, 0.1, 0.0], dt=0.005)
+    assert b.orientation is None
+    assert np.abs(a.position - b.position).max() < 1e-12
+    with pytest.raises(cdmp.InvalidInputError, match="position-only"):
+        m_pos.rollout(goal_orientation=[1, 0, 0, 0])
