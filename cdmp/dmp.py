@@ -29,6 +29,7 @@ FORMAT = "cdmp.CompositeDMP"
 VERSION = 1
 CHUNK = 256                 # steps per compiled rollout call
 MAX_ROLLOUT_STEPS = 20_000_000
+_COMPILED: dict = {}        # (Structure, function name) -> CompiledFunction, per process
 
 
 @dataclass(frozen=True)
@@ -259,10 +260,18 @@ class CompositeDMP:
     def compiled(self, name: str):
         """Compiled (cached) callable of a symbolic function: ``"step"``, ``"init_state"``, ...
         or ``"roll"`` for the rollout chunk."""
+        key = (self.structure, name)
+        if key in _COMPILED:
+            return _COMPILED[key]
         if name not in self._compiled:
             sym = self.symbolic
-            fn = sym.rollout_chunk(CHUNK) if name == "roll" else getattr(sym, name)
-            self._compiled[name] = compile_function(fn)
+            if name == "roll":
+                fn = sym.rollout_chunk(CHUNK)
+            elif name == "basis_batch":
+                fn = sym.basis_chunk(CHUNK)
+            else:
+                fn = getattr(sym, name)
+            self._compiled[name] = _COMPILED[key] = compile_function(fn)
         return self._compiled[name]
 
     # ------------------------------------------------------------------ rollout
@@ -322,7 +331,13 @@ class CompositeDMP:
                 if val is not None:
                     raise InvalidInputError(f"{nm} given, but this is a position-only model")
             q0 = qg = wg = w0 = None
-        dt = float(dt)
+        try:
+            time_scale = float(time_scale)
+            dt = float(dt)
+        except (TypeError, ValueError) as e:
+            raise InvalidParameterError(f"time_scale and dt must be numbers: {e}") from e
+        if not np.isfinite(time_scale) or time_scale <= 0:
+            raise InvalidParameterError(f"time_scale (kappa) must be > 0, got {time_scale}")
         if not np.isfinite(dt) or dt <= 0:
             raise InvalidParameterError(f"dt must be > 0 s, got {dt}")
         moving = (np.any(gd != 0) or (ori and np.any(wg != 0)))
@@ -384,8 +399,14 @@ class CompositeDMP:
         """``Phi[k, i] = phi_i(x_k)`` from the symbolic model's basis, (T, N)."""
         x = np.asarray(x, float).ravel()
         P = self.param_vector()
-        f = self.symbolic.basis.map(x.size)
-        return np.asarray(f(x[None, :], P)).T
+        f = self.compiled("basis_batch")
+        out = np.empty((x.size, self.params.n_basis))
+        for a in range(0, x.size, CHUNK):
+            b = min(a + CHUNK, x.size)
+            xc = np.zeros(CHUNK)
+            xc[: b - a] = x[a:b]
+            out[a:b] = f(xc[None, :], P)[0][:, : b - a].T
+        return out
 
     def forcing(self, x):
         """Learned forcing terms at phases ``x``: ``f_p`` (T, 3), ``f_o`` (T, 3) or None."""
@@ -536,22 +557,34 @@ def _fit_lstsq(Phi, F, ridge):
     return np.linalg.solve(A + lam * np.eye(A.shape[0]), Phi.T @ F).T    # (D, N)
 
 
-def _fit_gd(Phi, F, lr, epochs, W0=None):
-    """The paper's RBFNN gradient descent (eqs. 29-34): per-sample updates
-    ``w <- w + lr (f_d - w.phi) phi`` swept over the demonstration ``epochs`` times."""
+def _fit_gd(Phi, F, lr, epochs, momentum=0.9):
+    """The paper's RBFNN gradient descent on the eq. 29 error (full batch, Nesterov momentum).
+
+    Minimises ``E(w) = 1/(2T) sum_k (f_d,k - w.phi_k)^2`` per degree of freedom with
+    ``epochs`` gradient steps of size ``lr / L`` and Nesterov momentum, in Jacobi-scaled
+    weights (each basis column scaled to unit mean square: the phase gate makes the late
+    columns ~x² smaller, which would otherwise stall plain gradient descent). ``L`` is the
+    largest eigenvalue of the scaled ``Phi^T Phi / T``, so the paper's rates 0.1 / 0.15 are
+    stable for any N. Each epoch uses every sample once.
+    """
     T, N = Phi.shape
-    W = np.zeros((F.shape[1], N)) if W0 is None else W0.copy()
-    lr = np.asarray(lr, float).reshape(-1, 1)
-    for _ in range(epochs):
-        for k in range(T):
-            ph = Phi[k]
-            err = F[k] - W @ ph
-            W += lr * np.outer(err, ph)
-    return W
+    d = 1.0 / np.sqrt(np.maximum(np.einsum("ij,ij->j", Phi, Phi) / T, 1e-300))
+    Ps = Phi * d                                        # Jacobi-scaled basis: unit diagonal
+    A = Ps.T @ Ps / T
+    B = F.T @ Ps / T                                    # (D, N)
+    L = float(np.linalg.eigvalsh(A)[-1])
+    step = np.asarray(lr, float).reshape(-1, 1) / L
+    W = np.zeros((F.shape[1], N))
+    V = np.zeros_like(W)
+    for _ in range(int(epochs)):
+        look = W + momentum * V
+        V = momentum * V - step * (look @ A - B)
+        W = W + V
+    return W * d
 
 
 def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=None, time_scale=1.0,
-        envelope=None, *, epochs: int = 200, lr_position: float = 0.1, lr_orientation: float = 0.15,
+        envelope=None, *, epochs: int = 300, lr_position: float = 0.1, lr_orientation: float = 0.15,
         **dmp_params) -> CompositeDMP:
     """Fit a composite DMP to one demonstration.
 
