@@ -26,9 +26,8 @@ from cdmp.joint_filter import execute, plot_execution
 from cdmp.robot import Robot, place_demonstration
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DATA = os.path.join(HERE, "..", "..", "shared", "data", "robotasks9", "pouring.npy")
-if not os.path.exists(DATA):
-    DATA = "/work/shared/data/robotasks9/pouring.npy"
+DATA = os.path.join(os.environ.get("CDMP_DATA", os.path.join(HERE, "..", "..", "shared", "data")),
+                    "robotasks9", "pouring.npy")
 OUT = os.environ.get("CDMP_EXAMPLE_OUT", os.getcwd())
 
 robot = Robot.load("panda")                                   # frame panda_hand_tcp, fingers locked

@@ -14,9 +14,9 @@ from cdmp import quaternion as Q
 from cdmp.joint_filter import JointFilter, execute, sphere_directions, VIOLATION_TOL
 from cdmp.robot import Robot, example_robot_data_dir, place_demonstration
 
-POURING = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "robotasks9", "pouring.npy")
-if not os.path.exists(POURING):
-    POURING = "/work/shared/data/robotasks9/pouring.npy"
+from conftest import robotasks_path
+
+POURING = robotasks_path("pouring")
 
 DT = 0.001
 LIMITS = cdmp.Limits(linear_velocity=0.25, angular_velocity=1.0)   # collaborative-operation speed
