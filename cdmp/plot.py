@@ -1,0 +1,270 @@
+"""Figures of demonstrations and planned trajectories (matplotlib, imported lazily).
+
+Every ``plot_*`` function draws into the axes it is given (``ax=None`` / ``axes=None``: a new
+figure, made without :mod:`matplotlib.pyplot`, so no display is needed) and returns the figure.
+Units: m, m/s, rad, rad/s, s. :func:`save_figure` writes a PNG atomically;
+:func:`save_report_figures` draws the standard set of ``cdmp solve``:
+
+``path.png``         3-D path: demonstration, plan, the goal's path, start and end
+``position.png``     per-axis position of the plan and of the goal (and the demonstration)
+``velocity.png``     speed and angular speed against their limits; per-axis velocity with the goal's
+``orientation.png``  quaternion components with the goal's; angle to the goal (log scale)
+``tau.png``          temporal scaling tau, its rate, and the phase x
+"""
+
+from __future__ import annotations
+
+import io
+import os
+
+import numpy as np
+
+from . import quaternion as Q
+
+__all__ = ["plot_path", "plot_positions", "plot_velocities", "plot_speeds", "plot_orientation",
+           "plot_angular_velocity", "plot_orientation_error", "plot_tau", "save_figure",
+           "save_report_figures", "new_figure", "MAX_PLOT_POINTS"]
+
+#: Trajectories are thinned to at most this many points per curve (the figures look the same).
+MAX_PLOT_POINTS = 4000
+AXES = ("x", "y", "z")
+COLORS = ("tab:red", "tab:green", "tab:blue", "tab:purple")
+
+
+def new_figure(rows=1, cols=1, *, figsize=None, projection=None, sharex=True):
+    """A matplotlib ``Figure`` (not registered with pyplot) and its axes (flat list)."""
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=figsize or (7.0, 2.2 * rows + 0.8), layout="constrained")
+    if projection is not None:
+        return fig, [fig.add_subplot(rows, cols, i + 1, projection=projection)
+                     for i in range(rows * cols)]
+    axs = fig.subplots(rows, cols, sharex=sharex, squeeze=False)
+    return fig, list(axs.ravel())
+
+
+def _idx(n):
+    step = max(1, int(np.ceil(n / MAX_PLOT_POINTS)))
+    i = np.arange(0, n, step)
+    if i[-1] != n - 1:
+        i = np.append(i, n - 1)
+    return i
+
+
+def _axes(axes, rows, **kw):
+    if axes is None:
+        return new_figure(rows, **kw)
+    axes = list(np.ravel(axes)) if not hasattr(axes, "plot") else [axes]
+    return axes[0].figure, axes
+
+
+def _goal_velocity(traj):
+    return np.gradient(traj.goal_position, traj.t, axis=0) if len(traj.t) > 1 else \
+        np.zeros_like(traj.goal_position)
+
+
+def plot_path(traj, demo=None, ax=None, title="3-D path", label="plan"):
+    """3-D path of the plan (and the demonstration), with the goal's path and the end points."""
+    if ax is None:
+        fig, (ax,) = new_figure(1, figsize=(6.4, 5.6), projection="3d")
+    fig = ax.figure
+    i = _idx(len(traj.t))
+    p = traj.position[i]
+    if demo is not None:
+        d = demo.position[_idx(demo.n_samples)]
+        ax.plot(d[:, 0], d[:, 1], d[:, 2], "k--", lw=1.2, label="demonstration")
+    ax.plot(p[:, 0], p[:, 1], p[:, 2], color="tab:blue", lw=2.0, label=label)
+    g = traj.goal_position[i]
+    moved = np.ptp(g, axis=0).max() > 1e-9
+    if moved:
+        ax.plot(g[:, 0], g[:, 1], g[:, 2], color="tab:orange", lw=2.5, label="goal path")
+    ax.scatter(*p[0], color="tab:green", s=40, label="start", depthshade=False)
+    ax.scatter(*g[0], color="tab:orange", marker="x", s=50, label="goal at t = 0" if moved else "goal",
+               depthshade=False)
+    if moved:
+        ax.scatter(*g[-1], color="tab:red", marker="*", s=90, label="final goal", depthshade=False)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(title)
+    ax.legend(loc="upper left", fontsize="small")
+    return fig
+
+
+def plot_positions(traj, demo=None, axes=None, title="Position", goal=True):
+    """Per-axis position against time, with the goal's (dashed) and the demonstration's (dotted)."""
+    fig, axs = _axes(axes, 3)
+    i = _idx(len(traj.t))
+    for k, ax in enumerate(axs[:3]):
+        ax.plot(traj.t[i], traj.position[i, k], color=COLORS[k], lw=1.8, label=f"{AXES[k]} (plan)")
+        if goal:
+            ax.plot(traj.t[i], traj.goal_position[i, k], "--", color="tab:orange", lw=1.4,
+                    label=f"goal {AXES[k]}")
+        if demo is not None:
+            ax.plot(demo.t - demo.t[0], demo.position[:, k], ":", color="k", lw=1.2,
+                    label="demonstration")
+        ax.set_ylabel(f"{AXES[k]} [m]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    axs[0].set_title(title)
+    axs[2].set_xlabel("time [s]")
+    return fig
+
+
+def plot_velocities(traj, axes=None, title="Velocity", goal=True):
+    """Per-axis linear velocity against time, with the goal's velocity (dashed)."""
+    fig, axs = _axes(axes, 3)
+    i = _idx(len(traj.t))
+    gv = _goal_velocity(traj) if goal else None
+    for k, ax in enumerate(axs[:3]):
+        ax.plot(traj.t[i], traj.velocity[i, k], color=COLORS[k], lw=1.8, label=f"v{AXES[k]} (plan)")
+        if goal:
+            ax.plot(traj.t[i], gv[i, k], "--", color="tab:orange", lw=1.4, label=f"goal v{AXES[k]}")
+        ax.set_ylabel(f"v{AXES[k]} [m/s]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    axs[0].set_title(title)
+    axs[2].set_xlabel("time [s]")
+    return fig
+
+
+def plot_speeds(traj, limits=None, axes=None, title="Speed against the limits"):
+    """``|v|`` (and ``|omega|``) against time with the limits of ``limits`` (a :class:`cdmp.Limits`)."""
+    ori = traj.angular_velocity is not None
+    fig, axs = _axes(axes, 2 if ori else 1)
+    i = _idx(len(traj.t))
+    ax = axs[0]
+    ax.plot(traj.t[i], traj.speed[i], color="tab:blue", lw=1.8, label="|v| (plan)")
+    if limits is not None and limits.linear_velocity is not None:
+        ax.axhline(limits.linear_velocity, color="tab:red", ls="--", lw=1.4,
+                   label=f"limit {limits.linear_velocity:g} m/s")
+    ax.set_ylabel("|v| [m/s]")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    if ori:
+        ax = axs[1]
+        ax.plot(traj.t[i], traj.angular_speed[i], color="tab:purple", lw=1.8, label="|ω| (plan)")
+        if limits is not None and limits.angular_velocity is not None:
+            ax.axhline(limits.angular_velocity, color="tab:red", ls="--", lw=1.4,
+                       label=f"limit {limits.angular_velocity:g} rad/s")
+        ax.set_ylabel("|ω| [rad/s]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    axs[-1].set_xlabel("time [s]")
+    return fig
+
+
+def plot_orientation(traj, demo=None, axes=None, title="Orientation (unit quaternion)", goal=True,
+                     label="plan", style="-"):
+    """Quaternion components ``w, x, y, z`` against time, with the goal's (dashed)."""
+    fig, axs = _axes(axes, 4)
+    i = _idx(len(traj.t))
+    names = ("w", "x", "y", "z")
+    for k, ax in enumerate(axs[:4]):
+        ax.plot(traj.t[i], traj.orientation[i, k], style, color=COLORS[k], lw=1.8,
+                label=f"q{names[k]} ({label})")
+        if goal and traj.goal_orientation is not None:
+            ax.plot(traj.t[i], traj.goal_orientation[i, k], "--", color="tab:orange", lw=1.2,
+                    label=f"goal q{names[k]}")
+        if demo is not None and demo.orientation is not None:
+            ax.plot(demo.t - demo.t[0], demo.orientation[:, k], ":", color="k", lw=1.2,
+                    label="demonstration")
+        ax.set_ylabel(f"q{names[k]} [-]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    axs[0].set_title(title)
+    axs[-1].set_xlabel("time [s]")
+    return fig
+
+
+def plot_angular_velocity(traj, axes=None, title="Angular velocity", label="plan", style="-",
+                          t=None, omega=None):
+    """Per-axis angular velocity ``omega`` (world frame) against time (or given ``t``, ``omega``)."""
+    fig, axs = _axes(axes, 3)
+    t = traj.t if t is None else t
+    w = traj.angular_velocity if omega is None else omega
+    i = _idx(len(t))
+    for k, ax in enumerate(axs[:3]):
+        ax.plot(t[i], w[i, k], style, color=COLORS[k], lw=1.6, label=f"ω{AXES[k]} ({label})")
+        ax.set_ylabel(f"ω{AXES[k]} [rad/s]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    axs[0].set_title(title)
+    axs[-1].set_xlabel("time [s]")
+    return fig
+
+
+def plot_orientation_error(traj, ax=None, title="Orientation error to the goal", tolerance=1e-3):
+    """Geodesic angle between the plan's and the goal's orientation (log scale), rad."""
+    if ax is None:
+        fig, (ax,) = new_figure(1, figsize=(7.0, 3.0))
+    i = _idx(len(traj.t))
+    e = Q.angle_between(traj.orientation[i], traj.goal_orientation[i])
+    ax.semilogy(traj.t[i], np.maximum(e, 1e-12), color="tab:purple", lw=1.8, label="∠(q, q_g)")
+    if tolerance:
+        ax.axhline(tolerance, color="tab:red", ls="--", lw=1.2, label=f"{tolerance:g} rad")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("angle to goal [rad]")
+    ax.set_title(title)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(loc="best", fontsize="small")
+    return ax.figure
+
+
+def plot_tau(traj, axes=None, title="Temporal scaling", phase=True, rate=True):
+    """``tau`` (s) and, optionally, its rate ``tau'`` and the phase ``x`` against time."""
+    rows = 1 + int(rate) + int(phase)
+    fig, axs = _axes(axes, rows)
+    i = _idx(len(traj.t))
+    axs[0].plot(traj.t[i], traj.tau[i], color="tab:blue", lw=1.8, label="τ")
+    axs[0].set_ylabel("τ [s]")
+    axs[0].set_title(title)
+    r = 1
+    if rate:
+        td = np.gradient(traj.tau, traj.t)
+        axs[r].plot(traj.t[i], td[i], color="tab:cyan", lw=1.6, label="dτ/dt")
+        axs[r].set_ylabel("dτ/dt [-]")
+        r += 1
+    if phase:
+        axs[r].plot(traj.t[i], traj.phase[i], color="tab:green", lw=1.6, label="phase x")
+        axs[r].set_ylabel("x [-]")
+    for ax in axs[:rows]:
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize="small")
+    axs[rows - 1].set_xlabel("time [s]")
+    return fig
+
+
+def save_figure(fig, path, dpi=110) -> str:
+    """Write ``fig`` as PNG to ``path`` atomically; returns ``path``."""
+    from .io import atomic_write_bytes
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi)
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
+def save_report_figures(traj, demo, limits, out_dir, title="") -> list[str]:
+    """Draw the standard figures of a solved problem into ``out_dir``; returns their file names."""
+    os.makedirs(out_dir, exist_ok=True)
+    pre = f"{title}: " if title else ""
+    figs = {
+        "path.png": plot_path(traj, demo, title=f"{pre}3-D path"),
+        "position.png": plot_positions(traj, demo, title=f"{pre}position and goal"),
+    }
+    ori = traj.orientation is not None
+    fig, axs = new_figure(5 if ori else 4)
+    plot_speeds(traj, limits, axes=axs[:2 if ori else 1], title=f"{pre}speed against the limits")
+    plot_velocities(traj, axes=axs[2 if ori else 1:], title="velocity and goal velocity")
+    figs["velocity.png"] = fig
+    if ori:
+        fig, axs = new_figure(5)
+        plot_orientation(traj, demo, axes=axs[:4], title=f"{pre}orientation and goal")
+        plot_orientation_error(traj, ax=axs[4])
+        figs["orientation.png"] = fig
+    figs["tau.png"] = plot_tau(traj, title=f"{pre}temporal scaling and phase")
+    names = []
+    for name, fig in figs.items():
+        save_figure(fig, os.path.join(out_dir, name))
+        names.append(name)
+    return names
