@@ -32,7 +32,8 @@ try:  # Python >= 3.11
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
-__all__ = ["Problem", "load_problem", "problem_from_dict", "builtin_problem", "SCHEMA",
+__all__ = ["Problem", "load_problem", "read_problem_data", "apply_overrides", "problem_from_dict",
+           "builtin_problem", "SCHEMA",
            "MAX_PROBLEM_BYTES", "QUATERNION_TOLERANCE"]
 
 #: Problem files larger than this are rejected (they are a few hundred bytes normally).
@@ -420,15 +421,8 @@ def problem_from_dict(data: dict, source: str = "<problem>", base_dir: str | Non
                    envelope=out.get("envelope"), robot=robot, description=top.get("description", ""))
 
 
-def load_problem(path) -> Problem:
-    """Read and validate a problem file (TOML).
-
-    Raises
-    ------
-    ProblemError
-        The file is missing, unreadable, too large, not TOML, or a field is invalid; the one-line
-        message names the file and the field.
-    """
+def read_problem_data(path) -> dict:
+    """The raw table of a problem file (TOML), not yet validated; errors are ProblemError."""
     path = os.fspath(path)
     try:
         with open(path, "rb") as f:
@@ -449,11 +443,53 @@ def load_problem(path) -> Problem:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ProblemError(_one_line(f"{path}: not valid TOML: {e}")) from None
+    return data
+
+
+def apply_overrides(data: dict, overrides, source="<problem>") -> dict:
+    """Set ``SECTION.KEY = VALUE`` overrides (strings; VALUE in TOML syntax) on a problem table.
+
+    ``"task.dt=0.005"``, ``"fit.method=\"gd\""`` (or unquoted ``fit.method=gd``),
+    ``"task.goal_position=[0.5, 0, 0.2]"``. Returns a new dict; validation happens later.
+    """
+    import copy
+    data = copy.deepcopy(data)
+    for item in overrides or ():
+        if "=" not in item:
+            raise ProblemError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. task.dt=0.005")
+        key, value = (s.strip() for s in item.split("=", 1))
+        parts = key.split(".")
+        if len(parts) != 2 or not all(parts):
+            raise ProblemError(f"--set {item!r}: the key must be SECTION.KEY, e.g. task.dt")
+        try:
+            v = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            v = value  # a bare word: a string
+        sec = data.setdefault(parts[0], {})
+        if not isinstance(sec, dict):
+            raise ProblemError(f"{source}: {parts[0]}: is not a section")
+        sec[parts[1]] = v
+    return data
+
+
+def load_problem(path, overrides=None) -> Problem:
+    """Read and validate a problem file (TOML), after applying ``overrides`` (see
+    :func:`apply_overrides`).
+
+    Raises
+    ------
+    ProblemError
+        The file is missing, unreadable, too large, not TOML, or a field is invalid; the one-line
+        message names the file and the field.
+    """
+    path = os.fspath(path)
+    data = apply_overrides(read_problem_data(path), overrides, path)
     return problem_from_dict(data, source=path, base_dir=os.path.dirname(os.path.abspath(path)))
 
 
-def builtin_problem(name: str | None = None) -> Problem:
+def builtin_problem(name: str | None = None, overrides=None) -> Problem:
     """A built-in problem of :mod:`cdmp.builtin` (default: the paper's Fig. 7 case)."""
     from .builtin import DEFAULT_PROBLEM, problem_dict
     name = name or DEFAULT_PROBLEM
-    return problem_from_dict(problem_dict(name), source=f"builtin:{name}")
+    src = f"builtin:{name}"
+    return problem_from_dict(apply_overrides(problem_dict(name), overrides, src), source=src)

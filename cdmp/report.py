@@ -38,7 +38,7 @@ from .io import atomic_write_json
 __all__ = ["solve", "write_report", "fit_stage", "plan_stage", "certify_stage",
            "rollout_planner", "planner_planner", "nominal_rollout_check", "library_certifier",
            "certificate_section", "trajectory_metrics", "reproduction_error", "PLANNER", "CERTIFIER",
-           "GOAL_POSITION_TOLERANCE", "GOAL_ORIENTATION_TOLERANCE", "LIMIT_TOLERANCE"]
+           "write_trajectory_csv", "read_trajectory_csv", "GOAL_POSITION_TOLERANCE", "GOAL_ORIENTATION_TOLERANCE", "LIMIT_TOLERANCE"]
 
 #: A plan "reached" the goal when its final errors are within these (m, rad).
 GOAL_POSITION_TOLERANCE = 1e-3
@@ -100,6 +100,10 @@ def fit_stage(problem, demo, progress=_noop):
     method = opts.pop("method")
     kw = dict(problem.dmp_params())
     if method == "nlp":
+        import importlib.util
+        if importlib.util.find_spec("cdmp.constrained") is None:
+            raise problem.error("fit.method", "'nlp' needs the constrained fit (cdmp.constrained), "
+                                "which this installation lacks; use 'lstsq' or 'gd'")
         kw.update(limits=problem.make_limits(), envelope=problem.make_envelope(),
                   time_scale=problem.task.get("time_scale", 1.0))
     progress(f"fitting: method {method}, N = {kw.get('n_basis', 10)} basis functions, "
@@ -363,7 +367,7 @@ def solve(problem, out_dir=None, *, plots: bool = True, planner=None, certifier=
             model.save(os.path.join(out_dir, "model.json"))
             report["files"].append("model.json")
         if save_trajectory:
-            traj.to_csv(os.path.join(out_dir, "trajectory.csv"))
+            write_trajectory_csv(traj, os.path.join(out_dir, "trajectory.csv"))
             report["files"].append("trajectory.csv")
         if plots:
             from .plot import save_report_figures
@@ -395,3 +399,85 @@ def _jsonable(o):
 def write_report(report: dict, path) -> None:
     """Write ``report`` as JSON atomically (non-finite numbers become null)."""
     atomic_write_json(path, _jsonable(report))
+
+
+# =========================================================================== trajectory files
+_TRAJ_COLUMNS = {
+    "position": ["x", "y", "z"], "velocity": ["vx", "vy", "vz"],
+    "acceleration": ["ax", "ay", "az"], "orientation": ["qw", "qx", "qy", "qz"],
+    "angular_velocity": ["wx", "wy", "wz"], "angular_acceleration": ["dwx", "dwy", "dwz"],
+    "tau": ["tau"], "phase": ["phase"], "goal_position": ["gx", "gy", "gz"],
+    "goal_orientation": ["gqw", "gqx", "gqy", "gqz"],
+}
+_ORI_FIELDS = ("orientation", "angular_velocity", "angular_acceleration", "goal_orientation")
+#: Trajectory files with more rows than this are rejected (20 min at 1 kHz).
+MAX_TRAJECTORY_ROWS = 1_200_000
+
+
+def write_trajectory_csv(traj, path) -> None:
+    """Write every field of a :class:`cdmp.Trajectory` (and its goal) as CSV, atomically.
+
+    Columns ``t, x, y, z, vx, vy, vz, ax, ay, az[, qw, qx, qy, qz, wx, wy, wz, dwx, dwy, dwz],
+    tau, phase, gx, gy, gz[, gqw, gqx, gqy, gqz]`` (SI units); read back with
+    :func:`read_trajectory_csv`.
+    """
+    import io as _io
+    from .io import atomic_write_text
+    ori = traj.orientation is not None
+    names, cols = ["t"], [traj.t[:, None]]
+    for f, c in _TRAJ_COLUMNS.items():
+        if f in _ORI_FIELDS and not ori:
+            continue
+        v = np.asarray(getattr(traj, f), float)
+        cols.append(v.reshape(len(traj.t), -1))
+        names += c
+    buf = _io.StringIO()
+    np.savetxt(buf, np.hstack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.12g")
+    atomic_write_text(path, buf.getvalue())
+
+
+def read_trajectory_csv(path):
+    """Read a file of :func:`write_trajectory_csv` into a :class:`cdmp.Trajectory`.
+
+    Raises :class:`cdmp.errors.InvalidInputError` naming the file and what is wrong.
+    """
+    from .dmp import Trajectory
+    from .errors import InvalidInputError
+    path = os.fspath(path)
+    try:
+        with open(path, "r", encoding="utf-8") as f:
+            header = f.readline().strip().split(",")
+            text = f.read(512 * 1024 * 1024 + 1)
+    except FileNotFoundError:
+        raise InvalidInputError(f"{path}: no such trajectory file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InvalidInputError(f"{path}: cannot read: {e}") from None
+    ori = "qw" in header
+    want = ["t"] + [c for f, cs in _TRAJ_COLUMNS.items() if ori or f not in _ORI_FIELDS for c in cs]
+    if [h.strip() for h in header] != want:
+        raise InvalidInputError(f"{path}: not a cdmp trajectory file (header must be "
+                                f"{','.join(want)}); write one with 'cdmp plan'")
+    rows = [r for r in text.splitlines() if r.strip()]
+    if len(rows) < 2:
+        raise InvalidInputError(f"{path}: needs at least 2 samples, has {len(rows)}")
+    if len(rows) > MAX_TRAJECTORY_ROWS:
+        raise InvalidInputError(f"{path}: more than {MAX_TRAJECTORY_ROWS} samples")
+    try:
+        a = np.array([[float(x) for x in r.split(",")] for r in rows], float)
+    except ValueError as e:
+        raise InvalidInputError(f"{path}: a row is not numeric: {e}") from None
+    if a.ndim != 2 or a.shape[1] != len(want):
+        raise InvalidInputError(f"{path}: every row needs {len(want)} values (truncated file?)")
+    if not np.isfinite(a).all():
+        raise InvalidInputError(f"{path}: has non-finite values")
+    if (np.diff(a[:, 0]) <= 0).any():
+        raise InvalidInputError(f"{path}: time (column t) must be strictly increasing")
+    k, d = 1, {"t": a[:, 0]}
+    for f, cs in _TRAJ_COLUMNS.items():
+        if f in _ORI_FIELDS and not ori:
+            d[f] = None
+            continue
+        v = a[:, k:k + len(cs)]
+        d[f] = v[:, 0] if len(cs) == 1 else v
+        k += len(cs)
+    return Trajectory(**d)

@@ -1,0 +1,8 @@
+"""``python -m cdmp``: the ``cdmp`` command (see :mod:`cdmp.cli`)."""
+
+import sys
+
+from .cli import main
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,381 @@
+"""The ``cdmp`` command: solve problem files, fit, plan, certify and plot.
+
+Run ``cdmp --help`` or ``cdmp COMMAND --help``. Exit status:
+
+====  =====================================================================
+0     success
+1     bad input (problem, model or data file; parameter) or infeasible task;
+      with ``--strict`` also a plan that breaks a limit, misses the goal or
+      whose certificate does not hold
+2     usage error (unknown option, missing argument)
+3     internal error (a bug: please report it with the ``--debug`` traceback)
+130   interrupted (Ctrl-C)
+====  =====================================================================
+
+Errors are one line on stderr (``cdmp: error: ...``); ``--debug`` adds the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+import traceback
+import warnings
+
+__all__ = ["main", "build_parser", "EXIT_OK", "EXIT_INPUT", "EXIT_USAGE", "EXIT_INTERNAL"]
+
+EXIT_OK, EXIT_INPUT, EXIT_USAGE, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+_EPILOG = """\
+examples:
+  cdmp solve                                   the paper's Fig. 7 composite moving-goal case
+  cdmp solve problems/paper_fig4_moving_goal.toml --out out/fig4
+  cdmp solve P.toml --set task.dt=0.005 --set fit.method=gd
+  cdmp fit P.toml --out model.json
+  cdmp plan model.json P.toml --out trajectory.csv
+  cdmp certify model.json P.toml --out certificate.json
+  cdmp plot trajectory.csv --problem P.toml --out figures/
+  cdmp check P.toml
+
+exit status: 0 ok, 1 bad input or infeasible (and, with --strict, a failed check),
+2 usage, 3 internal error (rerun with --debug for the traceback).
+The problem file format is documented in problems/README.md.
+"""
+
+
+class _Usage(Exception):
+    """A usage error found after parsing (exit 2)."""
+
+
+class _Failed(Exception):
+    """A --strict check failed (exit 1)."""
+
+
+# =========================================================================== output helpers
+class _Out:
+    def __init__(self, args):
+        self.quiet = getattr(args, "quiet", False)
+        self.json = getattr(args, "json", False)
+        self.t0 = time.perf_counter()
+
+    def progress(self, msg):
+        if not self.quiet:
+            print(f"[{time.perf_counter() - self.t0:6.2f} s] {msg}", file=sys.stderr, flush=True)
+
+    def result(self, summary: dict, lines):
+        """The machine-readable summary (--json) or the human lines (unless --quiet)."""
+        if self.json:
+            from .report import _jsonable
+            print(json.dumps(_jsonable(summary), indent=2, allow_nan=False))
+        elif not self.quiet:
+            for line in lines:
+                print(line)
+
+
+def _fmt(v, unit="", scale=1.0, digits=3):
+    if v is None:
+        return "-"
+    return f"{v * scale:.{digits}g}{(' ' + unit) if unit else ''}"
+
+
+def _plan_lines(plan):
+    eo = plan.get("final_orientation_error")
+    ws = plan.get("max_angular_speed")
+    return [
+        f"  plan     {plan['method']}: final error {_fmt(plan['final_position_error'], 'mm', 1e3)}"
+        + ("" if eo is None else f" / {_fmt(eo, 'rad')}")
+        + (" (goal reached)" if plan.get("goal_reached") else " (goal NOT reached)"),
+        f"           max |v| {_fmt(plan['max_linear_speed'], 'm/s')}"
+        + ("" if ws is None else f", max |w| {_fmt(ws, 'rad/s')}")
+        + f", {plan['limit_violations']} limit violation(s)",
+    ]
+
+
+def _cert_lines(cert):
+    m = ", ".join(f"{k} {_fmt(v)}" for k, v in (cert.get("margin") or {}).items()) or "no limits set"
+    return [f"  certify  {cert.get('method')}: {'holds' if cert['holds'] else 'DOES NOT hold'}"
+            f" (margin: {m})"]
+
+
+# =========================================================================== loading
+def _problem(args):
+    from .problem import builtin_problem, load_problem
+    sets = getattr(args, "set", None) or []
+    if getattr(args, "problem", None):
+        return load_problem(args.problem, sets)
+    return builtin_problem(getattr(args, "builtin", None), sets)
+
+
+def _strict(args, plan=None, cert=None):
+    if not getattr(args, "strict", False):
+        return
+    why = []
+    if plan is not None and plan["limit_violations"]:
+        why.append(f"the plan breaks a limit at {plan['limit_violations']} sample(s)")
+    if plan is not None and not plan["goal_reached"]:
+        why.append("the plan does not reach the goal (1 mm / 1e-3 rad)")
+    if cert is not None and not cert["holds"]:
+        why.append(f"the certificate ({cert.get('method')}) does not hold")
+    if why:
+        raise _Failed("; ".join(why))
+
+
+# =========================================================================== commands
+def cmd_solve(args, out):
+    from .report import solve
+    problem = _problem(args)
+    out_dir = args.out or os.path.join("cdmp-output", problem.name)
+    report = solve(problem, out_dir, plots=not args.no_plots, progress=out.progress,
+                   save_trajectory=args.save_trajectory)
+    fit, plan, cert = report["fit"], report["plan"], report["certificate"]
+    lines = [f"{problem.name} ({problem.source})",
+             f"  fit      {fit['method']}, N = {fit['n_basis']}: reproduction RMSE "
+             f"{_fmt(fit['rmse_position'], 'mm', 1e3)}"
+             + ("" if fit["rmse_orientation"] is None else f" / {_fmt(fit['rmse_orientation'], 'rad')}")
+             + f" ({fit['seconds']:.2f} s)",
+             *_plan_lines(plan), *_cert_lines(cert),
+             f"  wrote    {os.path.join(out_dir, 'report.json')}"
+             + (f" and {len(report['figures'])} figure(s)" if report["figures"] else "")]
+    out.result({"report": os.path.join(out_dir, "report.json"), **report}, lines)
+    _strict(args, plan, cert)
+
+
+def cmd_fit(args, out):
+    from .report import fit_stage
+    problem = _problem(args)
+    demo = problem.load_demonstration()
+    model, sec = fit_stage(problem, demo, out.progress)
+    path = args.out or f"{problem.name}.model.json"
+    model.save(path)
+    out.result({"model": path, "fit": sec},
+               [f"fitted {model!r}: reproduction RMSE {_fmt(sec['rmse_position'], 'mm', 1e3)}"
+                + ("" if sec["rmse_orientation"] is None else f" / {_fmt(sec['rmse_orientation'], 'rad')}"),
+                f"wrote {path}"])
+
+
+def _plan_problem(args, model):
+    """The problem of ``plan``/``certify``: a file, or the model's own task with CLI overrides."""
+    from .problem import problem_from_dict
+    sets = list(getattr(args, "set", None) or [])
+    for opt, key in (("goal_position", "goal_position"), ("goal_velocity", "goal_velocity"),
+                     ("goal_motion_duration", "goal_motion_duration"), ("time_scale", "time_scale"),
+                     ("duration", "duration"), ("dt", "dt")):
+        v = getattr(args, opt, None)
+        if v is not None:
+            sets.append(f"task.{key}={json.dumps(v)}")
+    if args.problem:
+        from .problem import load_problem
+        return load_problem(args.problem, sets)
+    from .problem import apply_overrides
+    data = apply_overrides({"demo": {"builtin": "paper_fig7"}}, sets, "command line")
+    return problem_from_dict(data, source="command line")
+
+
+def _load_model(path):
+    from .dmp import CompositeDMP
+    return CompositeDMP.load(path)
+
+
+def cmd_plan(args, out):
+    from .report import plan_stage, write_trajectory_csv
+    model = _load_model(args.model)
+    problem = _plan_problem(args, model)
+    limits = problem.make_limits()
+    traj, sec = plan_stage(model, problem, limits, progress=out.progress)
+    path = args.out or "trajectory.csv"
+    write_trajectory_csv(traj, path)
+    out.result({"trajectory": path, "plan": sec}, _plan_lines(sec) + [f"wrote {path}"])
+    _strict(args, plan=sec)
+
+
+def cmd_certify(args, out):
+    from .io import atomic_write_json
+    from .report import _jsonable, certify_stage, plan_stage
+    model = _load_model(args.model)
+    problem = _plan_problem(args, model)
+    limits = problem.make_limits()
+    if not limits.items():
+        raise _InputError(f"{problem.source}: limits: no [limits] given; there is nothing to certify")
+    traj, _ = plan_stage(model, problem, limits, progress=out.progress)
+    cert = certify_stage(model, problem, limits, problem.make_envelope(), traj, progress=out.progress)
+    path = args.out or "certificate.json"
+    atomic_write_json(path, _jsonable(cert))
+    out.result({"certificate_file": path, "certificate": cert}, _cert_lines(cert) + [f"wrote {path}"])
+    _strict(args, cert=cert)
+
+
+def cmd_plot(args, out):
+    from .plot import save_report_figures
+    from .report import read_trajectory_csv
+    traj = read_trajectory_csv(args.trajectory)
+    limits, demo, title = None, None, os.path.splitext(os.path.basename(args.trajectory))[0]
+    if args.problem:
+        from .problem import load_problem
+        problem = load_problem(args.problem)
+        limits, demo, title = problem.make_limits(), problem.load_demonstration(), problem.name
+    out_dir = args.out or "figures"
+    out.progress(f"drawing figures into {out_dir}")
+    names = save_report_figures(traj, demo, limits, out_dir, title=title)
+    out.result({"figures": [os.path.join(out_dir, n) for n in names]},
+               [f"wrote {os.path.join(out_dir, n)}" for n in names])
+
+
+def cmd_check(args, out):
+    problem = _problem(args)
+    demo = problem.load_demonstration()
+    if not demo.has_orientation:
+        bad = [k for k in ("start_orientation", "goal_orientation", "goal_angular_velocity",
+                           "start_angular_velocity") if k in problem.task]
+        if bad:
+            raise _InputError(f"{problem.source}: task.{bad[0]}: given, but the demonstration has "
+                              "no orientation")
+    problem.make_limits()
+    problem.make_envelope()
+    out.result({"problem": problem.to_dict(), "demo": {"n_samples": demo.n_samples,
+                                                       "duration": demo.duration,
+                                                       "has_orientation": demo.has_orientation}},
+               [f"{problem.source}: ok ({demo!r})"])
+
+
+class _InputError(Exception):
+    pass
+
+
+# =========================================================================== parser
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+    common = argparse.ArgumentParser(add_help=False)
+    g = common.add_argument_group("output")
+    g.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                   help="print nothing but errors")
+    g.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
+                   help="print a machine-readable JSON summary on stdout")
+    g.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                   help="show the full traceback on errors")
+
+    p = argparse.ArgumentParser(
+        prog="cdmp", parents=[common], formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Composite (position + orientation) dynamic movement primitives: fit one "
+                    "demonstration, replay it toward new and moving goals within velocity limits.",
+        epilog=_EPILOG)
+    p.add_argument("--version", action="version", version=f"cdmp {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    def add(name, help_, func, **kw):
+        sp = sub.add_parser(name, parents=[common], help=help_, description=help_,
+                            formatter_class=argparse.RawDescriptionHelpFormatter, **kw)
+        sp.set_defaults(func=func)
+        return sp
+
+    def problem_args(sp, optional=True):
+        if optional:
+            sp.add_argument("problem", nargs="?", metavar="PROBLEM",
+                            help="problem file (TOML); default: the built-in paper Fig. 7 problem")
+            sp.add_argument("--builtin", choices=["paper_fig4", "paper_fig6", "paper_fig7"],
+                            help="run this built-in problem instead of a file")
+        sp.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                        help="override one problem field (TOML value), e.g. --set task.dt=0.005; "
+                             "repeatable")
+
+    sp = add("solve", "fit, plan and certify a problem; write report.json and PNG figures",
+             cmd_solve, epilog="Writes DIR/report.json, DIR/model.json and DIR/*.png.")
+    problem_args(sp)
+    sp.add_argument("--out", "-o", metavar="DIR",
+                    help="output folder (default: cdmp-output/<problem name>)")
+    sp.add_argument("--no-plots", action="store_true", help="skip the figures")
+    sp.add_argument("--save-trajectory", action="store_true", help="also write DIR/trajectory.csv")
+    sp.add_argument("--strict", action="store_true",
+                    help="exit 1 if the plan breaks a limit, misses the goal or is not certified")
+
+    sp = add("fit", "fit the problem's demonstration; write the model (JSON)", cmd_fit)
+    problem_args(sp)
+    sp.add_argument("--out", "-o", metavar="MODEL.json", help="model file (default: <name>.model.json)")
+
+    def task_args(sp):
+        sp.add_argument("model", metavar="MODEL.json", help="a model written by 'cdmp fit'")
+        sp.add_argument("problem", nargs="?", metavar="PROBLEM",
+                        help="problem file for [task], [limits], [envelope] (default: the model's "
+                             "own demonstrated task, no limits)")
+        sp.add_argument("--goal-position", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                        help="goal position, m")
+        sp.add_argument("--goal-velocity", type=float, nargs=3, metavar=("VX", "VY", "VZ"),
+                        help="goal velocity while it moves, m/s")
+        sp.add_argument("--goal-motion-duration", type=float, metavar="S", help="how long the goal moves, s")
+        sp.add_argument("--time-scale", type=float, metavar="K", help="kappa (2 = twice as slow)")
+        sp.add_argument("--duration", type=float, metavar="S", help="planned duration, s")
+        sp.add_argument("--dt", type=float, metavar="S", help="time step, s")
+        problem_args(sp, optional=False)
+
+    sp = add("plan", "plan a task with a model; write the trajectory (CSV)", cmd_plan)
+    task_args(sp)
+    sp.add_argument("--out", "-o", metavar="TRAJ.csv", help="trajectory file (default: trajectory.csv)")
+    sp.add_argument("--strict", action="store_true", help="exit 1 if a limit breaks or the goal is missed")
+
+    sp = add("certify", "check the velocity bounds of a model over the problem's task and envelope",
+             cmd_certify)
+    task_args(sp)
+    sp.add_argument("--out", "-o", metavar="CERT.json", help="certificate file (default: certificate.json)")
+    sp.add_argument("--strict", action="store_true", help="exit 1 if the certificate does not hold")
+
+    sp = add("plot", "draw the figures of a trajectory written by 'cdmp plan'", cmd_plot)
+    sp.add_argument("trajectory", metavar="TRAJ.csv")
+    sp.add_argument("--problem", metavar="PROBLEM", help="problem file: adds its limits and demonstration")
+    sp.add_argument("--out", "-o", metavar="DIR", help="output folder (default: figures)")
+
+    sp = add("check", "validate a problem file and its demonstration without solving", cmd_check)
+    problem_args(sp)
+    return p
+
+
+def _one_line(msg) -> str:
+    return " ".join(str(msg).split()) or "(no message)"
+
+
+def main(argv=None) -> int:
+    """Entry point of the ``cdmp`` command; returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # argparse: --help / --version (0) or usage errors (2)
+        return int(e.code or 0) if isinstance(e.code, int) else EXIT_USAGE
+    debug = getattr(args, "debug", False)
+    if getattr(args, "command", None) is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    out = _Out(args)
+    from .errors import CdmpError
+
+    def show_warning(message, category, filename, lineno, file=None, line=None):
+        if not out.quiet:
+            print(f"cdmp: warning: {_one_line(message)}", file=sys.stderr)
+
+    def fail(code, msg):
+        if debug:
+            traceback.print_exc()
+        print(f"cdmp: error: {_one_line(msg)}", file=sys.stderr)
+        return code
+
+    with warnings.catch_warnings():
+        warnings.showwarning = show_warning
+        try:
+            args.func(args, out)
+        except (CdmpError, _InputError, _Failed) as e:
+            return fail(EXIT_INPUT, e)
+        except _Usage as e:
+            return fail(EXIT_USAGE, e)
+        except OSError as e:  # e.g. the output folder cannot be written
+            return fail(EXIT_INPUT, f"{e.strerror or e}: {e.filename}" if e.filename else e)
+        except KeyboardInterrupt:
+            print("cdmp: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        except Exception as e:  # a bug: short message, traceback with --debug
+            return fail(EXIT_INTERNAL, f"internal error: {type(e).__name__}: {e} "
+                        "(rerun with --debug for the traceback and please report it)")
+    return EXIT_OK
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
