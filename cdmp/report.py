@@ -374,9 +374,9 @@ def solve(problem, out_dir=None, *, plots: bool = True, planner=None, certifier=
             progress("drawing figures")
             report["figures"] = save_report_figures(traj, demo, limits, out_dir,
                                                     title=problem.name)
-        report["seconds"] = time.perf_counter() - t0
-        write_report(report, os.path.join(out_dir, "report.json"))
     report["seconds"] = time.perf_counter() - t0
+    if out_dir is not None:
+        write_report(report, os.path.join(out_dir, "report.json"))
     return report
 
 
