@@ -18,7 +18,8 @@ Names (:data:`DEMONSTRATIONS`):
 ``paper_fig4``
     Position only, A -> B (0.30 m, bowed by 5 cm), 3 s.
 ``paper_fig6``
-    Orientation-dominated: 90 deg about z with a 25 deg bump about x, plus a small 5 cm translation, 3 s.
+    Orientation-dominated: 90 deg about z with a 25 deg bump about x from a tilted tool-down
+    start, plus a small 5 cm translation, 3 s.
 ``paper_fig7``
     Composite: A -> B (0.32 m, bowed 6 cm) with 60 deg about an oblique axis and a 20 deg bump, 3 s.
 
@@ -70,7 +71,7 @@ def _fig4():
 
 
 def _fig6():
-    q0 = Q.from_rotation_vector(np.array([np.pi, 0.0, 0.0]))   # tool pointing down
+    q0 = Q.from_rotation_vector(np.array([2.8, 0.4, 0.2]))     # tool pointing down, tilted
     return _curved_motion(3.0, 100.0, [0.45, 0.0, 0.30], [0.48, 0.04, 0.30], 0.01, [0.0, 0.0, 1.0],
                           q0=q0, rotvec=[0.0, 0.0, np.pi / 2], bump=np.radians(25.0),
                           bump_axis=[1.0, 0.0, 0.0])

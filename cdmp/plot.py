@@ -57,6 +57,15 @@ def _axes(axes, rows, **kw):
     return axes[0].figure, axes
 
 
+def _flat_ylim(ax, half):
+    """Give a (numerically) constant curve a readable y-range instead of round-off noise."""
+    ys = [np.asarray(l.get_ydata(), float) for l in ax.get_lines()]
+    ys = np.concatenate([y for y in ys if y.size]) if ys else np.zeros(0)
+    if ys.size and np.ptp(ys) < 1e-6:
+        c = float(np.mean(ys))
+        ax.set_ylim(c - half, c + half)
+
+
 def _goal_velocity(traj):
     return np.gradient(traj.goal_position, traj.t, axis=0) if len(traj.t) > 1 else \
         np.zeros_like(traj.goal_position)
@@ -103,6 +112,7 @@ def plot_positions(traj, demo=None, axes=None, title="Position", goal=True):
             ax.plot(demo.t - demo.t[0], demo.position[:, k], ":", color="k", lw=1.2,
                     label="demonstration")
         ax.set_ylabel(f"{AXES[k]} [m]")
+        _flat_ylim(ax, 0.01)
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize="small")
     axs[0].set_title(title)
@@ -120,6 +130,7 @@ def plot_velocities(traj, axes=None, title="Velocity", goal=True):
         if goal:
             ax.plot(traj.t[i], gv[i, k], "--", color="tab:orange", lw=1.4, label=f"goal v{AXES[k]}")
         ax.set_ylabel(f"v{AXES[k]} [m/s]")
+        _flat_ylim(ax, 0.01)
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize="small")
     axs[0].set_title(title)
@@ -170,6 +181,7 @@ def plot_orientation(traj, demo=None, axes=None, title="Orientation (unit quater
             ax.plot(demo.t - demo.t[0], demo.orientation[:, k], ":", color="k", lw=1.2,
                     label="demonstration")
         ax.set_ylabel(f"q{names[k]} [-]")
+        _flat_ylim(ax, 0.05)
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize="small")
     axs[0].set_title(title)
@@ -187,6 +199,7 @@ def plot_angular_velocity(traj, axes=None, title="Angular velocity", label="plan
     for k, ax in enumerate(axs[:3]):
         ax.plot(t[i], w[i, k], style, color=COLORS[k], lw=1.6, label=f"ω{AXES[k]} ({label})")
         ax.set_ylabel(f"ω{AXES[k]} [rad/s]")
+        _flat_ylim(ax, 0.05)
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize="small")
     axs[0].set_title(title)
