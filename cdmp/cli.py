@@ -104,6 +104,8 @@ def _cert_lines(cert):
 def _problem(args):
     from .problem import builtin_problem, load_problem
     sets = getattr(args, "set", None) or []
+    if getattr(args, "problem", None) and getattr(args, "builtin", None):
+        raise _Usage("give a PROBLEM file or --builtin, not both")
     if getattr(args, "problem", None):
         return load_problem(args.problem, sets)
     return builtin_problem(getattr(args, "builtin", None), sets)

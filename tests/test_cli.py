@@ -288,3 +288,134 @@ def test_unwritable_output_exits_1(tmp_path, capsys):
 def test_check_command(capsys):
     code, out, err = main(capsys, "check", PROBLEMS / "robotasks_pouring_safe.toml")
     assert code == 0 and "ok" in out and "1000 samples" in out
+
+
+def test_problem_and_builtin_together_is_usage_error(capsys):
+    code, _, err = main(capsys, "solve", PROBLEMS / "paper_fig4_moving_goal.toml", "--builtin", "paper_fig7")
+    assert code == 2 and "not both" in err
+
+
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.one_of(st.text(max_size=400),
+                 st.lists(st.lists(st.sampled_from(["0", "1.5", "nan", "-2", "x", ""]), max_size=25),
+                          max_size=5).map(lambda rows: "t,x,y,z,vx,vy,vz,ax,ay,az,tau,phase,gx,gy,gz\n"
+                                          + "\n".join(",".join(r) for r in rows))))
+def test_fuzz_trajectory_loader_only_cdmp_errors(tmp_path, text):
+    p = tmp_path / "t.csv"
+    p.write_text(text, encoding="utf-8")
+    try:
+        read_trajectory_csv(p)
+    except cdmp.CdmpError as e:
+        assert "\n" not in str(e)
+
+
+# =========================================================================== pluggable stages
+# cdmp.Planner and cdmp.certify are developed separately; these tests drive the adapters
+# (report.planner_planner, report.library_certifier) through stand-ins with the fixed API of
+# DESIGN §3, built on the model's own compiled step function, so that swapping in the real ones
+# is a one-line change that is already exercised.
+from types import SimpleNamespace  # noqa: E402
+
+from cdmp import report  # noqa: E402
+from cdmp.problem import builtin_problem  # noqa: E402
+
+
+class StepPlanner:
+    """Stand-in for cdmp.Planner(model, limits, dt, filter, time_scale) with filter "none"."""
+
+    def __init__(self, model, limits=None, dt=0.001, filter="qp", time_scale=1.0):
+        self.model, self.dt = model, dt
+        self.P = model.param_vector(time_scale=time_scale)
+        self.step_fn = model.compiled("step")
+        self.s = None
+
+    def reset(self, position, orientation=None):
+        self.pose = np.asarray(position, float) if orientation is None else np.concatenate(
+            [position, orientation])
+        self.s = None
+
+    def step(self, goal_position, goal_orientation=None, goal_velocity=None, goal_angular_velocity=None):
+        ori = self.model.has_orientation
+        u = np.concatenate([goal_position, goal_velocity] +
+                           ([goal_orientation, goal_angular_velocity] if ori else []))
+        if self.s is None:
+            (self.s,) = self.model.compiled("init_state")(self.pose, np.zeros(6 if ori else 3), u, self.P)
+            self.s = self.s.ravel()
+        s_next, y = self.step_fn(self.s, u, self.dt, self.P)
+        y = y.ravel()
+        sl = cdmp.model.OUTPUT_NAMES(ori)
+        get = lambda k: y[sl[k][0]:sl[k][1]]  # noqa: E731
+        self.s = s_next.ravel()
+        return SimpleNamespace(position=get("position"), velocity=get("velocity"),
+                               orientation=get("orientation") if ori else None,
+                               angular_velocity=get("angular_velocity") if ori else None,
+                               tau=float(get("tau")[0]), phase=float(get("phase")[0]))
+
+
+@pytest.mark.parametrize("name", ["paper_fig7", "paper_fig4"])
+def test_planner_adapter_reproduces_the_rollout(monkeypatch, name):
+    monkeypatch.setattr(cdmp, "Planner", StepPlanner, raising=False)
+    problem = builtin_problem(name, ["task.dt=0.002", "task.duration=6.0"])
+    demo = problem.load_demonstration()
+    model = cdmp.fit(demo, **problem.dmp_params())
+    limits = problem.make_limits()
+    a, sec_a = report.plan_stage(model, problem, limits, planner=report.planner_planner)
+    b, sec_b = report.plan_stage(model, problem, limits, planner=report.rollout_planner)
+    assert sec_a["method"] == "planner" and sec_b["method"] == "rollout"
+    np.testing.assert_allclose(a.t, b.t)
+    np.testing.assert_allclose(a.goal_position, b.goal_position, atol=1e-12)
+    np.testing.assert_allclose(a.position, b.position, atol=1e-10)
+    np.testing.assert_allclose(a.velocity, b.velocity, atol=1e-10)
+    np.testing.assert_allclose(a.tau, b.tau, atol=1e-10)
+    if model.has_orientation:
+        np.testing.assert_allclose(a.orientation, b.orientation, atol=1e-10)
+        np.testing.assert_allclose(a.angular_velocity, b.angular_velocity, atol=1e-10)
+    for k in ("final_position_error", "max_linear_speed", "limit_violations"):
+        assert sec_a[k] == pytest.approx(sec_b[k], abs=1e-9)
+
+
+def test_library_certifier_adapter(monkeypatch):
+    seen = {}
+
+    def fake_certify(model, limits, envelope):
+        seen.update(limits=limits, envelope=envelope)
+        return SimpleNamespace(holds=True, method="vertex-enumeration", peak={"linear_velocity": 0.2},
+                               margin={"linear_velocity": 0.05}, worst_case={"goal_position": [0, 0, 0]})
+
+    monkeypatch.setattr(cdmp, "certify", fake_certify, raising=False)
+    problem = builtin_problem("paper_fig7", ["task.dt=0.005"])
+    model = cdmp.fit(problem.load_demonstration(), **problem.dmp_params())
+    limits, env = problem.make_limits(), problem.make_envelope()
+    sec = report.certify_stage(model, problem, limits, env, None, certifier=report.library_certifier)
+    assert sec["holds"] is True and sec["method"] == "vertex-enumeration"
+    assert sec["margin"] == {"linear_velocity": 0.05} and "seconds" in sec
+    assert seen["envelope"] is env and seen["limits"] is limits
+
+
+def test_nominal_check_margin_is_bound_minus_peak():
+    problem = builtin_problem("paper_fig7", ["task.dt=0.002"])
+    model = cdmp.fit(problem.load_demonstration(), **problem.dmp_params())
+    limits = cdmp.Limits(linear_velocity=0.2, angular_velocity=1.0, linear_acceleration=5.0)
+    traj = model.rollout(**problem.rollout_kwargs(model))
+    c = report.nominal_rollout_check(model, limits, trajectory=traj)
+    assert c["method"] == "nominal-rollout-check" and c["envelope_checked"] is False
+    assert c["peak"]["linear_velocity"] == pytest.approx(traj.speed.max())
+    assert c["margin"]["linear_velocity"] == pytest.approx(0.2 - traj.speed.max())
+    assert c["peak"]["linear_acceleration"] == pytest.approx(np.linalg.norm(traj.acceleration, axis=1).max())
+    assert c["holds"] is False and traj.speed.max() > 0.2       # this bound is broken
+    m = report.trajectory_metrics(traj, limits)
+    assert m["violations"]["linear_velocity"] == int(np.sum(traj.speed > 0.2 * (1 + 1e-9)))
+    assert m["limit_violations"] >= m["violations"]["linear_velocity"]
+
+
+def test_reproduction_error_is_small_and_detects_a_wrong_model():
+    problem = builtin_problem("paper_fig7")
+    demo = problem.load_demonstration()
+    model = cdmp.fit(demo, **problem.dmp_params())
+    rp, ro = report.reproduction_error(model, demo)
+    assert rp < 1e-4 and ro < 1e-3
+    model.weights_position = model.weights_position * 0.5     # a deliberately wrong model
+    assert report.reproduction_error(model, demo)[0] > 10 * rp
