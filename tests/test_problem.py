@@ -1,6 +1,5 @@
 """Problem files: parsing, validation (one-line errors naming the field), demo sources, built-ins."""
 
-import os
 import pathlib
 
 import numpy as np
