@@ -80,7 +80,6 @@ def test_solve_without_argument_reaches_moving_goal(tmp_path):
 # --------------------------------------------------------------------------- must show 2
 FAST = {  # fast settings for the test suite (the files themselves stay as documented)
     "robotasks_pouring_safe.toml": ["task.dt=0.002"],
-    "lasa_gshape.toml": ["fit.epochs=20"],
 }
 
 
