@@ -75,6 +75,12 @@ class _Out:
                 print(line)
 
 
+def _safe_name(name: str) -> str:
+    """A problem name usable as one file or folder name (no separators, no '..')."""
+    import re
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "problem"
+
+
 def _fmt(v, unit="", scale=1.0, digits=3):
     if v is None:
         return "-"
@@ -129,7 +135,7 @@ def _strict(args, plan=None, cert=None):
 def cmd_solve(args, out):
     from .report import solve
     problem = _problem(args)
-    out_dir = args.out or os.path.join("cdmp-output", problem.name)
+    out_dir = args.out or os.path.join("cdmp-output", _safe_name(problem.name))
     report = solve(problem, out_dir, plots=not args.no_plots, progress=out.progress,
                    save_trajectory=args.save_trajectory)
     fit, plan, cert = report["fit"], report["plan"], report["certificate"]
@@ -150,7 +156,7 @@ def cmd_fit(args, out):
     problem = _problem(args)
     demo = problem.load_demonstration()
     model, sec = fit_stage(problem, demo, out.progress)
-    path = args.out or f"{problem.name}.model.json"
+    path = args.out or f"{_safe_name(problem.name)}.model.json"
     model.save(path)
     out.result({"model": path, "fit": sec},
                [f"fitted {model!r}: reproduction RMSE {_fmt(sec['rmse_position'], 'mm', 1e3)}"

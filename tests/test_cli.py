@@ -418,3 +418,13 @@ def test_reproduction_error_is_small_and_detects_a_wrong_model():
     assert rp < 1e-4 and ro < 1e-3
     model.weights_position = model.weights_position * 0.5     # a deliberately wrong model
     assert report.reproduction_error(model, demo)[0] > 10 * rp
+
+
+def test_default_output_folder_is_safe(tmp_path, capsys, monkeypatch):
+    p = tmp_path / "p.toml"
+    p.write_text('name = "../../evil/name"\n[demo]\nbuiltin = "paper_fig4"\n[task]\ndt = 0.01\n')
+    monkeypatch.chdir(tmp_path)
+    code, _, err = main(capsys, "solve", p, "--no-plots", "--quiet")
+    assert code == 0, err
+    reports = list(tmp_path.rglob("report.json"))
+    assert len(reports) == 1 and reports[0].parent.parent == tmp_path / "cdmp-output"
