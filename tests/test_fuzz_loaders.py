@@ -80,3 +80,22 @@ def test_npy_with_pickled_objects_is_refused(tmp_path):
         assert "pickle" in str(e).lower() or "cannot read" in str(e)
     else:
         raise AssertionError("an object array must not load")
+
+
+def test_atomic_write_keeps_usual_permissions_and_no_temp_files(tmp_path):
+    import os
+    import stat
+    from cdmp.io import atomic_write_json
+    target = tmp_path / "out" / "r.json"
+    atomic_write_json(target, {"a": 1})
+    mode = stat.S_IMODE(os.stat(target).st_mode)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert mode == 0o666 & ~umask
+    assert [p.name for p in target.parent.iterdir()] == ["r.json"]
+    try:
+        atomic_write_json(target, {"bad": float("nan")})      # refused: nothing half-written
+    except ValueError:
+        pass
+    assert target.read_text().strip() == '{\n  "a": 1\n}'
+    assert [p.name for p in target.parent.iterdir()] == ["r.json"]
