@@ -485,3 +485,23 @@ def test_divergence_is_reported_not_propagated(models):
         Planner(m, dt="fast")
     with pytest.raises(InvalidParameterError):
         pl.reset(m.start_position, m.start_orientation, time_scale=-1.0)
+
+
+@pytest.mark.parametrize("filter", ["none", "qp", "temporal"])
+def test_paper_fig7_problem_matches_rollout(monkeypatch, filter):
+    """The built-in Fig. 7 problem (composite DMP, goal moving 0.04 m/s and turning 0.1 rad/s
+    for 2 s, then still), with its own limits (0.25 m/s, 1 rad/s, not reached), planned step
+    by step through the report's planner adapter, equals the rollout to 1e-9."""
+    from cdmp import report
+    from cdmp.problem import builtin_problem
+    monkeypatch.setattr(cdmp, "Planner", Planner, raising=False)
+    problem = builtin_problem("paper_fig7", [f'task.filter="{filter}"', "task.duration=7.0"])
+    model = cdmp.fit(problem.load_demonstration(), **problem.dmp_params())
+    limits = problem.make_limits()
+    a = report.planner_planner(model, problem, limits)
+    b = report.rollout_planner(model, problem, limits)
+    assert b.speed.max() < limits.linear_velocity            # the limits are not reached
+    assert b.angular_speed.max() < limits.angular_velocity
+    for name in ("position", "velocity", "orientation", "angular_velocity", "tau", "phase"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-9, err_msg=name)
+    assert b.final_position_error() < 1e-3
