@@ -505,3 +505,40 @@ def test_paper_fig7_problem_matches_rollout(monkeypatch, filter):
     for name in ("position", "velocity", "orientation", "angular_velocity", "tau", "phase"):
         np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-9, err_msg=name)
     assert b.final_position_error() < 1e-3
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_bounds_hold_under_an_adversarial_goal_stream(models, seed):
+    """Goals that jump, move against their stated velocity, turn, go NaN; a noisy measured pose
+    with phase stopping; every filter mode with bounds: the bounds hold at every step."""
+    rng = np.random.default_rng(100 + seed)
+    m = models[TASKS[seed % 3]]
+    dt = 0.002
+    a_max, al_max = 1.5, 6.0
+    limits = cdmp.Limits(linear_velocity=V_MAX, angular_velocity=W_MAX, linear_acceleration=a_max,
+                         angular_acceleration=al_max)
+    pl = Planner(m, limits, dt=dt, filter=("qp", "temporal")[seed % 2], time_scale=rng.uniform(0.3, 1.0),
+                 phase_stopping=bool(seed // 2))
+    pl.reset(m.start_position, m.start_orientation)
+    g, qg = m.goal_position.copy(), m.goal_orientation.copy()
+    V, W = [], []
+    ref = None
+    for k in range(2500):
+        if rng.random() < 0.01:                       # jump
+            g = m.goal_position + rng.uniform(-0.2, 0.2, 3)
+            qg = Q.multiply(random_rotation(rng, 0.8), m.goal_orientation)
+        gd = rng.uniform(-0.3, 0.3, 3)                # stated velocity, unrelated to the motion
+        wg = rng.uniform(-0.5, 0.5, 3)
+        g = g + rng.uniform(-0.2, 0.2, 3) * dt
+        goal = g if rng.random() > 0.01 else np.array([np.nan, 0.0, 0.0])
+        mp = None if ref is None else ref.position + rng.normal(0, 0.003, 3)
+        ref = pl.step(goal, qg, gd, wg, measured_position=mp)
+        V.append(ref.velocity)
+        W.append(ref.angular_velocity)
+    V, W = np.array(V), np.array(W)
+    assert np.isfinite(V).all() and np.isfinite(W).all()
+    assert np.linalg.norm(V, axis=1).max() <= V_MAX * (1 + REL)
+    assert np.linalg.norm(W, axis=1).max() <= W_MAX * (1 + REL)
+    assert (np.linalg.norm(np.diff(V, axis=0), axis=1) / dt).max() <= a_max * (1 + REL)
+    assert (np.linalg.norm(np.diff(W, axis=0), axis=1) / dt).max() <= al_max * (1 + REL)
+    assert pl.goal_holds > 0 and pl.filter_steps > 0
