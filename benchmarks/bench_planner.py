@@ -48,9 +48,8 @@ import cdmp                                    # noqa: E402
 from cdmp import quaternion as Q               # noqa: E402
 from cdmp.planner import Planner               # noqa: E402
 
-DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "data", "robotasks9")
-if not os.path.isdir(DATA):
-    DATA = "/work/shared/data/robotasks9"
+_ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+DATA = os.path.join(os.environ.get("CDMP_DATA", os.path.join(_ROOT, "..", "shared", "data")), "robotasks9")
 V_MAX, W_MAX = 0.25, 1.0
 
 

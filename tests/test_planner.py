@@ -10,8 +10,6 @@ trials (at dt = 5 ms too) and times the planner at dt = 1 ms.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 
@@ -21,9 +19,8 @@ from cdmp.errors import CdmpError, InvalidInputError, InvalidParameterError
 from cdmp.filter import SafetyFilter, project_two_balls
 from cdmp.planner import Planner
 
-DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "robotasks9")
-if not os.path.isdir(DATA):
-    DATA = "/work/shared/data/robotasks9"
+from conftest import robotasks_path
+
 TASKS = ("openbox", "pouring", "bottle2shelf")
 V_MAX, W_MAX = 0.25, 1.0
 REL = 1e-9                      # bounds hold to this relative tolerance
@@ -36,8 +33,7 @@ DEMO_DURATION = 5.0
 def models():
     out = {}
     for name in TASKS:
-        demo = cdmp.Demonstration.from_robotasks(os.path.join(DATA, name + ".npy"), index=0,
-                                                 duration=DEMO_DURATION)
+        demo = cdmp.Demonstration.from_robotasks(robotasks_path(name), index=0, duration=DEMO_DURATION)
         out[name] = cdmp.fit(demo, n_basis=N_BASIS)
     return out
 
