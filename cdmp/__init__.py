@@ -10,7 +10,11 @@ from .errors import (CdmpError, CdmpWarning, CompilationError, InfeasibleLimitsE
 from .demonstration import Demonstration
 from .limits import Envelope, Limits
 from .dmp import CompositeDMP, DMPParams, Trajectory, fit
-from . import quaternion
+from .planner import Planner, Reference
+from .filter import SafetyFilter
+from .robot import Robot, place_demonstration
+from .joint_filter import ExecutionReport, JointFilter, execute, plot_execution
+from . import quaternion, problem, report, builtin
 
 __version__ = "0.1.0"
 
@@ -19,5 +23,7 @@ __all__ = [
     "InvalidDemonstrationError", "InvalidInputError", "InvalidParameterError", "ModelFileError",
     "ProblemError", "SolverError", "UnreachableError",
     "Demonstration", "Limits", "Envelope", "CompositeDMP", "DMPParams", "Trajectory", "fit",
-    "quaternion", "__version__",
+    "Planner", "Reference", "SafetyFilter",
+    "Robot", "place_demonstration", "JointFilter", "ExecutionReport", "execute", "plot_execution",
+    "quaternion", "problem", "report", "builtin", "__version__",
 ]

@@ -175,7 +175,7 @@ def planner_planner(model, problem, limits):
 
 
 #: The planner :func:`solve` uses by default: ``planner(model, problem, limits) -> Trajectory``.
-PLANNER = rollout_planner
+PLANNER = planner_planner
 
 
 def trajectory_metrics(traj, limits) -> dict:

@@ -116,14 +116,26 @@ def _has_constrained():
 
 
 def test_tight_limit_is_reported_and_strict_fails(tmp_path, capsys):
+    """Without the safety filter a tight limit is broken, reported, and --strict fails."""
     code, out, err = main(capsys, "solve", "--out", tmp_path, "--no-plots", "--json",
-                          "--set", "limits.linear_velocity=0.1", "--strict")
+                          "--set", "limits.linear_velocity=0.1", "--set", 'task.filter="none"', "--strict")
     assert code == 1 and "breaks a limit" in err
     report = json.loads(out)
     assert report["plan"]["limit_violations"] > 0
     assert report["certificate"]["holds"] is False
     assert report["certificate"]["margin"]["linear_velocity"] == pytest.approx(
         0.1 - report["plan"]["max_linear_speed"])
+
+
+def test_tight_limit_is_kept_by_the_qp_filter(tmp_path, capsys):
+    """With the planner's QP filter (the default) the same tight limit holds at every step."""
+    code, out, err = main(capsys, "solve", "--out", tmp_path, "--no-plots", "--json",
+                          "--set", "limits.linear_velocity=0.1", "--strict")
+    report = json.loads(out)
+    assert report["plan"]["method"] == "planner"
+    assert report["plan"]["limit_violations"] == 0
+    assert report["plan"]["max_linear_speed"] <= 0.1 * (1 + 1e-9)
+    assert report["plan"]["final_position_error"] < 1e-3
 
 
 # --------------------------------------------------------------------------- must show 4
