@@ -169,7 +169,8 @@ SCHEMA = {
              "dt": num(positive=True, hi=1.0, unit="s"), "filter": choice(*FILTERS)},
     "envelope": {"goal_box": box, "start_box": box, "goal_rotation": num(nonneg=True, hi=math.pi),
                  "time_scale": time_scale_range, "goal_speed": num(nonneg=True, unit="m/s")},
-    "robot": {"name": string, "urdf": string, "frame": string},
+    "robot": {"name": string, "urdf": string, "frame": string, "place": choice("none", "start", "middle"),
+              "tool_orientation": choice("keep", "home")},
 }
 
 #: Fields of ``[task]`` that only make sense with an orientation.

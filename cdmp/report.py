@@ -348,6 +348,9 @@ def solve(problem, out_dir=None, *, plots: bool = True, planner=None, certifier=
     demo = problem.load_demonstration()
     limits = problem.make_limits()
     envelope = problem.make_envelope()
+    robot = None
+    if problem.robot is not None:
+        robot, demo = load_robot(problem, demo)
     model, fit_sec = fit_stage(problem, demo, progress)
     traj, plan_sec = plan_stage(model, problem, limits, planner, progress)
     cert = certify_stage(model, problem, limits, envelope, traj, certifier, progress)
@@ -358,9 +361,9 @@ def solve(problem, out_dir=None, *, plots: bool = True, planner=None, certifier=
                  "has_orientation": demo.has_orientation, "quaternion_sign_flips": demo.n_flips},
         "fit": fit_sec, "plan": plan_sec, "certificate": cert, "figures": [], "files": [],
     }
-    if problem.robot is not None:
-        report["robot"] = {**problem.robot, "used": False,
-                           "note": "robot kinematics are not used by this planner yet"}
+    execution = None
+    if robot is not None:
+        execution, report["robot"] = robot_stage(robot, problem, traj, limits, progress)
     if out_dir is not None:
         os.makedirs(out_dir, exist_ok=True)
         if save_model:
@@ -374,10 +377,54 @@ def solve(problem, out_dir=None, *, plots: bool = True, planner=None, certifier=
             progress("drawing figures")
             report["figures"] = save_report_figures(traj, demo, limits, out_dir,
                                                     title=problem.name)
+            if execution is not None:
+                from .joint_filter import plot_execution
+                plot_execution(execution, traj.goal_position, os.path.join(out_dir, "robot.png"),
+                               title=f"{problem.name}: {robot.name}")
+                report["figures"].append("robot.png")
     report["seconds"] = time.perf_counter() - t0
     if out_dir is not None:
         write_report(report, os.path.join(out_dir, "report.json"))
     return report
+
+
+def load_robot(problem, demo):
+    """The ``[robot]`` arm, and the demonstration placed in its workspace when asked.
+
+    ``robot.place = "start" | "middle"`` translates the demonstration so that its start (or the
+    midpoint of start and end) lies at the arm's home pose (``"none"``, the default: the
+    demonstration is already in the robot's base frame); ``robot.tool_orientation = "home"``
+    rotates all orientations by one constant rotation so that the first is the home orientation.
+    """
+    from .robot import Robot, place_demonstration
+    r = problem.robot
+    if "urdf" in r:
+        path = os.path.normpath(os.path.join(problem.base_dir, r["urdf"]))
+        robot = Robot.from_urdf(path, frame=r.get("frame"))
+    else:
+        robot = Robot.load(r["name"], frame=r.get("frame"))
+    place = r.get("place", "none")
+    if place != "none" or r.get("tool_orientation", "keep") != "keep":
+        demo = place_demonstration(demo, robot, anchor="start" if place == "none" else place,
+                                   orientation=r.get("tool_orientation", "keep"))
+    return robot, demo
+
+
+def robot_stage(robot, problem, traj, limits, progress=_noop):
+    """Execute the planned reference on the arm (joint-space QP filter, kinematic simulation).
+
+    Returns the :class:`cdmp.joint_filter.ExecutionReport` and the report's ``robot`` section
+    (``name, joint_velocity_violations, joint_position_violations, peak_joint_velocity_ratio,
+    max_tracking_error_position, max_tracking_error_orientation`` and more)."""
+    from .joint_filter import execute
+    progress(f"executing on {robot.name} (joint-space filter)")
+    t0 = time.perf_counter()
+    ex = execute(robot, traj, limits=limits)
+    section = {"frame": robot.frame, **ex.to_dict()["robot"], "seconds": time.perf_counter() - t0}
+    progress(f"executed in {section['seconds']:.2f} s: {section['joint_velocity_violations']} joint-velocity and "
+             f"{section['joint_position_violations']} joint-position violation(s), tracking error "
+             f"{1e3 * section['max_tracking_error_position']:.3g} mm")
+    return ex, section
 
 
 def _jsonable(o):

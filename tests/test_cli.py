@@ -108,6 +108,18 @@ def test_every_problem_file_solves(tmp_path, capsys, file):
     if bound is not None:
         assert plan["violations"]["linear_velocity"] == int(np.sum(tr.speed > bound * (1 + 1e-9)))
     assert plan["limit_violations"] == 0 and report["certificate"]["holds"]
+    if "robot" in report:                      # issue 6: the execution on the arm, in report.json
+        rob = report["robot"]
+        for k in ("name", "joint_velocity_violations", "joint_position_violations",
+                  "peak_joint_velocity_ratio", "max_tracking_error_position",
+                  "max_tracking_error_orientation"):
+            assert k in rob, k
+        assert rob["joint_velocity_violations"] == 0 and rob["joint_position_violations"] == 0
+        assert rob["cartesian_violations"] == 0
+        assert max(rob["peak_joint_velocity_ratio"]) <= 1.0
+        assert rob["max_tracking_error_position"] <= 1e-3 and rob["max_tracking_error_orientation"] <= 1e-2
+        assert rob["final_position_error"] <= 1e-3
+        assert "robot.png" in report["figures"]
 
 
 def _has_constrained():
