@@ -1,0 +1,333 @@
+"""Tests of cdmp.certify: the exact-vertex proof, the searched parts, the filter statements,
+the inverse problems and the certificate file format.
+
+The issue's "must show" items:
+1. analytic case: ``test_exact_peak_equals_analytic_and_holds_flips_there``
+2. never ``holds`` with a counterexample: ``test_exact_bound_dominates_random_scenarios_at_finer_dt``
+   (N_RANDOM seeded scenarios here; the full 10 000 in benchmarks/bench_certify.py) and
+   ``test_search_reports_a_violation_whenever_sampling_finds_one``
+3. constrained fit certifies: ``cdmp.fit(method="nlp")`` is not on main yet, so
+   ``test_lstsq_model_flagged_and_slower_time_scale_certified`` shows the certificate flags the
+   lstsq model and certifies the slowed one found by :func:`smallest_certified_time_scale`.
+"""
+
+import json
+import math
+import os
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import cdmp
+from cdmp.certify import (Certificate, certify, largest_certified_envelope,
+                          smallest_certified_time_scale, _probe_function)
+
+DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "robotasks9")
+BOTTLE = os.path.join(DATA, "bottle2shelf.npy")
+if not os.path.exists(BOTTLE):      # worktrees live next to main under /work
+    BOTTLE = "/work/shared/data/robotasks9/bottle2shelf.npy"
+
+REL_ANALYTIC = 1e-6       # item 1: exact peak vs analytic peak
+N_RANDOM = 500            # item 2: seeded scenarios at 10x finer dt in this test (~20-30 s)
+
+
+# --------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="module")
+def bottle():
+    return cdmp.Demonstration.from_robotasks(BOTTLE, index=0)
+
+
+@pytest.fixture(scope="module")
+def bottle_position_model(bottle):
+    demo = cdmp.Demonstration(bottle.t, bottle.position)
+    return cdmp.fit(demo, n_basis=30, tau_adaptation=False)
+
+
+@pytest.fixture(scope="module")
+def bottle_composite_model(bottle):
+    return cdmp.fit(bottle, n_basis=20, tau_adaptation=False)
+
+
+def _env(model, dp=0.01, dg=0.05, kappa=(1.0, 1.5), **kw):
+    p0, g = model.start_position, model.goal_position
+    return cdmp.Envelope(start_box=(p0 - dp, p0 + dp), goal_box=(g - dg, g + dg), time_scale=kappa, **kw)
+
+
+def _critically_damped_model(duration=30.0):
+    """Position-only DMP with zero forcing: e'' + 2 w e' + w^2 e = 0, w = sqrt(az bz)/tau
+    (alpha_z = 4 beta_z). From rest at e(0) = d: v(t) = d w^2 t exp(-w t), peak |d| w / e at
+    t = 1/w, and |a| peaks at t = 0 with |d| w^2."""
+    t = np.linspace(0.0, duration, 601)
+    s = 0.5 - 0.5 * np.cos(np.pi * t / duration)
+    demo = cdmp.Demonstration(t, np.stack([0.3 * s, -0.2 * s, 0.1 * s], axis=1))
+    m = cdmp.fit(demo, n_basis=10, tau_adaptation=False)
+    m.weights_position[:] = 0.0
+    w = math.sqrt(m.params.alpha_z * m.params.beta_z) / m.tau_d
+    return m, w
+
+
+# --------------------------------------------------------------------------- item 1
+def test_exact_peak_equals_analytic_and_holds_flips_there():
+    m, w = _critically_damped_model()
+    assert m.params.alpha_z == 4 * m.params.beta_z            # critically damped
+    p0, g = m.start_position, m.goal_position
+    sb, gb = (p0 - 0.01, p0 + 0.02), (g - 0.03, g + 0.05)
+    lo, hi = gb[0] - sb[1], gb[1] - sb[0]                     # the displacement box
+    dmax = max(np.linalg.norm(np.where(np.array(b, bool), hi, lo)) for b in np.ndindex(2, 2, 2))
+    v_an, a_an = dmax * w / math.e, dmax * w ** 2
+    env = cdmp.Envelope(start_box=sb, goal_box=gb, time_scale=(1.0, 1.5))
+    kw = dict(dt=1e-3, horizon=0.2)                           # peak at t = 1/w = 1 s, tau = 30 s
+    c = certify(m, cdmp.Limits(linear_velocity=v_an, linear_acceleration=2 * a_an), env, **kw)
+    assert c.method["linear_velocity"] == "exact-vertex"
+    # the certified peak (with the inter-sample bound) and the sampled peak equal the analytic one
+    assert abs(c.peak["linear_velocity"] / v_an - 1) < REL_ANALYTIC
+    assert abs(c.sampled_peak["linear_velocity"] / v_an - 1) < REL_ANALYTIC
+    assert c.peak["linear_velocity"] >= v_an * (1 - 1e-12)    # the bound is never below the truth
+    # accelerations: sampled exact, bound within the first-order inter-sample term w dt
+    assert abs(c.sampled_peak["linear_acceleration"] / a_an - 1) < 1e-9
+    assert a_an <= c.peak["linear_acceleration"] <= a_an * (1 + 1.5 * w * kw["dt"])
+    # worst case: kappa_min and the displacement corner farthest from the origin
+    sc = c.worst_case["linear_velocity"]["scenario"]
+    assert sc["time_scale"] == 1.0
+    assert np.linalg.norm(np.subtract(sc["goal_position"], sc["start_position"])) == pytest.approx(dmax)
+    assert abs(c.worst_case["linear_velocity"]["time"] - 1 / w) <= 2 * kw["dt"]
+    # holds flips exactly where v_max crosses the analytic peak
+    below = certify(m, cdmp.Limits(linear_velocity=v_an * (1 - REL_ANALYTIC)), env, **kw)
+    above = certify(m, cdmp.Limits(linear_velocity=v_an * (1 + REL_ANALYTIC)), env, **kw)
+    assert not below.holds and below.verdict["linear_velocity"] == "violated"
+    assert above.holds and above.verdict["linear_velocity"] == "proved" and above.proved
+    # the peak scales linearly with the goal distance (box of displacements scaled by 2)
+    env2 = cdmp.Envelope(start_box=(2 * sb[0] - p0, 2 * sb[1] - p0), goal_box=(2 * gb[0] - p0, 2 * gb[1] - p0),
+                         time_scale=(1.0, 1.5))
+    c2 = certify(m, cdmp.Limits(linear_velocity=1.0), env2, **kw)
+    assert abs(c2.sampled_peak["linear_velocity"] / (2 * v_an) - 1) < REL_ANALYTIC
+
+
+def test_vertex_reduction_is_exact(bottle_position_model):
+    """The 8 displacement-corner pairs give the same certified peak as all 64 vertices."""
+    m = bottle_position_model
+    env = _env(m, dp=0.02, dg=0.08)
+    lim = cdmp.Limits(linear_velocity=1.0, linear_acceleration=10.0)
+    c8 = certify(m, lim, env, dt=0.01)
+    c64 = certify(m, lim, env, dt=0.01, vertex_mode="all")
+    assert c8.n_scenarios == 8 and c64.n_scenarios == 64
+    for k in ("linear_velocity", "linear_acceleration"):
+        assert c8.peak[k] == pytest.approx(c64.peak[k], rel=1e-12)
+        assert c8.sampled_peak[k] == pytest.approx(c64.sampled_peak[k], rel=1e-12)
+
+
+def test_worst_case_reproduces_with_model_rollout(bottle_position_model):
+    """Parity: the batched certification probe and CompositeDMP.rollout agree on the worst case."""
+    m = bottle_position_model
+    env = _env(m)
+    dt = 0.005
+    c = certify(m, cdmp.Limits(linear_velocity=1.0), env, dt=dt)
+    sc = c.worst_case["linear_velocity"]["scenario"]
+    tr = m.rollout(start_position=sc["start_position"], goal_position=sc["goal_position"],
+                   time_scale=sc["time_scale"], dt=dt, duration=1.5 * sc["time_scale"] * m.tau_d)
+    assert tr.speed.max() <= c.sampled_peak["linear_velocity"] * (1 + 1e-12)
+    assert tr.speed.max() >= c.peak["linear_velocity"] * (1 - 0.01)
+    k = int(np.argmin(np.abs(tr.t - c.worst_case["linear_velocity"]["time"])))
+    assert tr.speed[k] >= tr.speed.max() * (1 - 1e-3)
+
+
+def test_probe_jerk_matches_finite_differences(bottle_composite_model):
+    """The jerk used by the inter-sample bound is d/dt of the acceleration output."""
+    m = bottle_composite_model
+    dt = 1e-3
+    tr = m.rollout(dt=dt, goal_velocity=[0.01, 0.0, -0.01], goal_motion_duration=5.0,
+                   goal_orientation=cdmp.quaternion.multiply(
+                       cdmp.quaternion.from_rotation_vector([0.0, 0.1, 0.0]), m.goal_orientation))
+    f = _probe_function(m.structure, True)
+    P = m.param_vector()
+    U = m.goal_sequence(tr.t, m.goal_position, tr.goal_orientation[0], np.array([0.01, 0.0, -0.01]),
+                        np.zeros(3), 5.0, dt)
+    pose = np.concatenate([m.start_position, m.start_orientation])
+    (s,) = m.compiled("init_state")(pose, np.zeros(6), U[:, 0], P)
+    s = s.ravel()
+    worst = 0.0
+    for k in range(0, 3000):
+        s_next, q = f(s, U[:, k], dt, P)
+        if 1 <= k and k % 97 == 0:
+            jd = np.linalg.norm((tr.acceleration[k + 1] - tr.acceleration[k - 1]) / (2 * dt))
+            wdd = np.linalg.norm((tr.angular_acceleration[k + 1] - tr.angular_acceleration[k - 1]) / (2 * dt))
+            q = np.asarray(q).ravel()
+            assert q[0] == pytest.approx(tr.speed[k], rel=1e-12)
+            assert q[3] == pytest.approx(tr.angular_speed[k], rel=1e-12)
+            worst = max(worst, abs(q[2] - jd) / max(jd, 1e-3), abs(q[5] - wdd) / max(wdd, 1e-3))
+        s = np.asarray(s_next).ravel()
+    assert worst < 1e-3
+
+
+# --------------------------------------------------------------------------- item 2
+def test_exact_bound_dominates_random_scenarios_at_finer_dt(bottle_position_model):
+    """The certified exact peak at dt is >= the peak of every seeded random scenario from inside
+    the envelope rolled out independently (CompositeDMP.rollout) at dt/10."""
+    m = bottle_position_model
+    env = _env(m)
+    dt = 0.01
+    c = certify(m, cdmp.Limits(linear_velocity=1.0, linear_acceleration=10.0), env, dt=dt)
+    assert c.method == {"linear_velocity": "exact-vertex", "linear_acceleration": "exact-vertex"}
+    rng = np.random.default_rng(12345)
+    worst_v = worst_a = 0.0
+    for sc in env.sample(rng, N_RANDOM, m.start_position, m.goal_position):
+        tr = m.rollout(start_position=sc["start_position"], goal_position=sc["goal_position"],
+                       time_scale=sc["time_scale"], dt=dt / 10,
+                       duration=1.5 * sc["time_scale"] * m.tau_d)
+        worst_v = max(worst_v, tr.speed.max())
+        worst_a = max(worst_a, np.linalg.norm(tr.acceleration, axis=1).max())
+    assert worst_v <= c.peak["linear_velocity"]
+    assert worst_a <= c.peak["linear_acceleration"]
+    # the bound is tight: its worst vertex, rolled out at dt/10, reaches it to 0.1 %
+    sc = c.worst_case["linear_velocity"]["scenario"]
+    tr = m.rollout(start_position=sc["start_position"], goal_position=sc["goal_position"],
+                   time_scale=sc["time_scale"], dt=dt / 10, duration=1.5 * sc["time_scale"] * m.tau_d)
+    assert c.peak["linear_velocity"] * (1 - 1e-3) <= tr.speed.max() <= c.peak["linear_velocity"]
+
+
+def test_adaptive_tau_bound_is_conservative(bottle):
+    """With tau adaptation the corners are rolled out at a lower bound of tau: the exact bound
+    still dominates random scenarios of the adaptive model."""
+    m = cdmp.fit(cdmp.Demonstration(bottle.t, bottle.position), n_basis=30, tau_adaptation=True)
+    env = _env(m, kappa=(1.0, 1.2))
+    c = certify(m, cdmp.Limits(linear_velocity=1.0), env, dt=0.01, samples=0, search_evals=0)
+    assert c.method["linear_velocity"] == "exact-vertex" and c.verdict["linear_velocity"] == "proved"
+    tau_lb = c.assumptions["tau_lower_bound"]
+    assert 0 < tau_lb <= m.tau_d
+    rng = np.random.default_rng(7)
+    for sc in env.sample(rng, 60, m.start_position, m.goal_position):
+        tr = m.rollout(start_position=sc["start_position"], goal_position=sc["goal_position"],
+                       time_scale=sc["time_scale"], dt=0.001, duration=1.5 * tau_lb)
+        assert tr.tau.min() >= tau_lb * (1 - 1e-12)
+        assert tr.speed.max() <= c.peak["linear_velocity"]
+
+
+def test_search_reports_a_violation_whenever_sampling_finds_one(bottle_composite_model):
+    """Non-linear parts (orientation, moving goal): when independent seeded scenarios violate a
+    limit, certify says holds=False; with the limit above everything it finds, 'no violation found'."""
+    m = bottle_composite_model
+    env = _env(m, goal_rotation=0.3, goal_speed=0.05)
+    dt = 0.01
+    rng = np.random.default_rng(99)
+    w_max = v_max = 0.0
+    for _ in range(24):
+        k = 1.0 + 0.5 * rng.random()
+        r = rng.normal(size=3)
+        r *= 0.3 * rng.random() / np.linalg.norm(r)
+        gv = rng.normal(size=3)
+        gv *= 0.05 * rng.random() / np.linalg.norm(gv)
+        tr = m.rollout(start_position=m.start_position + rng.uniform(-0.01, 0.01, 3),
+                       goal_position=m.goal_position + rng.uniform(-0.05, 0.05, 3),
+                       goal_orientation=cdmp.quaternion.multiply(cdmp.quaternion.from_rotation_vector(r),
+                                                                 m.goal_orientation),
+                       goal_velocity=gv, goal_motion_duration=k * m.tau_d, time_scale=k, dt=dt,
+                       duration=2.5 * k * m.tau_d)
+        w_max = max(w_max, tr.angular_speed.max())
+        v_max = max(v_max, tr.speed.max())
+    kw = dict(dt=dt, samples=24, search_evals=48, search_starts=2)
+    bad = certify(m, cdmp.Limits(linear_velocity=0.98 * v_max, angular_velocity=0.98 * w_max), env, **kw)
+    assert not bad.holds
+    assert bad.method == {"linear_velocity": "search", "angular_velocity": "search"}
+    for k in ("linear_velocity", "angular_velocity"):
+        assert bad.verdict[k] == "violated"
+        assert bad.sampled_peak[k] > bad.limits[k]
+    # the search never reports less than its own best sample
+    assert bad.peak["angular_velocity"] >= bad.sampled_peak["angular_velocity"]
+    ok = certify(m, cdmp.Limits(linear_velocity=1.5 * bad.peak["linear_velocity"],
+                                angular_velocity=1.5 * bad.peak["angular_velocity"]), env, **kw)
+    assert ok.holds and not ok.proved
+    assert set(ok.verdict.values()) == {"no violation found"}
+    assert "not a proof" in ok.statements["angular_velocity"].lower()
+    assert ok.seconds["search"] > 0
+
+
+# --------------------------------------------------------------------------- item 3 and inverse problems
+def test_lstsq_model_flagged_and_slower_time_scale_certified(bottle_position_model):
+    m = bottle_position_model
+    env = _env(m, kappa=(1.0, 1.0))
+    dt = 0.01
+    c1 = certify(m, cdmp.Limits(linear_velocity=1.0), env, dt=dt)
+    vmax = 0.8 * c1.peak["linear_velocity"]
+    lim = cdmp.Limits(linear_velocity=vmax)
+    c = certify(m, lim, env, dt=dt)
+    assert not c.holds and c.verdict["linear_velocity"] == "violated"
+    kappa, ck = smallest_certified_time_scale(m, lim, env, rtol=1e-3, dt=dt)
+    assert ck.holds and ck.verdict["linear_velocity"] == "proved"
+    # the peak scales like 1/kappa, so the threshold is peak/vmax = 1.25 (up to sampling at dt)
+    assert kappa == pytest.approx(1.25, rel=5e-3)
+    assert not certify(m, lim, replace(env, time_scale=kappa / 1.003), dt=dt).holds
+    # and the certified slower model holds over the whole envelope at kappa
+    assert ck.assumptions["envelope"]["time_scale"][0] == pytest.approx(kappa)
+
+
+def test_largest_certified_envelope(bottle_position_model):
+    m = bottle_position_model
+    env = _env(m, dp=0.02, dg=0.2, kappa=(1.0, 1.0))
+    dt = 0.01
+    c0 = certify(m, cdmp.Limits(linear_velocity=1.0), replace(env, start_box=None, goal_box=None), dt=dt)
+    lim = cdmp.Limits(linear_velocity=1.1 * c0.peak["linear_velocity"])
+    s, env_s, cs = largest_certified_envelope(m, lim, env, rtol=0.01, dt=dt)
+    assert 0 < s < 1 and cs.holds
+    from cdmp.certify import _scaled_envelope
+    assert not certify(m, lim, _scaled_envelope(env, s + 0.02), dt=dt).holds
+    assert np.allclose(env_s.goal_box[1] - env_s.goal_box[0], s * (env.goal_box[1] - env.goal_box[0]))
+    with pytest.raises(cdmp.InfeasibleLimitsError):
+        largest_certified_envelope(m, cdmp.Limits(linear_velocity=0.5 * c0.peak["linear_velocity"]),
+                                   env, dt=dt)
+
+
+# --------------------------------------------------------------------------- filter, format, errors
+def test_filter_holds_by_construction_with_its_argument(bottle_composite_model):
+    m = bottle_composite_model
+    lim = cdmp.Limits(linear_velocity=0.01, angular_velocity=0.01, linear_acceleration=0.1)
+    c = certify(m, lim, _env(m), filter="qp")
+    assert c.holds and c.proved and c.n_scenarios == 0
+    assert set(c.method.values()) == {"filter"} and set(c.verdict.values()) == {"by construction"}
+    assert "zero twist" in c.statements["linear_velocity"]
+    assert "braking" in c.statements["linear_velocity"]
+    assert all(v == 0.0 for v in c.margin.values())
+    c2 = certify(m, cdmp.Limits(linear_velocity=0.1, angular_acceleration=1.0), None, filter="qp")
+    assert not c2.holds and c2.verdict["angular_acceleration"] == "not proved"
+    # without the filter the same tight limits are violated
+    assert not certify(m, cdmp.Limits(linear_velocity=0.01), None, dt=0.01).holds
+
+
+def test_certificate_json_round_trip(bottle_composite_model):
+    m = bottle_composite_model
+    c = certify(m, cdmp.Limits(linear_velocity=0.3, angular_velocity=2.0), _env(m, goal_rotation=0.1),
+                dt=0.02, samples=4, search_evals=8)
+    text = c.to_json()
+    d = json.loads(text)
+    assert d["format"] == "cdmp.Certificate" and d["holds"] == c.holds
+    c2 = Certificate.from_json(text)
+    assert c2.to_dict() == c.to_dict()
+    assert c2.assumptions["integrator"] == "RK4" and c2.assumptions["dt"] == 0.02
+    assert set(c2.assumptions["envelope"]) >= {"goal_box", "start_box", "time_scale", "goal_speed"}
+    assert "linear_velocity" in c.summary()
+    with pytest.raises(cdmp.CdmpError):
+        Certificate.from_dict({"format": "other"})
+
+
+def test_position_only_model_angular_limit_not_applicable(bottle_position_model):
+    c = certify(bottle_position_model, cdmp.Limits(linear_velocity=1.0, angular_velocity=0.1), None, dt=0.02)
+    assert c.verdict["angular_velocity"] == "not applicable" and c.holds
+
+
+@pytest.mark.parametrize("kw", [dict(method="proof"), dict(filter="mpc"), dict(dt=-1.0), dict(dt=float("nan")),
+                                dict(samples=-1), dict(vertex_mode="some"), dict(horizon=0.0)])
+def test_invalid_arguments_raise_cdmp_errors(bottle_position_model, kw):
+    with pytest.raises(cdmp.InvalidParameterError):
+        certify(bottle_position_model, cdmp.Limits(linear_velocity=1.0), None, **kw)
+
+
+def test_invalid_inputs_and_exact_vertex_on_nonlinear_parts(bottle_composite_model):
+    m = bottle_composite_model
+    with pytest.raises(cdmp.InvalidParameterError):
+        certify(m, cdmp.Limits(), None)
+    with pytest.raises(cdmp.InvalidParameterError):
+        certify(m, {"linear_velocity": 1.0}, None)
+    with pytest.raises(cdmp.InvalidParameterError, match="orientation"):
+        certify(m, cdmp.Limits(angular_velocity=1.0), None, method="exact-vertex")
+    with pytest.raises(cdmp.InvalidParameterError, match="moving goal"):
+        certify(m, cdmp.Limits(linear_velocity=1.0), _env(m, goal_speed=0.1), method="exact-vertex")
