@@ -487,27 +487,29 @@ def _scenario_json(sc):
 
 # =========================================================================== certify
 def _statement_filter(name, filt, lim):
-    if filt == "qp":
-        if name in ("linear_velocity", "angular_velocity"):
-            s = ("The planner's QP filter constrains the executed twist to an inner polytope of the "
-                 f"ball |.| <= {lim:g}, so the bound holds by construction whenever the QP is feasible. "
-                 "Feasibility: with velocity-only limits the zero twist satisfies every constraint, so "
-                 "the QP is always feasible. With acceleration limits |v_k - v_(k-1)| <= a_max dt, the "
-                 "previous executed twist v_(k-1) (inside the polytope by induction, starting at rest) "
-                 "is feasible (zero acceleration), so the QP stays feasible. Joint-position limits "
-                 "break this induction (holding v_(k-1) can run into a limit): feasibility then needs "
-                 "the braking condition qdot^2 <= 2 qddot_max * (distance to the limit), imposed as a "
-                 "joint-velocity bound; if the QP is still infeasible the planner raises instead of "
-                 "moving.")
-        else:
-            s = ("The planner's QP filter bounds |p''| = |v_k - v_(k-1)|/dt <= a_max directly; "
-                 "the previous executed twist is always feasible (zero acceleration), so the QP is "
-                 "feasible and the bound holds by construction (starting at rest).")
-    else:   # temporal
-        s = ("The temporal filter scales the DMP's twist down by slowing tau (the path is kept); "
-             "tau can always grow, and as the twist tends to zero the velocity constraints are "
-             "satisfied, so the bound holds by construction.")
-    return s
+    """Why the planner's filter enforces limit ``name`` (see cdmp.filter / cdmp.planner)."""
+    kind = "velocity" if name.endswith("velocity") else "acceleration"
+    head = ("The planner's QP filter emits the twist closest to the DMP's inside "
+            "B(0, v_max) ∩ B(v_prev, a_max dt) (per linear/angular part; the acceleration ball only when "
+            "an acceleration bound is set), solved exactly as a projection onto two balls and scaled "
+            "so that the bound holds to one rounding: the bound holds by construction whenever the QP "
+            "is feasible. ")
+    if filt == "temporal":
+        head = ("The temporal filter raises tau until the DMP's own twist respects the bounds (the "
+                "path is kept), with the QP projection as a backstop: the bound holds by "
+                "construction whenever the QP is feasible. ")
+    feas = ("Feasibility: with velocity-only limits the zero twist satisfies every constraint, so the "
+            "QP is always feasible. With acceleration limits the previously executed twist v_prev lies "
+            "in B(0, v_max) (by induction from a start at rest) and in B(v_prev, a_max dt) (zero "
+            "acceleration), so the intersection is never empty; it can only be empty if the start "
+            "twist exceeds v_max + a_max dt, and then the velocity bound wins and the acceleration "
+            "bound is violated for that step (the planner reports it). With joint-position limits "
+            "(robot model) holding v_prev can run into a limit: feasibility then needs the braking "
+            "condition qdot^2 <= 2 qddot_max (distance to the limit), imposed as a joint-velocity "
+            "bound.")
+    if kind == "acceleration":
+        feas += " This limit holds for the backward difference (v_k - v_(k-1))/dt of the executed twists."
+    return head + feas
 
 
 def certify(model, limits: Limits, envelope: Envelope | None = None, method: str = "auto",
@@ -525,7 +527,9 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
         ``"exact-vertex"`` (raise if a part is not linear), ``"search"`` or ``"sampling"``
     dt : s, the RK4 step certified (default 0.001 s, the planner's default)
     filter : None/``"none"`` (certify the DMP itself), ``"qp"`` or ``"temporal"`` (the planner's
-        filter enforces the bounds: see the statements)
+        filter enforces all four bounds on the executed twist: verdict ``"by construction"``, the
+        statements give the feasibility argument; nothing is rolled out, margin 0 and peak = limit
+        are the guaranteed values)
     samples : seeded random scenarios for the sampled/searched parts
     seed : seed of ``numpy.random.default_rng``
     search_starts : local searches started from the worst samples, per limit
@@ -586,17 +590,9 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
             statements[nm] = "Position-only model: no orientation, no angular motion."
             continue
         if filter is not None:
-            enforced = (("linear_velocity", "angular_velocity", "linear_acceleration") if filter == "qp"
-                        else ("linear_velocity", "angular_velocity"))
-            method_of[nm] = "filter"
-            if nm in enforced:
-                verdict[nm] = "by construction"
-                peak[nm] = sampled_peak[nm] = lims[nm]
-                statements[nm] = _statement_filter(nm, filter, lims[nm])
-            else:
-                verdict[nm] = "not proved"
-                statements[nm] = (f"The {filter!r} filter does not bound {nm}; certify the DMP "
-                                  "without the filter or drop this limit.")
+            method_of[nm], verdict[nm] = "filter", "by construction"
+            peak[nm] = sampled_peak[nm] = lims[nm]
+            statements[nm] = _statement_filter(nm, filter, lims[nm])
             continue
         todo.append(nm)
 

@@ -280,17 +280,19 @@ def test_largest_certified_envelope(bottle_position_model):
 # --------------------------------------------------------------------------- filter, format, errors
 def test_filter_holds_by_construction_with_its_argument(bottle_composite_model):
     m = bottle_composite_model
-    lim = cdmp.Limits(linear_velocity=0.01, angular_velocity=0.01, linear_acceleration=0.1)
-    c = certify(m, lim, _env(m), filter="qp")
-    assert c.holds and c.proved and c.n_scenarios == 0
-    assert set(c.method.values()) == {"filter"} and set(c.verdict.values()) == {"by construction"}
-    assert "zero twist" in c.statements["linear_velocity"]
-    assert "braking" in c.statements["linear_velocity"]
-    assert all(v == 0.0 for v in c.margin.values())
-    c2 = certify(m, cdmp.Limits(linear_velocity=0.1, angular_acceleration=1.0), None, filter="qp")
-    assert not c2.holds and c2.verdict["angular_acceleration"] == "not proved"
+    lim = cdmp.Limits(linear_velocity=0.01, angular_velocity=0.01, linear_acceleration=0.1,
+                      angular_acceleration=0.1)
+    for filt in ("qp", "temporal"):
+        c = certify(m, lim, _env(m, goal_speed=0.1), filter=filt)
+        assert c.holds and c.proved and c.n_scenarios == 0
+        assert set(c.method.values()) == {"filter"} and set(c.verdict.values()) == {"by construction"}
+        assert "zero twist" in c.statements["linear_velocity"]
+        assert "braking" in c.statements["linear_velocity"]
+        assert "v_prev" in c.statements["linear_acceleration"]
+        assert all(v == 0.0 for v in c.margin.values())
     # without the filter the same tight limits are violated
-    assert not certify(m, cdmp.Limits(linear_velocity=0.01), None, dt=0.01).holds
+    c = certify(m, cdmp.Limits(linear_velocity=0.01), None, dt=0.01)
+    assert not c.holds and c.verdict["linear_velocity"] == "violated"
 
 
 def test_certificate_json_round_trip(bottle_composite_model):
