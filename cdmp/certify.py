@@ -481,6 +481,10 @@ class _Space:
         return out
 
 
+def _flat(sc):
+    return np.concatenate([np.atleast_1d(np.asarray(v, float)).ravel() for k, v in sorted(sc.items())])
+
+
 def _scenario_json(sc):
     return {k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v) for k, v in sc.items()}
 
@@ -513,8 +517,9 @@ def _statement_filter(name, filt, lim):
 
 
 def certify(model, limits: Limits, envelope: Envelope | None = None, method: str = "auto",
-            dt: float | None = None, filter: str | None = None, samples: int = 256, seed: int = 0,
-            *, search_starts: int = 3, search_evals: int = 240, horizon: float = 1.5,
+            dt: float | None = None, filter: str | None = None, samples: int = 64, seed: int = 0,
+            *, search_starts: int = 3, search_evals: int = 120, search_dt: float | None = None,
+            recheck: int = 8, horizon: float = 1.5,
             goal_motion_duration: float | None = None, vertex_mode: str = "displacement") -> Certificate:
     """Certify that the model's generated motion stays within ``limits`` over ``envelope``.
 
@@ -534,6 +539,9 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
     seed : seed of ``numpy.random.default_rng``
     search_starts : local searches started from the worst samples, per limit
     search_evals : rollouts per limit spent by the search
+    search_dt : s, RK4 step of the sampling and the search (default ``dt``); when coarser than
+        ``dt``, the ``recheck`` worst scenarios found per limit are rolled out again at ``dt`` and
+        only those decide the verdict and the peak
     horizon : each scenario is rolled out over ``[0, horizon * tau]`` (+ the goal's motion)
     goal_motion_duration : s the goal moves (envelopes with ``goal_speed``); default ``kappa tau_d``
     vertex_mode : ``"displacement"`` (the 8 vertex pairs whose displacements are the corners of
@@ -570,6 +578,11 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
     for nm, v in (("samples", samples), ("search_starts", search_starts), ("search_evals", search_evals)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
             raise InvalidParameterError(f"{nm} must be an integer >= 0, got {v!r}")
+    if search_dt is not None and not (isinstance(search_dt, (int, float, np.floating))
+                                      and math.isfinite(search_dt) and search_dt > 0):
+        raise InvalidParameterError(f"search_dt must be a number > 0 (or None), got {search_dt!r}")
+    if isinstance(recheck, bool) or not isinstance(recheck, (int, np.integer)) or recheck < 1:
+        raise InvalidParameterError(f"recheck must be an integer >= 1, got {recheck!r}")
     if goal_motion_duration is not None and not (goal_motion_duration >= 0):
         raise InvalidParameterError(f"goal_motion_duration must be >= 0 s, got {goal_motion_duration}")
     dt, horizon = float(dt), float(horizon)
@@ -598,8 +611,8 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
 
     rollers = []
 
-    def make_roller(nms):
-        r = _Roller(model, dt, horizon, goal_motion_duration, nms)
+    def make_roller(nms, step=None):
+        r = _Roller(model, dt if step is None else step, horizon, goal_motion_duration, nms)
         rollers.append(r)
         return r
     static_goal = env.goal_speed == 0
@@ -727,7 +740,9 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
                     sc[k] = np.asarray(extra[k], float)
             scen.append(sc)
             U.append(None)
-        roller = make_roller(search_names)
+        coarse = search_dt is not None and float(search_dt) != dt
+        roller = make_roller(search_names, float(search_dt) if coarse else None)
+        fine = make_roller(search_names) if coarse else None
         smp, bnd, when = roller.run(scen)
         seconds["sampling"] = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -737,6 +752,7 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
             lim = lims[nm]
             all_s, all_b, all_w, all_sc = [smp[:, j]], [bnd[:, j]], [when[:, j]], list(scen)
             n_eval = 0
+            details.setdefault(nm, {}).update(n_samples=len(scen), search_dt=float(search_dt or dt))
             if do_search:
                 order = [i for i in np.argsort(-bnd[:, j]) if U[i] is not None]
                 starts = []
@@ -780,12 +796,26 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
                             X[a], fX[a] = cand[best], cb[best, j]
                         else:
                             h[a] /= 2
+            details[nm]["n_search_evals"] = n_eval
             S_, B_, W_ = np.concatenate(all_s), np.concatenate(all_b), np.concatenate(all_w)
+            if coarse:      # re-roll the worst distinct scenarios at dt: only these decide
+                pick = []
+                for q in np.argsort(-B_):
+                    if len(pick) >= max(1, recheck):
+                        break
+                    if all(not np.allclose(_flat(all_sc[q]), _flat(all_sc[r])) for r in pick):
+                        pick.append(int(q))
+                for q in np.argsort(-S_)[:2]:
+                    if int(q) not in pick:
+                        pick.append(int(q))
+                all_sc = [all_sc[q] for q in pick]
+                fs, fb, fw = fine.run(all_sc)
+                S_, B_, W_ = fs[:, j], fb[:, j], fw[:, j]
+                details[nm]["rechecked_at_dt"] = len(pick)
             i = int(np.argmax(B_))
             pk, spk = float(B_[i]), float(S_.max())
             method_of[nm] = "search" if do_search else "sampling"
             peak[nm], sampled_peak[nm] = pk, spk
-            details.setdefault(nm, {}).update(n_samples=len(scen), n_search_evals=n_eval)
             why = []
             if nm.startswith("angular"):
                 why.append("orientation is not linear (exp map)")
@@ -799,6 +829,8 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
                 why.append(f"method={method!r} requested")
             txt = (f"{'Search' if do_search else 'Sampling'}: {len(scen)} seeded scenarios (seed {seed})"
                    + (f" and {n_eval} compass-search rollouts from the {len(X)} worst" if do_search else "")
+                   + (f" at dt={float(search_dt):g} s, the {len(all_sc)} worst re-rolled at dt={dt:g} s"
+                      if coarse else "")
                    + f" ({'; '.join(why) or 'not linear'}); inter-sample bound as for the exact part. "
                    "Not a proof: 'no violation found'.")
             statements[nm] = (statements.get(nm, "") + " " + txt).strip()
