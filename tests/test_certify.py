@@ -333,3 +333,20 @@ def test_invalid_inputs_and_exact_vertex_on_nonlinear_parts(bottle_composite_mod
         certify(m, cdmp.Limits(angular_velocity=1.0), None, method="exact-vertex")
     with pytest.raises(cdmp.InvalidParameterError, match="moving goal"):
         certify(m, cdmp.Limits(linear_velocity=1.0), _env(m, goal_speed=0.1), method="exact-vertex")
+
+
+def test_coarse_search_is_rechecked_at_dt(bottle_composite_model):
+    """search_dt explores coarsely; the verdict and peak come from re-rolls at dt, which
+    CompositeDMP.rollout reproduces."""
+    m = bottle_composite_model
+    env = _env(m, goal_rotation=0.3, kappa=(1.0, 1.0))
+    dt = 0.01
+    c = certify(m, cdmp.Limits(angular_velocity=5.0), env, dt=dt, search_dt=0.04, samples=16,
+                search_evals=40, recheck=4)
+    assert c.verdict["angular_velocity"] == "no violation found"
+    assert c.assumptions["details"]["angular_velocity"]["rechecked_at_dt"] >= 4
+    sc = c.worst_case["angular_velocity"]["scenario"]
+    tr = m.rollout(start_position=sc["start_position"], goal_position=sc["goal_position"],
+                   goal_orientation=sc["goal_orientation"], time_scale=1.0, dt=dt, duration=1.5 * m.tau_d)
+    assert tr.angular_speed.max() <= c.sampled_peak["angular_velocity"] * (1 + 1e-9)
+    assert tr.angular_speed.max() >= c.peak["angular_velocity"] * (1 - 0.02)
