@@ -481,6 +481,19 @@ class _Space:
         return out
 
 
+def _extra_scenario(model, extra, k0):
+    """A scenario from one of ``Envelope.samples`` (missing keys: the nominal task)."""
+    sc = {"start_position": np.asarray(extra.get("start_position", model.start_position), float),
+          "goal_position": np.asarray(extra.get("goal_position", model.goal_position), float),
+          "time_scale": float(extra.get("time_scale", k0))}
+    for k in ("goal_orientation", "goal_velocity"):
+        if extra.get(k) is not None:
+            sc[k] = np.asarray(extra[k], float)
+    if not model.has_orientation:
+        sc.pop("goal_orientation", None)
+    return sc
+
+
 def _flat(sc):
     return np.concatenate([np.atleast_1d(np.asarray(v, float)).ravel() for k, v in sorted(sc.items())])
 
@@ -673,6 +686,9 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
             if key not in seen:
                 seen.add(key)
                 uniq.append(s)
+        n_vertex = len(uniq)
+        for extra in env.samples:      # explicit extra tasks of the envelope: real scenarios
+            uniq.append(_extra_scenario(model, extra, k0))
         ex_roller = make_roller(exact_names)
         smp, bnd, when = ex_roller.run(uniq)
         seconds["exact"] = time.perf_counter() - t0
@@ -683,15 +699,15 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
             pk, spk = float(bnd[i, j]), float(smp[:, j].max())
             sc = dict(uniq[i])
             if not adaptive:
-                sc.pop("tau")
+                sc.pop("tau", None)
             details[nm] = {"exact_bound": pk, "exact_sampled": spk, "tau_lb": tau_lb,
-                           "n_vertices": len(uniq)}
+                           "n_vertices": n_vertex, "n_extra_samples": len(uniq) - n_vertex}
             order = "velocity" if nm.endswith("velocity") else "acceleration"
             scale = "1/tau" if order == "velocity" else "1/tau^2"
             base = (f"Exact-vertex: for a fixed tau and a static goal the position DMP ({pr.spatial_scaling} "
                     f"spatial scaling) is affine in d = g - p0 at every RK4 sample, so |p{chr(39) * (1 if order == 'velocity' else 2)}| "
                     f"is convex in d and its maximum over goal_box - start_box is at one of its corners; "
-                    f"{len(uniq)} vertex scenario(s) rolled out at dt={dt:g} s with tau={tau_lb:.6g} s. ")
+                    f"{n_vertex} vertex scenario(s) rolled out at dt={dt:g} s with tau={tau_lb:.6g} s. ")
             if adaptive:
                 base += (f"Adaptive tau: tau >= {tau_lb:.6g} s over the envelope (closed-form lower bound), "
                          f"and peaks scale like {scale}, so this bound is conservative. ")
@@ -732,13 +748,7 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
         U = [space.neutral()] + space.corner_points() + [rng.random(space.k) for _ in range(samples)]
         scen = [space.scenario(u) for u in U]
         for extra in env.samples:
-            sc = {"start_position": np.asarray(extra.get("start_position", model.start_position), float),
-                  "goal_position": np.asarray(extra.get("goal_position", model.goal_position), float),
-                  "time_scale": float(extra.get("time_scale", k0))}
-            for k in ("goal_orientation", "goal_velocity"):
-                if extra.get(k) is not None:
-                    sc[k] = np.asarray(extra[k], float)
-            scen.append(sc)
+            scen.append(_extra_scenario(model, extra, k0))
             U.append(None)
         coarse = search_dt is not None and float(search_dt) != dt
         roller = make_roller(search_names, float(search_dt) if coarse else None)

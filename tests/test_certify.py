@@ -350,3 +350,17 @@ def test_coarse_search_is_rechecked_at_dt(bottle_composite_model):
                    goal_orientation=sc["goal_orientation"], time_scale=1.0, dt=dt, duration=1.5 * m.tau_d)
     assert tr.angular_speed.max() <= c.sampled_peak["angular_velocity"] * (1 + 1e-9)
     assert tr.angular_speed.max() >= c.peak["angular_velocity"] * (1 - 0.02)
+
+
+def test_envelope_extra_samples_are_certified_too(bottle_position_model):
+    """An explicit extra task of the envelope (here far outside the boxes) enters the exact part."""
+    m = bottle_position_model
+    env = _env(m, kappa=(1.0, 1.0))
+    c = certify(m, cdmp.Limits(linear_velocity=1.0), env, dt=0.01)
+    far = m.goal_position + np.array([0.0, -1.0, 0.0])
+    c2 = certify(m, cdmp.Limits(linear_velocity=1.0), replace(env, samples=({"goal_position": far},)), dt=0.01)
+    tr = m.rollout(goal_position=far, dt=0.01, duration=1.5 * m.tau_d)
+    assert c2.sampled_peak["linear_velocity"] == pytest.approx(max(tr.speed.max(), c.sampled_peak["linear_velocity"]),
+                                                               rel=1e-12)
+    assert tr.speed.max() > c.peak["linear_velocity"]             # so the extra task decides
+    assert c2.peak["linear_velocity"] >= tr.speed.max()
