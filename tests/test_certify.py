@@ -18,6 +18,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 import cdmp
 from cdmp.certify import (Certificate, certify, largest_certified_envelope,
@@ -364,3 +365,31 @@ def test_envelope_extra_samples_are_certified_too(bottle_position_model):
                                                                rel=1e-12)
     assert tr.speed.max() > c.peak["linear_velocity"]             # so the extra task decides
     assert c2.peak["linear_velocity"] >= tr.speed.max()
+
+
+@pytest.fixture(scope="module")
+def bottle_models_masked(bottle):
+    demo = cdmp.Demonstration(bottle.t, bottle.position)
+    scaled = cdmp.fit(demo, n_basis=15, tau_adaptation=False)
+    unscaled_x = cdmp.fit(demo, n_basis=15, tau_adaptation=False, zero_displacement_tol=0.02)
+    assert unscaled_x.mask_position[0] == 0 and scaled.mask_position[0] == 1
+    return scaled, unscaled_x
+
+
+@settings(max_examples=12, deadline=None, derandomize=True)
+@given(which=st.integers(0, 1), dp=st.floats(0.0, 0.03), dg=st.floats(0.001, 0.1),
+       shift=st.lists(st.floats(-0.1, 0.1), min_size=3, max_size=3), seed=st.integers(0, 2 ** 16))
+def test_property_no_interior_task_beats_the_vertices(bottle_models_masked, which, dp, dg, shift, seed):
+    """The discrete claim itself: at kappa_min and the same dt, no task inside the boxes has a
+    larger sampled speed or acceleration than the vertices (scaled and unscaled axes)."""
+    m = bottle_models_masked[which]
+    p0, g = m.start_position, m.goal_position + np.asarray(shift)
+    env = cdmp.Envelope(start_box=(p0 - dp, p0 + dp), goal_box=(g - dg, g + 0.5 * dg), time_scale=(1.0, 3.0))
+    dt = 0.02
+    c = certify(m, cdmp.Limits(linear_velocity=10.0, linear_acceleration=100.0), env, dt=dt)
+    rng = np.random.default_rng(seed)
+    for sc in env.sample(rng, 4, p0, g):
+        tr = m.rollout(start_position=sc["start_position"], goal_position=sc["goal_position"],
+                       time_scale=1.0, dt=dt, duration=1.5 * m.tau_d)
+        assert tr.speed.max() <= c.sampled_peak["linear_velocity"] * (1 + 1e-12)
+        assert np.linalg.norm(tr.acceleration, axis=1).max() <= c.sampled_peak["linear_acceleration"] * (1 + 1e-12)
