@@ -635,6 +635,8 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
 
     # ---- exact part ---------------------------------------------------------------------------
     exact_names = [n for n in todo if n.startswith("linear")]
+    # a moving goal keeps the position DMP affine in (d, goal velocity) only with a fixed tau
+    moving_exact = (not static_goal) and (not adaptive) and k0 == k1
     if method == "exact-vertex":
         bad = [n for n in todo if n.startswith("angular")]
         why = None
@@ -642,11 +644,13 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
             why = f"{bad} (orientation is not linear)"
         elif not linear_ok:
             why = f"spatial_scaling={pr.spatial_scaling!r} (not linear in the goal)"
-        elif not static_goal:
-            why = "a moving goal (goal_speed > 0)"
+        elif not static_goal and not moving_exact:
+            why = "a moving goal (goal_speed > 0) with adaptive tau or a time-scale range"
         if why:
             raise InvalidParameterError(f"method='exact-vertex' cannot certify {why}; use method='auto'")
-    use_exact = method in ("auto", "exact-vertex") and linear_ok and static_goal and exact_names
+    use_exact = (method in ("auto", "exact-vertex") and linear_ok and (static_goal or moving_exact)
+                 and exact_names)
+    conservative = adaptive or not static_goal
     search_names = [n for n in todo if not (use_exact and n in exact_names)]
     tau_lb = None
     if use_exact:
@@ -680,9 +684,13 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
                     scen.append({"start_position": np.where(bp, p_hi, p_lo),
                                  "goal_position": np.where(bg, g_hi, g_lo), "time_scale": k0,
                                  "tau": tau_lb})
+        if not static_goal:     # corners of the cube enclosing the ball of goal velocities
+            cube = [env.goal_speed * np.array(b, float) for b in itertools.product((-1, 1), repeat=3)]
+            scen = [dict(sc, goal_velocity=v) for sc in scen for v in cube]
         uniq, seen = [], set()
         for s in scen:
-            key = tuple(np.round(np.concatenate([s["start_position"], s["goal_position"]]), 15))
+            key = tuple(np.round(np.concatenate([s["start_position"], s["goal_position"],
+                                                 s.get("goal_velocity", np.zeros(3))]), 15))
             if key not in seen:
                 seen.add(key)
                 uniq.append(s)
@@ -699,7 +707,7 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
             pk, spk = float(bnd[i, j]), float(smp[:, j].max())
             sc = dict(uniq[i])
             if not adaptive:
-                sc.pop("tau", None)
+                sc.pop("tau", None)         # tau = kappa tau_d: a real task of the envelope
             details[nm] = {"exact_bound": pk, "exact_sampled": spk, "tau_lb": tau_lb,
                            "n_vertices": n_vertex, "n_extra_samples": len(uniq) - n_vertex}
             order = "velocity" if nm.endswith("velocity") else "acceleration"
@@ -708,7 +716,15 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
                     f"spatial scaling) is affine in d = g - p0 at every RK4 sample, so |p{chr(39) * (1 if order == 'velocity' else 2)}| "
                     f"is convex in d and its maximum over goal_box - start_box is at one of its corners; "
                     f"{n_vertex} vertex scenario(s) rolled out at dt={dt:g} s with tau={tau_lb:.6g} s. ")
-            if adaptive:
+            if not static_goal:
+                base = base.replace("and a static goal", "and a goal moving at constant velocity")
+                base = base.replace("affine in d = g - p0", "affine in (d = g - p0, goal velocity)")
+                base += (f"The goal velocities (ball of radius {env.goal_speed:g} m/s) are enclosed in a "
+                         f"cube whose 8 corners are rolled out with each displacement corner "
+                         f"(conservative); the goal moves for "
+                         f"{(k0 * model.tau_d if goal_motion_duration is None else goal_motion_duration):g} s "
+                         f"and kappa = {k0:g} is fixed. ")
+            elif adaptive:
                 base += (f"Adaptive tau: tau >= {tau_lb:.6g} s over the envelope (closed-form lower bound), "
                          f"and peaks scale like {scale}, so this bound is conservative. ")
             else:
@@ -721,7 +737,7 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
                 peak[nm], sampled_peak[nm] = pk, spk
                 worst[nm] = {"scenario": _scenario_json(sc), "time": float(when[i, j])}
                 statements[nm] = base
-            elif not adaptive and spk > lim:
+            elif not conservative and spk > lim:
                 ii = int(np.argmax(smp[:, j]))
                 method_of[nm], verdict[nm] = "exact-vertex", "violated"
                 peak[nm], sampled_peak[nm] = pk, spk
@@ -729,7 +745,7 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
                 sc.pop("tau", None)
                 worst[nm] = {"scenario": _scenario_json(sc), "time": float(when[ii, j])}
                 statements[nm] = base + f" The vertex scenario in worst_case reaches {spk:.6g} > {lim:g}."
-            elif not adaptive:
+            elif not conservative:
                 method_of[nm], verdict[nm] = "exact-vertex", "not proved"
                 peak[nm], sampled_peak[nm] = pk, spk
                 worst[nm] = {"scenario": _scenario_json(sc), "time": float(when[i, j])}

@@ -393,3 +393,26 @@ def test_property_no_interior_task_beats_the_vertices(bottle_models_masked, whic
                        time_scale=1.0, dt=dt, duration=1.5 * m.tau_d)
         assert tr.speed.max() <= c.sampled_peak["linear_velocity"] * (1 + 1e-12)
         assert np.linalg.norm(tr.acceleration, axis=1).max() <= c.sampled_peak["linear_acceleration"] * (1 + 1e-12)
+
+
+def test_moving_goal_fixed_tau_conservative_vertex_bound(bottle_position_model):
+    """Fixed tau, goal moving at constant velocity: affine in (d, goal velocity); the cube around
+    the velocity ball gives a conservative vertex bound that dominates random moving-goal tasks."""
+    m = bottle_position_model
+    env = _env(m, kappa=(1.0, 1.0), goal_speed=0.02)
+    dt = 0.01
+    c = certify(m, cdmp.Limits(linear_velocity=1.0), env, dt=dt)
+    assert c.method["linear_velocity"] == "exact-vertex" and c.verdict["linear_velocity"] == "proved"
+    assert c.assumptions["details"]["linear_velocity"]["n_vertices"] == 64
+    assert "cube" in c.statements["linear_velocity"]
+    rng = np.random.default_rng(3)
+    for sc in env.sample(rng, 20, m.start_position, m.goal_position):
+        v = rng.normal(size=3)
+        v *= 0.02 * rng.random() ** (1 / 3) / np.linalg.norm(v)
+        tr = m.rollout(start_position=sc["start_position"], goal_position=sc["goal_position"],
+                       goal_velocity=v, goal_motion_duration=m.tau_d, dt=dt / 10, duration=2.5 * m.tau_d)
+        assert tr.speed.max() <= c.peak["linear_velocity"]
+    # a limit the cube bound exceeds is not declared violated by the (conservative) vertices
+    tight = certify(m, cdmp.Limits(linear_velocity=0.999 * c.sampled_peak["linear_velocity"]), env, dt=dt,
+                    samples=8, search_evals=0)
+    assert tight.method["linear_velocity"] in ("search", "sampling")
