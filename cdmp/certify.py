@@ -157,6 +157,10 @@ class Certificate:
         if missing:
             raise InvalidParameterError(f"certificate is missing {missing}")
         kw = {k: d[k] for k in names if k in d}
+        num = {"inf": math.inf, "-inf": -math.inf, None: math.nan}
+        for k in ("peak", "sampled_peak", "margin"):
+            if isinstance(kw.get(k), dict):
+                kw[k] = {n: (num[v] if v is None or isinstance(v, str) else float(v)) for n, v in kw[k].items()}
         kw.setdefault("sampled_peak", {})
         kw.setdefault("worst_case", {})
         kw.setdefault("n_scenarios", 0)
@@ -761,7 +765,9 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
         space = _Space(model, env)
         rng = np.random.default_rng(seed)
         t0 = time.perf_counter()
-        U = [space.neutral()] + space.corner_points() + [rng.random(space.k) for _ in range(samples)]
+        U = [space.neutral()]
+        if space.k > 0:         # (a nominal envelope is one task)
+            U += space.corner_points() + [rng.random(space.k) for _ in range(samples)]
         scen = [space.scenario(u) for u in U]
         for extra in env.samples:
             scen.append(_extra_scenario(model, extra, k0))

@@ -416,3 +416,15 @@ def test_moving_goal_fixed_tau_conservative_vertex_bound(bottle_position_model):
     tight = certify(m, cdmp.Limits(linear_velocity=0.999 * c.sampled_peak["linear_velocity"]), env, dt=dt,
                     samples=8, search_evals=0)
     assert tight.method["linear_velocity"] in ("search", "sampling")
+
+
+def test_nominal_envelope_is_one_task_and_infinite_peaks_round_trip(bottle_composite_model):
+    m = bottle_composite_model
+    c = certify(m, cdmp.Limits(angular_velocity=0.1), None, dt=0.02)
+    assert c.n_scenarios == 1 and c.verdict["angular_velocity"] == "violated"
+    tr = m.rollout(dt=0.02, duration=1.5 * m.tau_d)
+    assert c.sampled_peak["angular_velocity"] == pytest.approx(tr.angular_speed.max(), rel=1e-12)
+    c.peak["angular_velocity"] = math.inf
+    c.margin["angular_velocity"] = -math.inf
+    c2 = Certificate.from_json(c.to_json())
+    assert c2.peak["angular_velocity"] == math.inf and c2.margin["angular_velocity"] == -math.inf
