@@ -56,6 +56,11 @@ term neglected is of order ``h^3 max|p''''|`` (the jerk is sampled). Acceleratio
 first-order version (``+ h/2 max(|j_k|, |j_k+1|)``, neglecting ``O(h^2)``). The RK4 local
 error (``O(h^5)``) is not bounded: the proof is for the discretised system.
 
+Moving goal with a fixed tau (``tau_adaptation=False``, one time scale). ``g(t) = g_0 + g' t``
+enters ``S``, ``e(0)`` and ``z(0)`` linearly, so the samples are affine in ``(d, g')``. The goal
+velocities form a ball; the certificate encloses it in a cube and rolls out its 8 corners with
+each displacement corner (64 scenarios): a conservative proof (when it fails, a search decides).
+
 Horizon. Each scenario is rolled out over ``t in [0, horizon * tau]`` (plus the goal's motion
 time); after that the forcing term is gated by ``x <= exp(-alpha_x horizon)`` and the
 critically damped system only converges. This is an assumption, stated in the certificate.
