@@ -278,8 +278,9 @@ class _Roller:
     constant tau: ``adapt = 0``, ``kappa = tau / tau_d``).
     """
 
-    def __init__(self, model, dt, horizon, goal_motion_duration, limit_names):
+    def __init__(self, model, dt, horizon, goal_motion_duration, limit_names, nominal):
         self.model = model
+        self.nom = nominal
         self.st = model.structure
         self.dt = float(dt)
         self.horizon = float(horizon)
@@ -301,8 +302,9 @@ class _Roller:
         k = float(sc.get("time_scale", 1.0))
         gd = np.asarray(sc.get("goal_velocity", np.zeros(3)), float)
         moving = bool(np.any(gd != 0))
-        qg = np.asarray(sc.get("goal_orientation", m.goal_orientation), float) if ori else None
-        P = m.param_vector(p0, m.start_orientation if ori else None, k)
+        qg = np.asarray(sc.get("goal_orientation", self.nom.goal_orientation), float) if ori else None
+        q0 = self.nom.start_orientation
+        P = m.param_vector(p0, q0, k)
         if sc.get("tau") is not None:
             P[self.i_kappa] = float(sc["tau"]) / m.tau_d
             P[self.i_adapt] = 0.0
@@ -310,7 +312,7 @@ class _Roller:
         if moving:
             tmove = k * m.tau_d if self.gmd is None else float(self.gmd)
         U0 = m.goal_sequence(np.zeros(1), g, qg, gd, np.zeros(3) if ori else None, tmove, self.dt)
-        pose = p0 if not ori else np.concatenate([p0, m.start_orientation])
+        pose = p0 if not ori else np.concatenate([p0, q0])
         (s0,) = self.init(pose, np.zeros(6 if ori else 3), U0[:, 0], P)
         tau0 = float(s0.ravel()[1])
         T = self.horizon * tau0 + (tmove if moving else 0.0)
@@ -414,10 +416,10 @@ class _Space:
     ``goal_speed``, same map).
     """
 
-    def __init__(self, model, env: Envelope):
-        self.model, self.env = model, env
-        self.p_lo, self.p_hi = _nominal_box(env.start_box, model.start_position)
-        self.g_lo, self.g_hi = _nominal_box(env.goal_box, model.goal_position)
+    def __init__(self, model, env: Envelope, nominal):
+        self.model, self.env, self.nom = model, env, nominal
+        self.p_lo, self.p_hi = _nominal_box(env.start_box, nominal.start_position)
+        self.g_lo, self.g_hi = _nominal_box(env.goal_box, nominal.goal_position)
         self.dims = []
         for i in range(3):
             if self.p_hi[i] > self.p_lo[i]:
@@ -440,9 +442,9 @@ class _Space:
         p = 0.5 * (self.p_lo + self.p_hi)
         g = 0.5 * (self.g_lo + self.g_hi)
         if env.start_box is None:
-            p = m.start_position.copy()
+            p = self.nom.start_position.copy()
         if env.goal_box is None:
-            g = m.goal_position.copy()
+            g = self.nom.goal_position.copy()
         kap = env.time_scale[0]
         r, v = np.zeros(3), np.zeros(3)
         for (kind, i), ui in zip(self.dims, u):
@@ -461,7 +463,7 @@ class _Space:
             nr = np.linalg.norm(r)
             if nr > env.goal_rotation:
                 r *= env.goal_rotation / nr
-            sc["goal_orientation"] = Q.multiply(Q.from_rotation_vector(r), m.goal_orientation)
+            sc["goal_orientation"] = Q.multiply(Q.from_rotation_vector(r), self.nom.goal_orientation)
         if env.goal_speed > 0:
             nv = np.linalg.norm(v)
             if nv > env.goal_speed:
@@ -490,10 +492,47 @@ class _Space:
         return out
 
 
-def _extra_scenario(model, extra, k0):
+@dataclass
+class _Nominal:
+    start_position: np.ndarray
+    goal_position: np.ndarray
+    start_orientation: np.ndarray | None
+    goal_orientation: np.ndarray | None
+
+    def to_dict(self):
+        return {k: (None if v is None else np.asarray(v).tolist()) for k, v in asdict(self).items()}
+
+
+def _nominal_task(model, nominal) -> _Nominal:
+    nominal = dict(nominal or {})
+    unknown = set(nominal) - {"start_position", "goal_position", "start_orientation", "goal_orientation"}
+    if unknown:
+        raise InvalidParameterError(f"nominal: unknown key(s) {sorted(unknown)}; valid: start_position, "
+                                    "goal_position, start_orientation, goal_orientation")
+    out = {}
+    for k, n in (("start_position", 3), ("goal_position", 3), ("start_orientation", 4), ("goal_orientation", 4)):
+        v = nominal.get(k)
+        if v is None:
+            v = getattr(model, k)
+        elif k.endswith("orientation") and not model.has_orientation:
+            raise InvalidParameterError(f"nominal {k} given, but this is a position-only model")
+        if v is not None:
+            v = np.asarray(v, dtype=float).reshape(-1)
+            if v.size != n or not np.isfinite(v).all():
+                raise InvalidParameterError(f"nominal {k} must be {n} finite numbers, got {v}")
+            if n == 4:
+                nv = np.linalg.norm(v)
+                if abs(nv - 1) > 1e-2:
+                    raise InvalidParameterError(f"nominal {k} must be a unit quaternion wxyz (norm {nv:.4g})")
+                v = v / nv
+        out[k] = v
+    return _Nominal(**out)
+
+
+def _extra_scenario(model, extra, k0, nom):
     """A scenario from one of ``Envelope.samples`` (missing keys: the nominal task)."""
-    sc = {"start_position": np.asarray(extra.get("start_position", model.start_position), float),
-          "goal_position": np.asarray(extra.get("goal_position", model.goal_position), float),
+    sc = {"start_position": np.asarray(extra.get("start_position", nom.start_position), float),
+          "goal_position": np.asarray(extra.get("goal_position", nom.goal_position), float),
           "time_scale": float(extra.get("time_scale", k0))}
     for k in ("goal_orientation", "goal_velocity"):
         if extra.get(k) is not None:
@@ -542,7 +581,8 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
             dt: float | None = None, filter: str | None = None, samples: int = 64, seed: int = 0,
             *, search_starts: int = 3, search_evals: int = 120, search_dt: float | None = None,
             recheck: int = 8, horizon: float = 1.5,
-            goal_motion_duration: float | None = None, vertex_mode: str = "displacement") -> Certificate:
+            goal_motion_duration: float | None = None, vertex_mode: str = "displacement",
+            nominal: dict | None = None) -> Certificate:
     """Certify that the model's generated motion stays within ``limits`` over ``envelope``.
 
     Parameters
@@ -566,6 +606,9 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
         only those decide the verdict and the peak
     horizon : each scenario is rolled out over ``[0, horizon * tau]`` (+ the goal's motion)
     goal_motion_duration : s the goal moves (envelopes with ``goal_speed``); default ``kappa tau_d``
+    nominal : the nominal task: ``start_position``, ``goal_position`` (used where a box is None),
+        ``start_orientation`` and ``goal_orientation`` (centre of the goal-rotation cone); missing
+        keys: the demonstration's
     vertex_mode : ``"displacement"`` (the 8 vertex pairs whose displacements are the corners of
         ``goal_box - start_box``; exact, see the module docstring) or ``"all"`` (all 64)
 
@@ -608,6 +651,7 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
     if goal_motion_duration is not None and not (goal_motion_duration >= 0):
         raise InvalidParameterError(f"goal_motion_duration must be >= 0 s, got {goal_motion_duration}")
     dt, horizon = float(dt), float(horizon)
+    nom = _nominal_task(model, nominal)
     pr = model.params
     ori = model.has_orientation
     lims = dict(limits.items())
@@ -634,7 +678,7 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
     rollers = []
 
     def make_roller(nms, step=None):
-        r = _Roller(model, dt if step is None else step, horizon, goal_motion_duration, nms)
+        r = _Roller(model, dt if step is None else step, horizon, goal_motion_duration, nms, nom)
         rollers.append(r)
         return r
     static_goal = env.goal_speed == 0
@@ -664,8 +708,8 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
     tau_lb = None
     if use_exact:
         t0 = time.perf_counter()
-        p_lo, p_hi = _nominal_box(env.start_box, model.start_position)
-        g_lo, g_hi = _nominal_box(env.goal_box, model.goal_position)
+        p_lo, p_hi = _nominal_box(env.start_box, nom.start_position)
+        g_lo, g_hi = _nominal_box(env.goal_box, nom.goal_position)
         if adaptive:
             dmin = _distance_to_box(g_lo - p_hi, g_hi - p_lo)
             dp_d, do_d = model.demo_displacement()
@@ -673,8 +717,9 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
             ed2 = float(dp_d @ dp_d) + (rho ** 2 * float(do_d @ do_d) if ori else 0.0)
             if ed2 > 1e-12:
                 rot = 0.0
-                if ori:
-                    rot = max(0.0, float(np.linalg.norm(do_d)) - env.goal_rotation)
+                if ori:     # |2 log(q_g q0^-1)| >= |2 log(q_g,nom q0^-1)| - goal_rotation
+                    do_n = Q.log_error(nom.goal_orientation, nom.start_orientation)
+                    rot = max(0.0, float(np.linalg.norm(do_n)) - env.goal_rotation)
                 r_lb = math.sqrt(dmin ** 2 + rho ** 2 * rot ** 2) / math.sqrt(ed2)
             else:
                 r_lb = 1.0
@@ -705,7 +750,7 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
                 uniq.append(s)
         n_vertex = len(uniq)
         for extra in env.samples:      # explicit extra tasks of the envelope: real scenarios
-            uniq.append(_extra_scenario(model, extra, k0))
+            uniq.append(_extra_scenario(model, extra, k0, nom))
         ex_roller = make_roller(exact_names)
         smp, bnd, when = ex_roller.run(uniq)
         seconds["exact"] = time.perf_counter() - t0
@@ -767,7 +812,7 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
     # ---- sampled / searched part --------------------------------------------------------------
     if search_names:
         search_names = [n for n in names if n in search_names]
-        space = _Space(model, env)
+        space = _Space(model, env, nom)
         rng = np.random.default_rng(seed)
         t0 = time.perf_counter()
         U = [space.neutral()]
@@ -775,7 +820,7 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
             U += space.corner_points() + [rng.random(space.k) for _ in range(samples)]
         scen = [space.scenario(u) for u in U]
         for extra in env.samples:
-            scen.append(_extra_scenario(model, extra, k0))
+            scen.append(_extra_scenario(model, extra, k0, nom))
             U.append(None)
         coarse = search_dt is not None and float(search_dt) != dt
         roller = make_roller(search_names, float(search_dt) if coarse else None)
@@ -886,7 +931,7 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
     assumptions = {
         "dt": dt, "integrator": "RK4", "envelope": env.to_dict(), "horizon_tau": horizon,
         "goal_motion_duration": goal_motion_duration, "filter": filter, "method_requested": method,
-        "vertex_mode": vertex_mode, "seed": seed, "samples": samples, "tau_lower_bound": tau_lb,
+        "vertex_mode": vertex_mode, "seed": seed, "nominal": nom.to_dict(), "samples": samples, "tau_lower_bound": tau_lb,
         "tau_adaptation": adaptive, "spatial_scaling": pr.spatial_scaling,
         "start": "at rest", "inter_sample_bound":
             "max(|y_k|,|y_k+1|) + dt/2 (max(|y'_k|,|y'_k+1|) + dt/2 max(|y''_k|,|y''_k+1|)); "

@@ -428,3 +428,17 @@ def test_nominal_envelope_is_one_task_and_infinite_peaks_round_trip(bottle_compo
     c.margin["angular_velocity"] = -math.inf
     c2 = Certificate.from_json(c.to_json())
     assert c2.peak["angular_velocity"] == math.inf and c2.margin["angular_velocity"] == -math.inf
+
+
+def test_nominal_task_other_than_the_demonstration(bottle_composite_model):
+    m = bottle_composite_model
+    g2 = m.goal_position + np.array([0.05, 0.02, -0.03])
+    q2 = cdmp.quaternion.multiply(cdmp.quaternion.from_rotation_vector([0.2, 0.0, 0.1]), m.goal_orientation)
+    c = certify(m, cdmp.Limits(linear_velocity=1.0, angular_velocity=5.0), cdmp.Envelope(time_scale=1.5), dt=0.02,
+                nominal={"goal_position": g2, "goal_orientation": q2})
+    tr = m.rollout(goal_position=g2, goal_orientation=q2, time_scale=1.5, dt=0.02, duration=1.5 * 1.5 * m.tau_d)
+    assert c.sampled_peak["linear_velocity"] == pytest.approx(tr.speed.max(), rel=1e-12)
+    assert c.sampled_peak["angular_velocity"] == pytest.approx(tr.angular_speed.max(), rel=1e-12)
+    assert c.assumptions["nominal"]["goal_position"] == pytest.approx(g2.tolist())
+    with pytest.raises(cdmp.InvalidParameterError):
+        certify(m, cdmp.Limits(linear_velocity=1.0), None, nominal={"goal": g2})
