@@ -77,16 +77,17 @@ def table1(demo):
 def table2(demo):
     print("\n## 2. searched parts (composite N = 30, goal rotation 0.3 rad, goal speed 0.05 m/s, "
           "kappa in [1, 2])\n")
-    print(f"{'dt s':>6s} {'samples':>7s} {'evals':>6s} {'scen.':>6s} {'sampling s':>10s} {'search s':>9s} "
-          f"{'total s':>8s}  verdicts")
+    print(f"{'dt s':>6s} {'search_dt':>9s} {'samples':>7s} {'evals':>6s} {'scen.':>6s} {'sampling s':>10s} "
+          f"{'search s':>9s} {'total s':>8s}  verdicts")
     m = cdmp.fit(demo, n_basis=30)
     env = envelope(m, time_scale=(1.0, 2.0), goal_rotation=0.3, goal_speed=0.05)
     lim = cdmp.Limits(linear_velocity=0.25, angular_velocity=1.0)
-    for dt, samples, evals in ((0.01, 256, 240), (0.001, 64, 120)):
-        c = certify(m, lim, env, dt=dt, samples=samples, search_evals=evals)
+    for dt, sdt, samples, evals in ((0.01, 0.01, 256, 240), (0.001, None, 64, 120), (0.001, 0.001, 64, 120)):
+        c = certify(m, lim, env, dt=dt, search_dt=sdt, samples=samples, search_evals=evals)
         s = c.seconds
         v = ", ".join(f"{k}: {c.verdict[k]} ({c.method[k]}, peak {c.peak[k]:.4g})" for k in c.verdict)
-        print(f"{dt:6g} {samples:7d} {evals:6d} {c.n_scenarios:6d} {s.get('sampling', 0):10.2f} "
+        sd = "default" if sdt is None else f"{sdt:g}"
+        print(f"{dt:6g} {sd:>9s} {samples:7d} {evals:6d} {c.n_scenarios:6d} {s.get('sampling', 0):10.2f} "
               f"{s.get('search', 0):9.2f} {s['total']:8.2f}  {v}")
 
 

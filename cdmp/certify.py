@@ -601,9 +601,9 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
     seed : seed of ``numpy.random.default_rng``
     search_starts : local searches started from the worst samples, per limit
     search_evals : rollouts per limit spent by the search
-    search_dt : s, RK4 step of the sampling and the search (default ``dt``); when coarser than
-        ``dt``, the ``recheck`` worst scenarios found per limit are rolled out again at ``dt`` and
-        only those decide the verdict and the peak
+    search_dt : s, RK4 step of the sampling and the search (default ``max(dt, 0.005)``); when
+        coarser than ``dt``, the ``recheck`` worst scenarios found per limit are rolled out again
+        at ``dt`` and only those decide the verdict and the peak
     horizon : each scenario is rolled out over ``[0, horizon * tau]`` (+ the goal's motion)
     goal_motion_duration : s the goal moves (envelopes with ``goal_speed``); default ``kappa tau_d``
     nominal : the nominal task: ``start_position``, ``goal_position`` (used where a box is None),
@@ -822,7 +822,9 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
         for extra in env.samples:
             scen.append(_extra_scenario(model, extra, k0, nom))
             U.append(None)
-        coarse = search_dt is not None and float(search_dt) != dt
+        if search_dt is None:
+            search_dt = max(dt, 0.005)
+        coarse = float(search_dt) != dt
         roller = make_roller(search_names, float(search_dt) if coarse else None)
         fine = make_roller(search_names) if coarse else None
         smp, bnd, when = roller.run(scen)
