@@ -442,3 +442,16 @@ def test_nominal_task_other_than_the_demonstration(bottle_composite_model):
     assert c.assumptions["nominal"]["goal_position"] == pytest.approx(g2.tolist())
     with pytest.raises(cdmp.InvalidParameterError):
         certify(m, cdmp.Limits(linear_velocity=1.0), None, nominal={"goal": g2})
+
+
+def test_search_never_exceeds_the_exact_bound(bottle_position_model):
+    """Cross-check on a linear part: a search over the same envelope finds at most the proved peak
+    (and gets close to it, since the worst case is a vertex)."""
+    m = bottle_position_model
+    env = _env(m, kappa=(1.0, 1.5))
+    lim = cdmp.Limits(linear_velocity=1.0)
+    exact = certify(m, lim, env, dt=0.01)
+    searched = certify(m, lim, env, dt=0.01, method="search", samples=16, search_evals=60)
+    assert exact.method["linear_velocity"] == "exact-vertex" and searched.method["linear_velocity"] == "search"
+    assert searched.peak["linear_velocity"] <= exact.peak["linear_velocity"] * (1 + 1e-12)
+    assert searched.peak["linear_velocity"] >= exact.peak["linear_velocity"] * (1 - 1e-6)
