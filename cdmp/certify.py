@@ -45,21 +45,22 @@ static goal ``tau`` stays at ``tau_a = kappa tau_d max(r_min, |W e|/|W e_d|)``, 
 max(r_min, min |W e| / |W e_d|)`` (minimum over the envelope, computed in closed form). This
 decouples ``d`` from ``tau`` and is conservative: when it fails, a search decides.
 
-Inter-sample bound. Between samples ``k`` and ``k+1`` (``h = dt``) any signal ``y`` with
-``|y'| <= L`` on the interval satisfies ``|y(t)| <= min(|y_k| + L s, |y_{k+1}| + L (h - s))
-<= max(|y_k|, |y_{k+1}|) + L h/2``. For the velocity ``L`` is the acceleration, itself bounded
-on the interval by ``max(|a_k|, |a_{k+1}|) + J h/2`` with ``J = max(|j_k|, |j_{k+1}|)`` the
-jerk at the ends (the jerk is the time derivative of the model's acceleration output along its
-own dynamics, differentiated symbolically by CasADi). So the certified velocity peak is
-``max_k [max(|v_k|, |v_k+1|) + h/2 (max(|a_k|, |a_k+1|) + h/2 max(|j_k|, |j_k+1|))]``; the
-term neglected is of order ``h^3 max|p''''|`` (the jerk is sampled). Accelerations use the
-first-order version (``+ h/2 max(|j_k|, |j_k+1|)``, neglecting ``O(h^2)``). The RK4 local
-error (``O(h^5)``) is not bounded: the proof is for the discretised system.
+Inter-sample bound. Between samples ``k`` and ``k+1`` (``h = dt``, ``t = t_k + s``) two bounds
+hold for a vector signal ``y``:
 
-Moving goal with a fixed tau (``tau_adaptation=False``, one time scale). ``g(t) = g_0 + g' t``
-enters ``S``, ``e(0)`` and ``z(0)`` linearly, so the samples are affine in ``(d, g')``. The goal
-velocities form a ball; the certificate encloses it in a cube and rolls out its 8 corners with
-each displacement corner (64 scenarios): a conservative proof (when it fails, a search decides).
+- first order: ``|y'| <= L`` on the interval gives ``|y(t)| <= min(|y_k| + L s, |y_{k+1}| +
+  L (h - s)) <= max(|y_k|, |y_{k+1}|) + L h/2``;
+- interpolation: with ``l`` the linear interpolant of ``y_k, y_{k+1}``, ``|l(t)| <=
+  max(|y_k|, |y_{k+1}|)`` (convexity) and ``|y(t) - l(t)| <= s (h - s)/2 sup|y''| <= h^2/8
+  sup|y''|`` (apply the scalar bound to ``u . y`` with ``u`` along ``y - l``).
+
+For the velocity ``y' = a`` and ``y'' = j``, the jerk: the time derivative of the model's
+acceleration output along its own dynamics, differentiated symbolically by CasADi. The certified
+peak is ``max_k [max(|v_k|, |v_k+1|) + min(h/2 (A_k + h/2 J_k), h^2/8 J_k)]`` with
+``A_k = max(|a_k|, |a_k+1|)``, ``J_k = max(|j_k|, |j_k+1|)``. The jerk itself is taken at the
+samples, so the term neglected is of order ``h^3`` times the fourth derivative of the position.
+Accelerations use the first-order bound with ``L = J_k`` (neglecting ``O(h^2)``). The RK4 local
+error (``O(h^5)``) is not bounded: the proof is for the discretised system.
 
 Horizon. Each scenario is rolled out over ``t in [0, horizon * tau]`` (plus the goal's motion
 time); after that the forcing term is gated by ``x <= exp(-alpha_x horizon)`` and the
@@ -370,9 +371,12 @@ class _Roller:
                     ys = np.where(valid, y, -np.inf).max(axis=0)
                     ymax = np.maximum(y[1:], y[:-1])
                     d1 = np.maximum(X[r1][1:], X[r1][:-1])
-                    if r2 is not None:
-                        d1 = d1 + 0.5 * dt * np.maximum(X[r2][1:], X[r2][:-1])
-                    B = np.where(pair, ymax + 0.5 * dt * d1, -np.inf)
+                    if r2 is None:          # first order: + h/2 max|y'|
+                        ex = 0.5 * dt * d1
+                    else:                   # min(first order, interpolation: + h^2/8 max|y''|)
+                        d2 = np.maximum(X[r2][1:], X[r2][:-1])
+                        ex = np.minimum(0.5 * dt * (d1 + 0.5 * dt * d2), 0.125 * dt * dt * d2)
+                    B = np.where(pair, ymax + ex, -np.inf)
                     if B.shape[0] == 0:
                         B = np.where(valid, y, -np.inf)
                         kk = np.argmax(B, axis=0)
@@ -784,8 +788,9 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
             else:
                 base += (f"tau = kappa tau_d with kappa >= {k0:g}; peaks scale like {scale} (exact time "
                          "scaling of the flow), so kappa_min is the worst case. ")
-            base += ("Between samples: max(|y_k|, |y_k+1|) + dt/2 x (bound of the derivative on the "
-                     "interval); proof for the RK4-discretised system.")
+            base += ("Between samples: max(|y_k|, |y_k+1|) + min(dt/2 x bound of |y'|, dt^2/8 x bound "
+                     "of |y''|) on the interval (velocity; dt/2 x bound of |y'| for accelerations); "
+                     "proof for the RK4-discretised system.")
             if pk <= lim:
                 method_of[nm], verdict[nm] = "exact-vertex", "proved"
                 peak[nm], sampled_peak[nm] = pk, spk
@@ -936,8 +941,9 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
         "vertex_mode": vertex_mode, "seed": seed, "nominal": nom.to_dict(), "samples": samples, "tau_lower_bound": tau_lb,
         "tau_adaptation": adaptive, "spatial_scaling": pr.spatial_scaling,
         "start": "at rest", "inter_sample_bound":
-            "max(|y_k|,|y_k+1|) + dt/2 (max(|y'_k|,|y'_k+1|) + dt/2 max(|y''_k|,|y''_k+1|)); "
-            "neglects O(dt^3) (velocity) / O(dt^2) (acceleration) and the RK4 local error",
+            "velocity: max(|v_k|,|v_k+1|) + min(dt/2 (A + dt/2 J), dt^2/8 J), A = max(|a_k|,|a_k+1|), "
+            "J = max(|j_k|,|j_k+1|); acceleration: max(|a_k|,|a_k+1|) + dt/2 J; neglects O(dt^3) "
+            "(velocity) / O(dt^2) (acceleration) and the RK4 local error",
         "details": details,
     }
     return Certificate(holds=bool(holds), method=method_of, verdict=verdict, peak=peak,

@@ -455,3 +455,25 @@ def test_search_never_exceeds_the_exact_bound(bottle_position_model):
     assert exact.method["linear_velocity"] == "exact-vertex" and searched.method["linear_velocity"] == "search"
     assert searched.peak["linear_velocity"] <= exact.peak["linear_velocity"] * (1 + 1e-12)
     assert searched.peak["linear_velocity"] >= exact.peak["linear_velocity"] * (1 - 1e-6)
+
+
+@pytest.mark.parametrize("dt", [0.02, 0.05])
+def test_inter_sample_bound_covers_the_fine_motion_at_coarse_dt(bottle_position_model, dt):
+    """At a coarse certification step the bound (not the samples) must still cover the motion
+    between samples: every vertex task rolled out at 1 ms stays below the certified peak, while
+    the sampled peak alone would not always do."""
+    m = bottle_position_model
+    env = _env(m, kappa=(1.0, 1.0))
+    c = certify(m, cdmp.Limits(linear_velocity=1.0, linear_acceleration=10.0), env, dt=dt)
+    fine_v = fine_a = 0.0
+    p_lo, p_hi = env.start_box
+    g_lo, g_hi = env.goal_box
+    for b in np.ndindex(2, 2, 2):
+        b = np.array(b, bool)
+        tr = m.rollout(start_position=np.where(b, p_lo, p_hi), goal_position=np.where(b, g_hi, g_lo),
+                       dt=0.001, duration=1.5 * m.tau_d)
+        fine_v = max(fine_v, tr.speed.max())
+        fine_a = max(fine_a, np.linalg.norm(tr.acceleration, axis=1).max())
+    assert fine_v <= c.peak["linear_velocity"]
+    assert fine_a <= c.peak["linear_acceleration"]
+    assert c.sampled_peak["linear_velocity"] < fine_v       # the samples alone would miss it
