@@ -477,3 +477,30 @@ def test_inter_sample_bound_covers_the_fine_motion_at_coarse_dt(bottle_position_
     assert fine_v <= c.peak["linear_velocity"]
     assert fine_a <= c.peak["linear_acceleration"]
     assert c.sampled_peak["linear_velocity"] < fine_v       # the samples alone would miss it
+
+
+@pytest.mark.parametrize("filt", ["qp", "temporal"])
+def test_filter_certificate_matches_the_planner(bottle_composite_model, filt):
+    """What the 'by construction' verdict claims, checked on the planner itself: with limits far
+    below the DMP's own peaks, every emitted twist respects them (and the acceleration bound on
+    the backward difference), from a start at rest."""
+    m = bottle_composite_model
+    lim = cdmp.Limits(linear_velocity=0.05, angular_velocity=0.1, linear_acceleration=0.2,
+                      angular_acceleration=0.5)
+    c = certify(m, lim, None, filter=filt)
+    assert c.holds and set(c.verdict.values()) == {"by construction"}
+    assert not certify(m, cdmp.Limits(linear_velocity=0.05), None, dt=0.02).holds   # unfiltered
+    dt = 0.01
+    pl = cdmp.Planner(m, limits=lim, dt=dt, filter=filt)
+    pl.reset(m.start_position, m.start_orientation)
+    v_prev, w_prev = np.zeros(3), np.zeros(3)
+    tol = 1 + 1e-9
+    for k in range(1500):
+        gv = np.array([0.0, 0.02, 0.0]) if k < 500 else np.zeros(3)
+        ref = pl.step(m.goal_position + gv * min(k, 500) * dt, m.goal_orientation, goal_velocity=gv)
+        v, w = np.asarray(ref.velocity), np.asarray(ref.angular_velocity)
+        assert np.linalg.norm(v) <= lim.linear_velocity * tol
+        assert np.linalg.norm(w) <= lim.angular_velocity * tol
+        assert np.linalg.norm(v - v_prev) <= lim.linear_acceleration * dt * tol
+        assert np.linalg.norm(w - w_prev) <= lim.angular_acceleration * dt * tol
+        v_prev, w_prev = v, w
