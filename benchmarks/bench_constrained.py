@@ -47,9 +47,10 @@ def iters(fi):
     out = []
     for part, d in fi["solver"].items():
         if "rounds" in d:
-            out.append(f"{part[:3]}: osqp {d['iterations']} it/{d['rounds']} rnd/{d['cuts']} cuts")
+            out.append(f"{part[:3]} {d['seconds']:.3f} s: osqp {d['iterations']} it, {d['osqp_solves']} solves, "
+                       f"{d['rounds']} rounds, {d['cuts']} cuts")
         else:
-            out.append(f"{part[:3]}: ipopt {d['iterations']} it")
+            out.append(f"{part[:3]} {d['seconds']:.3f} s: ipopt {d['iterations']} it")
     return "; ".join(out)
 
 

@@ -993,6 +993,7 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
         ts = time.perf_counter()
         # ---- position part (linear: QP)
         if pos_names or mu > 0:
+            tp = time.perf_counter()
             use_ipopt = solver == "ipopt"
             fallback = None
             if not use_ipopt:
@@ -1017,8 +1018,10 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
                 info_solver["position"] = {"solver": "ipopt", "status": status, "iterations": st["iter_count"]}
                 if fallback:
                     info_solver["position"]["qp_fallback_reason"] = fallback
+            info_solver["position"]["seconds"] = time.perf_counter() - tp
         # ---- orientation part (NLP)
         if ori and ori_names:
+            to = time.perf_counter()
             w_new, _, st, it, rnds = onlp.run(w_o, bounds, tol, max_iter=max_iter, extra=ipopt_options)
             status = st["return_status"]
             if not st["success"]:
@@ -1026,7 +1029,7 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
                                   norm, ks, time_scale, peaks_ls, status, model)
             w_o = w_new
             info_solver["orientation"] = {"solver": "ipopt", "status": status, "iterations": it,
-                                          "screening_rounds": rnds}
+                                          "screening_rounds": rnds, "seconds": time.perf_counter() - to}
         t_solve += time.perf_counter() - ts
         new = _with_weights(model, w_p.reshape(3, N), None if not ori else w_o.reshape(3, N), {})
         peaks = [dense_peaks(new, ar.scenario, ar.t[-1], verify_dt, names, norm)[0] for ar in ars]
