@@ -562,13 +562,14 @@ def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=
         if n_new == 0 and worst > tol:
             raise SolverError(f"cutting-plane QP stalled with a relative violation of {worst:.3g}",
                               status="stalled")
-        if exact:
-            # warm-started active-set update from the last exact solution plus the new cuts;
+        if rnd > 0:
+            # warm-started active-set update from the last exact active set plus the new cuts;
             # OSQP again only when it does not settle
             act0 = set(last_active) | set(range(len(rows) - n_new, len(rows)))
-            w_try, ok, act = _kkt_polish(Hq, q, np.vstack(rows), np.asarray(ubs), w, None, act0=act0)
+            w_try, ok, act = _kkt_polish(Hq, q, np.vstack(rows), np.asarray(ubs), w, None, act0=act0,
+                                         max_iter=300)
             if ok:
-                w, warm, last_active = w_try, warm + 1, act
+                w, warm, last_active, exact = w_try, warm + 1, act, True
                 continue
         w_new, res = _osqp_solve(Hq, q, rows, ubs, w, eps=eps)
         n_osqp += 1
