@@ -556,6 +556,8 @@ def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=
                         ubs.append((bnd - sgn * c[k, j]) / bnd)
                         n_new += 1
         if worst <= tol and (rnd > 0 or not rows):
+            if not rows:        # no bound active: the unconstrained optimum (exact)
+                status, exact = "no active bound", True
             return w, {"status": status, "iterations": iters, "rounds": rnd, "cuts": len(rows),
                        "osqp_solves": n_osqp, "active_set_updates": warm, "polish": polish,
                        "kkt_exact": exact}
