@@ -305,3 +305,21 @@ def test_options_through_cdmp_fit(demo_p):
     assert np.abs(tr.velocity).max() <= V_MAX * (1 + RTOL)
     with pytest.raises(cdmp.InvalidParameterError, match="unknown constrained-fit option"):
         cdmp.fit(demo_p, n_basis=N, method="nlp", limits=lim, nlp_options={"grid": 0.01})
+
+
+def test_start_box_and_rotated_goal_sample(demo, lstsq):
+    """Envelope vertices over a start box plus a user sample with a rotated goal orientation."""
+    p0 = lstsq.start_position
+    qg = cdmp.quaternion.multiply(cdmp.quaternion.from_rotation_vector(np.array([0.0, 0.0, 0.3])),
+                                  lstsq.goal_orientation)
+    sample = {"goal_orientation": qg, "time_scale": 0.6}
+    env = cdmp.Envelope(start_box=(p0 - 0.01, p0 + 0.01), time_scale=0.8, samples=(sample,))
+    lim = cdmp.Limits(linear_velocity=0.2, angular_velocity=0.5)
+    m = cdmp.fit(demo, n_basis=N, method="nlp", limits=lim, time_scale=0.8, envelope=env)
+    assert m.fit_info["n_scenarios"] == 1 + 8 + 1
+    assert m.fit_info["peak_envelope_lstsq"]["angular_velocity"] > 0.5
+    for s in C.scenarios(m, 0.8, env):
+        peaks, _ = C.dense_peaks(m, s, 1.5 * s["time_scale"] * m.tau_d * 1.2, 1e-3,
+                                 ["linear_velocity", "angular_velocity"])
+        assert peaks["linear_velocity"] <= 0.2 * (1 + RTOL), s["name"]
+        assert peaks["angular_velocity"] <= 0.5 * (1 + RTOL), s["name"]
