@@ -69,7 +69,6 @@ becomes feasible: velocities of a static-goal DMP scale exactly as ``1/tau ∝ 1
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -612,8 +611,6 @@ def _ipopt(x, f, g, ubg, x0, lbg=None, max_iter=500, tol=1e-12, extra=None):
     except RuntimeError as e:
         raise SolverError(f"IPOPT raised: {e}", status="exception") from e
     st = solver.stats()
-    if os.environ.get("CDMP_DEBUG_IPOPT"):
-        print({k: v for k, v in st.items() if k.startswith("t_wall")}, st["iter_count"], x.shape, g.shape)
     return np.asarray(r["x"]).ravel(), st
 
 
@@ -638,6 +635,8 @@ class _OrientationNLP:
     after a solve (re-solved, warm-started, until no grid sample violates).
     """
 
+    #: lift the orientation states as variables (block-sparse Hessian; ~3x faster than
+    #: substituting the affine map, measured on the pouring task)
     lifted = True
 
     def __init__(self, model, ars, names, w_sym, J, norm):
