@@ -506,6 +506,41 @@ def _kkt_polish(Hq, q, A, u, w, y, max_iter=50, act0=None):
     return w, False, []
 
 
+def _ldp_solve(L, Hq, q, A, u):
+    """Exact solution of ``min w^T Hq w + 2 q^T w  s.t.  A w <= u`` (Lawson & Hanson's LDP).
+
+    With ``Hq / c = L L^T`` (c = max diag), ``z = L^T w``, ``z0 = -L^-1 q / c`` the problem is
+    ``min |z - z0|^2  s.t.  (A L^-T) z <= u``, i.e. the least-distance program
+    ``min |x|^2  s.t.  G x >= h`` with ``x = z - z0``, ``G = -A L^-T``, ``h = A L^-T z0 - u``,
+    solved by one NNLS: ``min |E mu - f|, mu >= 0``, ``E = [G^T; h^T]``, ``f = e_{n+1}``;
+    ``x = -r[:n] / r[n]`` with ``r = E mu - f`` (``r = 0``: infeasible). Returns (w, ok).
+    """
+    from scipy.optimize import nnls
+    from scipy.linalg import solve_triangular
+    n = L.shape[0]
+    c = max(float(np.max(np.diag(Hq))), 1e-300)
+    z0 = -solve_triangular(L, q / c, lower=True)
+    B = solve_triangular(L, A.T, lower=True).T              # A L^-T
+    rs = np.maximum(np.linalg.norm(B, axis=1), 1e-300)
+    G = -B / rs[:, None]
+    h = (B @ z0 - u) / rs
+    E = np.vstack([G.T, h[None, :]])
+    f = np.zeros(n + 1)
+    f[-1] = 1.0
+    try:
+        mu, _ = nnls(E, f, maxiter=50 * (n + A.shape[0]))
+    except RuntimeError:
+        return None, False
+    r = E @ mu - f
+    if abs(r[-1]) < 1e-12:
+        return None, False                                  # infeasible (or degenerate)
+    x = -r[:n] / r[-1]
+    w = solve_triangular(L.T, x + z0, lower=False)
+    viol = (A @ w - u) / np.maximum(np.linalg.norm(A, axis=1), 1e-300)
+    ok = bool(np.isfinite(w).all() and viol.max() <= 1e-10 * max(1.0, float(np.abs(w).max())))
+    return w, ok
+
+
 def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=1e-6):
     """Cutting-plane QP: exact Euclidean (or per-axis) bounds on the affine rollouts.
 
@@ -519,6 +554,7 @@ def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=
     polish = None
     exact = False
     last_active, warm, n_osqp = [], 0, 0
+    Lw = np.linalg.cholesky(Hq / max(float(np.max(np.diag(Hq))), 1e-300))
     for rnd in range(max_rounds):
         worst = 0.0
         n_new = 0
@@ -558,19 +594,17 @@ def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=
             if not rows:        # no bound active: the unconstrained optimum (exact)
                 status, exact = "no active bound", True
             return w, {"status": status, "iterations": iters, "rounds": rnd, "cuts": len(rows),
-                       "osqp_solves": n_osqp, "active_set_updates": warm, "polish": polish,
-                       "kkt_exact": exact}
+                       "osqp_solves": n_osqp, "exact_updates": warm, "polish": polish,
+                       "exact": exact}
         if n_new == 0 and worst > tol:
             raise SolverError(f"cutting-plane QP stalled with a relative violation of {worst:.3g}",
                               status="stalled")
         if rnd > 0:
-            # warm-started active-set update from the last exact active set plus the new cuts;
-            # OSQP again only when it does not settle
-            act0 = set(last_active) | set(range(len(rows) - n_new, len(rows)))
-            w_try, ok, act = _kkt_polish(Hq, q, np.vstack(rows), np.asarray(ubs), w, None, act0=act0,
-                                         max_iter=300)
+            # later rounds: the cut QP exactly, as a least-distance problem by Lawson-Hanson NNLS
+            # (a finite active-set method); OSQP again only if that fails numerically
+            w_try, ok = _ldp_solve(Lw, Hq, q, np.vstack(rows), np.asarray(ubs))
             if ok:
-                w, warm, last_active, exact = w_try, warm + 1, act, True
+                w, warm, exact = w_try, warm + 1, True
                 continue
         w_new, res = _osqp_solve(Hq, q, rows, ubs, w, eps=eps)
         n_osqp += 1
@@ -584,10 +618,14 @@ def _solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=
             raise SolverError(f"OSQP failed on the position QP: status {status!r}", status=status)
         w, exact, last_active = _kkt_polish(Hq, q, np.vstack(rows), np.asarray(ubs), w_new,
                                             None if res.y is None else np.asarray(res.y, float))
+        if not exact:
+            w_try, ok = _ldp_solve(Lw, Hq, q, np.vstack(rows), np.asarray(ubs))
+            if ok:
+                w, exact = w_try, True
     if worst <= 1e-5:       # Kelley's slow tail near degenerate optima: the dense verification decides
         return w, {"status": f"cut tolerance {worst:.2g}", "iterations": iters, "rounds": max_rounds,
-                   "cuts": len(rows), "osqp_solves": n_osqp, "active_set_updates": warm, "polish": polish,
-                   "kkt_exact": exact}
+                   "cuts": len(rows), "osqp_solves": n_osqp, "exact_updates": warm, "polish": polish,
+                   "exact": exact}
     raise SolverError(f"cutting-plane QP did not converge in {max_rounds} rounds "
                       f"(relative violation {worst:.3g})", status="max_rounds")
 

@@ -182,7 +182,7 @@ def test_item3_qp_and_ipopt_give_the_same_weights(demo_p, lstsq_p):
     qp = C.fit_constrained(lstsq_p, demo_p, lim, time_scale=KAPPA)
     nl = C.fit_constrained(lstsq_p, demo_p, lim, time_scale=KAPPA, solver="ipopt")
     assert qp.fit_info["solver"]["position"]["solver"].startswith("osqp")
-    assert qp.fit_info["solver"]["position"]["kkt_exact"]
+    assert qp.fit_info["solver"]["position"]["exact"]
     assert nl.fit_info["solver"]["position"]["solver"] == "ipopt"
     a, b = qp.weights_position, nl.weights_position
     assert np.abs(a - b).max() <= 1e-5 * np.abs(b).max()
