@@ -965,6 +965,8 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
     if not np.isfinite(ridge) or ridge < 0:
         raise InvalidParameterError(f"ridge must be >= 0, got {ridge}")
     verify_dt = dt / 10 if verify_dt is None else float(verify_dt)
+    if not np.isfinite(verify_dt) or verify_dt <= 0 or verify_dt > dt:
+        raise InvalidParameterError(f"verify_dt must be in (0, dt = {dt}] s, got {verify_dt}")
     factor = max(1, int(round(dt / verify_dt)))
     verify_dt = dt / factor
 

@@ -290,6 +290,7 @@ def test_acceleration_bound(demo_p, lstsq_p):
     (dict(limits=cdmp.Limits(linear_velocity=0.2), solver="cplex"), "solver"),
     (dict(limits=cdmp.Limits(linear_velocity=0.2), dt=0.5), "coarse"),
     (dict(limits=cdmp.Limits(linear_velocity=0.2), envelope="box"), "Envelope"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), verify_dt=0.0), "verify_dt"),
 ])
 def test_invalid_options(demo_p, lstsq_p, kw, match):
     with pytest.raises(cdmp.InvalidParameterError, match=match):
