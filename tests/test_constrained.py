@@ -154,11 +154,20 @@ def test_item1_model_file_keeps_the_fit_record(nlp, tmp_path):
 
 
 # ------------------------------------------------------------------ issue item 2
-def test_item2_envelope_vertices_and_200_random_scenarios(demo, lstsq, omega_max):
+@pytest.fixture(scope="module")
+def envelope(lstsq):
     g = lstsq.goal_position
-    env = cdmp.Envelope(goal_box=(g - 0.10, g + 0.10), time_scale=(0.5, 1.0))
+    return cdmp.Envelope(goal_box=(g - 0.10, g + 0.10), time_scale=(0.5, 1.0))
+
+
+@pytest.fixture(scope="module")
+def nlp_envelope(demo, omega_max, envelope):
     lim = cdmp.Limits(linear_velocity=V_MAX, angular_velocity=omega_max)
-    m = cdmp.fit(demo, n_basis=N, method="nlp", limits=lim, time_scale=KAPPA, envelope=env)
+    return cdmp.fit(demo, n_basis=N, method="nlp", limits=lim, time_scale=KAPPA, envelope=envelope)
+
+
+def test_item2_envelope_vertices_and_200_random_scenarios(lstsq, nlp_envelope, envelope, omega_max):
+    m, env = nlp_envelope, envelope
     fi = m.fit_info
     assert fi["n_scenarios"] == 1 + 16
     assert fi["peak_envelope_lstsq"]["linear_velocity"] > V_MAX
@@ -174,6 +183,16 @@ def test_item2_envelope_vertices_and_200_random_scenarios(demo, lstsq, omega_max
             worst[k] = max(worst[k], peaks[k])
     assert worst["linear_velocity"] <= V_MAX * (1 + RTOL)
     assert worst["angular_velocity"] <= omega_max * (1 + RTOL)
+
+
+def test_item2_certificate_of_the_envelope_fit_holds(lstsq, nlp_envelope, envelope, omega_max):
+    """Cross-check with the independent certifier (cdmp.certify's worst-case search)."""
+    from cdmp.certify import certify
+    lim = cdmp.Limits(linear_velocity=V_MAX, angular_velocity=omega_max)
+    assert not certify(lstsq, lim, envelope).holds
+    cert = certify(nlp_envelope, lim, envelope)
+    assert cert.holds
+    assert cert.peak["linear_velocity"] <= V_MAX and cert.peak["angular_velocity"] <= omega_max
 
 
 # ------------------------------------------------------------------ issue item 3
