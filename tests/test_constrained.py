@@ -11,7 +11,6 @@ What is proved here:
 """
 
 import math
-import os
 import time
 
 import numpy as np
@@ -20,9 +19,9 @@ import pytest
 import cdmp
 from cdmp import constrained as C
 
-DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "robotasks9", "pouring.npy")
-if not os.path.exists(DATA):
-    DATA = "/work/shared/data/robotasks9/pouring.npy"
+from conftest import robotasks_path
+
+DATA = robotasks_path("pouring")        # ../shared/data/robotasks9/pouring.npy (or $CDMP_DATA)
 
 N = 10
 KAPPA = 0.5
