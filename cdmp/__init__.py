@@ -12,6 +12,7 @@ from .limits import Envelope, Limits
 from .dmp import CompositeDMP, DMPParams, Trajectory, fit
 from .planner import Planner, Reference
 from .filter import SafetyFilter
+from .certify import Certificate, certify, largest_certified_envelope, smallest_certified_time_scale
 from .robot import Robot, place_demonstration
 from .joint_filter import ExecutionReport, JointFilter, execute, plot_execution
 from . import quaternion, problem, report, builtin
@@ -24,6 +25,7 @@ __all__ = [
     "ProblemError", "SolverError", "UnreachableError",
     "Demonstration", "Limits", "Envelope", "CompositeDMP", "DMPParams", "Trajectory", "fit",
     "Planner", "Reference", "SafetyFilter",
+    "Certificate", "certify", "largest_certified_envelope", "smallest_certified_time_scale",
     "Robot", "place_demonstration", "JointFilter", "ExecutionReport", "execute", "plot_execution",
     "quaternion", "problem", "report", "builtin", "__version__",
 ]

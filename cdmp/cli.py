@@ -100,10 +100,28 @@ def _plan_lines(plan):
     ]
 
 
+def _verdicts(cert):
+    """``name: verdict (margin m)`` per limit, from a certificate section."""
+    method = cert.get("method")
+    verdict = cert.get("verdict") or {}
+    margin = cert.get("margin") or {}
+    if not isinstance(method, dict):           # a single method for every limit
+        return f"{method}: " + (", ".join(f"{k} margin {_fmt(v)}" for k, v in margin.items()) or "no limits set")
+    parts = []
+    for k, m in method.items():
+        v = verdict.get(k, "")
+        extra = "" if m == "filter" else f", margin {_fmt(margin.get(k))}"
+        parts.append(f"{k} {v} ({m}{extra})")
+    return "; ".join(parts) or "no limits set"
+
+
 def _cert_lines(cert):
-    m = ", ".join(f"{k} {_fmt(v)}" for k, v in (cert.get("margin") or {}).items()) or "no limits set"
-    return [f"  certify  {cert.get('method')}: {'holds' if cert['holds'] else 'DOES NOT hold'}"
-            f" (margin: {m})"]
+    lines = [f"  certify  {'holds' if cert['holds'] else 'DOES NOT hold'}: {_verdicts(cert)}"]
+    raw = cert.get("dmp")
+    if raw is not None:
+        lines.append(f"           unfiltered DMP over the envelope: {'holds' if raw['holds'] else 'does not hold'}"
+                     f" - {_verdicts(raw)}")
+    return lines
 
 
 # =========================================================================== loading
@@ -126,7 +144,7 @@ def _strict(args, plan=None, cert=None):
     if plan is not None and not plan["goal_reached"]:
         why.append("the plan does not reach the goal (1 mm / 1e-3 rad)")
     if cert is not None and not cert["holds"]:
-        why.append(f"the certificate ({cert.get('method')}) does not hold")
+        why.append(f"the certificate does not hold ({_verdicts(cert)})")
     if why:
         raise _Failed("; ".join(why))
 

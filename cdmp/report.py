@@ -301,15 +301,40 @@ def certificate_section(cert) -> dict:
 
 
 def library_certifier(model, limits, envelope=None, *, problem=None, trajectory=None):
-    """:func:`cdmp.certify` over ``envelope`` (nominal task only when there is none)."""
+    """:func:`cdmp.certify` of the problem's task and envelope.
+
+    The certificate's ``holds``, ``method`` and ``margin`` describe what is executed: with the
+    planner's ``qp`` or ``temporal`` filter the bounds hold by construction (the certificate
+    states the feasibility argument). Under ``dmp`` the section also holds the certificate of
+    the unfiltered DMP over the envelope (the nominal task, the envelope's boxes and time
+    scales, a goal speed covering the task's moving goal): whether the filter will ever have
+    to act. Without a filter that is the certificate itself.
+    """
     import cdmp
     from .limits import Envelope
-    ts = problem.task.get("time_scale", 1.0) if problem is not None else 1.0
-    return cdmp.certify(model, limits, envelope or Envelope(time_scale=ts))
+    if not limits.items():
+        return {"holds": True, "method": "none", "margin": {}, "peak": {},
+                "note": "no [limits] given: there is nothing to certify"}
+    t = problem.task if problem is not None else {}
+    nominal = {k: t[k] for k in ("start_position", "goal_position", "start_orientation",
+                                 "goal_orientation") if t.get(k) is not None}
+    env = envelope or Envelope(time_scale=t.get("time_scale", 1.0))
+    speed = float(np.linalg.norm(t.get("goal_velocity", np.zeros(3))))
+    if speed > env.goal_speed:
+        env = Envelope(start_box=env.start_box, goal_box=env.goal_box, goal_rotation=env.goal_rotation,
+                       time_scale=env.time_scale, goal_speed=speed, samples=env.samples)
+    kw = dict(dt=t.get("dt", 0.001), nominal=nominal, goal_motion_duration=t.get("goal_motion_duration"))
+    raw = cdmp.certify(model, limits, env, **kw)
+    filt = t.get("filter", "qp")
+    if filt not in ("qp", "temporal"):
+        return raw
+    section = certificate_section(cdmp.certify(model, limits, env, filter=filt, **kw))
+    section["dmp"] = certificate_section(raw)
+    return section
 
 
 #: The certifier :func:`solve` uses by default (see :func:`certify_stage`).
-CERTIFIER = nominal_rollout_check
+CERTIFIER = library_certifier
 
 
 def certify_stage(model, problem, limits, envelope, trajectory, certifier=None, progress=_noop):
@@ -320,7 +345,7 @@ def certify_stage(model, problem, limits, envelope, trajectory, certifier=None, 
     cert = certificate_section(certifier(model, limits, envelope, problem=problem,
                                          trajectory=trajectory))
     cert["seconds"] = time.perf_counter() - t0
-    progress(f"certificate ({cert.get('method')}): {'holds' if cert['holds'] else 'DOES NOT hold'}")
+    progress(f"certificate: {'holds' if cert['holds'] else 'DOES NOT hold'}")
     return cert
 
 

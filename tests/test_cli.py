@@ -135,8 +135,8 @@ def test_tight_limit_is_reported_and_strict_fails(tmp_path, capsys):
     report = json.loads(out)
     assert report["plan"]["limit_violations"] > 0
     assert report["certificate"]["holds"] is False
-    assert report["certificate"]["margin"]["linear_velocity"] == pytest.approx(
-        0.1 - report["plan"]["max_linear_speed"])
+    # margin = 1 - peak/limit over the envelope, which contains the planned task
+    assert report["certificate"]["margin"]["linear_velocity"] <= 1 - report["plan"]["max_linear_speed"] / 0.1 + 1e-9
 
 
 def test_tight_limit_is_kept_by_the_qp_filter(tmp_path, capsys):
@@ -222,7 +222,8 @@ def test_quiet_prints_nothing(tmp_path, capsys):
 def test_human_output_and_progress(tmp_path, capsys):
     code, out, err = main(capsys, "solve", "--builtin", "paper_fig4", "--out", tmp_path, "--no-plots")
     assert code == 0
-    assert "goal reached" in out and "nominal-rollout-check" in out
+    assert "goal reached" in out and "certify  holds: linear_velocity by construction (filter)" in out
+    assert "unfiltered DMP over the envelope" in out
     assert "fitting" in err and "planning" in err
 
 
@@ -250,8 +251,12 @@ def test_fit_plan_certify_plot_chain(tmp_path, capsys):
     code, out, err = main(capsys, "certify", model, prob, "--out", cert)
     assert code == 0, err
     c = json.loads(cert.read_text())
-    assert c["holds"] is True and c["method"] == "nominal-rollout-check"
+    # the task's qp filter: the executed velocities are bounded by construction ...
+    assert c["holds"] is True and c["method"] == {"linear_velocity": "filter", "angular_velocity": "filter"}
     assert set(c["margin"]) == {"linear_velocity", "angular_velocity"}
+    # ... and the unfiltered DMP's own certificate over the envelope is reported beside it
+    assert set(c["dmp"]["method"]) == {"linear_velocity", "angular_velocity"}
+    assert c["dmp"]["method"]["angular_velocity"] in ("search", "sampling")
 
     code, out, err = main(capsys, "plot", traj, "--problem", prob, "--out", tmp_path / "fig")
     assert code == 0, err
@@ -401,12 +406,15 @@ def test_planner_adapter_reproduces_the_rollout(monkeypatch, name):
 
 
 def test_library_certifier_adapter(monkeypatch):
-    seen = {}
+    """The adapter certifies the problem's task: nominal start/goal, dt, goal motion, and the
+    filter; the goal speed of the envelope covers the task's moving goal."""
+    seen = []
 
-    def fake_certify(model, limits, envelope):
-        seen.update(limits=limits, envelope=envelope)
-        return SimpleNamespace(holds=True, method="vertex-enumeration", peak={"linear_velocity": 0.2},
-                               margin={"linear_velocity": 0.05}, worst_case={"goal_position": [0, 0, 0]})
+    def fake_certify(model, limits, envelope, **kw):
+        seen.append(dict(limits=limits, envelope=envelope, **kw))
+        return SimpleNamespace(holds=kw.get("filter") is not None, method="vertex-enumeration",
+                               peak={"linear_velocity": 0.2}, margin={"linear_velocity": 0.05},
+                               worst_case={"goal_position": [0, 0, 0]})
 
     monkeypatch.setattr(cdmp, "certify", fake_certify, raising=False)
     problem = builtin_problem("paper_fig7", ["task.dt=0.005"])
@@ -415,7 +423,14 @@ def test_library_certifier_adapter(monkeypatch):
     sec = report.certify_stage(model, problem, limits, env, None, certifier=report.library_certifier)
     assert sec["holds"] is True and sec["method"] == "vertex-enumeration"
     assert sec["margin"] == {"linear_velocity": 0.05} and "seconds" in sec
-    assert seen["envelope"] is env and seen["limits"] is limits
+    assert sec["dmp"]["holds"] is False                 # the unfiltered certificate, beside it
+    raw, filt = seen
+    assert raw.get("filter") is None and filt["filter"] == problem.task.get("filter", "qp")
+    for call in seen:
+        assert call["limits"] is limits and call["dt"] == 0.005
+        assert call["envelope"].goal_box is env.goal_box or np.allclose(call["envelope"].goal_box, env.goal_box)
+        assert call["envelope"].goal_speed == pytest.approx(np.linalg.norm(problem.task["goal_velocity"]))
+        assert np.allclose(call["nominal"]["goal_position"], problem.task["goal_position"])
 
 
 def test_nominal_check_margin_is_bound_minus_peak():
