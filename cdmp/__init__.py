@@ -15,7 +15,7 @@ from .filter import SafetyFilter
 from .certify import Certificate, certify, largest_certified_envelope, smallest_certified_time_scale
 from .robot import Robot, place_demonstration
 from .joint_filter import ExecutionReport, JointFilter, execute, plot_execution
-from . import quaternion, problem, report, builtin
+from . import quaternion, problem, report, builtin, constrained
 
 __version__ = "0.1.0"
 
@@ -27,5 +27,5 @@ __all__ = [
     "Planner", "Reference", "SafetyFilter",
     "Certificate", "certify", "largest_certified_envelope", "smallest_certified_time_scale",
     "Robot", "place_demonstration", "JointFilter", "ExecutionReport", "execute", "plot_execution",
-    "quaternion", "problem", "report", "builtin", "__version__",
+    "quaternion", "problem", "report", "builtin", "constrained", "__version__",
 ]

@@ -86,9 +86,6 @@ FAST = {  # fast settings for the test suite (the files themselves stay as docum
 @pytest.mark.parametrize("file", sorted(p.name for p in PROBLEMS.glob("*.toml")))
 def test_every_problem_file_solves(tmp_path, capsys, file):
     sets = list(FAST.get(file, []))
-    if file == "robotasks_pouring_safe.toml" and not _has_constrained():
-        # TEMPORARY until the constrained-fit issue is merged: then drop this branch.
-        sets.append("fit.method=lstsq")
     argv = ["solve", PROBLEMS / file, "--out", tmp_path, "--save-trajectory"]
     for s in sets:
         argv += ["--set", s]
@@ -120,11 +117,6 @@ def test_every_problem_file_solves(tmp_path, capsys, file):
         assert rob["max_tracking_error_position"] <= 1e-3 and rob["max_tracking_error_orientation"] <= 1e-2
         assert rob["final_position_error"] <= 1e-3
         assert "robot.png" in report["figures"]
-
-
-def _has_constrained():
-    import importlib.util
-    return importlib.util.find_spec("cdmp.constrained") is not None
 
 
 def test_tight_limit_is_reported_and_strict_fails(tmp_path, capsys):
