@@ -211,3 +211,20 @@ def test_bad_rollout_inputs(kw, match):
     m = cdmp.fit(fig4_demo(), n_basis=10)
     with pytest.raises(cdmp.CdmpError, match=match):
         m.rollout(**kw)
+
+
+def test_size_caps_give_clear_errors():
+    """Huge inputs are refused before any large allocation."""
+    n = cdmp.demonstration.MAX_SAMPLES + 1
+    t = np.arange(n, dtype=float)
+    with pytest.raises(cdmp.InvalidDemonstrationError, match="exceed the cap"):
+        cdmp.Demonstration(t, np.zeros((n, 3)))
+    m = cdmp.fit(fig4_demo(), n_basis=10)
+    with pytest.raises(cdmp.InvalidParameterError, match="raise dt"):
+        m.rollout(duration=1e5, dt=1e-3)          # 1e8 steps
+
+
+def test_too_few_samples_for_the_basis():
+    demo = fig4_demo()
+    with pytest.raises(cdmp.InvalidParameterError, match="cannot determine"):
+        cdmp.fit(demo, n_basis=demo.n_samples + 1)
