@@ -198,37 +198,35 @@ class CdmpMethod:
 
     def _run_switch(self, model, sc: Scenario) -> Run:
         """A goal that jumps at ``switch_time``: the same compiled chunked rollout as
-        ``model.rollout``, fed a goal sequence with the jump (goal velocity 0)."""
-        from cdmp.dmp import CHUNK
+        ``model.rollout`` up to the jump; there the DMP state is re-synchronised to the pose
+        and twist it has reached with the new goal (``sync_state``, how cdmp takes a goal that
+        changes without a known velocity: no jump in the output), then it rolls on."""
         ori = model.has_orientation
         n, dt = sc.n_steps, sc.dt
         t = np.arange(n) * dt
         z3 = np.zeros(3)
-        U = model.goal_sequence(t, np.asarray(sc.goal_position, float),
-                                np.asarray(sc.goal_orientation, float) if ori else None,
-                                z3, z3, None, dt)
-        k = t >= sc.switch_time
-        U[0:3, k] = np.asarray(sc.switch_position, float)[:, None]
-        if ori:
-            U[6:10, k] = np.asarray(sc.switch_orientation, float)[:, None]
+        qg = np.asarray(sc.goal_orientation, float) if ori else None
+        U = model.goal_sequence(t, np.asarray(sc.goal_position, float), qg, z3, z3, None, dt)
+        U2 = model.goal_sequence(t, np.asarray(sc.switch_position, float),
+                                 np.asarray(sc.switch_orientation, float) if ori else None, z3, z3, None, dt)
+        ks = int(np.searchsorted(t, sc.switch_time - 1e-12))
         P = model.param_vector(sc.start_position, sc.start_orientation if ori else None, sc.time_scale)
         v0 = z3 if sc.start_velocity is None else sc.start_velocity
         w0 = z3 if sc.start_angular_velocity is None else sc.start_angular_velocity
         pose0 = sc.start_position if not ori else np.concatenate([sc.start_position, sc.start_orientation])
         twist0 = v0 if not ori else np.concatenate([v0, w0])
         (s,) = model.compiled("init_state")(pose0, twist0, U[:, 0], P)
-        s = s.ravel()
-        roll = model.compiled("roll")
         Y = np.empty((model.structure.n_out, n))
-        for a in range(0, n, CHUNK):
-            b = min(a + CHUNK, n)
-            Uc = U[:, a:b]
-            if b - a < CHUNK:
-                Uc = np.concatenate([Uc, np.repeat(Uc[:, -1:], CHUNK - (b - a), axis=1)], axis=1)
-            S, Yc = roll(s, Uc, dt, P)
-            Y[:, a:b] = Yc[:, : b - a]
-            s = S[:, b - a - 1].copy()
+        s = _roll_into(model, s.ravel(), U, 0, ks, dt, P, Y)
         sl = OUTPUT_NAMES(ori)
+        y = np.asarray(model.symbolic.output(s, U[:, ks], P)).ravel()
+        pose = y[sl["position"][0]:sl["position"][1]]
+        twist = y[sl["velocity"][0]:sl["velocity"][1]]
+        if ori:
+            pose = np.concatenate([pose, y[sl["orientation"][0]:sl["orientation"][1]]])
+            twist = np.concatenate([twist, y[sl["angular_velocity"][0]:sl["angular_velocity"][1]]])
+        s = np.asarray(model.symbolic.sync_state(s[:2], pose, twist, U2[:, ks], P)).ravel()
+        _roll_into(model, s, U2, ks, n, dt, P, Y)
         pos = Y[sl["position"][0]:sl["position"][1]].T.copy()
         q = Y[sl["orientation"][0]:sl["orientation"][1]].T.copy() if ori else None
         return Run(t, pos, q)
@@ -285,6 +283,22 @@ class CdmpMethod:
             lat[i] = clock() - t0
         self.latency_kind = "cdmp.Planner.step (filter none)"
         return lat
+
+
+def _roll_into(model, s, U, a0, b0, dt, P, Y):
+    """Roll the compiled chunk from state ``s`` over goal columns ``a0:b0`` of ``U`` into
+    ``Y[:, a0:b0]``; returns the state after the last step (as ``model.rollout`` does)."""
+    from cdmp.dmp import CHUNK
+    roll = model.compiled("roll")
+    for a in range(a0, b0, CHUNK):
+        b = min(a + CHUNK, b0)
+        Uc = U[:, a:b]
+        if b - a < CHUNK:
+            Uc = np.concatenate([Uc, np.repeat(Uc[:, -1:], CHUNK - (b - a), axis=1)], axis=1)
+        S, Yc = roll(s, Uc, dt, P)
+        Y[:, a:b] = Yc[:, : b - a]
+        s = S[:, b - a - 1].copy()
+    return s
 
 
 class MpCartesianMethod:
