@@ -53,7 +53,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_core import (ROBOTASKS, ROOT, CdmpMethod, MpCartesianMethod, MpDMPMethod,  # noqa: E402
                         PydmpsMethod, Scenario, dtw_distance, hand_demo, lasa_demo, lasa_shapes,
-                        machine_info, median_time, nominal, ori_rmse, peak_speed, pos_rmse,
+                        machine_info, no_gc, nominal, ori_rmse, peak_speed, pos_rmse,
                         robotasks_demo)
 import cdmp                                                                          # noqa: E402
 from cdmp import quaternion as Q                                                      # noqa: E402
@@ -66,10 +66,15 @@ RUN_LENGTH = 1.5                        # generalisation runs last RUN_LENGTH * 
 
 
 # =========================================================================== datasets
-def datasets(quick: bool):
-    """[(dataset, kind, [(name, loader), ...])]; ``kind`` is "2d" or "pose"."""
+def datasets(quick: bool, per_group: int | None = None):
+    """[(dataset, kind, [(name, loader), ...])]; ``kind`` is "2d" or "pose"; ``per_group``
+    keeps only the first demos of every LASA shape / RoboTasks9 task."""
     shapes = lasa_shapes()
-    if quick:
+    if per_group is not None and not quick:
+        k = max(1, int(per_group))
+        lasa = [(f"{s}/{i}", (lambda s=s, i=i: lasa_demo(s, i))) for s in shapes for i in range(min(k, 7))]
+        rt = [(f"{t}/{i}", (lambda t=t, i=i: robotasks_demo(t, i))) for t in ROBOTASKS for i in range(min(k, 9))]
+    elif quick:
         lasa = [(f"{s}/0", (lambda s=s: lasa_demo(s, 0))) for s in shapes[:2]]
         rt = [(f"{t}/0", (lambda t=t: robotasks_demo(t, 0))) for t in ("pouring", "openbox")]
     else:
@@ -85,6 +90,11 @@ def methods_for(kind: str, ns):
             out += [CdmpMethod(n), MpDMPMethod(n, n_dims=2), PydmpsMethod(n, n_dims=2)]
         else:
             out += [CdmpMethod(n), MpCartesianMethod(n), PydmpsMethod(n, n_dims=3)]
+    if 10 in ns:        # diagnostic: cdmp N=10 with movement_primitives' basis overlap (0.8)
+        wide = CdmpMethod(10, label="cdmp N=10, width_factor=0.223 (diagnostic)",
+                          width_factor=-math.log(0.8))
+        wide.diagnostic = True
+        out.append(wide)
     if 50 in ns:        # cdmp's shape-preserving spatial scaling, for the generalisation rows only
         rot = CdmpMethod(50, label="cdmp lstsq N=50, rotation scaling", spatial_scaling="rotation")
         rot.generalisation_only = True
@@ -210,12 +220,12 @@ def evaluate_demo(dataset, kind, name, demo, methods, speed: bool, limits: bool,
                        start=start, pos=pos_rmse(r.position, demo.position),
                        dtw=dtw_distance(r.position, demo.position),
                        end_p=float(np.linalg.norm(r.position[-1] - demo.position[-1])),
-                       ori=None, end_o=None, fit_s=t_fit)
+                       ori=None, end_o=None, fit_s=t_fit, diag=getattr(m, "diagnostic", False))
             if ori and r.orientation is not None:
                 rec["ori"] = ori_rmse(r.orientation, demo.orientation)
                 rec["end_o"] = float(Q.angle_between(r.orientation[-1], demo.orientation[-1]))
             rep.append(rec)
-        if m.n_basis == 50:
+        if m.n_basis == 50 and not getattr(m, "diagnostic", False):
             for group, sc, k_on in generalisation_scenarios(demo, kind):
                 r = m.run(obj, sc)
                 gp, gq = sc.final_goal_position, sc.final_goal_orientation
@@ -230,18 +240,38 @@ def evaluate_demo(dataset, kind, name, demo, methods, speed: bool, limits: bool,
                 gen.append(rec)
         if getattr(m, "generalisation_only", False):
             continue
-        if speed:
-            sc = nominal(demo, orientation=ori, n_steps=1000)
-            t_fit = median_time(lambda: m.fit(demo), 3)
-            t_roll = median_time(lambda: m.run(obj, sc), 3)
-            lat = m.step_latency(obj, sc, 1000)
-            spd.append(dict(dataset=dataset, demo=name, method=m.label, library=m.library, N=m.n_basis,
-                            fit=t_fit, roll=t_roll, p50=float(np.percentile(lat, 50)),
-                            p99=float(np.percentile(lat, 99)), kind=getattr(m, "latency_kind", "")))
+    if speed:
+        spd = speed_table(dataset, name, demo, [m for m in methods if not getattr(m, "generalisation_only", False)
+                                                and not getattr(m, "diagnostic", False)], fitted, ori)
     if limits:
         cm = [m for m in methods if m.library == "cdmp" and m.n_basis == 50][0]
         lim.append(limits_check(dataset, kind, name, demo, fitted[cm.label], log))
     return rep, gen, spd, lim
+
+
+def speed_table(dataset, name, demo, methods, fitted, ori, repeats=3):
+    """Fit and 1000-step rollout times, interleaved across libraries (A B C A B C ...) so that
+    load from other jobs on the machine falls on all of them alike; medians; GC off."""
+    sc = nominal(demo, orientation=ori, n_steps=1000)
+    fit_t, roll_t = defaultdict(list), defaultdict(list)
+    with no_gc():
+        for _ in range(repeats):
+            for m in methods:
+                t0 = time.perf_counter()
+                m.fit(demo)
+                t1 = time.perf_counter()
+                m.run(fitted[m.label], sc)
+                t2 = time.perf_counter()
+                fit_t[m.label].append(t1 - t0)
+                roll_t[m.label].append(t2 - t1)
+    out = []
+    for m in methods:
+        lat = m.step_latency(fitted[m.label], sc, 1000)
+        out.append(dict(dataset=dataset, demo=name, method=m.label, library=m.library, N=m.n_basis,
+                        fit=float(np.median(fit_t[m.label])), roll=float(np.median(roll_t[m.label])),
+                        p50=float(np.percentile(lat, 50)), p99=float(np.percentile(lat, 99)),
+                        kind=getattr(m, "latency_kind", "")))
+    return out
 
 
 def limits_check(dataset, kind, name, demo, model, log):
@@ -263,7 +293,10 @@ def limits_check(dataset, kind, name, demo, model, log):
         except Exception as e:                 # noqa: BLE001 - report and fall back
             log(f"  cdmp.Planner check failed on {name}: {e!r}; using the slow-down check")
     if not done:
-        ks = k * max(1.0, pv / vmax, (pw / wmax) if wmax else 0.0) * (1.0 + 1e-4)
+        # peak between samples <= sampled peak + max acceleration * dt / 2 (then scale by 1/kappa)
+        bv = pv + 0.5 * dt * float(np.linalg.norm(tr.acceleration, axis=1).max())
+        bw = (pw + 0.5 * dt * float(np.linalg.norm(tr.angular_acceleration, axis=1).max())) if wmax else 0.0
+        ks = k * max(1.0, bv / vmax, (bw / wmax) if wmax else 0.0)
         tr2 = model.rollout(time_scale=ks, dt=dt)
         pv2 = float(tr2.speed.max())
         pw2 = float(tr2.angular_speed.max()) if (wmax and tr2.angular_speed is not None) else 0.0
@@ -350,7 +383,7 @@ def tables(rep, gen, spd, lim, warm, dsets):
       "against movement_primitives also orientation RMSE, and both at once).\n")
     w("| dataset | start | N | vs | position | orientation | both |")
     w("|---|---|---:|---|---:|---:|---:|")
-    idx = {(r["dataset"], r["start"], r["library"], r["N"], r["demo"]): r for r in rep}
+    idx = {(r["dataset"], r["start"], r["library"], r["N"], r["demo"]): r for r in rep if not r["diag"]}
     worse = []
     for ds in dsets:
         for start in ("rest", "twist"):
@@ -409,7 +442,7 @@ def tables(rep, gen, spd, lim, warm, dsets):
     # ---------------------------------------------------------- speed
     w("\n## Speed\n")
     w("Medians over the first demo of every LASA shape / RoboTasks9 task and the hand. Fit and "
-      "rollout (1000 steps, started at rest): median of 3 in ms; per-step latency over 1000 "
+      "rollout (1000 steps, started at rest): median of 3, interleaved across libraries, GC off, in ms; per-step latency over 1000 "
       "consecutive steps in µs (cdmp: " + (_first_kind(spd, "cdmp") or "compiled step") + "). "
       "cdmp's one-off C code generation/compilation is excluded: " + warm + "\n")
     w("| dataset | method | demos | fit ms | rollout 1000 steps ms | step p50 µs | step p99 µs |")
@@ -481,8 +514,8 @@ def _first_check(lim):
     c = lim[0].get("check", "")
     if c.startswith("cdmp.Planner"):
         return "`cdmp.Planner(model, limits, dt, filter=\"qp\")` stepped to the goal"
-    return ("uniform slow-down: the time scale raised by the largest peak ratio (x 1.0001) and the "
-            "rollout repeated (`cdmp.Planner` is not in this cdmp yet; for a static goal tau is constant "
+    return ("uniform slow-down: the time scale raised by the largest ratio of (sampled peak + max "
+            "acceleration x dt / 2, a bound between samples) to the limit, and the rollout repeated (`cdmp.Planner` is not in this cdmp yet; for a static goal tau is constant "
             "and velocities scale exactly with 1 / kappa)")
 
 
@@ -499,17 +532,20 @@ def warm_up(dsets, ns, log):
     """Fit once per cdmp model structure and compile/load its C functions; the cost is reported."""
     before = _cache_files()
     t0 = time.perf_counter()
+    structures = set()
     for _, kind, items in dsets:
         demo = items[0][1]()
-        for n in ns:
-            m = CdmpMethod(n)
+        for m in methods_for(kind, ns):
+            if m.library != "cdmp":
+                continue
             model = m.fit(demo)
+            structures.add(model.structure)
             m.warm_up(model)
             m.run(model, nominal(demo, orientation=kind == "pose"))
     dt = time.perf_counter() - t0
     new = len(_cache_files() - before)
     what = (f"{new} C libraries generated and compiled" if new else "all C libraries loaded from the disk cache")
-    msg = f"{dt:.1f} s in this run ({what}) for {len(dsets) * len(ns)} model structures."
+    msg = f"{dt:.1f} s in this run ({what}) for {len(structures)} model structures."
     log("warm-up: " + msg)
     return msg
 
@@ -520,11 +556,14 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="Markdown file to write (default: "
                     "benchmarks/results/compare.md for a full run, none for --quick)")
     ap.add_argument("--no-speed", action="store_true", help="skip the timing section")
+    ap.add_argument("--per-group", type=int, default=None,
+                    help="only the first K demos of every LASA shape / RoboTasks9 task")
     args = ap.parse_args(argv)
+    load0 = os.getloadavg()
     log = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
     t_start = time.perf_counter()
     ns = (10, 50)
-    dsets = datasets(args.quick)
+    dsets = datasets(args.quick, args.per_group)
     warm = warm_up(dsets, ns, log)
     rep, gen, spd, lim = [], [], [], []
     for ds, kind, items in dsets:
@@ -550,10 +589,20 @@ def main(argv=None):
         log(f"{ds}: {len(items)} demos in {time.perf_counter() - t0:.0f} s")
     info = machine_info()
     elapsed = time.perf_counter() - t_start
+    given = list(argv if argv is not None else sys.argv[1:])
+    shown = []
+    for i, a in enumerate(given):        # the command line, without the output path
+        if a.startswith("--out") or (i > 0 and given[i - 1] == "--out"):
+            continue
+        shown.append(a)
+    cmd = " ".join(["python benchmarks/compare.py"] + shown)
     head = [f"# cdmp vs movement_primitives vs pydmps{' (quick)' if args.quick else ''}\n",
-            f"Generated by `python benchmarks/compare.py{' --quick' if args.quick else ''}` on "
+            f"Generated by `{cmd}` on "
             f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} in {elapsed / 60:.1f} min.\n",
-            f"Machine: {info['nproc']} cores (shared with other jobs while measured), {info['cpu']}; "
+            f"Machine: {info['nproc']} cores, {info['cpu']}; shared with other jobs while measured "
+            f"(1-min load average {load0[0]:.1f} at the start, {os.getloadavg()[0]:.1f} at the end: "
+            "absolute times are inflated accordingly; the libraries were timed interleaved, so the "
+            "ratios are fairer than the absolute figures); "
             f"{info['platform']}; C compiler {info['compiler']}.\n",
             "Versions: " + ", ".join(f"{k} {v}" for k, v in info["versions"].items()) + ".\n",
             "Same N, same dt (the demonstration's), same initial conditions for every library; "
