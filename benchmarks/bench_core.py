@@ -57,7 +57,7 @@ from cdmp.model import OUTPUT_NAMES               # noqa: E402
 
 __all__ = ["ROBOTASKS", "data_dir", "robotasks_demo", "hand_demo", "lasa_shapes", "lasa_demo",
            "Scenario", "Run", "nominal", "CdmpMethod", "MpCartesianMethod", "MpDMPMethod", "PydmpsMethod",
-           "pos_rmse", "ori_rmse", "dtw_distance", "peak_speed", "machine_info", "median_time", "no_gc"]
+           "pos_rmse", "ori_rmse", "dtw_distance", "peak_speed", "machine_info", "median_time", "no_gc", "planner_class"]
 
 ROBOTASKS = ["openbox", "bottle2shelf", "platestandingtolying", "pouring", "matfolding",
              "obstaclerotate", "pan2stove", "scoop", "wineglass"]
@@ -165,6 +165,17 @@ def _pad3(P):
 
 
 # =========================================================================== libraries
+def planner_class():
+    """``cdmp.Planner`` (or ``cdmp.planner.Planner`` before it is exported), else None."""
+    P = getattr(cdmp, "Planner", None)
+    if P is None:
+        try:
+            from cdmp.planner import Planner as P
+        except ImportError:
+            return None
+    return P
+
+
 class CdmpMethod:
     """cdmp: ``cdmp.fit(demo, n_basis=N, method="lstsq")`` and ``model.rollout``."""
 
@@ -239,12 +250,17 @@ class CdmpMethod:
     def step_latency(self, model, sc: Scenario, n: int = 1000) -> np.ndarray:
         """Per-step wall time (s) of the online step: ``cdmp.Planner`` (filter "none") if this
         cdmp has it, else the raw compiled RK4 step (``model.compiled("step").bind``)."""
-        ori = model.has_orientation
-        if hasattr(cdmp, "Planner"):
+        if planner_class() is not None:
             try:
                 return self._planner_latency(model, sc, n)
             except Exception as e:          # report, then measure the raw step
-                print(f"  (cdmp.Planner latency failed: {e!r}; timing the raw compiled step)")
+                print(f"  (cdmp.Planner latency failed: {e!r}; timing the raw compiled step)",
+                      file=sys.stderr)
+        return self.raw_step_latency(model, sc, n)
+
+    def raw_step_latency(self, model, sc: Scenario, n: int = 1000) -> np.ndarray:
+        """Per-step wall time (s) of the bare compiled RK4 step, bound to fixed buffers."""
+        ori = model.has_orientation
         f = model.compiled("step")
         P = model.param_vector(sc.start_position, sc.start_orientation if ori else None, 1.0)
         z3 = np.zeros(3)
@@ -271,7 +287,7 @@ class CdmpMethod:
         return lat
 
     def _planner_latency(self, model, sc, n):
-        planner = cdmp.Planner(model, limits=None, dt=sc.dt, filter="none")
+        planner = planner_class()(model, limits=None, dt=sc.dt, filter="none")
         ori = model.has_orientation
         if ori:
             planner.reset(sc.start_position, sc.start_orientation)

@@ -53,7 +53,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_core import (ROBOTASKS, ROOT, CdmpMethod, MpCartesianMethod, MpDMPMethod,  # noqa: E402
                         PydmpsMethod, Scenario, dtw_distance, hand_demo, lasa_demo, lasa_shapes,
-                        machine_info, no_gc, nominal, ori_rmse, peak_speed, pos_rmse,
+                        machine_info, no_gc, nominal, planner_class, ori_rmse, peak_speed, pos_rmse,
                         robotasks_demo)
 import cdmp                                                                          # noqa: E402
 from cdmp import quaternion as Q                                                      # noqa: E402
@@ -267,10 +267,14 @@ def speed_table(dataset, name, demo, methods, fitted, ori, repeats=3):
     out = []
     for m in methods:
         lat = m.step_latency(fitted[m.label], sc, 1000)
-        out.append(dict(dataset=dataset, demo=name, method=m.label, library=m.library, N=m.n_basis,
-                        fit=float(np.median(fit_t[m.label])), roll=float(np.median(roll_t[m.label])),
-                        p50=float(np.percentile(lat, 50)), p99=float(np.percentile(lat, 99)),
-                        kind=getattr(m, "latency_kind", "")))
+        rec = dict(dataset=dataset, demo=name, method=m.label, library=m.library, N=m.n_basis,
+                   fit=float(np.median(fit_t[m.label])), roll=float(np.median(roll_t[m.label])),
+                   p50=float(np.percentile(lat, 50)), p99=float(np.percentile(lat, 99)),
+                   kind=getattr(m, "latency_kind", ""))
+        if m.library == "cdmp":
+            raw = m.raw_step_latency(fitted[m.label], sc, 1000)
+            rec.update(raw_p50=float(np.percentile(raw, 50)), raw_p99=float(np.percentile(raw, 99)))
+        out.append(rec)
     return out
 
 
@@ -286,7 +290,7 @@ def limits_check(dataset, kind, name, demo, model, log):
                peak_w=(pw / wmax) if wmax else None, viol=viol, n=len(tr.t))
     # the safety check: cdmp.Planner with the QP filter where it exists, else a uniform slow-down
     done = False
-    if hasattr(cdmp, "Planner"):
+    if planner_class() is not None:
         try:
             rec.update(_planner_check(model, demo, vmax, wmax, k, dt))
             done = True
@@ -323,7 +327,7 @@ def limits_check(dataset, kind, name, demo, model, log):
 def _planner_check(model, demo, vmax, wmax, k, dt):
     ori = model.has_orientation
     lim = cdmp.Limits(linear_velocity=vmax, angular_velocity=wmax if wmax else None)
-    pl = cdmp.Planner(model, limits=lim, dt=dt, filter="qp", time_scale=k)
+    pl = planner_class()(model, limits=lim, dt=dt, filter="qp", time_scale=k)
     p0, g = demo.position[0], demo.position[-1]
     if ori:
         pl.reset(p0, demo.orientation[0])
@@ -456,6 +460,15 @@ def tables(rep, gen, spd, lim, warm, dsets):
             med = lambda k, s: f"{np.median([r[k] for r in rs]) * s:.2f}"  # noqa: E731
             w(f"| {ds} | {lab} | {len(rs)} | {med('fit', 1e3)} | {med('roll', 1e3)} | {med('p50', 1e6)} | "
               f"{med('p99', 1e6)} |")
+    raws = []
+    for ds in dsets:
+        for N in (10, 50):
+            c = [r for r in spd if r["dataset"] == ds and r["library"] == "cdmp" and r["N"] == N and "raw_p50" in r]
+            if c:
+                raws.append(f"{ds} N={N}: {np.median([r['raw_p50'] for r in c]) * 1e6:.2f} / "
+                            f"{np.median([r['raw_p99'] for r in c]) * 1e6:.2f}")
+    if raws and not (_first_kind(spd, "cdmp") or "").startswith("compiled"):
+        w("\ncdmp's bare compiled RK4 step (`model.compiled(\"step\").bind`), p50 / p99 µs: " + "; ".join(raws) + ".")
     ratios = []
     for ds in dsets:
         for N in (10, 50):
