@@ -668,7 +668,8 @@ def main(argv=None):
     N = args.n_basis
     info = machine_info()
     print(f"# cdmp core benchmark  ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})")
-    print(f"machine: {info['nproc']} x {info['cpu']}; " +
+    print(f"machine: {info['nproc']} x {info['cpu']}, 1-min load average {os.getloadavg()[0]:.1f} "
+          f"(other jobs share it: absolute times inflate with it); " +
           ", ".join(f"{k} {v}" for k, v in info["versions"].items()))
     demo = robotasks_demo("pouring", 0)
     print(f"\n## pouring demo 0: {demo.n_samples} samples over {demo.duration:g} s, N = {N}, "
