@@ -28,7 +28,8 @@ limits (cdmp only): peak speed / v_max (poses: 0.25 m/s and 1 rad/s at time scal
     LASA: 0.05 m/s at time scale 1), samples over the limit, then with ``cdmp.Planner``
     (filter "qp") when this cdmp has it, else the uniform slow-down check (time scale raised
     by the peak ratio; exact for a static goal since velocities scale with 1 / kappa), and a
-    constrained ``nlp`` fit where ``cdmp.constrained`` exists.
+    constrained ``nlp`` fit where ``cdmp.constrained`` exists (first demo of openbox, pouring,
+    bottle2shelf and the hand: each takes tens of seconds).
 
 Run (from the repository root; minutes on 2 cores)::
 
@@ -63,6 +64,8 @@ POSE_ROTATION = math.radians(45.0)      # rad
 LASA_OFFSET_FRACTION = 0.5              # of the shape's largest extent
 LIMITS = {"pose": dict(v_max=0.25, w_max=1.0, kappa=0.5), "2d": dict(v_max=0.05, w_max=None, kappa=1.0)}
 RUN_LENGTH = 1.5                        # generalisation runs last RUN_LENGTH * kappa * tau_d
+NLP_GROUPS = ("openbox", "pouring", "bottle2shelf", "mia")   # constrained fits: first demo of these
+NLP_TIMEOUT = 120.0                     # s per constrained fit (run in a child process)
 
 
 # =========================================================================== datasets
@@ -201,7 +204,8 @@ def expected_peak(demo, sc: Scenario, group: str) -> float:
 
 
 # =========================================================================== one demo
-def evaluate_demo(dataset, kind, name, demo, methods, speed: bool, limits: bool, log):
+def evaluate_demo(dataset, kind, name, demo, methods, speed: bool, limits: bool, log,
+                  first_of_group: bool = False, nlp: bool = True):
     rep, gen, spd, lim = [], [], [], []
     ori = kind == "pose"
     dt = float(np.median(np.diff(demo.t)))
@@ -245,7 +249,8 @@ def evaluate_demo(dataset, kind, name, demo, methods, speed: bool, limits: bool,
                                                 and not getattr(m, "diagnostic", False)], fitted, ori)
     if limits:
         cm = [m for m in methods if m.library == "cdmp" and m.n_basis == 50][0]
-        lim.append(limits_check(dataset, kind, name, demo, fitted[cm.label], log))
+        lim.append(limits_check(dataset, kind, name, demo, fitted[cm.label], log,
+                                nlp=nlp and first_of_group and name.split("/")[0] in NLP_GROUPS))
     return rep, gen, spd, lim
 
 
@@ -278,7 +283,7 @@ def speed_table(dataset, name, demo, methods, fitted, ori, repeats=3):
     return out
 
 
-def limits_check(dataset, kind, name, demo, model, log):
+def limits_check(dataset, kind, name, demo, model, log, nlp: bool = True):
     cfg = LIMITS[kind]
     vmax, wmax, k = cfg["v_max"], cfg["w_max"], cfg["kappa"]
     dt = float(np.median(np.diff(demo.t)))
@@ -307,21 +312,53 @@ def limits_check(dataset, kind, name, demo, model, log):
         v2 = int(np.sum(tr2.speed > vmax)) + (int(np.sum(tr2.angular_speed > wmax)) if wmax else 0)
         rec.update(check="uniform slow-down", f_peak_v=pv2 / vmax, f_peak_w=(pw2 / wmax) if wmax else None,
                    f_viol=v2, stretch=ks / k, f_end=tr2.final_position_error())
-    if kind == "pose" and importlib.util.find_spec("cdmp.constrained") is not None:
-        try:
-            lim = cdmp.Limits(linear_velocity=vmax, angular_velocity=wmax)
-            t0 = time.perf_counter()
-            mn = cdmp.fit(demo, n_basis=model.params.n_basis, method="nlp", limits=lim, time_scale=k)
-            t_fit = time.perf_counter() - t0
-            tr3 = mn.rollout(time_scale=k, dt=dt)
-            rec.update(nlp_fit=t_fit, nlp_peak_v=float(tr3.speed.max()) / vmax,
-                       nlp_peak_w=float(tr3.angular_speed.max()) / wmax,
-                       nlp_viol=int(np.sum(tr3.speed > vmax)) + int(np.sum(tr3.angular_speed > wmax)),
-                       nlp_end=tr3.final_position_error())
-        except Exception as e:                 # noqa: BLE001
-            log(f"  nlp fit failed on {name}: {e!r}")
-            rec.update(nlp_error=repr(e)[:80])
+    if nlp and kind == "pose" and importlib.util.find_spec("cdmp.constrained") is not None:
+        rec.update(_nlp_with_timeout(demo, model, vmax, wmax, k, dt, tr, name, log))
     return rec
+
+
+def _nlp_check(demo, model, vmax, wmax, k, dt, tr):
+    lim = cdmp.Limits(linear_velocity=vmax, angular_velocity=wmax)
+    t0 = time.perf_counter()
+    mn = cdmp.fit(demo, n_basis=model.params.n_basis, method="nlp", limits=lim, time_scale=k)
+    t_fit = time.perf_counter() - t0
+    tr3 = mn.rollout(time_scale=k, dt=dt)
+    keep = tr3.t <= k * demo.duration + 1e-9
+    ref = np.stack([np.interp(tr3.t[keep] / k, demo.t - demo.t[0], demo.position[:, i]) for i in range(3)], 1)
+    n = min(int(keep.sum()), len(tr.t))
+    return dict(nlp_fit=t_fit, nlp_peak_v=float(tr3.speed.max()) / vmax,
+                nlp_peak_w=float(tr3.angular_speed.max()) / wmax,
+                nlp_viol=int(np.sum(tr3.speed > vmax)) + int(np.sum(tr3.angular_speed > wmax)),
+                nlp_end=tr3.final_position_error(),
+                nlp_rmse=pos_rmse(tr3.position[keep], ref), lstsq_rmse=pos_rmse(tr.position[:n], ref[:n]))
+
+
+def _nlp_child(q, args):
+    try:
+        q.put(("ok", _nlp_check(*args)))
+    except Exception as e:                      # noqa: BLE001 - reported by the parent
+        q.put(("error", repr(e)[:120]))
+
+
+def _nlp_with_timeout(demo, model, vmax, wmax, k, dt, tr, name, log):
+    """The constrained fit in a child process, stopped after NLP_TIMEOUT s (reported)."""
+    import multiprocessing as mp
+    ctx = mp.get_context("fork")
+    q = ctx.Queue()
+    p = ctx.Process(target=_nlp_child, args=(q, (demo, model, vmax, wmax, k, dt, tr)))
+    t0 = time.perf_counter()
+    p.start()
+    try:
+        status, val = q.get(timeout=NLP_TIMEOUT)
+    except Exception:                           # noqa: BLE001 - queue.Empty: timed out
+        status, val = "error", f"did not finish within {NLP_TIMEOUT:g} s"
+    if p.is_alive():
+        p.terminate()
+    p.join(5)
+    if status == "ok":
+        return val
+    log(f"  nlp fit on {name}: {val} ({time.perf_counter() - t0:.0f} s)")
+    return dict(nlp_error=val, nlp_demo=name)
 
 
 def _planner_check(model, demo, vmax, wmax, k, dt):
@@ -504,15 +541,20 @@ def tables(rep, gen, spd, lim, warm, dsets):
               f"{_mw([r['f_end'] for r in rs], 1e3, 3)} |")
         nl = [r for r in lim if "nlp_fit" in r]
         if nl:
-            w("\nConstrained fit (`method=\"nlp\"`, the same limits at the same time scale): "
+            w("\nConstrained fit (`method=\"nlp\"`, the same limits at the same time scale; first demo of "
+              "openbox, pouring, bottle2shelf and the hand; child process, " f"{NLP_TIMEOUT:g} s budget each): "
               f"{len(nl)} demos, fit s {_mw([r['nlp_fit'] for r in nl])}, peak v/v_max "
               f"{_mw([r['nlp_peak_v'] for r in nl], 1, 4)}, peak w/w_max {_mw([r['nlp_peak_w'] for r in nl], 1, 4)}, "
-              f"violating samples {sum(r['nlp_viol'] for r in nl)}, end error mm {_mw([r['nlp_end'] for r in nl], 1e3, 3)}.")
+              f"violating samples {sum(r['nlp_viol'] for r in nl)}, end error mm {_mw([r['nlp_end'] for r in nl], 1e3, 3)}; "
+              f"position RMSE against the demo (time-scaled, started at rest) mm: nlp "
+              f"{_mw([r['nlp_rmse'] for r in nl], 1e3, 2)}, lstsq {_mw([r['lstsq_rmse'] for r in nl], 1e3, 2)} "
+              f"(demos: {', '.join(r['demo'] for r in nl)}).")
         ne = [r for r in lim if "nlp_error" in r]
         if ne:
-            w(f"\nConstrained fit failed on {len(ne)} demos (first: {ne[0]['nlp_error']}).")
+            w("\nConstrained fit failed on " + "; ".join(f"{r['nlp_demo']}: {r['nlp_error']}" for r in ne) + ".")
         if not nl and not ne:
-            w("\n(`cdmp.constrained` is not in this cdmp: no `nlp` rows.)")
+            w("\n(No constrained `nlp` fits in this run: `cdmp.constrained` is not in this cdmp, or "
+              "--quick / --no-nlp.)")
     return "\n".join(L) + "\n"
 
 
@@ -569,6 +611,8 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="Markdown file to write (default: "
                     "benchmarks/results/compare.md for a full run, none for --quick)")
     ap.add_argument("--no-speed", action="store_true", help="skip the timing section")
+    ap.add_argument("--no-nlp", action="store_true", help="skip the constrained (nlp) fits "
+                    "(always skipped with --quick)")
     ap.add_argument("--per-group", type=int, default=None,
                     help="only the first K demos of every LASA shape / RoboTasks9 task")
     args = ap.parse_args(argv)
@@ -586,10 +630,12 @@ def main(argv=None):
         for i, (name, load) in enumerate(items):
             demo = load()
             group = name.split("/")[0]
-            speed = (not args.no_speed) and group not in seen_groups
+            first = group not in seen_groups
+            speed = (not args.no_speed) and first
             seen_groups.add(group)
             try:
-                a, b, c, d = evaluate_demo(ds, kind, name, demo, methods, speed, True, log)
+                a, b, c, d = evaluate_demo(ds, kind, name, demo, methods, speed, True, log,
+                                           first_of_group=first, nlp=not (args.quick or args.no_nlp))
             except Exception:
                 log(f"FAILED on {ds} {name}:\n{traceback.format_exc()}")
                 raise
