@@ -611,6 +611,7 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="Markdown file to write (default: "
                     "benchmarks/results/compare.md for a full run, none for --quick)")
     ap.add_argument("--no-speed", action="store_true", help="skip the timing section")
+    ap.add_argument("--note", default=None, help="a line for the header (e.g. which tree was measured)")
     ap.add_argument("--no-nlp", action="store_true", help="skip the constrained (nlp) fits "
                     "(always skipped with --quick)")
     ap.add_argument("--per-group", type=int, default=None,
@@ -664,6 +665,7 @@ def main(argv=None):
             "ratios are fairer than the absolute figures); "
             f"{info['platform']}; C compiler {info['compiler']}.\n",
             "Versions: " + ", ".join(f"{k} {v}" for k, v in info["versions"].items()) + ".\n",
+            *([args.note + "\n"] if args.note else []),
             "Same N, same dt (the demonstration's), same initial conditions for every library; "
             "movement_primitives with `int_dt = dt` and its default gains (25, 6.25); pydmps with its "
             "defaults; cdmp with the paper's (60, 15). Definitions: see the docstring of "
