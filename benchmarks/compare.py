@@ -445,6 +445,15 @@ def tables(rep, gen, spd, lim, warm, dsets):
                         for a, b in pairs:
                             if a["pos"] > b["pos"] or (has_o and a["ori"] > b["ori"]):
                                 worse.append((ds, start, N, a, b))
+    diag = [r for r in rep if r["diag"]]
+    if diag:
+        w("\nDiagnostic (not the default): cdmp N=10 with movement_primitives' basis overlap "
+          "(`width_factor = -ln 0.8`) against movement_primitives N=10, position: " + "; ".join(
+              f"{ds} {start} {sum(a['pos'] <= idx[(ds, start, 'movement_primitives', 10, a['demo'])]['pos'] for a in ds_rows)}"
+              f"/{len(ds_rows)}"
+              for ds in dsets for start in ("rest", "twist")
+              for ds_rows in [[a for a in diag if a["dataset"] == ds and a["start"] == start
+                               and (ds, start, "movement_primitives", 10, a["demo"]) in idx]] if ds_rows) + ".")
     if worse:
         w("\n#### Where cdmp is worse than movement_primitives (equal N)\n")
         w("| dataset | start | N | demo | cdmp pos mm | mp pos mm | cdmp ori mrad | mp ori mrad |")
@@ -611,6 +620,7 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="Markdown file to write (default: "
                     "benchmarks/results/compare.md for a full run, none for --quick)")
     ap.add_argument("--no-speed", action="store_true", help="skip the timing section")
+    ap.add_argument("--json", default=None, help="also dump every per-demo record to this JSON file")
     ap.add_argument("--note", default=None, help="a line for the header (e.g. which tree was measured)")
     ap.add_argument("--no-nlp", action="store_true", help="skip the constrained (nlp) fits "
                     "(always skipped with --quick)")
@@ -652,7 +662,7 @@ def main(argv=None):
     given = list(argv if argv is not None else sys.argv[1:])
     shown = []
     for i, a in enumerate(given):        # the command line, without the output path
-        if a.startswith("--out") or (i > 0 and given[i - 1] == "--out"):
+        if a.startswith(("--out", "--note", "--json")) or (i > 0 and given[i - 1] in ("--out", "--note", "--json")):
             continue
         shown.append(a)
     cmd = " ".join(["python benchmarks/compare.py"] + shown)
@@ -681,6 +691,12 @@ def main(argv=None):
             f.write(text)
         os.replace(tmp, out)
         log(f"written {out}")
+    if args.json:
+        import json
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump({"reproduction": rep, "generalisation": gen, "speed": spd, "limits": lim}, f,
+                      default=float)
+        log(f"written {args.json}")
     return 0
 
 
