@@ -49,9 +49,9 @@ import traceback
 from collections import defaultdict
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_core                                   # noqa: E402,F401  (sets 1 BLAS thread first)
+import numpy as np                                  # noqa: E402
 from bench_core import (ROBOTASKS, ROOT, CdmpMethod, MpCartesianMethod, MpDMPMethod,  # noqa: E402
                         PydmpsMethod, Scenario, dtw_distance, hand_demo, lasa_demo, lasa_shapes,
                         machine_info, no_gc, nominal, planner_class, ori_rmse, peak_speed, pos_rmse,
@@ -676,6 +676,7 @@ def main(argv=None):
             f"{info['platform']}; C compiler {info['compiler']}.\n",
             "Versions: " + ", ".join(f"{k} {v}" for k, v in info["versions"].items()) + ".\n",
             *([args.note + "\n"] if args.note else []),
+            "One BLAS thread, garbage collector off while timing. "
             "Same N, same dt (the demonstration's), same initial conditions for every library; "
             "movement_primitives with `int_dt = dt` and its default gains (25, 6.25); pydmps with its "
             "defaults; cdmp with the paper's (60, 15). Definitions: see the docstring of "
