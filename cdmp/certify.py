@@ -82,8 +82,15 @@ import numpy as np
 from . import quaternion as Q
 from .compiled import compile_function
 from .errors import InfeasibleLimitsError, InvalidParameterError
+from .io import jsonable
 from .limits import Envelope, Limits
 from .model import OUTPUT_NAMES, Structure, build
+
+
+def _jsonable_inf(o):
+    """JSON values with +-inf kept as strings, so :meth:`Certificate.from_dict` restores them."""
+    return jsonable(o, keep_inf=True)
+
 
 __all__ = ["Certificate", "certify", "smallest_certified_time_scale", "largest_certified_envelope",
            "LIMIT_NAMES", "VERDICTS_THAT_HOLD"]
@@ -148,7 +155,7 @@ class Certificate:
     def to_dict(self) -> dict:
         """JSON-ready dict (``format``/``version`` tagged)."""
         d = {"format": FORMAT, "version": VERSION}
-        d.update(_jsonable(asdict(self)))
+        d.update(_jsonable_inf(asdict(self)))
         return d
 
     @classmethod
@@ -196,25 +203,7 @@ def _fmt(v):
     return "-" if v is None else f"{v:.6g}"
 
 
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _jsonable(o.tolist())
-    if isinstance(o, (bool, np.bool_)):
-        return bool(o)
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (float, np.floating)):
-        o = float(o)
-        return o if math.isfinite(o) else (None if math.isnan(o) else ("inf" if o > 0 else "-inf"))
-    return o
 
-
-# =========================================================================== batched rollouts
-@lru_cache(maxsize=16)
 def _probe_function(st: Structure, angular: bool) -> ca.Function:
     """One RK4 step plus the norms certification needs, from the one symbolic model.
 

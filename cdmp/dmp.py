@@ -21,6 +21,7 @@ from . import quaternion as Q
 from .compiled import compile_function
 from .demonstration import Demonstration
 from .errors import InvalidInputError, InvalidParameterError, ModelFileError
+from .io import jsonable as _jsonable
 from .model import Structure, build, OUTPUT_NAMES
 
 __all__ = ["DMPParams", "CompositeDMP", "Trajectory", "fit", "FORMAT", "VERSION"]
@@ -497,21 +498,7 @@ def _checked(source, key, value, shape):
     return a
 
 
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _jsonable(o.tolist())
-    if isinstance(o, (np.floating, float)):
-        return float(o) if np.isfinite(o) else None
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    return o
 
-
-# =========================================================================== fitting
 def basis_layout(params: DMPParams):
     """Centres ``c_i = exp(-alpha_x (i-1)/(N-1))`` and widths from neighbour spacing."""
     N = params.n_basis

@@ -9,7 +9,35 @@ import json
 import os
 import tempfile
 
-__all__ = ["atomic_write_text", "atomic_write_bytes", "atomic_write_json"]
+__all__ = ["atomic_write_text", "atomic_write_bytes", "atomic_write_json", "jsonable"]
+
+
+def jsonable(o, keep_inf: bool = False):
+    """``o`` with NumPy arrays and scalars turned into plain JSON values (recursively).
+
+    Non-finite floats become ``None`` (NaN, and inf unless ``keep_inf``) or the strings
+    ``"inf"`` / ``"-inf"`` with ``keep_inf=True`` (so a reader can restore them).
+    """
+    import math
+    import numpy as np
+    if isinstance(o, dict):
+        return {str(k): jsonable(v, keep_inf) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [jsonable(v, keep_inf) for v in o]
+    if isinstance(o, np.ndarray):
+        return jsonable(o.tolist(), keep_inf)
+    if isinstance(o, (bool, np.bool_)):
+        return bool(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, (float, np.floating)):
+        o = float(o)
+        if math.isfinite(o):
+            return o
+        if keep_inf and not math.isnan(o):
+            return "inf" if o > 0 else "-inf"
+        return None
+    return o
 
 
 def _umask() -> int:

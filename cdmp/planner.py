@@ -45,6 +45,7 @@ import numpy as np
 
 from . import quaternion as Q
 from .compiled import compile_function
+from .dmp import _vec
 from .errors import InvalidInputError, InvalidParameterError
 from .filter import NO_BOUND, two_ball_projection_sx
 from .limits import Limits
@@ -640,12 +641,6 @@ def _number(name, v) -> float:
 
 
 def _finite(name, v, n):
-    try:
-        a = np.array(v, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as e:
-        raise InvalidInputError(f"{name} must be {n} numbers, got {v!r}") from e
-    if a.size != n:
-        raise InvalidInputError(f"{name} must have {n} values, got {a.size}")
-    if not np.isfinite(a).all():
-        raise InvalidInputError(f"{name} must be finite, got {a}")
-    return a
+    """``n`` finite numbers as a float array, or InvalidInputError (shared with rollout)."""
+    return _vec(name, v, n)
+

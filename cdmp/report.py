@@ -33,7 +33,7 @@ import time
 import numpy as np
 
 from . import quaternion as Q
-from .io import atomic_write_json
+from .io import atomic_write_json, jsonable as _jsonable
 
 __all__ = ["solve", "write_report", "fit_stage", "plan_stage", "certify_stage",
            "rollout_planner", "planner_planner", "nominal_rollout_check", "library_certifier",
@@ -451,21 +451,6 @@ def robot_stage(robot, problem, traj, limits, progress=_noop):
              f"{1e3 * section['max_tracking_error_position']:.3g} mm")
     return ex, section
 
-
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _jsonable(o.tolist())
-    if isinstance(o, (bool, np.bool_)):
-        return bool(o)
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (float, np.floating)):
-        return float(o) if np.isfinite(o) else None
-    return o
 
 
 def write_report(report: dict, path) -> None:
