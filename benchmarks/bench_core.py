@@ -316,16 +316,8 @@ class CdmpMethod:
 def _roll_into(model, s, U, a0, b0, dt, P, Y):
     """Roll the compiled chunk from state ``s`` over goal columns ``a0:b0`` of ``U`` into
     ``Y[:, a0:b0]``; returns the state after the last step (as ``model.rollout`` does)."""
-    from cdmp.dmp import CHUNK
-    roll = model.compiled("roll")
-    for a in range(a0, b0, CHUNK):
-        b = min(a + CHUNK, b0)
-        Uc = U[:, a:b]
-        if b - a < CHUNK:
-            Uc = np.concatenate([Uc, np.repeat(Uc[:, -1:], CHUNK - (b - a), axis=1)], axis=1)
-        S, Yc = roll(s, Uc, dt, P)
-        Y[:, a:b] = Yc[:, : b - a]
-        s = S[:, b - a - 1].copy()
+    Yc, s = model.roll(s, U[:, a0:b0], dt, P)
+    Y[:, a0:b0] = Yc
     return s
 
 

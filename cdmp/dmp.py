@@ -363,9 +363,29 @@ class CompositeDMP:
         pose0 = p0 if not ori else np.concatenate([p0, q0])
         twist0 = v0 if not ori else np.concatenate([v0, w0])
         (s,) = self.compiled("init_state")(pose0, twist0, U[:, 0], P)
+        Y, _ = self.roll(s, U, dt, P)
+        if not np.isfinite(Y).all():
+            raise InvalidInputError("the rollout diverged (non-finite values); check dt and the gains")
+        return self._trajectory(t, Y, U)
+
+    def roll(self, s, U, dt, P):
+        """Run the compiled RK4 step over the goal inputs ``U`` from the state ``s``.
+
+        Parameters
+        ----------
+        s : (n_state,) DMP state (e.g. from ``compiled("init_state")``)
+        U : (n_goal, T) goal inputs per step (see :meth:`goal_sequence`)
+        dt : s; P : parameter vector (:meth:`param_vector`)
+
+        Returns
+        -------
+        Y : (n_out, T) outputs at the state before each step; s_last : (n_state,) the state
+        after the last step. One compiled call per :data:`CHUNK` steps.
+        """
+        n = U.shape[1]
         Y = np.empty((self.structure.n_out, n))
         roll = self.compiled("roll")
-        s = s.ravel()
+        s = np.asarray(s, float).ravel()
         for a in range(0, n, CHUNK):
             b = min(a + CHUNK, n)
             Uc = U[:, a:b]
@@ -374,9 +394,7 @@ class CompositeDMP:
             S, Yc = roll(s, Uc, dt, P)
             Y[:, a:b] = Yc[:, : b - a]
             s = S[:, b - a - 1].copy()
-        if not np.isfinite(Y).all():
-            raise InvalidInputError("the rollout diverged (non-finite values); check dt and the gains")
-        return self._trajectory(t, Y, U)
+        return Y, s
 
     def _trajectory(self, t, Y, U) -> Trajectory:
         ori = self.has_orientation
