@@ -275,23 +275,7 @@ class AffineRollout:
 
 def _grid_states(model, P, s0, U, dt):
     """States s_0..s_{K-1} and outputs at them, with the compiled rollout chunk."""
-    from .dmp import CHUNK
-    roll = model.compiled("roll")
-    n = U.shape[1]
-    S = np.empty((model.structure.n_state, n))
-    Y = np.empty((model.structure.n_out, n))
-    s = np.asarray(s0, float).ravel()
-    for a in range(0, n, CHUNK):
-        b = min(a + CHUNK, n)
-        Uc = U[:, a:b]
-        if b - a < CHUNK:
-            Uc = np.concatenate([Uc, np.repeat(Uc[:, -1:], CHUNK - (b - a), axis=1)], axis=1)
-        Sn, Yc = roll(s, Uc, dt, P)
-        S[:, a] = s
-        if b - a > 1:
-            S[:, a + 1:b] = Sn[:, : b - a - 1]
-        Y[:, a:b] = Yc[:, : b - a]
-        s = Sn[:, b - a - 1].copy()
+    Y, _, S = model.roll(s0, U, dt, P, states=True)
     return S, Y
 
 

@@ -213,7 +213,6 @@ class CompositeDMP:
         self.mask_orientation = (None if self.weights_orientation is None else
                                  (np.ones(3) if mask_orientation is None else np.asarray(mask_orientation, float)))
         self.fit_info = dict(fit_info or {})
-        self._compiled = {}
 
     # ------------------------------------------------------------------ structure
     @property
@@ -262,9 +261,7 @@ class CompositeDMP:
         """Compiled (cached) callable of a symbolic function: ``"step"``, ``"init_state"``, ...
         or ``"roll"`` for the rollout chunk."""
         key = (self.structure, name)
-        if key in _COMPILED:
-            return _COMPILED[key]
-        if name not in self._compiled:
+        if key not in _COMPILED:
             sym = self.symbolic
             if name == "roll":
                 fn = sym.rollout_chunk(CHUNK)
@@ -272,8 +269,8 @@ class CompositeDMP:
                 fn = sym.basis_chunk(CHUNK)
             else:
                 fn = getattr(sym, name)
-            self._compiled[name] = _COMPILED[key] = compile_function(fn)
-        return self._compiled[name]
+            _COMPILED[key] = compile_function(fn)
+        return _COMPILED[key]
 
     # ------------------------------------------------------------------ rollout
     def goal_sequence(self, t, goal_position, goal_orientation, goal_velocity, goal_angular_velocity,
@@ -368,7 +365,7 @@ class CompositeDMP:
             raise InvalidInputError("the rollout diverged (non-finite values); check dt and the gains")
         return self._trajectory(t, Y, U)
 
-    def roll(self, s, U, dt, P):
+    def roll(self, s, U, dt, P, states: bool = False):
         """Run the compiled RK4 step over the goal inputs ``U`` from the state ``s``.
 
         Parameters
@@ -380,10 +377,12 @@ class CompositeDMP:
         Returns
         -------
         Y : (n_out, T) outputs at the state before each step; s_last : (n_state,) the state
-        after the last step. One compiled call per :data:`CHUNK` steps.
+        after the last step; with ``states=True`` also S : (n_state, T), the state before each
+        step. One compiled call per :data:`CHUNK` steps.
         """
         n = U.shape[1]
         Y = np.empty((self.structure.n_out, n))
+        S = np.empty((self.structure.n_state, n)) if states else None
         roll = self.compiled("roll")
         s = np.asarray(s, float).ravel()
         for a in range(0, n, CHUNK):
@@ -391,10 +390,13 @@ class CompositeDMP:
             Uc = U[:, a:b]
             if b - a < CHUNK:
                 Uc = np.concatenate([Uc, np.repeat(Uc[:, -1:], CHUNK - (b - a), axis=1)], axis=1)
-            S, Yc = roll(s, Uc, dt, P)
+            Sn, Yc = roll(s, Uc, dt, P)
             Y[:, a:b] = Yc[:, : b - a]
-            s = S[:, b - a - 1].copy()
-        return Y, s
+            if states:
+                S[:, a] = s
+                S[:, a + 1:b] = Sn[:, : b - a - 1]
+            s = Sn[:, b - a - 1].copy()
+        return (Y, s, S) if states else (Y, s)
 
     def _trajectory(self, t, Y, U) -> Trajectory:
         ori = self.has_orientation
