@@ -17,6 +17,7 @@ Environment
 ``CDMP_CACHE_DIR``  where the libraries go (default ``~/.cache/cdmp``).
 ``CDMP_NO_COMPILE`` set to 1 to force the interpreted fallback.
 ``CC``              the C compiler (default ``cc``, then ``gcc``).
+``CDMP_PORTABLE``   set to 1 to build without ``-march=native``.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -37,7 +39,25 @@ from .errors import CdmpWarning
 
 __all__ = ["CompiledFunction", "compile_function", "cache_dir", "compiler"]
 
-_CFLAGS = ["-O2", "-fPIC", "-shared", "-fno-math-errno"]
+# Hidden visibility keeps CasADi's helpers (casadi_sq, casadi_fmin, ...) out of the PLT so
+# they inline; GCC_HASCLASSVISIBILITY makes CasADi mark its entry points visible.
+_CFLAGS = ["-O2", "-fPIC", "-shared", "-fno-math-errno", "-fvisibility=hidden",
+           "-DGCC_HASCLASSVISIBILITY"]
+# Tuned for this CPU (FMA, AVX: ~20 % faster steps). The CPU is part of the cache key, so a
+# cache folder shared between machines never loads a library built for another CPU; a
+# compiler that rejects the flag builds without it. CDMP_PORTABLE=1 turns it off.
+_NATIVE = ["-march=native"]
+
+
+def _cpu_id() -> str:
+    """Model name and feature flags of this CPU (Linux), else what ``platform`` knows."""
+    import platform
+    try:
+        with open("/proc/cpuinfo") as f:
+            lines = [ln for ln in f if ln.startswith(("model name", "flags", "Features"))]
+        return "".join(sorted(set(lines)))
+    except OSError:
+        return platform.machine() + platform.processor()
 _lock = threading.Lock()
 _loaded: dict[str, "CompiledFunction"] = {}
 _warned = False
@@ -165,6 +185,34 @@ class CompiledFunction:
         return tuple(outs)
 
 
+#: exp(a) for a below this is taken as 0 in generated code (exp(-40) = 4.2e-18).
+EXP_CUTOFF = -40.0
+_EXP_DEF = (b"\n/* cdmp: the RBF terms below exp(-40) relative to the largest one (which\n"
+            b"   the model makes exactly 1) are dropped: below double precision, and it\n"
+            b"   skips most of the basis' exp calls, the bulk of a step's cost. */\n"
+            b"static inline double cdmp_exp(double a) { return a < %r ? 0.0 : exp(a); }\n"
+            % EXP_CUTOFF)
+
+
+def _truncate_exp(code: bytes) -> bytes:
+    """Route the generated code's ``exp`` calls through :data:`EXP_CUTOFF`.
+
+    In the model, ``exp`` appears only in the RBF basis (quaternion maps use sin/cos).
+    The normalised basis is shifted so its largest term is 1: a dropped term changes the
+    forcing term by less than N * 4e-18 relative to the weights. The paper's plain basis
+    loses terms below 4.2e-18 absolute.
+    """
+    code = re.sub(rb"(?<![A-Za-z0-9_])exp\(", b"cdmp_exp(", code)
+    # casadi_fmin calls libm's fmin (NaN-ignoring, not inlined): a plain comparison is an
+    # instruction; the model takes minima only of finite RBF exponents.
+    code = code.replace(b"return fmin(x, y);", b"return x<y ? x : y;")
+    head = code.find(b"#include <math.h>")
+    if head < 0:
+        return code.replace(b"cdmp_exp(", b"exp(")   # unexpected layout: leave it exact
+    end = code.index(b"\n", head) + 1
+    return code[:end] + _EXP_DEF + code[end:]
+
+
 def _build_library(fn: ca.Function, cc: str) -> str:
     global _warned
     with tempfile.TemporaryDirectory(prefix="cdmp-cg-") as tmp:
@@ -174,15 +222,22 @@ def _build_library(fn: ca.Function, cc: str) -> str:
         cg.generate(tmp + os.sep)
         src = os.path.join(tmp, cname)
         with open(src, "rb") as f:
-            code = f.read()
-        key = hashlib.sha256(code + " ".join([cc] + _CFLAGS).encode() + ca.__version__.encode())
+            code = _truncate_exp(f.read())
+        with open(src, "wb") as f:
+            f.write(code)
+        native = [] if os.environ.get("CDMP_PORTABLE", "") in ("1", "true", "yes") else _NATIVE
+        flags = _CFLAGS + native
+        key = hashlib.sha256(code + " ".join([cc] + flags).encode() + ca.__version__.encode()
+                             + (_cpu_id().encode() if native else b""))
         folder = cache_dir()
         lib = os.path.join(folder, f"{fn.name()}_{key.hexdigest()[:20]}.so")
         if os.path.exists(lib):
             return lib
         os.makedirs(folder, exist_ok=True)
         out_tmp = os.path.join(tmp, "out.so")
-        r = subprocess.run([cc, *_CFLAGS, "-o", out_tmp, src, "-lm"], capture_output=True, text=True)
+        r = subprocess.run([cc, *flags, "-o", out_tmp, src, "-lm"], capture_output=True, text=True)
+        if r.returncode != 0 and native:
+            r = subprocess.run([cc, *_CFLAGS, "-o", out_tmp, src, "-lm"], capture_output=True, text=True)
         if r.returncode != 0:
             raise RuntimeError(f"{cc} failed: {r.stderr[-2000:]}")
         final_tmp = lib + f".{os.getpid()}.tmp"

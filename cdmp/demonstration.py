@@ -28,6 +28,7 @@ import io
 import os
 import warnings
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
@@ -79,21 +80,48 @@ def local_polynomial_derivatives(t, y, window: int = DEFAULT_WINDOW, degree: int
             f"the differentiator needs at least {degree + 2} samples, got {T}; "
             "record more samples (or pass a smaller window)")
     half = w // 2
-    start = np.clip(np.arange(T) - half, 0, T - w)             # window start per sample
-    idx = start[:, None] + np.arange(w)[None, :]               # (T, w)
     scale = (t[-1] - t[0]) / max(T - 1, 1)                     # conditioning
-    dt = (t[idx] - t[:, None]) / scale                         # (T, w)
     steps = np.diff(t)
-    if np.allclose(steps, steps[0], rtol=1e-9, atol=0.0):
-        # uniform grid: the local fit depends only on the window's offset (w patterns)
-        offset = start - np.arange(T)                          # in [-(w-1), 0]
-        pats, inv = np.unique(offset, return_inverse=True)
-        V = (pats[:, None] + np.arange(w)[None, :]).astype(float)[..., None] ** np.arange(degree + 1)
-        pinv = np.linalg.pinv(V)[inv]                          # (T, d+1, w)
+    if np.ptp(steps) <= 1e-9 * steps[0]:
+        # Uniform grid: Savitzky-Golay. The fit depends only on the window's offset: one
+        # pattern in the interior (a sliding dot product), one per sample near the ends.
+        head, mid, tail = _sg_kernels(w, degree)               # (half, 3, w), (3, w), (half, 3, w)
+        coef = np.empty((T, y.shape[1], 3))
+        win = np.lib.stride_tricks.sliding_window_view(y, w, axis=0)    # (T-w+1, D, w)
+        coef[half:T - half] = win @ mid.T
+        coef[:half] = np.einsum("kcw,wd->kdc", head, y[:w])
+        coef[T - half:] = np.einsum("kcw,wd->kdc", tail, y[T - w:])
+        val, d1, d2 = coef[..., 0], coef[..., 1], coef[..., 2]
     else:
+        start = np.clip(np.arange(T) - half, 0, T - w)         # window start per sample
+        idx = start[:, None] + np.arange(w)[None, :]           # (T, w)
+        dt = (t[idx] - t[:, None]) / scale                     # (T, w)
         pinv = np.linalg.pinv(dt[..., None] ** np.arange(degree + 1))
-    coef = np.einsum("tdw,twk->tdk", pinv[:, :3], y[idx])      # value, slope, curvature
-    return coef[:, 0], coef[:, 1] / scale, 2.0 * coef[:, 2] / scale**2
+        coef = np.einsum("tdw,twk->tdk", pinv[:, :3], y[idx])  # value, slope, curvature
+        val, d1, d2 = coef[:, 0], coef[:, 1], coef[:, 2]
+    return np.ascontiguousarray(val), d1 / scale, 2.0 * d2 / scale**2
+
+
+@lru_cache(maxsize=64)
+def _sg_kernels(w: int, degree: int):
+    """Savitzky-Golay weights (value, slope, curvature) on a unit grid of ``w`` samples:
+    for the first ``w // 2`` samples, the interior, and the last ``w // 2``."""
+    half = w // 2
+    head = np.stack([_sg_kernel(w, degree, -k) for k in range(half)])
+    tail = np.stack([_sg_kernel(w, degree, -(w - half + k)) for k in range(half)])
+    mid = _sg_kernel(w, degree, -half)
+    for a in (head, mid, tail):
+        a.flags.writeable = False
+    return head, mid, tail
+
+
+@lru_cache(maxsize=256)
+def _sg_kernel(w: int, degree: int, offset: int) -> np.ndarray:
+    """(3, w) value/slope/curvature weights of a degree-``degree`` fit to ``w`` unit-spaced
+    samples at ``offset, ..., offset + w - 1`` relative to the evaluated one."""
+    k = np.linalg.pinv((np.arange(w, dtype=float) + offset)[:, None] ** np.arange(degree + 1))[:3]
+    k.flags.writeable = False
+    return k
 
 
 def _as_array(name, value, ndim, width=None):

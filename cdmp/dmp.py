@@ -232,9 +232,13 @@ class CompositeDMP:
     def demo_displacement(self):
         """``g_d - p_0d`` and (with orientation) ``2 log(q_gd * conj(q_0d))``."""
         dp = self.goal_position - self.start_position
-        do = (None if not self.has_orientation else
-              Q.log_error(self.goal_orientation, self.start_orientation))
-        return dp, do
+        if not self.has_orientation:
+            return dp, None
+        key = (self.goal_orientation.tobytes(), self.start_orientation.tobytes())
+        memo = getattr(self, "_do_memo", None)
+        if memo is None or memo[0] != key:     # the quaternion log costs more than a rollout's setup
+            memo = self._do_memo = (key, Q.log_error(self.goal_orientation, self.start_orientation))
+        return dp, memo[1].copy()
 
     def param_vector(self, start_position=None, start_orientation=None, time_scale=1.0,
                      weights_position=None, weights_orientation=None) -> np.ndarray:
@@ -286,8 +290,11 @@ class CompositeDMP:
         U[0:3] = (goal_position[:, None] + goal_velocity[:, None] * moved)
         U[3:6] = goal_velocity[:, None] * frac
         if self.has_orientation:
-            U[6:10] = Q.multiply(Q.from_rotation_vector(goal_angular_velocity[None, :] * moved[:, None]),
-                                 goal_orientation[None, :]).T
+            if np.any(goal_angular_velocity != 0):
+                U[6:10] = Q.multiply(Q.from_rotation_vector(goal_angular_velocity[None, :] * moved[:, None]),
+                                     goal_orientation[None, :]).T
+            else:
+                U[6:10] = goal_orientation[:, None]
             U[10:13] = goal_angular_velocity[:, None] * frac
         return U
 
@@ -381,21 +388,29 @@ class CompositeDMP:
         step. One compiled call per :data:`CHUNK` steps.
         """
         n = U.shape[1]
-        Y = np.empty((self.structure.n_out, n))
-        S = np.empty((self.structure.n_state, n)) if states else None
+        st = self.structure
+        n_pad = -(-n // CHUNK) * CHUNK
+        # Fortran-ordered buffers: every chunk's columns are one contiguous block, so the
+        # compiled code reads its inputs and writes its outputs in place (no copies).
+        Up = np.empty((st.n_goal, n_pad), order="F")
+        Up[:, :n] = U
+        Up[:, n:] = U[:, -1:]
+        Y = np.empty((st.n_out, n_pad), order="F")
+        Sn = np.empty((st.n_state, n_pad), order="F")
         roll = self.compiled("roll")
-        s = np.asarray(s, float).ravel()
-        for a in range(0, n, CHUNK):
-            b = min(a + CHUNK, n)
-            Uc = U[:, a:b]
-            if b - a < CHUNK:
-                Uc = np.concatenate([Uc, np.repeat(Uc[:, -1:], CHUNK - (b - a), axis=1)], axis=1)
-            Sn, Yc = roll(s, Uc, dt, P)
-            Y[:, a:b] = Yc[:, : b - a]
-            if states:
-                S[:, a] = s
-                S[:, a + 1:b] = Sn[:, : b - a - 1]
-            s = Sn[:, b - a - 1].copy()
+        s0 = np.array(s, dtype=float).ravel()
+        dtv = np.array([float(dt)])
+        P = np.ascontiguousarray(P, dtype=float)
+        x = s0
+        for a in range(0, n_pad, CHUNK):
+            roll.call_into((x, Up[:, a:a + CHUNK], dtv, P), (Sn[:, a:a + CHUNK], Y[:, a:a + CHUNK]))
+            x = Sn[:, a + CHUNK - 1]
+        s = Sn[:, n - 1].copy()
+        Y = Y[:, :n]
+        if states:
+            S = np.empty((st.n_state, n), order="F")
+            S[:, 0] = s0
+            S[:, 1:] = Sn[:, : n - 1]
         return (Y, s, S) if states else (Y, s)
 
     def _trajectory(self, t, Y, U) -> Trajectory:

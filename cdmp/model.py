@@ -138,10 +138,15 @@ def _norm_smooth(v, eps=1e-12):
 
 
 def _basis(x, c, h, kind):
-    psi = ca.exp(-h * (x - c) ** 2)
+    a = h * (x - c) ** 2
     if kind == "plain":          # the paper's eqs. 23-24
-        return psi
-    return x * psi / (ca.sum1(psi) + 1e-300)
+        return ca.exp(-a)
+    # Normalised: shifting every exponent by the smallest one cancels in the ratio, so
+    # this is the same function; the largest term is exactly 1, so nothing underflows
+    # late in the phase (x below the last centre) and the compiled code may drop terms
+    # below exp(-40) relative to it (see cdmp.compiled) without changing the result.
+    psi = ca.exp(ca.mmin(a) - a)
+    return psi * (x / ca.sum1(psi))     # one division, not N
 
 
 def _minimal_rotation(a, b):
@@ -333,8 +338,11 @@ def build(st: Structure) -> SymbolicModel:
     Edot = ca.jtimes(E, eo_s, deo_s)
     omega_expr = 2 * Q.multiply(Edot, Q.conjugate(E))[1:4] + Q.rotate(E, wg_s)
     f_omega = ca.Function("omega", [eo_s, deo_s, wg_s], [omega_expr])
-    f_omega_jac = ca.Function("omega_jac", [eo_s, deo_s, wg_s],
-                              [ca.jacobian(omega_expr, ca.vertcat(eo_s, deo_s))])
+    # its time derivative (omega_g constant over a step): the directional derivative along
+    # [e_o'; e_o''], forward mode (a third of the full 3 x 6 Jacobian's cost)
+    dd_s = ca.SX.sym("ddeo", 3)
+    f_omega_dot = ca.Function("omega_dot", [eo_s, deo_s, dd_s, wg_s],
+                              [ca.jtimes(omega_expr, ca.vertcat(eo_s, deo_s), ca.vertcat(deo_s, dd_s))])
 
     def outputs(ss, uu):
         S, U = unpack_s(ss), unpack_u(uu)
@@ -350,7 +358,7 @@ def build(st: Structure) -> SymbolicModel:
             q = Q.multiply(Q.exp(-S["eo"] / 2), U["qg"])
             w = f_omega(S["eo"], deo, U["wg"])
             # omega_g is constant over a step, so d(omega)/dt = J [e_o'; e_o'']
-            wd = f_omega_jac(S["eo"], deo, U["wg"]) @ ca.vertcat(deo, ddeo)
+            wd = f_omega_dot(S["eo"], deo, ddeo, U["wg"])
             parts += [q, w, wd]
         parts += [tau, S["x"]]
         return ca.vertcat(*parts)

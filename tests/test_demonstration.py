@@ -28,6 +28,19 @@ def test_differentiator_exact_for_cubics_nonuniform(rng):
     assert np.allclose(ddy, np.stack([-2 + 3 * t, -6 * t], 1), atol=1e-5)
 
 
+@pytest.mark.parametrize("T,window", [(5, 5), (9, 9), (12, 9), (200, 9), (200, 21)])
+def test_uniform_grid_path_is_the_local_fit(rng, T, window):
+    """The uniform-grid (Savitzky-Golay) path equals a per-sample cubic fit to the same window."""
+    t = 0.3 + 0.01 * np.arange(T)
+    y = rng.normal(size=(T, 2))
+    ys, dy, ddy = local_polynomial_derivatives(t, y, window)
+    w = min(window, T if T % 2 else T - 1)
+    for k in range(T):
+        a = min(max(k - w // 2, 0), T - w)
+        c = np.polynomial.polynomial.polyfit(t[a:a + w] - t[k], y[a:a + w], 3)
+        assert np.allclose([ys[k], dy[k], ddy[k]], [c[0], c[1], 2 * c[2]], rtol=1e-9, atol=1e-9)
+
+
 def test_differentiator_reduces_noise(rng):
     t = np.linspace(0, 10, 1000)
     y = np.sin(t)[:, None]

@@ -64,6 +64,21 @@ def test_compiled_equals_interpreted(model, name, rng):
         pytest.fail("no C compiler: the compiled path was not exercised")
 
 
+def test_basis_is_normalised_everywhere_and_compiled_truncation_is_invisible(model):
+    """phi(x) / x sums to 1 at every phase, also far below the last centre (no underflow to a
+    zero forcing term); the compiled basis (terms below exp(-40) relative dropped) matches
+    the exact normalised RBFs to 1e-15."""
+    x = np.concatenate([np.geomspace(1e-8, 1.0, 400), [0.0]])
+    Phi = model.basis_matrix(x)
+    c, h = model.centers, model.widths
+    a = h[None] * (x[:, None] - c[None]) ** 2
+    psi = np.exp(a.min(1, keepdims=True) - a)
+    exact = x[:, None] * psi / psi.sum(1, keepdims=True)
+    assert np.abs(Phi - exact).max() < 1e-15
+    assert np.allclose(Phi[:-1].sum(1) / x[:-1], 1.0, rtol=1e-14)
+    assert np.argmax(Phi[0]) == model.params.n_basis - 1      # late phase: the last RBF
+
+
 def test_init_state_reproduces_pose_and_twist(model, rng):
     """init_state inverts the output map: outputs at the initial state give back the pose and twist."""
     P = model.param_vector()
