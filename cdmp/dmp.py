@@ -434,15 +434,16 @@ class CompositeDMP:
     def basis_matrix(self, x) -> np.ndarray:
         """``Phi[k, i] = phi_i(x_k)`` from the symbolic model's basis, (T, N)."""
         x = np.asarray(x, float).ravel()
-        P = self.param_vector()
+        n = x.size
+        n_pad = -(-n // CHUNK) * CHUNK
+        xp = np.zeros(n_pad)
+        xp[:n] = x
+        P = np.ascontiguousarray(self.param_vector())
         f = self.compiled("basis_batch")
-        out = np.empty((x.size, self.params.n_basis))
-        for a in range(0, x.size, CHUNK):
-            b = min(a + CHUNK, x.size)
-            xc = np.zeros(CHUNK)
-            xc[: b - a] = x[a:b]
-            out[a:b] = f(xc[None, :], P)[0][:, : b - a].T
-        return out
+        out = np.empty((self.params.n_basis, n_pad), order="F")   # chunks written in place
+        for a in range(0, n_pad, CHUNK):
+            f.call_into((xp[a:a + CHUNK], P), (out[:, a:a + CHUNK],))
+        return out[:, :n].T                                      # (T, N), C-contiguous
 
     def forcing(self, x):
         """Learned forcing terms at phases ``x``: ``f_p`` (T, 3), ``f_o`` (T, 3) or None."""
@@ -558,7 +559,7 @@ def forcing_targets(model: CompositeDMP, demo: Demonstration):
     t = demo.t - demo.t[0]
     tau = model.tau_d
     x = np.exp(-pr.alpha_x * t / tau)
-    S = model.symbolic.scaling_demo(model.param_vector())
+    S = model.compiled("scaling_demo")(model.param_vector())
     Spd, Sod = np.asarray(S[0]), np.asarray(S[1])
     g = model.goal_position
     rhs = tau**2 * demo.acceleration - pr.alpha_z * (pr.beta_z * (g - demo.position) - tau * demo.velocity)
@@ -606,8 +607,8 @@ def _fit_gd(Phi, F, lr, epochs, momentum=0.9):
 
 
 def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=None, time_scale=1.0,
-        envelope=None, *, epochs: int = 300, lr_position: float = 0.1, lr_orientation: float = 0.15,
-        nlp_options: dict | None = None, **dmp_params) -> CompositeDMP:
+        envelope=None, *, objective: str = "forcing", end_weight: float = 0.0, epochs: int = 300,
+        lr_position: float = 0.1, lr_orientation: float = 0.15, nlp_options: dict | None = None, **dmp_params) -> CompositeDMP:
     """Fit a composite DMP to one demonstration.
 
     Parameters
@@ -619,6 +620,13 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=No
         rates ``lr_position`` = lambda_1 and ``lr_orientation`` = lambda_2) or ``"nlp"``
         (constrained fit: ``limits`` hold at ``time_scale`` and over ``envelope``; see
         :mod:`cdmp.constrained`)
+    objective : for ``lstsq``: ``"forcing"`` (the paper's eqs. 27-28: regress the forcing
+        targets, the default) or ``"trajectory"`` (the weights whose rollout, started like the
+        demonstration, reproduces it best in the least-squares sense; exact, since that
+        rollout is linear in the weights; see :mod:`cdmp.trajectory_fit`)
+    end_weight : ``objective="trajectory"``: extra weight of the final sample as a share of
+        all samples (0, the default: plain least squares; 0.1-1 pulls the pose at ``tau_d``
+        onto the demonstration's end at a few per cent more RMSE)
     nlp_options : dict of keyword options of :func:`cdmp.constrained.fit_constrained` for
         ``method="nlp"`` (``dt``, ``horizon``, ``trajectory_weight``, ``norm``, ``solver``, ...)
     **dmp_params : fields of :class:`DMPParams` (alpha_z, beta_z, gamma, rho, ...)
@@ -637,6 +645,12 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=No
     params = DMPParams(n_basis=n_basis, **dmp_params)
     if method not in ("lstsq", "gd", "nlp"):
         raise InvalidParameterError(f"method must be 'lstsq', 'gd' or 'nlp', got {method!r}")
+    if objective not in ("forcing", "trajectory"):
+        raise InvalidParameterError(f"objective must be 'forcing' or 'trajectory', got {objective!r}")
+    if objective == "trajectory" and method != "lstsq":
+        raise InvalidParameterError(
+            f"objective='trajectory' is a form of method='lstsq', not of {method!r}; "
+            "use method='lstsq' (nlp takes a trajectory term through nlp_options)")
     if demo.n_samples < params.n_basis:
         raise InvalidParameterError(
             f"{demo.n_samples} samples cannot determine {params.n_basis} basis functions; "
@@ -660,17 +674,26 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=No
                 raise InvalidParameterError(f"{name} must be > 0, got {v}")
         lr = [lr_position] * 3 + ([lr_orientation] * 3 if ori else [])
         W = _fit_gd(Phi, F, lr, int(epochs))
+    elif objective == "trajectory":
+        from .trajectory_fit import fit_trajectory_weights
+        if not (np.isfinite(end_weight) and end_weight >= 0):
+            raise InvalidParameterError(f"end_weight must be >= 0, got {end_weight}")
+        W_p, W_o, traj_info = fit_trajectory_weights(model, demo, params.ridge, Phi, float(end_weight))
+        W = W_p if not ori else np.vstack([W_p, W_o])
     else:
         W = _fit_lstsq(Phi, F, params.ridge)
     model.weights_position = W[:3]
     if ori:
         model.weights_orientation = W[3:]
     resid = F - Phi @ W.T
-    info = {"method": method, "n_samples": demo.n_samples,
+    info = {"method": method, "objective": objective if method == "lstsq" else "forcing",
+            "n_samples": demo.n_samples,
             "forcing_rmse_position": float(np.sqrt(np.mean(resid[:, :3] ** 2))),
             "forcing_rmse_orientation": float(np.sqrt(np.mean(resid[:, 3:] ** 2))) if ori else None}
     if method == "gd":
         info.update(epochs=int(epochs), lr_position=lr_position, lr_orientation=lr_orientation)
+    if objective == "trajectory":
+        info.update(traj_info)
     model.fit_info = info
     if method == "nlp":
         from .constrained import fit_constrained

@@ -49,6 +49,86 @@ def test_fit_then_reproduce_pouring():
         assert ep <= POS_RMSE and eo <= ORI_RMSE, (i, ep, eo)
 
 
+def _e_rmse(demo, model, tr):
+    """Reproduction RMSE in the DMP's own error coordinates (m; rad of e_o)."""
+    ep = np.sqrt(np.mean(np.sum((tr.position - demo.position) ** 2, axis=1)))
+    e_model = Q.log_error(model.goal_orientation[None], tr.orientation)
+    e_demo = Q.log_error(model.goal_orientation[None], demo.orientation)
+    return float(ep), float(np.sqrt(np.mean(np.sum((e_model - e_demo) ** 2, axis=1))))
+
+
+@pytest.mark.parametrize("task", ["openbox", "pouring", "bottle2shelf"])
+@pytest.mark.parametrize("N", [10, 50])
+def test_trajectory_objective_is_the_best_reproduction(task, N):
+    """objective='trajectory': its predicted error equals the rollout's (the linear response is
+    exact), it is no worse than the paper's forcing regression on every demo (in e_p, e_o
+    and in geodesic angle), and no random perturbation of the weights does better."""
+    rng = np.random.default_rng(N)
+    for i in range(9):
+        demo = cdmp.Demonstration.from_robotasks(robotasks_path(task), i)
+        kw = dict(dt=demo.t[1] - demo.t[0], start_velocity=demo.velocity[0],
+                  start_angular_velocity=demo.angular_velocity[0])
+        mt = cdmp.fit(demo, n_basis=N, objective="trajectory")
+        mf = cdmp.fit(demo, n_basis=N)
+        tt, tf = mt.rollout(**kw), mf.rollout(**kw)
+        et, ef = _e_rmse(demo, mt, tt), _e_rmse(demo, mf, tf)
+        assert np.isclose(et[0], mt.fit_info["trajectory_rmse_position"], rtol=1e-7, atol=1e-12)
+        assert np.isclose(et[1], mt.fit_info["trajectory_rmse_orientation"], rtol=1e-4)
+        assert et[0] <= ef[0] * (1 + 1e-9) and et[1] <= ef[1] * (1 + 1e-9), (i, et, ef)
+        assert rmse_ori(tt.orientation, demo.orientation) <= 1.01 * rmse_ori(tf.orientation, demo.orientation)
+        if i == 0:
+            W = mt.weights_position.copy()
+            for _ in range(3):
+                mt.weights_position = W + 1e-3 * np.abs(W).max() * rng.normal(size=W.shape)
+                assert _e_rmse(demo, mt, mt.rollout(**kw))[0] > et[0]
+            mt.weights_position = W
+
+
+def test_trajectory_objective_on_a_nonuniform_grid():
+    """A demonstration with jittered sample times is resampled onto a uniform grid: the fit
+    still beats the forcing regression on the reproduction (rollout on that grid)."""
+    rng = np.random.default_rng(3)
+    t = np.sort(np.concatenate([[0.0, 2.0], rng.uniform(0, 2.0, 400)]))
+    s = t / 2.0
+    p = np.stack([0.2 * np.sin(np.pi * s), 0.1 * s**2, 0.05 * np.sin(3 * s)], 1)
+    q = Q.from_rotation_vector(np.stack([0.8 * s, 0.2 * np.sin(2 * s), 0 * s], 1))
+    demo = cdmp.Demonstration(t, p, q)
+    mt = cdmp.fit(demo, n_basis=10, objective="trajectory")
+    mf = cdmp.fit(demo, n_basis=10)
+    assert mt.fit_info["trajectory_samples"] == demo.n_samples
+    dt = mt.fit_info["trajectory_dt"]
+    tg = np.arange(demo.n_samples) * dt
+    ref = np.stack([np.interp(tg, t, c) for c in p.T], 1)
+    kw = dict(dt=dt, start_velocity=demo.velocity[0], start_angular_velocity=demo.angular_velocity[0])
+    err = [rmse_pos(m.rollout(**kw).position, ref) for m in (mt, mf)]
+    assert np.isclose(err[0], mt.fit_info["trajectory_rmse_position"], rtol=1e-6)
+    assert err[0] < err[1]
+
+
+def test_trajectory_end_weight_pulls_the_endpoint():
+    """end_weight = 1 brings the pose at tau_d onto the demonstration's end (10x closer on
+    pouring at N = 10) for a few per cent more RMSE."""
+    demo = cdmp.Demonstration.from_robotasks(robotasks_path("pouring"), 0)
+    kw = dict(dt=demo.t[1] - demo.t[0], start_velocity=demo.velocity[0],
+              start_angular_velocity=demo.angular_velocity[0])
+    out = []
+    for w in (0.0, 1.0):
+        tr = cdmp.fit(demo, n_basis=10, objective="trajectory", end_weight=w).rollout(**kw)
+        out.append((rmse_pos(tr.position, demo.position), np.linalg.norm(tr.position[-1] - demo.position[-1]),
+                    float(Q.angle_between(tr.orientation[-1], demo.orientation[-1]))))
+    (r0, p0, o0), (r1, p1, o1) = out
+    assert p1 < 0.1 * p0 and o1 < 0.1 * o0
+    assert r0 <= r1 <= 1.1 * r0
+
+
+@pytest.mark.parametrize("kw,match", [(dict(objective="path"), "objective"),
+                                      (dict(objective="trajectory", end_weight=-1.0), "end_weight"),
+                                      (dict(objective="trajectory", method="gd"), "lstsq")])
+def test_bad_objective(kw, match):
+    with pytest.raises(cdmp.InvalidParameterError, match=match):
+        cdmp.fit(fig4_demo(), **kw)
+
+
 def test_time_scaling_same_path_half_speed():
     demo = cdmp.Demonstration.from_robotasks(robotasks_path("openbox"), 0)
     m = cdmp.fit(demo, n_basis=30)
