@@ -137,16 +137,22 @@ def _norm_smooth(v, eps=1e-12):
     return ca.sqrt(ca.dot(v, v) + eps)
 
 
-def _basis(x, c, h, kind):
+def _basis_parts(x, c, h, kind):
+    """``phi = psi * scale``: RBF activations (N,) and one common factor."""
     a = h * (x - c) ** 2
     if kind == "plain":          # the paper's eqs. 23-24
-        return ca.exp(-a)
+        return ca.exp(-a), 1.0
     # Normalised: shifting every exponent by the smallest one cancels in the ratio, so
     # this is the same function; the largest term is exactly 1, so nothing underflows
     # late in the phase (x below the last centre) and the compiled code may drop terms
     # below exp(-40) relative to it (see cdmp.compiled) without changing the result.
     psi = ca.exp(ca.mmin(a) - a)
-    return psi * (x / ca.sum1(psi))     # one division, not N
+    return psi, x / ca.sum1(psi)
+
+
+def _basis(x, c, h, kind):
+    psi, scale = _basis_parts(x, c, h, kind)
+    return psi * scale
 
 
 def _minimal_rotation(a, b):
@@ -315,17 +321,18 @@ def build(st: Structure) -> SymbolicModel:
     def deriv(ss, uu):
         S = unpack_s(ss)
         x, tau = S["x"], S["tau"]
-        ph = _basis(x, p["centers"], p["widths"], st.basis)
+        psi, scale = _basis_parts(x, p["centers"], p["widths"], st.basis)
         Sp, So = scaling_of(uu)
         dx = -ax * x / tau
         dep = S["zp"] / tau
-        dzp = (-az * (bz * S["ep"] + S["zp"]) - Sp @ (Wp @ ph)) / tau
+        # W phi = (W psi) * scale: the common factor applied to 3 sums, not to N terms
+        dzp = (-az * (bz * S["ep"] + S["zp"]) - Sp @ ((Wp @ psi) * scale)) / tau
         ta, dta = tau_law(uu)
         dtau = adapt * (-gam * (tau - ta) + dta)
         parts = [dx, dtau, dep, dzp]
         if ori:
             deo = S["zo"] / tau
-            dzo = (-az * (bz * S["eo"] + S["zo"]) - So @ (Wo @ ph)) / tau
+            dzo = (-az * (bz * S["eo"] + S["zo"]) - So @ ((Wo @ psi) * scale)) / tau
             parts += [deo, dzo]
         return ca.vertcat(*parts)
 
