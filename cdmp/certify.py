@@ -255,7 +255,14 @@ def _batched(st: Structure, M: int, K: int, angular: bool):
     U = ca.MX.sym("U", st.n_goal, K * M)
     dt = ca.MX.sym("dt")
     P = ca.MX.sym("P", build(st).layout.size, M)
-    S, Qo = f.map(M).mapaccum("cdmp_cert_acc", K)(S0, U, dt, P)
+    fm = f.map(M)
+    # K explicit steps over one P: `mapaccum` would map P as well (K copies of it per call)
+    x, Ss, Qs = S0, [], []
+    for k in range(K):
+        x, qk = fm(x, U[:, k * M:(k + 1) * M], dt, P)
+        Ss.append(x)
+        Qs.append(qk)
+    S, Qo = ca.horzcat(*Ss), ca.horzcat(*Qs)
     fn = ca.Function(f"cdmp_cert_roll_{M}x{K}{'a' if angular else ''}", [S0, U, dt, P], [S, Qo])
     return compile_function(fn)
 

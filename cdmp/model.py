@@ -11,7 +11,7 @@ The dynamics are written once here, as CasADi ``SX`` expressions of
 From them :func:`build` derives CasADi functions for the fitting basis, the
 continuous dynamics, the outputs, one RK4 step (goal extrapolated at its given
 velocity inside the step), the initial state from a pose and twist, and the
-``mapaccum`` rollout chunk. The rollout, the online planner, fitting and
+rollout chunk (K explicit steps). The rollout, the online planner, fitting and
 certification all use these functions: there is no second copy of the maths.
 
 Equations (DESIGN §1; paper eqs. 11, 16, 20–22, 27–28 with its sign errors fixed)::
@@ -192,7 +192,8 @@ class SymbolicModel:
         """``basis`` mapped over ``K`` phases: (x (1 x K), P) -> Phi (N x K)."""
         x = ca.MX.sym("x", 1, K)
         P = ca.MX.sym("P", self.layout.size)
-        return ca.Function(f"cdmp_basis{K}", [x, P], [self.basis.map(K)(x, P)])
+        # P is not mapped (reduce_in): one copy, not K
+        return ca.Function(f"cdmp_basis{K}", [x, P], [self.basis.map(K, [False, True], [False])(x, P)])
 
     def rollout_chunk(self, K: int) -> ca.Function:
         """``step`` accumulated over ``K`` steps: (s0, U (n_goal x K), dt, P) -> (S, Y).
@@ -204,8 +205,14 @@ class SymbolicModel:
         U = ca.MX.sym("U", st.n_goal, K)
         dt = ca.MX.sym("dt")
         P = ca.MX.sym("P", self.layout.size)
-        S, Y = self.step.mapaccum("cdmp_acc", K)(s0, U, dt, P)
-        return ca.Function(f"cdmp_roll{K}", [s0, U, dt, P], [S, Y])
+        # K explicit calls sharing one P and dt: `mapaccum` would map them too, i.e. copy the
+        # whole parameter vector K times per call (~0.9 MB at N = 50, K = 256)
+        s, S, Y = s0, [], []
+        for k in range(K):
+            s, y = self.step(s, U[:, k], dt, P)
+            S.append(s)
+            Y.append(y)
+        return ca.Function(f"cdmp_roll{K}", [s0, U, dt, P], [ca.horzcat(*S), ca.horzcat(*Y)])
 
 
 @lru_cache(maxsize=32)
