@@ -7,8 +7,9 @@ basis functions N, the same dt (the demonstration's) and the same initial condit
 
 - cdmp ``lstsq`` at N = 10 and N = 50 (poses and positions), with the paper's forcing-term
   regression (the default) and with ``objective="trajectory"`` (least squares on the
-  reproduction itself); at N = 10 also with wider RBFs (``width_factor = 0.3``, the best
-  of a scan from movement_primitives' overlap, 0.22, to cdmp's default 1 on this benchmark);
+  reproduction itself); at N = 10 also with wider RBFs (``width_factor = 0.35``, the best
+  of a scan from movement_primitives' overlap, 0.22, to cdmp's default 1 on this benchmark:
+  see docs/benchmarks.md);
 - movement_primitives ``DMP`` (LASA, 2-D) and ``CartesianDMP`` (poses), ``int_dt = dt``;
 - pydmps ``DMPs_discrete`` (positions only).
 
@@ -98,9 +99,9 @@ def methods_for(kind: str, ns):
             out += [CdmpMethod(n), MpCartesianMethod(n), PydmpsMethod(n, n_dims=3)]
     for n in ns:        # the trajectory objective (exact least squares on the reproduction)
         out.append(CdmpMethod(n, label=f"cdmp lstsq-trajectory N={n}", objective="trajectory"))
-    if 10 in ns:        # N=10 with wider RBFs (0.3: best of a scan 0.22-1 on this benchmark)
-        out.append(CdmpMethod(10, label="cdmp lstsq-trajectory N=10, width_factor=0.3",
-                              objective="trajectory", width_factor=0.3))
+    if 10 in ns:        # N=10 with wider RBFs (0.35: best of a scan 0.22-1 on this benchmark)
+        out.append(CdmpMethod(10, label="cdmp lstsq-trajectory N=10, width_factor=0.35",
+                              objective="trajectory", width_factor=0.35))
     if 50 in ns:        # cdmp's shape-preserving spatial scaling, for the generalisation rows only
         rot = CdmpMethod(50, label="cdmp lstsq N=50, rotation scaling", spatial_scaling="rotation")
         rot.generalisation_only = True
