@@ -518,14 +518,15 @@ def tables(rep, gen, spd, lim, warm, dsets):
     ratios = []
     for ds in dsets:
         for N in (10, 50):
-            c = [r for r in spd if r["dataset"] == ds and r["library"] == "cdmp" and r["N"] == N]
+            c = [r for r in spd if r["dataset"] == ds and r["method"] == f"cdmp lstsq N={N}"]
             p = [r for r in spd if r["dataset"] == ds and r["library"] == "movement_primitives" and r["N"] == N]
             if c and p:
                 ratios.append(f"{ds} N={N}: fit {np.median([r['fit'] for r in p]) / np.median([r['fit'] for r in c]):.0f}x, "
                               f"rollout {np.median([r['roll'] for r in p]) / np.median([r['roll'] for r in c]):.0f}x, "
                               f"step p50 {np.median([r['p50'] for r in p]) / np.median([r['p50'] for r in c]):.0f}x")
     if ratios:
-        w("\ncdmp speed-up over movement_primitives (ratio of medians): " + "; ".join(ratios) + ".")
+        w("\ncdmp (`lstsq`, the default objective) speed-up over movement_primitives (ratio of "
+          "medians): " + "; ".join(ratios) + ".")
     # ---------------------------------------------------------- limits
     if lim:
         w("\n## Velocity limits (cdmp N = 50 only; the peers have none)\n")
