@@ -159,7 +159,8 @@ def fit_trajectory_weights(model, demo, ridge: float, Phi_demo=None, end_weight:
     wr[-1] += end_weight * T
     GtG = G.T @ (wr[:, None] * G)
     lam = ridge * np.trace(GtG) / GtG.shape[0]
-    V = np.linalg.solve(GtG + lam * np.eye(GtG.shape[0]), G.T @ (wr[:, None] * (target - free))).T    # (D, N)
+    rhs = G.T @ (wr[:, None] * (target - free))
+    V = np.linalg.solve(GtG + lam * np.eye(GtG.shape[0]), rhs).T                # (D, N)
     resid = free + G @ V.T - target
     Sp, So = model.compiled("scaling")(U[:, 0], P)
     W_p = np.linalg.lstsq(Sp, V[:3], rcond=None)[0]

@@ -79,6 +79,20 @@ def test_basis_is_normalised_everywhere_and_compiled_truncation_is_invisible(mod
     assert np.argmax(Phi[0]) == model.params.n_basis - 1      # late phase: the last RBF
 
 
+def test_rollout_chunk_shares_one_parameter_vector(model):
+    """The chunked rollout passes one P to all its steps: its work memory is a few step
+    buffers, not K copies of P (CasADi's mapaccum maps every input, which had copied the
+    parameter vector 256 times per call)."""
+    import casadi as ca
+    from cdmp.dmp import CHUNK
+    fn = model.symbolic.rollout_chunk(CHUNK)
+    n_p = model.symbolic.layout.size
+    assert fn.sz_w() < CHUNK * n_p / 4, (fn.sz_w(), CHUNK * n_p)
+    mapped = model.symbolic.step.mapaccum("acc", CHUNK)
+    wrapped = ca.Function("m", fn.mx_in(), mapped(*fn.mx_in()))
+    assert wrapped.sz_w() >= CHUNK * n_p        # the copy this test guards against
+
+
 def test_init_state_reproduces_pose_and_twist(model, rng):
     """init_state inverts the output map: outputs at the initial state give back the pose and twist."""
     P = model.param_vector()
