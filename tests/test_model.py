@@ -87,10 +87,12 @@ def test_rollout_chunk_shares_one_parameter_vector(model):
     from cdmp.dmp import CHUNK
     fn = model.symbolic.rollout_chunk(CHUNK)
     n_p = model.symbolic.layout.size
-    assert fn.sz_w() < CHUNK * n_p / 4, (fn.sz_w(), CHUNK * n_p)
+    st = model.structure
+    own = CHUNK * (st.n_state + st.n_out) + 50 * n_p     # the outputs, plus step scratch
+    assert fn.sz_w() < own, (fn.sz_w(), own)
     mapped = model.symbolic.step.mapaccum("acc", CHUNK)
     wrapped = ca.Function("m", fn.mx_in(), mapped(*fn.mx_in()))
-    assert wrapped.sz_w() >= CHUNK * n_p        # the copy this test guards against
+    assert wrapped.sz_w() >= CHUNK * n_p > own - CHUNK * (st.n_state + st.n_out)   # the copy guarded against
 
 
 def test_init_state_reproduces_pose_and_twist(model, rng):
