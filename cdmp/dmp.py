@@ -283,10 +283,18 @@ class CompositeDMP:
         for ``goal_motion_duration`` s, then still. The velocity of the step that crosses the
         stop is the average over that step, so ``g[k+1] = g[k] + g'[k] dt`` exactly."""
         T = t.shape[0]
+        U = np.empty((self.structure.n_goal, T))
+        if not (np.any(goal_velocity != 0) or
+                (self.has_orientation and np.any(goal_angular_velocity != 0))):
+            U[0:3] = goal_position[:, None]            # a goal at rest: constant columns
+            U[3:6] = 0.0
+            if self.has_orientation:
+                U[6:10] = goal_orientation[:, None]
+                U[10:13] = 0.0
+            return U
         tm = np.inf if goal_motion_duration is None else float(goal_motion_duration)
         frac = np.clip((tm - t) / dt, 0.0, 1.0)
         moved = np.minimum(t, tm)
-        U = np.empty((self.structure.n_goal, T))
         U[0:3] = (goal_position[:, None] + goal_velocity[:, None] * moved)
         U[3:6] = goal_velocity[:, None] * frac
         if self.has_orientation:
