@@ -643,7 +643,8 @@ def _bench_one(demo, methods, repeats, name):
 
 
 def core_methods(n_basis=50, extra=True):
-    ms = [CdmpMethod(n_basis), MpCartesianMethod(n_basis, label=f"mp CartesianDMP N={n_basis} (int_dt=dt)")]
+    ms = [CdmpMethod(n_basis), MpCartesianMethod(n_basis, label=f"mp CartesianDMP N={n_basis} (int_dt=dt)"),
+          CdmpMethod(n_basis, label=f"cdmp lstsq-trajectory N={n_basis}", objective="trajectory")]
     if extra:
         ms += [MpCartesianMethod(n_basis, label=f"mp N={n_basis}, int_dt=1 ms (its default)", int_dt=1e-3),
                MpCartesianMethod(n_basis, label=f"mp N={n_basis}, cdmp's gains 60/15", alpha_y=60.0,
@@ -705,11 +706,13 @@ def main(argv=None):
         print(f"| {lab} | {np.median([r['fit_ms'] for r in rs]):.1f} | "
               f"{np.median([r['roll_ms'] for r in rs]):.1f} | {mw('pos_rest', 1e3)} | {mw('ori_rest', 1e3)} | "
               f"{mw('pos_twist', 1e3)} | {mw('ori_twist', 1e3)} |")
-    a, b = allrows[ms[0].label], allrows[ms[1].label]
-    for tag in ("rest", "twist"):
+    b = allrows[ms[1].label]
+    for tag, mine in ((t, m) for m in (ms[0], ms[2]) for t in ("rest", "twist")):
+        a = allrows[mine.label]
         wp = sum(x[f"pos_{tag}"] <= y[f"pos_{tag}"] for x, y in zip(a, b))
         wo = sum(x[f"ori_{tag}"] <= y[f"ori_{tag}"] for x, y in zip(a, b))
-        print(f"cdmp error <= mp ({tag}): position {wp}/{len(a)} demos, orientation {wo}/{len(a)} demos")
+        print(f"{mine.label} error <= mp ({tag}): position {wp}/{len(a)} demos, "
+              f"orientation {wo}/{len(a)} demos")
         worse = [(x["demo"], x[f"pos_{tag}"], y[f"pos_{tag}"], x[f"ori_{tag}"], y[f"ori_{tag}"])
                  for x, y in zip(a, b) if x[f"pos_{tag}"] > y[f"pos_{tag}"] or x[f"ori_{tag}"] > y[f"ori_{tag}"]]
         for w in worse:
