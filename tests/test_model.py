@@ -128,3 +128,44 @@ def test_position_only_model_matches_composite_position():
     assert np.abs(a.position - b.position).max() < 1e-12
     with pytest.raises(cdmp.InvalidInputError, match="position-only"):
         m_pos.rollout(goal_orientation=[1, 0, 0, 0])
+
+
+def _tiny_function(tag):
+    import casadi as ca
+    x = ca.SX.sym("x")
+    return ca.Function(f"cdmp_test_{tag}", [x], [ca.exp(-x**2) + ca.sin(x)])
+
+
+def test_compiler_rejecting_march_native_still_compiles(tmp_path, monkeypatch):
+    """A C compiler without -march=native (e.g. an old clang, a cross compiler) builds the
+    portable library instead of falling back to the slow interpreted path."""
+    import shutil
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        pytest.fail("no C compiler: the compiled path cannot be exercised")
+    cc = tmp_path / "picky-cc"
+    cc.write_text("#!/bin/sh\nfor a in \"$@\"; do [ \"$a\" = -march=native ] && exit 1; done\n"
+                  f"exec {gcc} \"$@\"\n")
+    cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path / "cache"))
+    cf = compile_function(_tiny_function("picky"))
+    assert cf.backend == "compiled"
+    assert np.isclose(cf(0.3)[0].item(), np.exp(-0.09) + np.sin(0.3), rtol=1e-14)
+
+
+def test_portable_and_native_builds_are_cached_apart(tmp_path, monkeypatch):
+    """CDMP_PORTABLE=1 builds without -march=native under another cache key, so a cache folder
+    shared between machines never serves a CPU-specific library to the wrong one."""
+    import os
+    from cdmp import compiled
+    monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path))
+    fn = _tiny_function("flags")
+    a = compile_function(fn)
+    monkeypatch.setattr(compiled, "_loaded", {})       # forget the in-process copy
+    monkeypatch.setenv("CDMP_PORTABLE", "1")
+    b = compile_function(fn)
+    libs = sorted(os.listdir(tmp_path))
+    assert a.backend == b.backend == "compiled"
+    assert len(libs) == 2 and a.lib_path != b.lib_path, libs
+    assert np.isclose(a(0.7)[0].item(), b(0.7)[0].item(), rtol=1e-15)
