@@ -169,3 +169,18 @@ def test_portable_and_native_builds_are_cached_apart(tmp_path, monkeypatch):
     assert a.backend == b.backend == "compiled"
     assert len(libs) == 2 and a.lib_path != b.lib_path, libs
     assert np.isclose(a(0.7)[0].item(), b(0.7)[0].item(), rtol=1e-15)
+
+
+def test_broken_compiler_falls_back_to_interpreted_with_one_warning(tmp_path, monkeypatch):
+    from cdmp import compiled
+    from cdmp.errors import CdmpWarning
+    cc = tmp_path / "broken-cc"
+    cc.write_text("#!/bin/sh\necho 'cc: internal error' >&2\nexit 1\n")
+    cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(compiled, "_warned", False)
+    with pytest.warns(CdmpWarning, match="interpreted"):
+        cf = compile_function(_tiny_function("broken"))
+    assert cf.backend == "interpreted"
+    assert np.isclose(cf(0.3)[0].item(), np.exp(-0.09) + np.sin(0.3), rtol=1e-14)
