@@ -44,7 +44,10 @@ class DMPParams:
     alpha_x : canonical-system gain; default ``ln(100)`` so that ``x(tau) = 0.01``
     gamma : gain of the temporal-scaling law (paper eq. 20)
     rho : weight of radians against metres in ``W = diag(1,1,1,rho,rho,rho)`` (paper: 1)
-    spatial_scaling : ``"diagonal"`` (the paper), ``"rotation"`` or ``"none"``
+    spatial_scaling : ``"diagonal"`` (the paper: ``diag(g - p_0)``, and Koutras'
+        ``diag(2 log(q_g conj(q_0)))`` for orientation), ``"rotation"`` (the demonstrated
+        displacement, and the demonstrated rotation vector, rotated and uniformly scaled onto
+        the new ones: shapes are kept) or ``"none"``
     basis : ``"normalized"`` (``x sum w psi / sum psi``, convergent) or ``"plain"`` (eqs. 23-24)
     width_factor : RBF widths ``h_i = width_factor / (c_{i+1} - c_i)^2``
     tau_adaptation : adapt tau to the goal distance (eqs. 20-22); False keeps ``tau = kappa tau_d``

@@ -252,16 +252,9 @@ def build(st: Structure) -> SymbolicModel:
     f_basis = ca.Function("cdmp_basis", [xs, P], [phi])
 
     # ---- spatial scaling ------------------------------------------------------
-    def S_position(disp, demo: bool):
-        if st.spatial_scaling == "none":
-            return ca.SX.eye(3)
-        if st.spatial_scaling == "diagonal":
-            m = p["mask_p"]
-            return ca.diag(m * disp + (1 - m))
-        # rotation: S = |disp|/|d| R(d -> disp); identity at fit time
-        if demo:
-            return ca.SX.eye(3)
-        d = p["dp_d"]
+    def S_rotation(d, disp):
+        """``|disp|/|d| R(d -> disp)``: the demonstrated displacement ``d`` rotated and scaled
+        onto the new one (identity when ``d`` is ~0, zero when ``disp`` is)."""
         nd2 = ca.dot(d, d)
         nn2 = ca.dot(disp, disp)
         degenerate_d = nd2 < 1e-12
@@ -271,9 +264,23 @@ def build(st: Structure) -> SymbolicModel:
                               ca.if_else(small_n, ca.vertcat(1, 0, 0), disp))
         return ca.if_else(degenerate_d, ca.SX.eye(3), ca.if_else(small_n, ca.SX.zeros(3, 3), scale * R))
 
-    def S_orientation(e0):
-        m = p["mask_o"]
-        return ca.diag(m * e0 + (1 - m))
+    def S_position(disp, demo: bool):
+        if st.spatial_scaling == "none":
+            return ca.SX.eye(3)
+        if st.spatial_scaling == "diagonal":
+            m = p["mask_p"]
+            return ca.diag(m * disp + (1 - m))
+        # rotation: identity at fit time
+        return ca.SX.eye(3) if demo else S_rotation(p["dp_d"], disp)
+
+    def S_orientation(e0, demo: bool):
+        """The same three modes on the rotation vectors ``2 log(q_g * conj(q_0))``."""
+        if st.spatial_scaling == "none":
+            return ca.SX.eye(3)
+        if st.spatial_scaling == "diagonal":       # Koutras: diag(2 log(q_g * conj(q_0)))
+            m = p["mask_o"]
+            return ca.diag(m * e0 + (1 - m))
+        return ca.SX.eye(3) if demo else S_rotation(p["do_d"], e0)
 
     def goal_terms(uu):
         """Run-time displacements of the goal from the start: position and rotation vector."""
@@ -287,13 +294,13 @@ def build(st: Structure) -> SymbolicModel:
     def scaling_of(uu):
         U, dp, do = goal_terms(uu)
         Sp = S_position(dp, demo=False)
-        So = S_orientation(do) if ori else ca.SX.zeros(3, 3)
+        So = S_orientation(do, demo=False) if ori else ca.SX.zeros(3, 3)
         return Sp, So
 
     Sp_u, So_u = scaling_of(u)
     f_scaling = ca.Function("cdmp_scaling", [u, P], [Sp_u, So_u])
     Spd = S_position(p["dp_d"], demo=True)
-    Sod = S_orientation(p["do_d"]) if ori else ca.SX.zeros(3, 3)
+    Sod = S_orientation(p["do_d"], demo=True) if ori else ca.SX.zeros(3, 3)
     f_scaling_demo = ca.Function("cdmp_scaling_demo", [P], [Spd, Sod])
 
     # ---- temporal scaling law (paper eqs. 20-22) --------------------------------

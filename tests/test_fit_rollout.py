@@ -177,6 +177,43 @@ def test_degenerate_demos_no_nan(scaling):
                 assert np.isfinite(tr.orientation).all() and tr.final_orientation_error() <= 1e-4
 
 
+def test_rotation_scaling_rotates_the_orientation_shape():
+    """spatial_scaling="rotation" on the orientation part: a new goal whose rotation from the
+    start is the demonstrated one rotated by R (same angle) gives e_o(t) = R e_o,demo(t) exactly
+    (the e_o dynamics are linear; start state and forcing term are both rotated by R)."""
+    demo = cdmp.Demonstration.from_robotasks(robotasks_path("pouring"), 0)
+    m = cdmp.fit(demo, n_basis=30, spatial_scaling="rotation")
+    do_d = Q.log_error(m.goal_orientation, m.start_orientation)
+    axis = np.cross(do_d, [0.3, -0.5, 0.2])                  # perpendicular to do_d, so R is the
+    R = Q.to_matrix(Q.from_rotation_vector(0.6 * axis / np.linalg.norm(axis)))   # minimal rotation
+    qg = Q.multiply(Q.from_rotation_vector(R @ do_d), m.start_orientation)
+    kw = dict(dt=0.01, duration=demo.duration)
+    a, b = m.rollout(**kw), m.rollout(goal_orientation=qg, **kw)
+    ea = Q.log_error(m.goal_orientation[None], a.orientation)
+    eb = Q.log_error(qg[None], b.orientation)
+    assert np.abs(eb - ea @ R.T).max() < 1e-9
+    assert np.allclose(a.position, b.position, atol=1e-12)      # tau unchanged: same angle
+
+
+def test_orientation_scaling_modes():
+    """diagonal: S_o = diag(2 log(q_g conj(q_0))) over the demo's; none: identity; rotation:
+    a uniform scale (angle ratio) times a rotation."""
+    demo = cdmp.Demonstration.from_robotasks(robotasks_path("openbox"), 0)
+    qg = Q.multiply(Q.from_rotation_vector(np.array([0.0, 0.0, 0.4])), demo.orientation[-1])
+    for mode in ("diagonal", "none", "rotation"):
+        m = cdmp.fit(demo, n_basis=10, spatial_scaling=mode)
+        U = m.goal_sequence(np.zeros(1), m.goal_position, qg, np.zeros(3), np.zeros(3), None, 0.01)
+        So = np.asarray(m.compiled("scaling")(U[:, 0], m.param_vector())[1])
+        do = Q.log_error(qg, m.start_orientation)
+        if mode == "diagonal":
+            assert np.allclose(So, np.diag(do))
+        elif mode == "none":
+            assert np.allclose(So, np.eye(3))
+        else:
+            k = np.linalg.norm(do) / np.linalg.norm(Q.log_error(m.goal_orientation, m.start_orientation))
+            assert np.allclose(So.T @ So, k**2 * np.eye(3)) and np.linalg.det(So) > 0
+
+
 def fig4_demo():
     """A -> B, position only (the paper's Fig. 4 setting)."""
     t = np.linspace(0, 2.0, 400)
