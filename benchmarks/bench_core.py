@@ -369,8 +369,11 @@ class MpCartesianMethod:
             _, Y = d.open_loop(run_t=(n - 1.5) * dt)
         else:
             Y = self._step_loop(d, sc)
-        Y = Y[:n]
-        return Run(np.arange(n) * dt, Y[:, :3].copy(), Y[:, 3:7].copy())
+        return self._run_of(np.arange(n) * dt, Y[:n])
+
+    def _run_of(self, t, Y):
+        """Rows ``[x, y, z, qw, qx, qy, qz]`` -> Run."""
+        return Run(t, Y[:, :3].copy(), Y[:, 3:7].copy())
 
     def _step_loop(self, d, sc):
         d.reset()
@@ -439,14 +442,9 @@ class MpDMPMethod(MpCartesianMethod):
     def _switch_goal(self, sc):
         return np.asarray(sc.switch_position[:self.n_dims], float).copy()
 
-    def run(self, d, sc: Scenario) -> Run:
-        self._configure(d, sc)
-        n, dt = sc.n_steps, sc.dt
-        if sc.at_rest and sc.switch_time is None:
-            _, Y = d.open_loop(run_t=(n - 1.5) * dt)
-        else:
-            Y = self._step_loop(d, sc)
-        return Run(np.arange(n) * dt, _pad3(Y[:n]), None)
+    def _run_of(self, t, Y):
+        """Rows of the first ``n_dims`` position coordinates -> Run (padded to 3-D)."""
+        return Run(t, _pad3(Y), None)
 
     def step_latency(self, d, sc, n=1000):
         lat = super().step_latency(d, sc, n)

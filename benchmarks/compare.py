@@ -44,6 +44,7 @@ Run (from the repository root; minutes on 2 cores)::
 from __future__ import annotations
 
 import argparse
+import itertools
 import importlib.util
 import math
 import os
@@ -228,12 +229,12 @@ def evaluate_demo(dataset, kind, name, demo, methods, speed: bool, limits: bool,
                        start=start, pos=pos_rmse(r.position, demo.position),
                        dtw=dtw_distance(r.position, demo.position),
                        end_p=float(np.linalg.norm(r.position[-1] - demo.position[-1])),
-                       ori=None, end_o=None, fit_s=t_fit, diag=getattr(m, "diagnostic", False))
+                       ori=None, end_o=None, fit_s=t_fit)
             if ori and r.orientation is not None:
                 rec["ori"] = ori_rmse(r.orientation, demo.orientation)
                 rec["end_o"] = float(Q.angle_between(r.orientation[-1], demo.orientation[-1]))
             rep.append(rec)
-        if m.n_basis == 50 and not getattr(m, "diagnostic", False):
+        if m.n_basis == 50:
             for group, sc, k_on in generalisation_scenarios(demo, kind):
                 r = m.run(obj, sc)
                 gp, gq = sc.final_goal_position, sc.final_goal_orientation
@@ -249,8 +250,8 @@ def evaluate_demo(dataset, kind, name, demo, methods, speed: bool, limits: bool,
         if getattr(m, "generalisation_only", False):
             continue
     if speed:
-        spd = speed_table(dataset, name, demo, [m for m in methods if not getattr(m, "generalisation_only", False)
-                                                and not getattr(m, "diagnostic", False)], fitted, ori)
+        spd = speed_table(dataset, name, demo, [m for m in methods if not getattr(m, "generalisation_only", False)],
+                          fitted, ori)
     if limits:
         cm = [m for m in methods if m.library == "cdmp" and m.n_basis == 50][0]
         lim.append(limits_check(dataset, kind, name, demo, fitted[cm.label], log,
@@ -431,29 +432,26 @@ def tables(rep, gen, spd, lim, warm, dsets):
     idx = {(r["dataset"], r["start"], r["library"], r["N"], r["demo"]): r for r in rep
            if r["library"] != "cdmp"}
     mine = {(r["dataset"], r["start"], r["method"], r["N"], r["demo"]): r for r in rep
-            if r["library"] == "cdmp" and not r["diag"]}
+            if r["library"] == "cdmp"}
     labels = _order({(k[2], "cdmp") for k in mine})
     worse = []
-    for ds in dsets:
-        for start in ("rest", "twist"):
-            for N in sorted({r["N"] for r in rep}):
-              for lab, _ in labels:
-                for peer in ("movement_primitives", "pydmps"):
-                    pairs = [(mine[k], idx[(ds, start, peer, N, k[4])]) for k in mine
-                             if k[:4] == (ds, start, lab, N) and (ds, start, peer, N, k[4]) in idx]
-                    if not pairs:
-                        continue
-                    n = len(pairs)
-                    bp = sum(a["pos"] <= b["pos"] for a, b in pairs)
-                    has_o = all(a["ori"] is not None and b["ori"] is not None for a, b in pairs)
-                    bo = sum(a["ori"] <= b["ori"] for a, b in pairs) if has_o else None
-                    bb = sum(a["pos"] <= b["pos"] and a["ori"] <= b["ori"] for a, b in pairs) if has_o else None
-                    pct = lambda x: "—" if x is None else f"{x}/{n} ({100 * x / n:.0f} %)"  # noqa: E731
-                    w(f"| {ds} | {start} | {N} | {lab} | {peer} | {pct(bp)} | {pct(bo)} | {pct(bb)} |")
-                    if peer == "movement_primitives" and lab == f"cdmp lstsq N={N}":
-                        for a, b in pairs:
-                            if a["pos"] > b["pos"] or (has_o and a["ori"] > b["ori"]):
-                                worse.append((ds, start, N, a, b))
+    for ds, start, N, (lab, _), peer in itertools.product(
+            dsets, ("rest", "twist"), sorted({r["N"] for r in rep}), labels,
+            ("movement_primitives", "pydmps")):
+        pairs = [(mine[k], idx[(ds, start, peer, N, k[4])]) for k in mine
+                 if k[:4] == (ds, start, lab, N) and (ds, start, peer, N, k[4]) in idx]
+        if not pairs:
+            continue
+        n = len(pairs)
+        bp = sum(a["pos"] <= b["pos"] for a, b in pairs)
+        has_o = all(a["ori"] is not None and b["ori"] is not None for a, b in pairs)
+        bo = sum(a["ori"] <= b["ori"] for a, b in pairs) if has_o else None
+        bb = sum(a["pos"] <= b["pos"] and a["ori"] <= b["ori"] for a, b in pairs) if has_o else None
+        pct = lambda x: "—" if x is None else f"{x}/{n} ({100 * x / n:.0f} %)"  # noqa: E731
+        w(f"| {ds} | {start} | {N} | {lab} | {peer} | {pct(bp)} | {pct(bo)} | {pct(bb)} |")
+        if peer == "movement_primitives" and lab == f"cdmp lstsq N={N}":
+            worse += [(ds, start, N, a, b) for a, b in pairs
+                      if a["pos"] > b["pos"] or (has_o and a["ori"] > b["ori"])]
     if worse:
         w("\n#### Where cdmp is worse than movement_primitives (equal N)\n")
         w("| dataset | start | N | demo | cdmp pos mm | mp pos mm | cdmp ori mrad | mp ori mrad |")

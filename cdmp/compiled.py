@@ -58,6 +58,8 @@ def _cpu_id() -> str:
         return "".join(sorted(set(lines)))
     except OSError:
         return platform.machine() + platform.processor()
+
+
 _lock = threading.Lock()
 _loaded: dict[str, "CompiledFunction"] = {}
 _warned = False
@@ -256,9 +258,9 @@ def compile_function(fn: ca.Function, compile: bool | None = None) -> CompiledFu
         ``CDMP_NO_COMPILE=1`` or no C compiler is found.
     """
     global _warned
-    if not all(fn.sparsity_out(i).is_dense() for i in range(fn.n_out())) or \
-            not all(fn.sparsity_in(i).is_dense() for i in range(fn.n_in())):
-        # the buffers here are dense: structural zeros (e.g. a diagonal matrix) are written out
+    if not all(fn.sparsity_out(i).is_dense() for i in range(fn.n_out())):
+        # the output buffers here are dense: structural zeros (e.g. of a diagonal matrix) are
+        # written out
         ins = fn.mx_in()
         fn = ca.Function(fn.name(), ins, [ca.densify(o) for o in fn.call(ins)],
                          fn.name_in(), fn.name_out())

@@ -301,11 +301,8 @@ class CompositeDMP:
         U[0:3] = (goal_position[:, None] + goal_velocity[:, None] * moved)
         U[3:6] = goal_velocity[:, None] * frac
         if self.has_orientation:
-            if np.any(goal_angular_velocity != 0):
-                U[6:10] = Q.multiply(Q.from_rotation_vector(goal_angular_velocity[None, :] * moved[:, None]),
-                                     goal_orientation[None, :]).T
-            else:
-                U[6:10] = goal_orientation[:, None]
+            U[6:10] = Q.multiply(Q.from_rotation_vector(goal_angular_velocity[None, :] * moved[:, None]),
+                                 goal_orientation[None, :]).T
             U[10:13] = goal_angular_velocity[:, None] * frac
         return U
 
@@ -619,7 +616,8 @@ def _fit_gd(Phi, F, lr, epochs, momentum=0.9):
 
 def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=None, time_scale=1.0,
         envelope=None, *, objective: str = "forcing", end_weight: float = 0.0, epochs: int = 300,
-        lr_position: float = 0.1, lr_orientation: float = 0.15, nlp_options: dict | None = None, **dmp_params) -> CompositeDMP:
+        lr_position: float = 0.1, lr_orientation: float = 0.15, nlp_options: dict | None = None,
+        **dmp_params) -> CompositeDMP:
     """Fit a composite DMP to one demonstration.
 
     Parameters

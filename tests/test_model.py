@@ -92,7 +92,7 @@ def test_rollout_chunk_shares_one_parameter_vector(model):
     assert fn.sz_w() < own, (fn.sz_w(), own)
     mapped = model.symbolic.step.mapaccum("acc", CHUNK)
     wrapped = ca.Function("m", fn.mx_in(), mapped(*fn.mx_in()))
-    assert wrapped.sz_w() >= CHUNK * n_p > own - CHUNK * (st.n_state + st.n_out)   # the copy guarded against
+    assert wrapped.sz_w() > own         # the bound above catches the copy it guards against
 
 
 def test_init_state_reproduces_pose_and_twist(model, rng):
