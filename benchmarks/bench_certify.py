@@ -22,12 +22,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 import cdmp  # noqa: E402
-from cdmp.certify import certify  # noqa: E402
+from cdmp.io import data_dir  # noqa: E402
+from cdmp.verification.certify import certify  # noqa: E402
 
-DATA = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "shared", "data", "robotasks9")
-BOTTLE = os.path.join(DATA, "bottle2shelf.npy")
-if not os.path.exists(BOTTLE):
-    BOTTLE = "/work/shared/data/robotasks9/bottle2shelf.npy"
+BOTTLE = str(data_dir() / "robotasks9" / "bottle2shelf.npy")
 
 
 def best_of(f, n=3):

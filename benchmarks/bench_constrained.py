@@ -30,11 +30,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 import numpy as np  # noqa: E402
 
 import cdmp  # noqa: E402
-from cdmp import constrained as C  # noqa: E402
+from cdmp.fitting import constrained as C  # noqa: E402
+from cdmp.io import data_dir  # noqa: E402
 
-DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "robotasks9", "pouring.npy")
-if not os.path.exists(DATA):
-    DATA = "/work/shared/data/robotasks9/pouring.npy"
+DATA = str(data_dir() / "robotasks9" / "pouring.npy")
 KAPPA, V_MAX, REPEAT = 0.5, 0.25, 3
 
 

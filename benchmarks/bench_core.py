@@ -58,7 +58,7 @@ if str(ROOT) not in sys.path:
 
 import cdmp                                        # noqa: E402
 from cdmp import quaternion as Q                  # noqa: E402
-from cdmp.model import OUTPUT_NAMES               # noqa: E402
+from cdmp.model.layout import OUTPUT_NAMES               # noqa: E402
 
 __all__ = ["ROBOTASKS", "data_dir", "robotasks_demo", "hand_demo", "lasa_shapes", "lasa_demo",
            "Scenario", "Run", "nominal", "CdmpMethod", "MpCartesianMethod", "MpDMPMethod", "PydmpsMethod",
@@ -70,9 +70,8 @@ ROBOTASKS = ["openbox", "bottle2shelf", "platestandingtolying", "pouring", "matf
 
 # =========================================================================== data
 def data_dir() -> Path:
-    """``$CDMP_DATA_DIR`` or ``../shared/data`` next to the repository."""
-    env = os.environ.get("CDMP_DATA_DIR")
-    return Path(env) if env else ROOT.parent / "shared" / "data"
+    """``$CDMP_DATA`` (:func:`cdmp.io.data_dir`)."""
+    return cdmp.io.data_dir()
 
 
 def robotasks_demo(task: str, index: int) -> cdmp.Demonstration:
@@ -171,11 +170,11 @@ def _pad3(P):
 
 # =========================================================================== libraries
 def planner_class():
-    """``cdmp.Planner`` (or ``cdmp.planner.Planner`` before it is exported), else None."""
+    """``cdmp.Planner`` (or ``cdmp.online.planner.Planner`` before it is exported), else None."""
     P = getattr(cdmp, "Planner", None)
     if P is None:
         try:
-            from cdmp.planner import Planner as P
+            from cdmp.online.planner import Planner as P
         except ImportError:
             return None
     return P
@@ -601,7 +600,7 @@ def machine_info() -> dict:
         except md.PackageNotFoundError:
             vers[pkg] = None
     vers["cdmp"] = vers["cdmp"] or cdmp.__version__ + " (source tree)"
-    from cdmp.compiled import compiler
+    from cdmp.model.compiled import compiler
     return {"nproc": os.cpu_count(), "cpu": cpu, "platform": platform.platform(),
             "compiler": compiler(), "versions": vers}
 

@@ -46,10 +46,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import cdmp                                    # noqa: E402
 from cdmp import quaternion as Q               # noqa: E402
-from cdmp.planner import Planner               # noqa: E402
+from cdmp.online.planner import Planner               # noqa: E402
 
 _ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
-DATA = os.path.join(os.environ.get("CDMP_DATA", os.path.join(_ROOT, "..", "shared", "data")), "robotasks9")
+DATA = str(cdmp.io.data_dir() / "robotasks9")
 V_MAX, W_MAX = 0.25, 1.0
 
 
@@ -98,7 +98,7 @@ def bench_planner(model, n, dt, compile=None, **kw):
 
 
 def bench_step_alone(model, n, dt, compile=None):
-    from cdmp.compiled import compile_function
+    from cdmp.model.compiled import compile_function
     f = model.compiled("step") if compile is None else compile_function(model.symbolic.step, compile=False)
     U = goal_stream(model, n, dt)
     P = model.param_vector(time_scale=0.5)

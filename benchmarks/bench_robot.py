@@ -19,12 +19,11 @@ import time
 import numpy as np
 
 import cdmp
-from cdmp.joint_filter import JointFilter, execute
-from cdmp.robot import Robot, place_demonstration
+from cdmp.online.joint_filter import JointFilter, execute
+from cdmp.online.robot import Robot, place_demonstration
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DATA = os.path.join(os.environ.get("CDMP_DATA", os.path.join(HERE, "..", "..", "shared", "data")),
-                    "robotasks9", "pouring.npy")
+DATA = str(cdmp.io.data_dir() / "robotasks9" / "pouring.npy")
 DT = 0.001
 LIMITS = cdmp.Limits(linear_velocity=0.25, angular_velocity=1.0)
 REPEATS = 2

@@ -317,7 +317,7 @@ def limits_check(dataset, kind, name, demo, model, log, nlp: bool = True):
         v2 = int(np.sum(tr2.speed > vmax)) + (int(np.sum(tr2.angular_speed > wmax)) if wmax else 0)
         rec.update(check="uniform slow-down", f_peak_v=pv2 / vmax, f_peak_w=(pw2 / wmax) if wmax else None,
                    f_viol=v2, stretch=ks / k, f_end=tr2.final_position_error())
-    if nlp and kind == "pose" and importlib.util.find_spec("cdmp.constrained") is not None:
+    if nlp and kind == "pose" and importlib.util.find_spec("cdmp.fitting.constrained") is not None:
         rec.update(_nlp_with_timeout(demo, model, vmax, wmax, k, dt, tr, name, log))
     return rec
 
@@ -584,7 +584,7 @@ def _first_check(lim):
 
 # =========================================================================== main
 def _cache_files():
-    from cdmp.compiled import cache_dir
+    from cdmp.model.compiled import cache_dir
     try:
         return set(os.listdir(cache_dir()))
     except OSError:

@@ -1,6 +1,10 @@
-"""Atomic file writes: a temporary file in the target's folder, fsync, then rename.
+"""Files: the one capped reader, atomic writes, JSON values, and where the shared data lives.
 
-An interruption never leaves a half-written model, report or trajectory.
+Reading: :func:`read_text` reads at most a stated number of bytes (so a huge or endless
+file cannot exhaust memory), decodes UTF-8 (a byte-order mark is dropped) and raises the
+caller's :class:`~cdmp.CdmpError` subclass naming the file. Writing: a temporary file in the
+target's folder, fsync, then rename, so an interruption never leaves a half-written model,
+report or trajectory.
 """
 
 from __future__ import annotations
@@ -8,8 +12,61 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from pathlib import Path
 
-__all__ = ["atomic_write_text", "atomic_write_bytes", "atomic_write_json", "jsonable"]
+from .errors import CdmpError
+
+__all__ = ["read_bytes", "read_text", "atomic_write_text", "atomic_write_bytes", "atomic_write_json",
+           "jsonable", "data_dir", "DATA_VARIABLE", "MiB"]
+
+MiB = 1024 * 1024
+#: The environment variable that names the folder of the shared demonstration data.
+DATA_VARIABLE = "CDMP_DATA"
+
+
+def read_bytes(path, limit: int, what: str = "file", error=CdmpError) -> bytes:
+    """The content of ``path``, at most ``limit`` bytes, or ``error`` naming the file."""
+    path = os.fspath(path)
+    try:
+        with open(path, "rb") as f:
+            raw = f.read(limit + 1)
+    except FileNotFoundError:
+        raise error(f"{path}: no such file (expected a {what})") from None
+    except IsADirectoryError:
+        raise error(f"{path}: is a folder, expected a {what}") from None
+    except OSError as e:
+        raise error(f"{path}: cannot read: {e.strerror or e}") from None
+    if len(raw) > limit:
+        raise error(f"{path}: larger than {limit / MiB:g} MiB; not a {what} cdmp reads") from None
+    return raw
+
+
+def read_text(path, limit: int, what: str = "file", error=CdmpError) -> str:
+    """:func:`read_bytes` decoded as UTF-8 (a leading byte-order mark is dropped)."""
+    raw = read_bytes(path, limit, what, error)
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise error(f"{os.fspath(path)}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+
+
+def data_dir(required: bool = True) -> Path | None:
+    """The folder of the shared demonstration data: ``$CDMP_DATA``.
+
+    Problem files refer to it as ``${CDMP_DATA}/...``; tests, benchmarks and examples read it
+    through this function. Unset, it falls back to ``shared/data`` beside the repository
+    checkout (the development layout) when that folder exists.
+    """
+    env = os.environ.get(DATA_VARIABLE)
+    if env:
+        return Path(env)
+    guess = Path(__file__).resolve().parents[2] / "shared" / "data"
+    if guess.is_dir():
+        return guess
+    if required:
+        raise CdmpError(f"the demonstration data folder is unknown: set {DATA_VARIABLE} to it "
+                        f"(e.g. export {DATA_VARIABLE}=/path/to/shared/data)")
+    return None
 
 
 def jsonable(o, keep_inf: bool = False):

@@ -22,8 +22,9 @@ import os
 import numpy as np
 
 import cdmp
-from cdmp.joint_filter import execute, plot_execution
-from cdmp.robot import Robot, place_demonstration
+from cdmp.online.joint_filter import execute
+from cdmp.app.plot import plot_execution
+from cdmp.online.robot import Robot, place_demonstration
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DATA = os.path.join(os.environ.get("CDMP_DATA", os.path.join(HERE, "..", "..", "shared", "data")),

@@ -19,8 +19,8 @@ import pathlib
 import numpy as np
 
 import cdmp
-from cdmp import plot
-from cdmp.problem import load_problem
+from cdmp.app import plot
+from cdmp.app.problem import load_problem
 
 HERE = pathlib.Path(__file__).resolve().parent
 OUT = pathlib.Path(os.environ.get("CDMP_EXAMPLES_OUT", HERE / "output"))

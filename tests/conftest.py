@@ -1,20 +1,20 @@
-"""Shared fixtures: the real demonstrations in ../shared/data (next to the repository)."""
+"""Shared fixtures: the real demonstrations in ``$CDMP_DATA`` (:func:`cdmp.io.data_dir`)."""
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from cdmp.io import data_dir as _data_dir
+
 ROOT = Path(__file__).resolve().parents[1]
-DATA = Path(os.environ.get("CDMP_DATA", ROOT.parent / "shared" / "data"))
+DATA = _data_dir()
 
 
 def robotasks_path(task: str) -> Path:
     p = DATA / "robotasks9" / f"{task}.npy"
     if not p.exists():
-        raise FileNotFoundError(f"real demonstration {p} missing: the repository must sit next to "
-                                "shared/ (or set CDMP_DATA)")
+        raise FileNotFoundError(f"real demonstration {p} missing: set CDMP_DATA to the shared data folder")
     return p
 
 

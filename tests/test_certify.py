@@ -21,13 +21,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import cdmp
-from cdmp.certify import (Certificate, certify, largest_certified_envelope,
+from conftest import robotasks_path
+from cdmp.verification.certify import (Certificate, certify, largest_certified_envelope,
                           smallest_certified_time_scale, _probe_function)
 
-DATA = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "robotasks9")
-BOTTLE = os.path.join(DATA, "bottle2shelf.npy")
-if not os.path.exists(BOTTLE):      # worktrees live next to main under /work
-    BOTTLE = "/work/shared/data/robotasks9/bottle2shelf.npy"
+BOTTLE = str(robotasks_path("bottle2shelf"))
 
 REL_ANALYTIC = 1e-6       # item 1: exact peak vs analytic peak
 N_RANDOM = 500            # item 2: seeded scenarios at 10x finer dt in this test (~20-30 s)
@@ -270,7 +268,7 @@ def test_largest_certified_envelope(bottle_position_model):
     lim = cdmp.Limits(linear_velocity=1.1 * c0.peak["linear_velocity"])
     s, env_s, cs = largest_certified_envelope(m, lim, env, rtol=0.01, dt=dt)
     assert 0 < s < 1 and cs.holds
-    from cdmp.certify import _scaled_envelope
+    from cdmp.verification.certify import _scaled_envelope
     assert not certify(m, lim, _scaled_envelope(env, s + 0.02), dt=dt).holds
     assert np.allclose(env_s.goal_box[1] - env_s.goal_box[0], s * (env.goal_box[1] - env.goal_box[0]))
     with pytest.raises(cdmp.InfeasibleLimitsError):

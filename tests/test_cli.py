@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 import cdmp
-from cdmp import cli
-from cdmp.report import read_trajectory_csv
+from cdmp.app import cli
+from cdmp.model.trajectory import Trajectory
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"
@@ -94,7 +94,7 @@ def test_every_problem_file_solves(tmp_path, capsys, file):
     report = json.loads((tmp_path / "report.json").read_text())
     check_report(report, tmp_path)
     # the report tells the truth about the trajectory it planned
-    tr = read_trajectory_csv(tmp_path / "trajectory.csv")
+    tr = Trajectory.from_csv(tmp_path / "trajectory.csv")
     plan = report["plan"]
     assert plan["max_linear_speed"] == pytest.approx(tr.speed.max(), rel=1e-6)
     assert plan["final_position_error"] == pytest.approx(
@@ -232,11 +232,11 @@ def test_fit_plan_certify_plot_chain(tmp_path, capsys):
     code, out, err = main(capsys, "plan", model, prob, "--out", traj, "--json", "--set", "task.dt=0.002")
     assert code == 0, err
     plan = json.loads(out)["plan"]
-    tr = read_trajectory_csv(traj)
+    tr = Trajectory.from_csv(traj)
     assert tr.t[1] - tr.t[0] == pytest.approx(0.002)
     assert plan["final_position_error"] < 1e-3 and plan["max_linear_speed"] == pytest.approx(tr.speed.max())
     # same model + same task through the library gives the same trajectory
-    ref = m.rollout(**cdmp.problem.load_problem(prob, ["task.dt=0.002"]).rollout_kwargs(m))
+    ref = m.rollout(**cdmp.app.problem.load_problem(prob, ["task.dt=0.002"]).rollout_kwargs(m))
     np.testing.assert_allclose(tr.position, ref.position, atol=1e-9)
     np.testing.assert_allclose(tr.orientation, ref.orientation, atol=1e-9)
 
@@ -264,7 +264,7 @@ def test_plan_with_command_line_task(tmp_path, capsys):
     code, out, err = main(capsys, "plan", model, "--goal-position", "0.6", "0.1", "0.3",
                           "--time-scale", "2", "--dt", "0.002", "--duration", "15", "--out", tmp_path / "t.csv", "--json")
     assert code == 0, err
-    tr = read_trajectory_csv(tmp_path / "t.csv")
+    tr = Trajectory.from_csv(tmp_path / "t.csv")
     np.testing.assert_allclose(tr.goal_position[-1], [0.6, 0.1, 0.3])
     # static goal: tau = tau_a = kappa tau_d |g - p0| / |g_d - p0d| (eq. 21) throughout
     m = cdmp.CompositeDMP.load(model)
@@ -327,7 +327,7 @@ def test_fuzz_trajectory_loader_only_cdmp_errors(tmp_path, text):
     p = tmp_path / "t.csv"
     p.write_text(text, encoding="utf-8")
     try:
-        read_trajectory_csv(p)
+        Trajectory.from_csv(p)
     except cdmp.CdmpError as e:
         assert "\n" not in str(e)
 
@@ -339,8 +339,8 @@ def test_fuzz_trajectory_loader_only_cdmp_errors(tmp_path, text):
 # is a one-line change that is already exercised.
 from types import SimpleNamespace  # noqa: E402
 
-from cdmp import report  # noqa: E402
-from cdmp.problem import builtin_problem  # noqa: E402
+from cdmp.app import report  # noqa: E402
+from cdmp.app.problem import builtin_problem  # noqa: E402
 
 
 class StepPlanner:
@@ -366,7 +366,7 @@ class StepPlanner:
             self.s = self.s.ravel()
         s_next, y = self.step_fn(self.s, u, self.dt, self.P)
         y = y.ravel()
-        sl = cdmp.model.OUTPUT_NAMES(ori)
+        sl = cdmp.model.layout.OUTPUT_NAMES(ori)
         get = lambda k: y[sl[k][0]:sl[k][1]]  # noqa: E731
         self.s = s_next.ravel()
         return SimpleNamespace(position=get("position"), velocity=get("velocity"),

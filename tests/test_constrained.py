@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import cdmp
-from cdmp import constrained as C
+from cdmp.fitting import constrained as C
 
 from conftest import robotasks_path
 
@@ -101,7 +101,7 @@ def test_grid_bound_covers_what_happens_between_samples(lstsq):
     ar = C.affine_rollout(lstsq, scen, h, 1.5)
     peaks, tr = C.dense_peaks(lstsq, scen, ar.t[-1], h / factor)
     margins = C._margins(ar, tr, list(peaks), factor)
-    sl = cdmp.model.OUTPUT_NAMES(True)
+    sl = cdmp.model.layout.OUTPUT_NAMES(True)
     for name, peak in peaks.items():
         a, b = sl[C.LIMIT_OUTPUTS[name]]
         grid_peak = np.linalg.norm(ar.Y0[a:b], axis=0).max()
@@ -186,7 +186,7 @@ def test_item2_envelope_vertices_and_200_random_scenarios(lstsq, nlp_envelope, e
 
 def test_item2_certificate_of_the_envelope_fit_holds(lstsq, nlp_envelope, envelope, omega_max):
     """Cross-check with the independent certifier (cdmp.certify's worst-case search)."""
-    from cdmp.certify import certify
+    from cdmp.verification.certify import certify
     lim = cdmp.Limits(linear_velocity=V_MAX, angular_velocity=omega_max)
     assert not certify(lstsq, lim, envelope).holds
     cert = certify(nlp_envelope, lim, envelope)

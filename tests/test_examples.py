@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import cdmp
-from cdmp.problem import load_problem
+from cdmp.app.problem import load_problem
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"

@@ -5,7 +5,7 @@ import pytest
 
 import cdmp
 from cdmp import quaternion as Q
-from cdmp.dmp import forcing_targets
+from cdmp.fitting.targets import forcing_targets
 
 from conftest import robotasks_path
 

@@ -5,7 +5,7 @@ import pytest
 
 import cdmp
 from cdmp import quaternion as Q
-from cdmp.compiled import compile_function
+from cdmp.model.compiled import compile_function
 
 
 def synthetic_demo(ori=True, T=600, dur=3.0):
@@ -84,7 +84,7 @@ def test_rollout_chunk_shares_one_parameter_vector(model):
     buffers, not K copies of P (CasADi's mapaccum maps every input, which had copied the
     parameter vector 256 times per call)."""
     import casadi as ca
-    from cdmp.dmp import CHUNK
+    from cdmp.model.primitive import CHUNK
     fn = model.symbolic.rollout_chunk(CHUNK)
     n_p = model.symbolic.layout.size
     st = model.structure
@@ -158,7 +158,7 @@ def test_portable_and_native_builds_are_cached_apart(tmp_path, monkeypatch):
     """CDMP_PORTABLE=1 builds without -march=native under another cache key, so a cache folder
     shared between machines never serves a CPU-specific library to the wrong one."""
     import os
-    from cdmp import compiled
+    from cdmp.model import compiled
     monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path))
     fn = _tiny_function("flags")
     a = compile_function(fn)
@@ -172,7 +172,7 @@ def test_portable_and_native_builds_are_cached_apart(tmp_path, monkeypatch):
 
 
 def test_broken_compiler_falls_back_to_interpreted_with_one_warning(tmp_path, monkeypatch):
-    from cdmp import compiled
+    from cdmp.model import compiled
     from cdmp.errors import CdmpWarning
     cc = tmp_path / "broken-cc"
     cc.write_text("#!/bin/sh\necho 'cc: internal error' >&2\nexit 1\n")

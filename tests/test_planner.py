@@ -16,8 +16,8 @@ import pytest
 import cdmp
 from cdmp import quaternion as Q
 from cdmp.errors import CdmpError, InvalidInputError, InvalidParameterError
-from cdmp.filter import SafetyFilter, project_two_balls
-from cdmp.planner import Planner
+from cdmp.online.filter import SafetyFilter, project_two_balls
+from cdmp.online.planner import Planner
 
 from conftest import robotasks_path
 
@@ -488,8 +488,8 @@ def test_paper_fig7_problem_matches_rollout(monkeypatch, filter):
     """The built-in Fig. 7 problem (composite DMP, goal moving 0.04 m/s and turning 0.1 rad/s
     for 2 s, then still), with its own limits (0.25 m/s, 1 rad/s, not reached), planned step
     by step through the report's planner adapter, equals the rollout to 1e-9."""
-    from cdmp import report
-    from cdmp.problem import builtin_problem
+    from cdmp.app import report
+    from cdmp.app.problem import builtin_problem
     monkeypatch.setattr(cdmp, "Planner", Planner, raising=False)
     problem = builtin_problem("paper_fig7", [f'task.filter="{filter}"', "task.duration=7.0"])
     model = cdmp.fit(problem.load_demonstration(), **problem.dmp_params())

@@ -7,14 +7,15 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import cdmp
-from cdmp import builtin
+from cdmp.app import builtin
+from conftest import robotasks_path
 from cdmp.errors import ProblemError
-from cdmp.problem import (apply_overrides, builtin_problem, load_problem, problem_from_dict,
+from cdmp.app.problem import (apply_overrides, builtin_problem, load_problem, problem_from_dict,
                           read_problem_data)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"
-POURING = ROOT.parent / "shared" / "data" / "robotasks9" / "pouring.npy"
+POURING = robotasks_path("pouring")
 
 FIG7_TASK = """
 [demo]
@@ -309,7 +310,7 @@ _values = st.recursive(st.none() | st.booleans() | st.integers(-5, 5) | st.float
                        lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=6), c, max_size=3),
                        max_leaves=10)
 _keys = st.sampled_from(["demo", "dmp", "fit", "limits", "task", "envelope", "robot", "name", "x"])
-_fields = st.sampled_from(sorted({k for s in cdmp.problem.SCHEMA.values() for k in s} | {"zz"}))
+_fields = st.sampled_from(sorted({k for s in cdmp.app.problem.SCHEMA.values() for k in s} | {"zz"}))
 
 
 @settings(max_examples=200, deadline=None)

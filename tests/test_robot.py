@@ -11,8 +11,8 @@ from hypothesis import given, settings, strategies as st, HealthCheck
 
 import cdmp
 from cdmp import quaternion as Q
-from cdmp.joint_filter import JointFilter, execute, sphere_directions, VIOLATION_TOL
-from cdmp.robot import Robot, example_robot_data_dir, place_demonstration
+from cdmp.online.joint_filter import JointFilter, execute, sphere_directions, VIOLATION_TOL
+from cdmp.online.robot import Robot, example_robot_data_dir, place_demonstration
 
 from conftest import robotasks_path
 
@@ -179,7 +179,7 @@ def test_execute_rejects_unreachable_goal_and_bad_inputs(panda, tmp_path):
         execute(panda, ref, q0=panda.upper + 0.1, check_goal=False)
     rep = execute(panda, ref, q0=panda.home, check_goal=False)        # standing still is fine
     assert rep.tracking_error_position.max() < 1e-9 and np.abs(rep.qdot).max() < 1e-9
-    from cdmp.joint_filter import plot_execution
+    from cdmp.app.plot import plot_execution
     png = tmp_path / "run.png"
     plot_execution(rep, ref.goal_position, png)
     assert png.stat().st_size > 10_000
@@ -248,7 +248,7 @@ def test_box_qp_meets_kkt(seed, n):
     """Random positive definite QPs with random boxes (containing 0): box_qp returns the point
     that satisfies the KKT conditions, the same as BVLS."""
     from scipy.optimize import lsq_linear
-    from cdmp.joint_filter import box_qp
+    from cdmp.online.joint_filter import box_qp
     rng = np.random.default_rng(seed)
     M = rng.standard_normal((n + 3, n))
     H = M.T @ M + 1e-3 * np.eye(n)

@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import lfilter
 
-from .errors import InvalidParameterError
+from ..errors import InvalidParameterError
 
 __all__ = ["fit_trajectory_weights", "rk4_affine", "MAX_GRID"]
 

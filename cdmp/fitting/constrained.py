@@ -77,10 +77,11 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from . import quaternion as Q
-from .errors import InfeasibleLimitsError, InvalidParameterError, SolverError
-from .limits import Envelope, Limits
-from .model import OUTPUT_NAMES, Structure, build
+from .. import quaternion as Q
+from ..errors import InfeasibleLimitsError, InvalidParameterError, SolverError
+from ..limits import Envelope, Limits
+from ..model.layout import OUTPUT_NAMES, Structure
+from ..model.symbolic import build
 
 __all__ = ["fit_constrained", "affine_structure", "AffineRollout", "affine_rollout", "scenarios",
            "dense_peaks", "LIMIT_OUTPUTS"]
@@ -124,13 +125,13 @@ def affine_structure(st: Structure) -> dict:
     dt = ca.SX.sym("dt")
     P = ca.SX.sym("P", L.size)
     s_next, y = sym.step(s, u, dt, P)
-    a, b = L.slices["w_p"]
+    a, b = L.span("w_p")
     wp = P[a:b]
     zp = ca.vertcat(s[2:8], wp)
     names = OUTPUT_NAMES(st.orientation)
     prow = list(range(*names["position"])) + list(range(*names["velocity"])) + list(range(*names["acceleration"]))
     if st.orientation:
-        ao, bo = L.slices["w_o"]
+        ao, bo = L.span("w_o")
         wo = P[ao:bo]
         zo = ca.vertcat(s[8:14], wo)
         z = ca.vertcat(zp, zo)
@@ -157,7 +158,7 @@ def affine_structure(st: Structure) -> dict:
         info["orientation_affine"] = True
     pose = ca.SX.sym("pose", 7 if st.orientation else 3)
     twist = ca.SX.sym("twist", 6 if st.orientation else 3)
-    w_all = P[a:(L.slices["w_o"][1] if st.orientation else b)]
+    w_all = P[a:(L.span("w_o")[1] if st.orientation else b)]
     info["init_free"] = not ca.depends_on(sym.init_state(pose, twist, u, P), w_all)
     return info
 
@@ -172,8 +173,8 @@ def _step_jacobians(st: Structure) -> ca.Function:
     dt = ca.SX.sym("dt")
     P = ca.SX.sym("P", L.size)
     s_next, y = sym.step(s, u, dt, P)
-    a = L.slices["w_p"][0]
-    b = L.slices["w_o"][1] if st.orientation else L.slices["w_p"][1]
+    a = L.span("w_p")[0]
+    b = L.span("w_o")[1] if st.orientation else L.span("w_p")[1]
     JP_s = ca.jacobian(s_next, P)[:, a:b]
     JP_y = ca.jacobian(y, P)[:, a:b]
     return ca.Function("cdmp_step_jac", [s, u, dt, P],
@@ -184,8 +185,8 @@ def _step_jacobians(st: Structure) -> ca.Function:
 @lru_cache(maxsize=16)
 def _step_jacobians_chunk(st: Structure):
     """:func:`_step_jacobians` mapped over a rollout chunk, compiled (cached on disk)."""
-    from .compiled import compile_function
-    from .dmp import CHUNK
+    from ..model.compiled import compile_function
+    from ..model.primitive import CHUNK
     return compile_function(_step_jacobians(st).map("cdmp_step_jac_map", "serial", CHUNK, [2, 3], []))
 
 
@@ -301,7 +302,7 @@ def affine_rollout(model, scen: dict, dt: float, horizon: float) -> AffineRollou
     U = model.goal_sequence(t, g, qg, z3, z3 if ori else None, None, dt)
     S, Y = _grid_states(model, P, s0, U, dt)
     jac = _step_jacobians_chunk(st)
-    from .dmp import CHUNK
+    from ..model.primitive import CHUNK
     parts = [[], [], [], []]
     for a in range(0, K, CHUNK):
         b = min(a + CHUNK, K)
@@ -370,7 +371,7 @@ def _margins(ar: AffineRollout, tr, names, factor=10):
 # =========================================================================== objective
 def _forcing_objective(model, demo, ridge):
     """Quadratic forcing-term objective per part: (H (N,N), PhiTF (N,3), FtF, scale)."""
-    from .dmp import forcing_targets
+    from .targets import forcing_targets
     x, F_p, F_o = forcing_targets(model, demo)
     Phi = model.basis_matrix(x)
     A = Phi.T @ Phi
@@ -665,7 +666,7 @@ class _OrientationNLP:
         self.model, self.ars, self.names, self.w, self.J, self.norm = model, ars, names, w_sym, J, norm
         sym = model.symbolic
         L = sym.layout
-        self.ao, self.bo = L.slices["w_o"]
+        self.ao, self.bo = L.span("w_o")
         self.n = self.bo - self.ao
         self.sl = OUTPUT_NAMES(True)
         self.output = sym.output
@@ -842,7 +843,7 @@ def _min_peak(w, w_start, J, exprs_one, b_ref, peak0, norm, max_iter=300):
 
 # =========================================================================== driver
 def _with_weights(model, Wp, Wo, info):
-    from .dmp import CompositeDMP
+    from ..model.primitive import CompositeDMP
     return CompositeDMP(model.params, Wp, Wo, model.centers, model.widths, model.tau_d,
                         model.start_position, model.goal_position, model.start_orientation,
                         model.goal_orientation, model.mask_position, model.mask_orientation, info)
@@ -1076,7 +1077,7 @@ def fit_constrained(model, demo, limits=None, time_scale=1.0, envelope=None, *, 
     info = dict(model.fit_info)
     rp_ls, ro_ls = _rmse(model, demo, time_scale)
     rp, ro = _rmse(new, demo, time_scale)
-    from .dmp import forcing_targets
+    from .targets import forcing_targets
     x, F_p, F_o = forcing_targets(model, demo)
     Phi = model.basis_matrix(x)
     info.update({

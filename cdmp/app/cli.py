@@ -201,24 +201,24 @@ def _plan_problem(args, model):
 
 
 def _load_model(path):
-    from .dmp import CompositeDMP
+    from ..model.primitive import CompositeDMP
     return CompositeDMP.load(path)
 
 
 def cmd_plan(args, out):
-    from .report import plan_stage, write_trajectory_csv
+    from .report import plan_stage
     model = _load_model(args.model)
     problem = _plan_problem(args, model)
     limits = problem.make_limits()
     traj, sec = plan_stage(model, problem, limits, progress=out.progress)
     path = args.out or "trajectory.csv"
-    write_trajectory_csv(traj, path)
+    traj.to_csv(path)
     out.result({"trajectory": path, "plan": sec}, _plan_lines(sec) + [f"wrote {path}"])
     _strict(args, plan=sec)
 
 
 def cmd_certify(args, out):
-    from .io import atomic_write_json
+    from ..io import atomic_write_json
     from .report import _jsonable, certify_stage, plan_stage
     model = _load_model(args.model)
     problem = _plan_problem(args, model)
@@ -235,8 +235,8 @@ def cmd_certify(args, out):
 
 def cmd_plot(args, out):
     from .plot import save_report_figures
-    from .report import read_trajectory_csv
-    traj = read_trajectory_csv(args.trajectory)
+    from ..model.trajectory import Trajectory
+    traj = Trajectory.from_csv(args.trajectory)
     limits, demo, title = None, None, os.path.splitext(os.path.basename(args.trajectory))[0]
     if args.problem:
         from .problem import load_problem
@@ -272,7 +272,7 @@ class _InputError(Exception):
 
 # =========================================================================== parser
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from .. import __version__
     common = argparse.ArgumentParser(add_help=False)
     g = common.add_argument_group("output")
     g.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
@@ -372,7 +372,7 @@ def main(argv=None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
     out = _Out(args)
-    from .errors import CdmpError
+    from ..errors import CdmpError
 
     def show_warning(message, category, filename, lineno, file=None, line=None):
         if not out.quiet:

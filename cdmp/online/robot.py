@@ -25,8 +25,8 @@ import os
 
 import numpy as np
 
-from . import quaternion as Q
-from .errors import InvalidInputError, InvalidParameterError, ModelFileError, UnreachableError
+from .. import quaternion as Q
+from ..errors import InvalidInputError, InvalidParameterError, ModelFileError, UnreachableError
 
 __all__ = ["Robot", "ROBOTS", "example_robot_data_dir", "place_demonstration"]
 
@@ -354,7 +354,7 @@ def place_demonstration(demo, robot: Robot, anchor: str = "start", orientation: 
     -------
     cdmp.Demonstration (same times)
     """
-    from .demonstration import Demonstration
+    from ..demonstration import Demonstration
     if anchor not in ("start", "middle"):
         raise InvalidParameterError(f"anchor must be 'start' or 'middle', got {anchor!r}")
     if orientation not in ("keep", "home"):

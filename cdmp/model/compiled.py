@@ -35,7 +35,7 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from .errors import CdmpWarning
+from ..errors import CdmpWarning
 
 __all__ = ["CompiledFunction", "compile_function", "cache_dir", "compiler"]
 

@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import CdmpError, ProblemError
+from ..errors import CdmpError, ProblemError
+from ..io import DATA_VARIABLE, data_dir
 
 try:  # Python >= 3.11
     import tomllib
@@ -223,7 +224,7 @@ class Problem:
     # ------------------------------------------------------------------ derived objects
     def load_demonstration(self):
         """The demonstration of ``[demo]`` (errors name the ``demo.*`` field)."""
-        from .demonstration import Demonstration
+        from ..demonstration import Demonstration
         d = self.demo
         kw = {} if "window" not in d else {"window": d["window"]}
         try:
@@ -247,8 +248,8 @@ class Problem:
             raise self.error(f"demo.{key}", str(e)) from e
 
     def path(self, rel: str) -> str:
-        """``rel`` resolved against the problem file's folder."""
-        return os.path.normpath(os.path.join(self.base_dir, os.path.expanduser(rel)))
+        """``rel`` resolved as :func:`resolve_path` does."""
+        return resolve_path(self.base_dir, rel)
 
     def dmp_params(self) -> dict:
         """Keyword arguments of :func:`cdmp.fit` from ``[dmp]``."""
@@ -262,14 +263,14 @@ class Problem:
 
     def make_limits(self):
         """:class:`cdmp.Limits` of ``[limits]`` (no section: no bound)."""
-        from .limits import Limits
+        from ..limits import Limits
         return Limits(**self.limits)
 
     def make_envelope(self):
         """:class:`cdmp.Envelope` of ``[envelope]``, or None."""
         if self.envelope is None:
             return None
-        from .limits import Envelope
+        from ..limits import Envelope
         return Envelope(**self.envelope)
 
     def rollout_kwargs(self, model) -> dict:
@@ -318,6 +319,18 @@ def _one_line(s: str) -> str:
 
 
 # =========================================================================== parsing
+def resolve_path(base_dir: str, rel: str) -> str:
+    """``rel`` resolved against ``base_dir`` (the problem file's folder); ``${CDMP_DATA}`` (or
+    ``$CDMP_DATA``) stands for the shared data folder (:func:`cdmp.io.data_dir`)."""
+    for token in ("${" + DATA_VARIABLE + "}", "$" + DATA_VARIABLE):
+        if token in rel:
+            try:
+                rel = rel.replace(token, str(data_dir()))
+            except CdmpError as e:
+                raise ProblemError(str(e)) from None
+    return os.path.normpath(os.path.join(base_dir, os.path.expanduser(rel)))
+
+
 def problem_from_dict(data: dict, source: str = "<problem>", base_dir: str | None = None) -> Problem:
     """Validate a dict in the problem-file layout; see the module docstring.
 
@@ -377,7 +390,7 @@ def problem_from_dict(data: dict, source: str = "<problem>", base_dir: str | Non
         raise err("demo", f"give exactly one of demo.file, demo.builtin, demo.lasa (got {what})")
     src = srcs[0]
     if src == "file":
-        path = os.path.normpath(os.path.join(base_dir, os.path.expanduser(demo["file"])))
+        path = resolve_path(base_dir, demo["file"])
         if not os.path.isfile(path):
             raise err("demo.file", f"no such file {path} (paths are relative to the problem file's "
                       "folder)")

@@ -79,12 +79,13 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from . import quaternion as Q
-from .compiled import compile_function
-from .errors import InfeasibleLimitsError, InvalidParameterError
-from .io import jsonable
-from .limits import Envelope, Limits
-from .model import OUTPUT_NAMES, Structure, build
+from .. import quaternion as Q
+from ..model.compiled import compile_function
+from ..errors import InfeasibleLimitsError, InvalidParameterError
+from ..io import jsonable
+from ..limits import Envelope, Limits
+from ..model.layout import OUTPUT_NAMES, Structure
+from ..model.symbolic import build
 
 
 def _jsonable_inf(o):
@@ -287,8 +288,8 @@ class _Roller:
         self.fn = _batched(self.st, _BATCH, _CHUNK, bool(angular))
         self.init = model.compiled("init_state")
         L = model.symbolic.layout
-        self.i_kappa = L.slices["kappa"][0]
-        self.i_adapt = L.slices["adapt"][0]
+        self.i_kappa = L.span("kappa")[0]
+        self.i_adapt = L.span("adapt")[0]
         self.count = 0
 
     def _prepare(self, sc):
@@ -617,7 +618,7 @@ def certify(model, limits: Limits, envelope: Envelope | None = None, method: str
     Certificate
     """
     t_start = time.perf_counter()
-    from .dmp import CompositeDMP
+    from ..model.primitive import CompositeDMP
     if not isinstance(model, CompositeDMP):
         raise InvalidParameterError(f"model must be a cdmp.CompositeDMP, got {type(model).__name__}")
     if not isinstance(limits, Limits):

@@ -33,9 +33,9 @@ import copy
 
 import numpy as np
 
-from . import quaternion as Q
-from .demonstration import Demonstration
-from .errors import ProblemError
+from .. import quaternion as Q
+from ..demonstration import Demonstration
+from ..errors import ProblemError
 
 __all__ = ["DEMONSTRATIONS", "PROBLEMS", "DEFAULT_PROBLEM", "demonstration", "problem_dict",
            "minimum_jerk"]

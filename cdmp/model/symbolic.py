@@ -2,11 +2,11 @@
 
 The dynamics are written once here, as CasADi ``SX`` expressions of
 
-- the state ``s = [x, tau, e_p(3), z_p(3), e_o(3), z_o(3)]`` (14; position-only: 8),
-- the goal input ``u = [g(3), g_dot(3), q_g(4), omega_g(3)]`` (13; position-only: 6),
+- the state ``s``, the goal input ``u`` and the outputs ``y``, whose named layouts
+  :mod:`cdmp.model.layout` owns (every other module indexes through them),
 - the parameter vector ``P`` (weights, basis, gains, start pose, demonstration
-  displacements: see :class:`ParamLayout`), so that compiled code does not
-  depend on a particular model's numbers, only on its :class:`Structure`.
+  displacements: see :class:`~cdmp.model.layout.ParamLayout`), so that compiled code does
+  not depend on a particular model's numbers, only on its :class:`~cdmp.model.layout.Structure`.
 
 From them :func:`build` derives CasADi functions for the fitting basis, the
 continuous dynamics, the outputs, one RK4 step (goal extrapolated at its given
@@ -26,113 +26,24 @@ Equations (DESIGN §1; paper eqs. 11, 16, 20–22, 27–28 with its sign errors 
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from functools import lru_cache
 
 import casadi as ca
-import numpy as np
 
-from . import quaternion as Q
+from .. import quaternion as Q
+from .layout import ParamLayout, Structure
 
-__all__ = ["Structure", "ParamLayout", "SymbolicModel", "build", "STATE_NAMES", "OUTPUT_NAMES"]
-
-SCALINGS = ("diagonal", "rotation", "none")
-BASES = ("normalized", "plain")
-
-#: Scalar gains in the parameter vector, in order.
-SCALARS = ("alpha_z", "beta_z", "alpha_x", "gamma", "rho", "tau_d", "kappa", "tau_min_ratio", "adapt")
-
-
-@dataclass(frozen=True)
-class Structure:
-    """What the compiled code depends on: everything else is a parameter."""
-
-    n_basis: int
-    orientation: bool
-    spatial_scaling: str = "diagonal"
-    basis: str = "normalized"
-
-    @property
-    def n_state(self) -> int:
-        return 14 if self.orientation else 8
-
-    @property
-    def n_goal(self) -> int:
-        return 13 if self.orientation else 6
-
-    @property
-    def n_out(self) -> int:
-        return 21 if self.orientation else 11
-
-    def key(self) -> str:
-        s = f"{self.n_basis}-{int(self.orientation)}-{self.spatial_scaling}-{self.basis}"
-        return hashlib.sha256(s.encode()).hexdigest()[:12]
-
-
-def STATE_NAMES(orientation: bool):
-    """Names of the state entries, in order."""
-    n = ["x", "tau", "e_p0", "e_p1", "e_p2", "z_p0", "z_p1", "z_p2"]
-    if orientation:
-        n += ["e_o0", "e_o1", "e_o2", "z_o0", "z_o1", "z_o2"]
-    return n
-
-
-def OUTPUT_NAMES(orientation: bool):
-    """Slices of the output vector: name -> (start, stop)."""
-    d = {"position": (0, 3), "velocity": (3, 6), "acceleration": (6, 9)}
-    k = 9
-    if orientation:
-        d.update(orientation=(9, 13), angular_velocity=(13, 16), angular_acceleration=(16, 19))
-        k = 19
-    d.update(tau=(k, k + 1), phase=(k + 1, k + 2))
-    return d
-
-
-class ParamLayout:
-    """Named slices of the flat parameter vector ``P``.
-
-    Entries: ``centers``, ``widths`` (N each), ``w_p`` (3N, axis-major), ``w_o`` (3N),
-    the scalars of :data:`SCALARS`, ``p0`` (3, run-time start position), ``dp_d`` (3,
-    demonstrated ``g_d - p_0d``), ``mask_p`` (3, 1 where that axis is spatially scaled),
-    ``q0`` (4, run-time start orientation), ``do_d`` (3, demonstrated
-    ``2 log(q_gd * conj(q_0d))``), ``mask_o`` (3).
-    """
-
-    def __init__(self, st: Structure):
-        N = st.n_basis
-        items = [("centers", N), ("widths", N), ("w_p", 3 * N)]
-        if st.orientation:
-            items.append(("w_o", 3 * N))
-        items += [(s, 1) for s in SCALARS]
-        items += [("p0", 3), ("dp_d", 3), ("mask_p", 3)]
-        if st.orientation:
-            items += [("q0", 4), ("do_d", 3), ("mask_o", 3)]
-        self.slices = {}
-        k = 0
-        for name, n in items:
-            self.slices[name] = (k, k + n)
-            k += n
-        self.size = k
-
-    def pack(self, **values) -> np.ndarray:
-        """Flat vector from named values (every entry required)."""
-        P = np.zeros(self.size)
-        for name, (a, b) in self.slices.items():
-            if name not in values:
-                raise KeyError(f"parameter {name!r} missing")
-            v = np.asarray(values[name], dtype=float).ravel()
-            if v.size != b - a:
-                raise ValueError(f"parameter {name!r} needs {b - a} values, got {v.size}")
-            P[a:b] = v
-        return P
-
-    def split(self, P):
-        """Named views (NumPy) or sub-expressions (CasADi) of ``P``."""
-        return {n: P[a:b] for n, (a, b) in self.slices.items()}
-
+__all__ = ["SymbolicModel", "build"]
 
 # --------------------------------------------------------------------------- pieces
+def _stack(layout, parts: dict):
+    """``vertcat`` of named parts in the layout's order (every entry, nothing else)."""
+    if set(parts) != set(layout):
+        raise KeyError(f"parts {sorted(parts)} do not match the layout {list(layout)}")
+    return ca.vertcat(*(parts[k] for k in layout))
+
+
 def _norm_smooth(v, eps=1e-12):
     return ca.sqrt(ca.dot(v, v) + eps)
 
@@ -187,6 +98,7 @@ class SymbolicModel:
     init_state: ca.Function     # (pose, twist, u, P) -> s0       pose = [p, q], twist = [v, w]
     sync_state: ca.Function     # (s, pose, twist, u, P) -> s     keeps x and tau, sets e, z
     tau_a: ca.Function          # (u, P) -> (tau_a, tau_a_dot)
+    goal_at: ca.Function        # (u, h) -> u extrapolated h s ahead at its stated velocity
 
     def basis_chunk(self, K: int) -> ca.Function:
         """``basis`` mapped over ``K`` phases: (x (1 x K), P) -> Phi (N x K)."""
@@ -218,11 +130,7 @@ class SymbolicModel:
 @lru_cache(maxsize=32)
 def build(st: Structure) -> SymbolicModel:
     """Build (once per structure) the symbolic model and its functions."""
-    if st.spatial_scaling not in SCALINGS:
-        raise ValueError(f"spatial_scaling must be one of {SCALINGS}")
-    if st.basis not in BASES:
-        raise ValueError(f"basis must be one of {BASES}")
-    L = ParamLayout(st)
+    L = st.params
     P = ca.SX.sym("P", L.size)
     p = L.split(P)
     N = st.n_basis
@@ -236,17 +144,15 @@ def build(st: Structure) -> SymbolicModel:
     u = ca.SX.sym("u", st.n_goal)
     xs = ca.SX.sym("x")
 
+    SL, GL, OL = st.state, st.goal, st.output
+    SHORT_S = {"x": "x", "tau": "tau", "e_p": "ep", "z_p": "zp", "e_o": "eo", "z_o": "zo"}
+    SHORT_U = {"position": "g", "velocity": "gd", "orientation": "qg", "angular_velocity": "wg"}
+
     def unpack_s(s):
-        d = {"x": s[0], "tau": s[1], "ep": s[2:5], "zp": s[5:8]}
-        if ori:
-            d.update(eo=s[8:11], zo=s[11:14])
-        return d
+        return {SHORT_S[k]: v for k, v in SL.split(s).items()}
 
     def unpack_u(u):
-        d = {"g": u[0:3], "gd": u[3:6]}
-        if ori:
-            d.update(qg=u[6:10], wg=u[10:13])
-        return d
+        return {SHORT_U[k]: v for k, v in GL.split(u).items()}
 
     phi = _basis(xs, p["centers"], p["widths"], st.basis)
     f_basis = ca.Function("cdmp_basis", [xs, P], [phi])
@@ -343,12 +249,11 @@ def build(st: Structure) -> SymbolicModel:
         dzp = (-az * (bz * S["ep"] + S["zp"]) - Sp @ ((Wp @ psi) * scale)) / tau
         ta, dta = tau_law(uu)
         dtau = adapt * (-gam * (tau - ta) + dta)
-        parts = [dx, dtau, dep, dzp]
+        parts = {"x": dx, "tau": dtau, "e_p": dep, "z_p": dzp}
         if ori:
-            deo = S["zo"] / tau
-            dzo = (-az * (bz * S["eo"] + S["zo"]) - So @ ((Wo @ psi) * scale)) / tau
-            parts += [deo, dzo]
-        return ca.vertcat(*parts)
+            parts["e_o"] = S["zo"] / tau
+            parts["z_o"] = (-az * (bz * S["eo"] + S["zo"]) - So @ ((Wo @ psi) * scale)) / tau
+        return _stack(SL, parts)
 
     ds = deriv(s, u)
     f_deriv = ca.Function("cdmp_deriv", [s, u, P], [ds])
@@ -368,21 +273,20 @@ def build(st: Structure) -> SymbolicModel:
     def outputs(ss, uu):
         S, U = unpack_s(ss), unpack_u(uu)
         d = deriv(ss, uu)
-        tau, dtau = S["tau"], d[1]
+        tau, dtau = S["tau"], d[SL.index("tau")]
         pos = U["g"] - S["ep"]
         vel = U["gd"] - S["zp"] / tau
-        acc = -d[5:8] / tau + S["zp"] * dtau / tau**2
-        parts = [pos, vel, acc]
+        acc = -d[SL["z_p"]] / tau + S["zp"] * dtau / tau**2
+        parts = {"position": pos, "velocity": vel, "acceleration": acc, "tau": tau, "phase": S["x"]}
         if ori:
             deo = S["zo"] / tau
-            ddeo = d[11:14] / tau - S["zo"] * dtau / tau**2
+            ddeo = d[SL["z_o"]] / tau - S["zo"] * dtau / tau**2
             q = Q.multiply(Q.exp(-S["eo"] / 2), U["qg"])
             w = f_omega(S["eo"], deo, U["wg"])
             # omega_g is constant over a step, so d(omega)/dt = J [e_o'; e_o'']
             wd = f_omega_dot(S["eo"], deo, ddeo, U["wg"])
-            parts += [q, w, wd]
-        parts += [tau, S["x"]]
-        return ca.vertcat(*parts)
+            parts.update(orientation=q, angular_velocity=w, angular_acceleration=wd)
+        return _stack(OL, parts)
 
     y = outputs(s, u)
     f_output = ca.Function("cdmp_output", [s, u, P], [y])
@@ -392,11 +296,12 @@ def build(st: Structure) -> SymbolicModel:
 
     def goal_at(uu, h):
         U = unpack_u(uu)
-        parts = [U["g"] + h * U["gd"], U["gd"]]
+        parts = {"position": U["g"] + h * U["gd"], "velocity": U["gd"]}
         if ori:
-            parts += [Q.multiply(Q.exp(h * U["wg"] / 2), U["qg"]), U["wg"]]
-        return ca.vertcat(*parts)
+            parts.update(orientation=Q.multiply(Q.exp(h * U["wg"] / 2), U["qg"]), angular_velocity=U["wg"])
+        return _stack(GL, parts)
 
+    f_goal_at = ca.Function("cdmp_goal_at", [u, dt], [goal_at(u, dt)])
     u_half, u_full = goal_at(u, dt / 2), goal_at(u, dt)
     k1 = f_deriv(s, u, P)
     k2 = f_deriv(s + dt / 2 * k1, u_half, P)
@@ -407,26 +312,26 @@ def build(st: Structure) -> SymbolicModel:
                          ["s", "u", "dt", "P"], ["s_next", "y"])
 
     # ---- state from kinematics ----------------------------------------------------
-    pose = ca.SX.sym("pose", 7 if ori else 3)
-    twist = ca.SX.sym("twist", 6 if ori else 3)
+    pose = ca.SX.sym("pose", st.pose.size)
+    twist = ca.SX.sym("twist", st.twist.size)
     x_in, tau_in = ca.SX.sym("x_in"), ca.SX.sym("tau_in")
     U = unpack_u(u)
-    ep0 = U["g"] - pose[0:3]
-    zp0 = tau_in * (U["gd"] - twist[0:3])
-    parts = [x_in, tau_in, ep0, zp0]
+    ep0 = U["g"] - pose[st.pose["position"]]
+    zp0 = tau_in * (U["gd"] - twist[st.twist["linear"]])
+    parts = {"x": x_in, "tau": tau_in, "e_p": ep0, "z_p": zp0}
     if ori:
-        qn = pose[3:7] / ca.norm_2(pose[3:7])
+        qn = pose[st.pose["orientation"]] / ca.norm_2(pose[st.pose["orientation"]])
         eo0 = Q.log_error(U["qg"], qn)
         zero3 = ca.SX.zeros(3)
         A = ca.jacobian(f_omega(eo0, deo_s, U["wg"]), deo_s)     # omega is affine in e_o'
         b = f_omega(eo0, zero3, U["wg"])
-        deo0 = ca.solve(A, twist[3:6] - b)
-        parts += [eo0, tau_in * deo0]
-    s_sync = ca.vertcat(*parts)
+        deo0 = ca.solve(A, twist[st.twist["angular"]] - b)
+        parts.update(e_o=eo0, z_o=tau_in * deo0)
+    s_sync = _stack(SL, parts)
     f_sync = ca.Function("cdmp_sync_state", [ca.vertcat(x_in, tau_in), pose, twist, u, P], [s_sync])
     tau0 = adapt * ta_u + (1 - adapt) * kappa * tau_d
     s_init = ca.substitute(s_sync, ca.vertcat(x_in, tau_in), ca.vertcat(1.0, tau0))
     f_init = ca.Function("cdmp_init_state", [pose, twist, u, P], [s_init])
 
     return SymbolicModel(st, L, f_basis, f_scaling, f_scaling_demo, f_deriv, f_output, f_step,
-                         f_init, f_sync, f_tau_a)
+                         f_init, f_sync, f_tau_a, f_goal_at)

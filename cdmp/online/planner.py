@@ -37,19 +37,18 @@ the QP is always feasible and there is no solver tolerance.
 
 from __future__ import annotations
 
-import math
 from functools import lru_cache
 
 import casadi as ca
 import numpy as np
 
-from . import quaternion as Q
-from .compiled import compile_function
-from .dmp import _vec
-from .errors import InvalidInputError, InvalidParameterError
+from .. import quaternion as Q
+from ..model.compiled import compile_function
+from ..validate import number, vector
+from ..errors import InvalidInputError, InvalidParameterError
 from .filter import NO_BOUND, two_ball_projection_sx
-from .limits import Limits
-from .model import OUTPUT_NAMES, Structure
+from ..limits import Limits
+from ..model.layout import OUTPUT_NAMES, Structure
 
 __all__ = ["Planner", "Reference", "FILTERS"]
 
@@ -631,16 +630,9 @@ class Planner:
 
 
 def _number(name, v) -> float:
-    try:
-        x = float(v)
-    except (TypeError, ValueError) as e:
-        raise InvalidParameterError(f"{name} must be a number, got {v!r}") from e
-    if not math.isfinite(x):
-        raise InvalidParameterError(f"{name} must be finite, got {v!r}")
-    return x
+    return number(v, name)
 
 
 def _finite(name, v, n):
     """``n`` finite numbers as a float array, or InvalidInputError (shared with rollout)."""
-    return _vec(name, v, n)
-
+    return vector(v, n, name)

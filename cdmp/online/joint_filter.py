@@ -43,11 +43,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import quaternion as Q
-from .errors import InvalidInputError, InvalidParameterError, UnreachableError
-from .limits import Limits
+from .. import quaternion as Q
+from ..errors import InvalidInputError, InvalidParameterError, UnreachableError
+from ..limits import Limits
 
-__all__ = ["JointFilter", "ExecutionReport", "execute", "plot_execution", "box_qp", "VIOLATION_TOL",
+__all__ = ["JointFilter", "ExecutionReport", "execute", "box_qp", "VIOLATION_TOL",
            "sphere_directions"]
 
 #: Relative tolerance of the violation counters (floating-point rounding, not slack).
@@ -573,85 +573,3 @@ def execute(robot, reference, dt: float | None = None, limits: Limits | None = N
         joint_velocity_violations=jv, joint_position_violations=jp, cartesian_violations=cv,
         final_position_error=fpe, final_orientation_error=foe, fallbacks=f.n_fallbacks - fb0,
         seconds=seconds, step_seconds=st)
-
-
-def plot_execution(report: ExecutionReport, goal_position=None, path=None, title=None):
-    """Figure of an execution: joint velocities against their limits, the Cartesian path against
-    the reference, Cartesian speeds against their bounds, tracking errors.
-
-    Parameters
-    ----------
-    report : ExecutionReport
-    goal_position : (T, 3) m, the (moving) goal to draw, e.g. ``reference.goal_position``
-    path : write a PNG there (and close the figure) when given
-    title : figure title
-
-    Returns
-    -------
-    matplotlib.figure.Figure
-    """
-    import matplotlib
-    if path is not None:
-        matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    r = report
-    fig = plt.figure(figsize=(13, 9))
-    ax = fig.add_subplot(2, 2, 1)
-    ratio = r.qdot / r.velocity_limits
-    for i in range(ratio.shape[1]):
-        ax.plot(r.t, ratio[:, i], lw=1, label=f"joint {i + 1} ({r.velocity_limits[i]:.3g} rad/s)")
-    ax.axhline(1, color="k", ls="--", lw=1)
-    ax.axhline(-1, color="k", ls="--", lw=1)
-    ax.set(xlabel="t [s]", ylabel="q'_i / q'_max,i", title="joint velocities / their limits")
-    ax.legend(fontsize=7, ncol=2, loc="lower right")
-    _shade(ax, r)
-
-    ax = fig.add_subplot(2, 2, 2, projection="3d")
-    P, Pr = r.position, r.reference_position
-    ax.plot(*Pr.T, "k--", lw=1.5, label="DMP reference")
-    ax.plot(*P.T, color="C0", lw=1, label=f"{r.robot_name} (FK of executed q)")
-    if goal_position is not None:
-        G = np.asarray(goal_position)
-        ax.plot(*G.T, color="C3", lw=3, alpha=0.6, label="goal (conveyor)")
-    ax.scatter(*P[0], color="g", s=30, label="start")
-    ax.scatter(*P[-1], color="C3", s=30, marker="x", label="end")
-    ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="Cartesian path vs reference")
-    ax.legend(fontsize=7, loc="upper left")
-
-    ax = fig.add_subplot(2, 2, 3)
-    ax.plot(r.t, r.linear_speed, color="C0", label="|v| = |J_v q'| [m/s]")
-    ax.plot(r.t, r.angular_speed, color="C1", label="|w| = |J_w q'| [rad/s]")
-    if r.linear_velocity_limit is not None:
-        ax.axhline(r.linear_velocity_limit, color="C0", ls="--", lw=1, label="v_max")
-    if r.angular_velocity_limit is not None:
-        ax.axhline(r.angular_velocity_limit, color="C1", ls="--", lw=1, label="w_max")
-    ax.set(xlabel="t [s]", title="Cartesian speeds of the commanded twist")
-    ax.legend(fontsize=7)
-    _shade(ax, r)
-
-    ax = fig.add_subplot(2, 2, 4)
-    ax.semilogy(r.t, np.maximum(r.tracking_error_position, 1e-9) * 1e3, label="position [mm]")
-    ax.semilogy(r.t, np.maximum(r.tracking_error_orientation, 1e-9) * 1e3, label="orientation [mrad]")
-    ax.axhline(1.0, color="k", ls=":", lw=1, label="1 mm")
-    ax.axhline(10.0, color="gray", ls=":", lw=1, label="10 mrad")
-    ax.set(xlabel="t [s]", title="tracking error (reference vs FK)")
-    ax.legend(fontsize=7)
-    _shade(ax, r)
-    fig.suptitle(title or f"{r.robot_name}: {r.joint_velocity_violations} joint-velocity, "
-                 f"{r.joint_position_violations} joint-position, {r.cartesian_violations} Cartesian "
-                 "violations (grey: a limit active)")
-    fig.tight_layout()
-    if path is not None:
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-    return fig
-
-
-def _shade(ax, r):
-    a = r.limit_active
-    if not a.any():
-        return
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], a.astype(int), [0]])))
-    for s, e in zip(edges[::2], edges[1::2]):
-        ax.axvspan(r.t[s], r.t[min(e, len(r.t) - 1)], color="0.85", zorder=0)

@@ -32,13 +32,13 @@ import time
 
 import numpy as np
 
-from . import quaternion as Q
-from .io import atomic_write_json, jsonable as _jsonable
+from .. import quaternion as Q
+from ..io import atomic_write_json, jsonable as _jsonable
 
 __all__ = ["solve", "write_report", "fit_stage", "plan_stage", "certify_stage",
            "rollout_planner", "planner_planner", "nominal_rollout_check", "library_certifier",
            "certificate_section", "trajectory_metrics", "reproduction_error", "PLANNER", "CERTIFIER",
-           "write_trajectory_csv", "read_trajectory_csv", "GOAL_POSITION_TOLERANCE", "GOAL_ORIENTATION_TOLERANCE", "LIMIT_TOLERANCE"]
+           "GOAL_POSITION_TOLERANCE", "GOAL_ORIENTATION_TOLERANCE", "LIMIT_TOLERANCE"]
 
 #: A plan "reached" the goal when its final errors are within these (m, rad).
 GOAL_POSITION_TOLERANCE = 1e-3
@@ -95,15 +95,11 @@ def fit_stage(problem, demo, progress=_noop):
     section : dict with ``method, rmse_position (m), rmse_orientation (rad or None), seconds``,
         ``n_basis``, the forcing-term RMSE and the method's own information.
     """
-    from .dmp import fit
+    from ..fitting.fit import fit
     opts = problem.fit_options()
     method = opts.pop("method")
     kw = dict(problem.dmp_params())
     if method == "nlp":
-        import importlib.util
-        if importlib.util.find_spec("cdmp.constrained") is None:
-            raise problem.error("fit.method", "'nlp' needs the constrained fit (cdmp.constrained), "
-                                "which this installation lacks; use 'lstsq' or 'gd'")
         kw.update(limits=problem.make_limits(), envelope=problem.make_envelope(),
                   time_scale=problem.task.get("time_scale", 1.0))
     progress(f"fitting: method {method}, N = {kw.get('n_basis', 10)} basis functions, "
@@ -134,7 +130,7 @@ def planner_planner(model, problem, limits):
     the references; accelerations are finite differences of the reference velocities.
     """
     import cdmp
-    from .dmp import Trajectory
+    from ..model.trajectory import Trajectory
     kw = problem.rollout_kwargs(model)
     ori = model.has_orientation
     dt = kw.get("dt", 0.001)
@@ -311,7 +307,7 @@ def library_certifier(model, limits, envelope=None, *, problem=None, trajectory=
     to act. Without a filter that is the certificate itself.
     """
     import cdmp
-    from .limits import Envelope
+    from ..limits import Envelope
     if not limits.items():
         return {"holds": True, "method": "none", "margin": {}, "peak": {},
                 "note": "no [limits] given: there is nothing to certify"}
@@ -368,7 +364,7 @@ def solve(problem, out_dir=None, *, plots: bool = True, planner=None, certifier=
     The report (dict): ``cdmp_version, problem, demo, fit, plan, certificate, figures, files,
     seconds``.
     """
-    from . import __version__
+    from .. import __version__
     t0 = time.perf_counter()
     demo = problem.load_demonstration()
     limits = problem.make_limits()
@@ -395,7 +391,7 @@ def solve(problem, out_dir=None, *, plots: bool = True, planner=None, certifier=
             model.save(os.path.join(out_dir, "model.json"))
             report["files"].append("model.json")
         if save_trajectory:
-            write_trajectory_csv(traj, os.path.join(out_dir, "trajectory.csv"))
+            traj.to_csv(os.path.join(out_dir, "trajectory.csv"))
             report["files"].append("trajectory.csv")
         if plots:
             from .plot import save_report_figures
@@ -403,7 +399,7 @@ def solve(problem, out_dir=None, *, plots: bool = True, planner=None, certifier=
             report["figures"] = save_report_figures(traj, demo, limits, out_dir,
                                                     title=problem.name)
             if execution is not None:
-                from .joint_filter import plot_execution
+                from .plot import plot_execution
                 plot_execution(execution, traj.goal_position, os.path.join(out_dir, "robot.png"),
                                title=f"{problem.name}: {robot.name}")
                 report["figures"].append("robot.png")
@@ -421,7 +417,7 @@ def load_robot(problem, demo):
     demonstration is already in the robot's base frame); ``robot.tool_orientation = "home"``
     rotates all orientations by one constant rotation so that the first is the home orientation.
     """
-    from .robot import Robot, place_demonstration
+    from ..online.robot import Robot, place_demonstration
     r = problem.robot
     if "urdf" in r:
         path = os.path.normpath(os.path.join(problem.base_dir, r["urdf"]))
@@ -441,7 +437,7 @@ def robot_stage(robot, problem, traj, limits, progress=_noop):
     Returns the :class:`cdmp.joint_filter.ExecutionReport` and the report's ``robot`` section
     (``name, joint_velocity_violations, joint_position_violations, peak_joint_velocity_ratio,
     max_tracking_error_position, max_tracking_error_orientation`` and more)."""
-    from .joint_filter import execute
+    from ..online.joint_filter import execute
     progress(f"executing on {robot.name} (joint-space filter)")
     t0 = time.perf_counter()
     ex = execute(robot, traj, limits=limits)
@@ -456,85 +452,3 @@ def robot_stage(robot, problem, traj, limits, progress=_noop):
 def write_report(report: dict, path) -> None:
     """Write ``report`` as JSON atomically (non-finite numbers become null)."""
     atomic_write_json(path, _jsonable(report))
-
-
-# =========================================================================== trajectory files
-_TRAJ_COLUMNS = {
-    "position": ["x", "y", "z"], "velocity": ["vx", "vy", "vz"],
-    "acceleration": ["ax", "ay", "az"], "orientation": ["qw", "qx", "qy", "qz"],
-    "angular_velocity": ["wx", "wy", "wz"], "angular_acceleration": ["dwx", "dwy", "dwz"],
-    "tau": ["tau"], "phase": ["phase"], "goal_position": ["gx", "gy", "gz"],
-    "goal_orientation": ["gqw", "gqx", "gqy", "gqz"],
-}
-_ORI_FIELDS = ("orientation", "angular_velocity", "angular_acceleration", "goal_orientation")
-#: Trajectory files with more rows than this are rejected (20 min at 1 kHz).
-MAX_TRAJECTORY_ROWS = 1_200_000
-
-
-def write_trajectory_csv(traj, path) -> None:
-    """Write every field of a :class:`cdmp.Trajectory` (and its goal) as CSV, atomically.
-
-    Columns ``t, x, y, z, vx, vy, vz, ax, ay, az[, qw, qx, qy, qz, wx, wy, wz, dwx, dwy, dwz],
-    tau, phase, gx, gy, gz[, gqw, gqx, gqy, gqz]`` (SI units); read back with
-    :func:`read_trajectory_csv`.
-    """
-    import io as _io
-    from .io import atomic_write_text
-    ori = traj.orientation is not None
-    names, cols = ["t"], [traj.t[:, None]]
-    for f, c in _TRAJ_COLUMNS.items():
-        if f in _ORI_FIELDS and not ori:
-            continue
-        v = np.asarray(getattr(traj, f), float)
-        cols.append(v.reshape(len(traj.t), -1))
-        names += c
-    buf = _io.StringIO()
-    np.savetxt(buf, np.hstack(cols), delimiter=",", header=",".join(names), comments="", fmt="%.12g")
-    atomic_write_text(path, buf.getvalue())
-
-
-def read_trajectory_csv(path):
-    """Read a file of :func:`write_trajectory_csv` into a :class:`cdmp.Trajectory`.
-
-    Raises :class:`cdmp.errors.InvalidInputError` naming the file and what is wrong.
-    """
-    from .dmp import Trajectory
-    from .errors import InvalidInputError
-    path = os.fspath(path)
-    try:
-        with open(path, "r", encoding="utf-8") as f:
-            header = f.readline().strip().split(",")
-            text = f.read(512 * 1024 * 1024 + 1)
-    except FileNotFoundError:
-        raise InvalidInputError(f"{path}: no such trajectory file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InvalidInputError(f"{path}: cannot read: {e}") from None
-    ori = "qw" in header
-    want = ["t"] + [c for f, cs in _TRAJ_COLUMNS.items() if ori or f not in _ORI_FIELDS for c in cs]
-    if [h.strip() for h in header] != want:
-        raise InvalidInputError(f"{path}: not a cdmp trajectory file (header must be "
-                                f"{','.join(want)}); write one with 'cdmp plan'")
-    rows = [r for r in text.splitlines() if r.strip()]
-    if len(rows) < 2:
-        raise InvalidInputError(f"{path}: needs at least 2 samples, has {len(rows)}")
-    if len(rows) > MAX_TRAJECTORY_ROWS:
-        raise InvalidInputError(f"{path}: more than {MAX_TRAJECTORY_ROWS} samples")
-    try:
-        a = np.array([[float(x) for x in r.split(",")] for r in rows], float)
-    except ValueError as e:
-        raise InvalidInputError(f"{path}: a row is not numeric: {e}") from None
-    if a.ndim != 2 or a.shape[1] != len(want):
-        raise InvalidInputError(f"{path}: every row needs {len(want)} values (truncated file?)")
-    if not np.isfinite(a).all():
-        raise InvalidInputError(f"{path}: has non-finite values")
-    if (np.diff(a[:, 0]) <= 0).any():
-        raise InvalidInputError(f"{path}: time (column t) must be strictly increasing")
-    k, d = 1, {"t": a[:, 0]}
-    for f, cs in _TRAJ_COLUMNS.items():
-        if f in _ORI_FIELDS and not ori:
-            d[f] = None
-            continue
-        v = a[:, k:k + len(cs)]
-        d[f] = v[:, 0] if len(cs) == 1 else v
-        k += len(cs)
-    return Trajectory(**d)

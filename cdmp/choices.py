@@ -1,0 +1,25 @@
+"""Every enumerated option of cdmp, in one place (the library, problem files and the CLI read these)."""
+
+from __future__ import annotations
+
+__all__ = ["SPATIAL_SCALINGS", "BASES", "ORIENTATION_TARGETS", "FIT_METHODS", "OBJECTIVES", "FILTERS",
+           "CERTIFY_METHODS", "ROBOT_PLACEMENTS", "TOOL_ORIENTATIONS"]
+
+#: ``DMPParams.spatial_scaling``: the paper's ``diag(g - p_0)``, the rotation-and-scale option, or none.
+SPATIAL_SCALINGS = ("diagonal", "rotation", "none")
+#: ``DMPParams.basis``: phase-gated normalised RBFs (convergent) or the paper's plain network.
+BASES = ("normalized", "plain")
+#: ``DMPParams.orientation_target``: exact derivatives of ``e_o``, or the paper's eq. 28 (omega).
+ORIENTATION_TARGETS = ("log", "omega")
+#: ``cdmp.fit(method=...)``.
+FIT_METHODS = ("lstsq", "gd", "nlp")
+#: ``cdmp.fit(objective=...)`` (``lstsq`` only).
+OBJECTIVES = ("forcing", "trajectory")
+#: ``cdmp.Planner(filter=...)``.
+FILTERS = ("qp", "temporal", "none")
+#: ``cdmp.certify(method=...)``.
+CERTIFY_METHODS = ("auto", "exact-vertex", "search", "sampling")
+#: ``[robot] place`` of a problem file.
+ROBOT_PLACEMENTS = ("none", "start", "middle")
+#: ``[robot] tool_orientation`` of a problem file.
+TOOL_ORIENTATIONS = ("keep", "home")

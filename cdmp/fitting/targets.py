@@ -1,0 +1,91 @@
+"""Fitting targets and the unconstrained weight fits (paper eqs. 27-34, signs of DESIGN §1).
+
+:func:`forcing_targets` turns a demonstration into forcing-term targets; :func:`fit_lstsq`
+(ridge regression) and :func:`fit_gd` (the paper's RBFNN gradient descent) regress them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..demonstration import Demonstration
+from ..model.params import DMPParams
+from ..model.primitive import CompositeDMP
+
+__all__ = ["basis_layout", "scaling_mask", "forcing_targets", "fit_lstsq", "fit_gd", "rmse"]
+
+
+def rmse(residual, axis=None) -> float:
+    """Root mean square of ``residual`` (the one RMSE of cdmp): ``sqrt(mean(r²))``."""
+    return float(np.sqrt(np.mean(np.square(residual), axis=axis)))
+
+
+def basis_layout(params: DMPParams):
+    """Centres ``c_i = exp(-alpha_x (i-1)/(N-1))`` and widths from neighbour spacing."""
+    N = params.n_basis
+    c = np.exp(-params.alpha_x * np.arange(N) / (N - 1))
+    dc = np.abs(np.diff(c))
+    h = params.width_factor / np.concatenate([dc, dc[-1:]]) ** 2
+    return c, h
+
+
+def scaling_mask(disp, tol):
+    return (np.abs(disp) >= tol).astype(float)
+
+
+def forcing_targets(model: CompositeDMP, demo: Demonstration):
+    """Phases and forcing-term targets of a demonstration (paper eqs. 27-28, signs of DESIGN §1).
+
+    Returns
+    -------
+    x : (T,) phases; F_p : (T, 3); F_o : (T, 3) or None
+    """
+    pr = model.params
+    t = demo.t - demo.t[0]
+    tau = model.tau_d
+    x = np.exp(-pr.alpha_x * t / tau)
+    S = model.compiled("scaling_demo")(model.param_vector())
+    Spd, Sod = np.asarray(S[0]), np.asarray(S[1])
+    g = model.goal_position
+    rhs = tau**2 * demo.acceleration - pr.alpha_z * (pr.beta_z * (g - demo.position) - tau * demo.velocity)
+    F_p = np.linalg.solve(Spd, rhs.T).T
+    F_o = None
+    if model.has_orientation:
+        e, de, dde = demo.orientation_error(model.goal_orientation)
+        if pr.orientation_target == "omega":
+            de, dde = -demo.angular_velocity, -demo.angular_acceleration
+        rhs_o = -(tau**2 * dde + pr.alpha_z * (pr.beta_z * e + tau * de))
+        F_o = np.linalg.solve(Sod, rhs_o.T).T
+    return x, F_p, F_o
+
+
+def fit_lstsq(Phi, F, ridge):
+    A = Phi.T @ Phi
+    lam = ridge * np.trace(A) / A.shape[0]
+    return np.linalg.solve(A + lam * np.eye(A.shape[0]), Phi.T @ F).T    # (D, N)
+
+
+def fit_gd(Phi, F, lr, epochs, momentum=0.9):
+    """The paper's RBFNN gradient descent on the eq. 29 error (full batch, Nesterov momentum).
+
+    Minimises ``E(w) = 1/(2T) sum_k (f_d,k - w.phi_k)^2`` per degree of freedom with
+    ``epochs`` gradient steps of size ``lr / L`` and Nesterov momentum, in Jacobi-scaled
+    weights (each basis column scaled to unit mean square: the phase gate makes the late
+    columns ~x² smaller, which would otherwise stall plain gradient descent). ``L`` is the
+    largest eigenvalue of the scaled ``Phi^T Phi / T``, so the paper's rates 0.1 / 0.15 are
+    stable for any N. Each epoch uses every sample once.
+    """
+    T, N = Phi.shape
+    d = 1.0 / np.sqrt(np.maximum(np.einsum("ij,ij->j", Phi, Phi) / T, 1e-300))
+    Ps = Phi * d                                        # Jacobi-scaled basis: unit diagonal
+    A = Ps.T @ Ps / T
+    B = F.T @ Ps / T                                    # (D, N)
+    L = float(np.linalg.eigvalsh(A)[-1])
+    step = np.asarray(lr, float).reshape(-1, 1) / L
+    W = np.zeros((F.shape[1], N))
+    V = np.zeros_like(W)
+    for _ in range(int(epochs)):
+        look = W + momentum * V
+        V = momentum * V - step * (look @ A - B)
+        W = W + V
+    return W * d
