@@ -13,9 +13,19 @@ from __future__ import annotations
 
 import importlib
 
-from .errors import (CdmpError, CdmpWarning, CompilationError, InfeasibleLimitsError,
-                     InvalidDemonstrationError, InvalidInputError, InvalidParameterError,
-                     ModelFileError, ProblemError, SolverError, UnreachableError)
+from .errors import (
+    CdmpError,
+    CdmpWarning,
+    CompilationError,
+    InfeasibleLimitsError,
+    InvalidDemonstrationError,
+    InvalidInputError,
+    InvalidParameterError,
+    ModelFileError,
+    ProblemError,
+    SolverError,
+    UnreachableError,
+)
 
 __version__ = "0.1.0"
 

@@ -76,6 +76,7 @@ def jsonable(o, keep_inf: bool = False):
     ``"inf"`` / ``"-inf"`` with ``keep_inf=True`` (so a reader can restore them).
     """
     import math
+
     import numpy as np
     if isinstance(o, dict):
         return {str(k): jsonable(v, keep_inf) for k, v in o.items()}

@@ -3,25 +3,24 @@
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field, asdict
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from .errors import InvalidParameterError
+from .validate import number, vector
 
-__all__ = ["Limits", "Envelope"]
+__all__ = ["Limits", "Envelope", "LIMIT_UNITS"]
+
+#: Limit name -> SI unit.
+LIMIT_UNITS = {"linear_velocity": "m/s", "angular_velocity": "rad/s", "linear_acceleration": "m/s²",
+               "angular_acceleration": "rad/s²"}
 
 
-def _positive_or_none(name, v):
+def _positive_or_none(name: str, v):
     if v is None:
         return None
-    try:
-        v = float(v)
-    except (TypeError, ValueError) as e:
-        raise InvalidParameterError(f"{name} must be a number (or None), got {v!r}") from e
-    if not np.isfinite(v) or v <= 0:
-        raise InvalidParameterError(f"{name} must be > 0 (or None for no limit), got {v}")
-    return v
+    return number(v, f"{name} (None for no limit)", positive=True, unit=LIMIT_UNITS.get(name, ""))
 
 
 @dataclass(frozen=True)
@@ -45,7 +44,7 @@ class Limits:
         for k in ("linear_velocity", "angular_velocity", "linear_acceleration", "angular_acceleration"):
             object.__setattr__(self, k, _positive_or_none(k, getattr(self, k)))
 
-    def items(self):
+    def items(self) -> list[tuple[str, float]]:
         """``(name, bound)`` for every bound that is set."""
         return [(k, v) for k, v in asdict(self).items() if v is not None]
 
@@ -53,7 +52,9 @@ class Limits:
         return {k: v for k, v in asdict(self).items() if v is not None}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Limits":
+    def from_dict(cls, d: dict) -> Limits:
+        if not isinstance(d, dict):
+            raise InvalidParameterError(f"limits must be a table of bounds, got {type(d).__name__}")
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             raise InvalidParameterError(f"unknown limit(s) {sorted(unknown)}; "
@@ -61,15 +62,17 @@ class Limits:
         return cls(**d)
 
 
-def _box(name, b):
+def _box(name: str, b):
     if b is None:
         return None
     try:
-        lo, hi = (np.asarray(x, dtype=float).reshape(3) for x in b)
-    except (TypeError, ValueError) as e:
-        raise InvalidParameterError(f"{name} must be (lower (3,), upper (3,)), got {b!r}") from e
-    if not (np.isfinite(lo).all() and np.isfinite(hi).all()) or (hi < lo).any():
-        raise InvalidParameterError(f"{name}: need finite lower <= upper, got {lo} / {hi}")
+        lower, upper = b
+    except (TypeError, ValueError):
+        raise InvalidParameterError(f"{name} must be (lower (3,), upper (3,)), got {b!r:.80}") from None
+    lo = vector(lower, 3, f"{name} lower corner", error=InvalidParameterError)
+    hi = vector(upper, 3, f"{name} upper corner", error=InvalidParameterError)
+    if (hi < lo).any():
+        raise InvalidParameterError(f"{name}: need lower <= upper, got {lo} / {hi}")
     return lo, hi
 
 
@@ -98,15 +101,15 @@ class Envelope:
         object.__setattr__(self, "start_box", _box("start_box", self.start_box))
         object.__setattr__(self, "goal_box", _box("goal_box", self.goal_box))
         ts = self.time_scale
-        ts = (float(ts), float(ts)) if np.isscalar(ts) else tuple(float(v) for v in ts)
-        if len(ts) != 2 or not (0 < ts[0] <= ts[1]) or not np.isfinite(ts).all():
-            raise InvalidParameterError(f"time_scale must be (min, max) with 0 < min <= max, got {ts}")
+        ts = (ts, ts) if np.isscalar(ts) else tuple(ts)
+        if len(ts) != 2:
+            raise InvalidParameterError(f"time_scale must be (min, max) or one number, got {ts}")
+        ts = tuple(number(v, "time_scale", positive=True) for v in ts)
+        if ts[0] > ts[1]:
+            raise InvalidParameterError(f"time_scale must be (min, max) with min <= max, got {ts}")
         object.__setattr__(self, "time_scale", ts)
         for k in ("goal_rotation", "goal_speed"):
-            v = float(getattr(self, k))
-            if not np.isfinite(v) or v < 0:
-                raise InvalidParameterError(f"{k} must be >= 0, got {v}")
-            object.__setattr__(self, k, v)
+            object.__setattr__(self, k, number(getattr(self, k), k, nonneg=True))
         if self.goal_rotation > np.pi:
             raise InvalidParameterError(f"goal_rotation must be <= pi rad, got {self.goal_rotation}")
         object.__setattr__(self, "samples", tuple(dict(s) for s in self.samples))

@@ -60,10 +60,14 @@ def test_compare_quick_writes_the_table(tmp_path):
     for cells in rows:
         ds, method = cells[col["dataset"]], cells[col["method"]]
         seen.add((ds, method.split(" ")[0]))
-        pos = _median(cells[col["pos RMSE mm"]])
-        assert pos >= 0
+        pos = _median(cells[col["pos RMSE mm"]])      # finite, median <= worst
+        if method.startswith("cdmp"):
+            # cdmp reproduces real demos to a few mm and ~20 mrad at N = 10 (full run: 0.4 mm
+            # LASA, 3.5 mm / 19 mrad RoboTasks9): an order of magnitude more is a regression
+            assert pos < 10.0, cells
         if ds != "LASA" and method.startswith(("cdmp", "mp")):
-            assert _median(cells[col["ori RMSE mrad"]]) >= 0
+            ori = _median(cells[col["ori RMSE mrad"]])
+            assert ori < 60.0 or not method.startswith("cdmp"), cells
     for ds in DATASETS:
         for lib in ("cdmp", "mp", "pydmps"):
             assert (ds, lib) in seen, (ds, lib)

@@ -1,6 +1,5 @@
 """Demonstration validation, repairs and the differentiator."""
 
-import warnings
 
 import numpy as np
 import pytest

@@ -2,12 +2,11 @@
 
 import numpy as np
 import pytest
+from conftest import robotasks_path
 
 import cdmp
 from cdmp import quaternion as Q
 from cdmp.fitting.targets import forcing_targets
-
-from conftest import robotasks_path
 
 POS_RMSE = 0.5e-3        # m, issue 2 item 2 (N = 50)
 ORI_RMSE = 6e-3          # rad
@@ -82,6 +81,56 @@ def test_trajectory_objective_is_the_best_reproduction(task, N):
                 mt.weights_position = W + 1e-3 * np.abs(W).max() * rng.normal(size=W.shape)
                 assert _e_rmse(demo, mt, mt.rollout(**kw))[0] > et[0]
             mt.weights_position = W
+
+
+@pytest.mark.parametrize("orientation", [False, True])
+def test_trajectory_fit_linear_system_is_the_models_step(orientation):
+    """The trajectory fit's per-axis RK4 matrices (its small copy of the linear dynamics) equal
+    the model's own RK4 step: ds'/d[e, z] and the response to the weights, from CasADi
+    Jacobians of ``SymbolicModel.step`` (tau held constant, as in a reproduction)."""
+    import casadi as ca
+
+    from cdmp.fitting.trajectory import axis_system, rk4_affine
+    demo = cdmp.Demonstration.from_robotasks(robotasks_path("pouring"), 2)
+    if not orientation:
+        demo = cdmp.Demonstration(demo.t, demo.position)
+    m = cdmp.fit(demo, n_basis=10, tau_adaptation=False)
+    st, sym = m.structure, m.symbolic
+    S, G = st.state, st.goal
+    s = ca.SX.sym("s", st.n_state)
+    w = ca.SX.sym("w", S.length("e_p") * st.n_basis)
+    h = 0.004
+    P = m.param_vector()
+    Psym = ca.vertcat(*[ca.SX(v) for v in P])
+    a, b = st.params.span("w_p")
+    Psym = ca.vertcat(Psym[:a], w, Psym[b:])
+    u = np.zeros(st.n_goal)
+    u[G["position"]] = m.goal_position
+    if orientation:
+        u[G["orientation"]] = m.goal_orientation
+    s_next = sym.step(s, u, h, Psym)[0]
+    J = ca.Function("J", [s, w], [ca.jacobian(s_next, s), ca.jacobian(s_next, w)])
+    s0 = np.zeros(st.n_state)
+    s0[S.index("x")], s0[S.index("tau")] = 0.7, m.tau_d
+    Js, Jw = (np.asarray(v) for v in J(s0, m.weights_position.ravel()))
+    M, C = rk4_affine(*axis_system(m.params, m.tau_d), h)
+    for axis in range(3):
+        rows = [S["e_p"].start + axis, S["z_p"].start + axis]
+        assert np.allclose(Js[np.ix_(rows, rows)], M, rtol=1e-13, atol=1e-15)
+    # the weights of each axis enter through the basis at the four RK4 stage phases
+    Sp = np.asarray(m.compiled("scaling")(u, P)[0])
+    for axis in range(3):
+        rows = [S["e_p"].start + axis, S["z_p"].start + axis]
+        cols = slice(axis * st.n_basis, (axis + 1) * st.n_basis)    # w_p is axis-major
+        # stage phases of RK4 for x' = -alpha_x x / tau
+        k = -m.params.alpha_x / m.tau_d
+        x1 = 0.7
+        x2 = x1 * (1 + k * h / 2)
+        x3 = x1 * (1 + k * h / 2 * (1 + k * h / 2))
+        x4 = x1 * (1 + k * h * (1 + k * h / 2 * (1 + k * h / 2)))
+        Phi = m.basis_matrix(np.array([x1, x2, x3, x4]))          # (4, N)
+        assert np.allclose(Jw[np.ix_(rows, range(cols.start, cols.stop))], Sp[axis, axis] * C @ Phi,
+                           rtol=1e-10, atol=1e-14)
 
 
 def test_trajectory_objective_on_a_nonuniform_grid():

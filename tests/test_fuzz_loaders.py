@@ -68,7 +68,7 @@ def test_npy_and_npz_loaders_fuzz(tmp_path, data):
     for name, loader in (("f.npy", cdmp.Demonstration.from_robotasks), ("f.npz", cdmp.Demonstration.from_npz)):
         p = tmp_path / name
         p.write_bytes(data)
-        _expect_cdmp_error_or_ok(lambda: loader(p))
+        _expect_cdmp_error_or_ok(lambda loader=loader, p=p: loader(p))
 
 
 def test_npy_with_pickled_objects_is_refused(tmp_path):
@@ -85,6 +85,7 @@ def test_npy_with_pickled_objects_is_refused(tmp_path):
 def test_atomic_write_keeps_usual_permissions_and_no_temp_files(tmp_path):
     import os
     import stat
+
     from cdmp.io import atomic_write_json
     target = tmp_path / "out" / "r.json"
     atomic_write_json(target, {"a": 1})

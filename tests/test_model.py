@@ -84,6 +84,7 @@ def test_rollout_chunk_shares_one_parameter_vector(model):
     buffers, not K copies of P (CasADi's mapaccum maps every input, which had copied the
     parameter vector 256 times per call)."""
     import casadi as ca
+
     from cdmp.model.primitive import CHUNK
     fn = model.symbolic.rollout_chunk(CHUNK)
     n_p = model.symbolic.layout.size
@@ -158,11 +159,12 @@ def test_portable_and_native_builds_are_cached_apart(tmp_path, monkeypatch):
     """CDMP_PORTABLE=1 builds without -march=native under another cache key, so a cache folder
     shared between machines never serves a CPU-specific library to the wrong one."""
     import os
+
     from cdmp.model import compiled
     monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path))
     fn = _tiny_function("flags")
     a = compile_function(fn)
-    monkeypatch.setattr(compiled, "_loaded", {})       # forget the in-process copy
+    compiled.forget_loaded()                          # forget the in-process copy
     monkeypatch.setenv("CDMP_PORTABLE", "1")
     b = compile_function(fn)
     libs = sorted(os.listdir(tmp_path))
@@ -172,15 +174,43 @@ def test_portable_and_native_builds_are_cached_apart(tmp_path, monkeypatch):
 
 
 def test_broken_compiler_falls_back_to_interpreted_with_one_warning(tmp_path, monkeypatch):
-    from cdmp.model import compiled
     from cdmp.errors import CdmpWarning
+    from cdmp.model import compiled
     cc = tmp_path / "broken-cc"
     cc.write_text("#!/bin/sh\necho 'cc: internal error' >&2\nexit 1\n")
     cc.chmod(0o755)
     monkeypatch.setenv("CC", str(cc))
     monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setattr(compiled, "_warned", False)
+    compiled.forget_loaded()
     with pytest.warns(CdmpWarning, match="interpreted"):
         cf = compile_function(_tiny_function("broken"))
     assert cf.backend == "interpreted"
     assert np.isclose(cf(0.3)[0].item(), np.exp(-0.09) + np.sin(0.3), rtol=1e-14)
+
+
+def test_forced_compilation_raises_compilation_error(tmp_path, monkeypatch):
+    """``compile=True`` is documented to force: a failing compiler raises CompilationError
+    (``compile=None`` falls back to interpreted code, tested above)."""
+    import casadi as ca
+
+    from cdmp.model import compiled
+    cc = tmp_path / "cc"
+    cc.write_text("#!/bin/sh\necho broken >&2\nexit 1\n")
+    cc.chmod(0o755)
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path / "cache"))
+    compiled.forget_loaded()
+    x = ca.SX.sym("x")
+    fn = ca.Function("cdmp_forced_test", [x], [x * 3.0])
+    with pytest.raises(cdmp.CompilationError, match="broken"):
+        compiled.compile_function(fn, compile=True)
+    f = compiled.compile_function(fn, compile=False)
+    assert f.backend == "interpreted" and f(2.0)[0].item() == 6.0
+
+
+@pytest.fixture(autouse=True)
+def _fresh_compile_state():
+    """Tests here change CC and CDMP_CACHE_DIR: no loaded library outlives its test."""
+    from cdmp.model import compiled
+    yield
+    compiled.forget_loaded()

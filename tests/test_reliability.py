@@ -86,16 +86,26 @@ def test_goal_streams_keep_outputs_finite_and_within_bounds(events, filt, accel,
 
 
 def test_missed_calls_only_slow_the_reference():
-    """The planner's period is fixed: a caller that misses periods still gets one period's
-    advance per call (|dp| <= v_max dt), never a catch-up jump."""
+    """The planner's period is fixed: a caller that misses periods (here it calls once every
+    third period of wall time, while the goal moves on in wall time) still gets exactly one
+    period's advance per call -- |dp| <= v_max dt, |dq| <= w_max dt, ref.t counts calls, not
+    wall time -- never a catch-up jump; and once the goal stops the plan still reaches it."""
     lim = cdmp.Limits(linear_velocity=V_MAX, angular_velocity=W_MAX)
     pl = cdmp.Planner(MODEL, limits=lim, dt=DT, filter="qp")
     pl.reset(MODEL.start_position, MODEL.start_orientation)
-    prev = MODEL.start_position
-    for _ in range(200):
-        ref = pl.step(MODEL.goal_position, MODEL.goal_orientation)
-        assert np.linalg.norm(ref.position - prev) <= V_MAX * DT * REL + 1e-15
-        prev = ref.position
+    g0, gv, t_move, every = MODEL.goal_position, np.array([0.05, -0.02, 0.0]), 1.0, 3
+    prev_p, prev_q = MODEL.start_position, MODEL.start_orientation
+    for k in range(2500):
+        wall = every * k * DT                     # the caller missed every - 1 periods
+        moving = wall < t_move
+        g = g0 + gv * min(wall, t_move)
+        ref = pl.step(g, MODEL.goal_orientation, goal_velocity=gv if moving else None)
+        assert ref.t == pytest.approx(k * DT, abs=1e-12)
+        assert np.linalg.norm(ref.position - prev_p) <= V_MAX * DT * REL + 1e-15
+        assert Q.angle_between(ref.orientation, prev_q) <= W_MAX * DT * REL + 1e-12
+        prev_p, prev_q = ref.position, ref.orientation
+    assert np.linalg.norm(ref.position - (g0 + gv * t_move)) < 1e-3
+    assert Q.angle_between(ref.orientation, MODEL.goal_orientation) < 1e-3
 
 
 @pytest.mark.parametrize("bad", [np.array([1.0, 1.0, 0.0, 0.0]), np.zeros(4)])

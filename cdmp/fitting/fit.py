@@ -64,7 +64,7 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=No
         W = fit_gd(Phi, F, lr, epochs)
         info.update(epochs=epochs, lr_position=lr_position, lr_orientation=lr_orientation)
     elif objective == "trajectory":
-        from .trajectory import fit_trajectory_weights      # scipy.signal: loaded when used
+        from .trajectory import fit_trajectory_weights  # scipy.signal: loaded when used
         end_weight = number(end_weight, "end_weight", nonneg=True)
         W_p, W_o, traj_info = fit_trajectory_weights(model, demo, params.ridge, Phi, end_weight)
         W = W_p if not ori else np.vstack([W_p, W_o])
@@ -79,7 +79,7 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=No
     info["forcing_rmse_orientation"] = rmse(resid[:, 3:]) if ori else None
     model.fit_info = info
     if method == "nlp":
-        from .constrained import fit_constrained              # scipy.sparse, OSQP: loaded when used
+        from .constrained import fit_constrained  # scipy.sparse, OSQP: loaded when used
         model = fit_constrained(model, demo, limits=limits, time_scale=time_scale, envelope=envelope,
                                 **(nlp_options or {}))
     model.fit_info["seconds"] = time.perf_counter() - t0

@@ -8,16 +8,42 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import quaternion as Q
 from ..demonstration import Demonstration
 from ..model.params import DMPParams
 from ..model.primitive import CompositeDMP
 
-__all__ = ["basis_layout", "scaling_mask", "forcing_targets", "fit_lstsq", "fit_gd", "rmse"]
+__all__ = ["basis_layout", "scaling_mask", "forcing_targets", "fit_lstsq", "fit_gd", "rmse", "reproduction_rmse"]
 
 
-def rmse(residual, axis=None) -> float:
-    """Root mean square of ``residual`` (the one RMSE of cdmp): ``sqrt(mean(r²))``."""
-    return float(np.sqrt(np.mean(np.square(residual), axis=axis)))
+def rmse(residual) -> float:
+    """Root mean square of every entry of ``residual``: ``sqrt(mean(r²))`` (the one RMSE of cdmp;
+    pass per-sample error norms or angles for a vector RMSE)."""
+    return float(np.sqrt(np.mean(np.square(residual))))
+
+
+def reproduction_rmse(model: CompositeDMP, demo: Demonstration, time_scale: float = 1.0,
+                      dt: float | None = None) -> tuple[float, float | None]:
+    """RMSE of the model replayed with the demonstration's own start, goal and (scaled) τ.
+
+    The rollout (at ``dt``, default the demonstration's median sample spacing times
+    ``time_scale``, at most 1 ms) is interpolated at the time-scaled sample times.
+
+    Returns
+    -------
+    rmse_position : m (of the Euclidean error); rmse_orientation : rad (geodesic angle), or
+    None without orientation
+    """
+    t = (demo.t - demo.t[0]) * time_scale
+    if dt is None:
+        dt = float(min(1e-3, np.median(np.diff(t))))
+    tr = model.rollout(time_scale=time_scale, duration=t[-1], dt=dt)
+    p = np.column_stack([np.interp(t, tr.t, tr.position[:, i]) for i in range(3)])
+    rp = rmse(np.linalg.norm(p - demo.position, axis=1))
+    if not model.has_orientation:
+        return rp, None
+    q = Q.normalize(np.column_stack([np.interp(t, tr.t, tr.orientation[:, i]) for i in range(4)]))
+    return rp, rmse(Q.angle_between(q, demo.orientation))
 
 
 def basis_layout(params: DMPParams):

@@ -32,11 +32,11 @@ uniform grid first; the rollout step of the fit is then that grid's.
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
 
 from ..errors import InvalidParameterError
+from .targets import rmse
 
-__all__ = ["fit_trajectory_weights", "rk4_affine", "MAX_GRID"]
+__all__ = ["fit_trajectory_weights", "rk4_affine", "axis_system", "MAX_GRID"]
 
 #: Largest number of samples the trajectory objective uses (memory: 4 N doubles each).
 MAX_GRID = 10_001
@@ -61,6 +61,16 @@ def rk4_affine(A: np.ndarray, B: np.ndarray, h: float):
     return M, C
 
 
+def axis_system(params, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """``A``, ``B`` of one error axis ``[e, z]' = A [e, z] + B u`` at constant τ (DESIGN §1).
+
+    A small copy of the model's linear part, tied to :func:`cdmp.model.symbolic.build` by a
+    parity test (its RK4 matrix equals the model step's Jacobian to rounding).
+    """
+    A = np.array([[0.0, 1.0 / tau], [-params.alpha_z * params.beta_z / tau, -params.alpha_z / tau]])
+    return A, np.array([0.0, -1.0 / tau])
+
+
 def _filters(M):
     """Numerators (from state rows e, z) and denominator of ``e_k`` for ``s_{k+1} = M s_k + d_k``."""
     den = np.array([1.0, -np.trace(M), np.linalg.det(M)])
@@ -70,6 +80,7 @@ def _filters(M):
 def _response(b_e, b_z, den, D0, D1):
     """``e_k`` of ``s_{k+1} = M s_k + [D0_k; D1_k]`` from ``s_0 = 0``: one recursive filter
     over the combined numerator terms (``b_e`` and ``b_z`` share the denominator)."""
+    from scipy.signal import lfilter  # loaded when used: 'import cdmp' stays light
     X = np.zeros_like(D0)
     X[1:] += b_e[1] * D0[:-1]
     X[2:] += b_e[2] * D0[:-2] + b_z[2] * D1[:-2]
@@ -122,7 +133,8 @@ def fit_trajectory_weights(model, demo, ridge: float, Phi_demo=None, end_weight:
               else demo.velocity[0])
     (s0,) = model.compiled("init_state")(pose0, twist0, U[:, 0], P)
     s0 = s0.ravel()
-    tau = float(s0[1])
+    SL = model.structure.state
+    tau = float(s0[SL.index("tau")])
     if not (np.isfinite(tau) and tau > 0):
         raise InvalidParameterError(f"the reproduction's tau is {tau}; check the demonstration")
     # phase at the RK4 stages (tau constant): x_{k+1} = r x_k
@@ -130,8 +142,7 @@ def fit_trajectory_weights(model, demo, ridge: float, Phi_demo=None, end_weight:
     x1 = (1 + ah + ah**2 / 2 + ah**3 / 6 + ah**4 / 24) ** np.arange(T)
     stages = [x1, x1 * (1 + ah / 2), x1 * (1 + ah / 2 * (1 + ah / 2)),
               x1 * (1 + ah * (1 + ah / 2 * (1 + ah / 2)))]
-    A = np.array([[0.0, 1.0 / tau], [-pr.alpha_z * pr.beta_z / tau, -pr.alpha_z / tau]])
-    M, C = rk4_affine(A, np.array([0.0, -1.0 / tau]), h)
+    M, C = rk4_affine(*axis_system(pr, tau), h)
     b_e, b_z, den = _filters(M)
     D0 = D1 = 0.0
     for j, x in enumerate(stages):
@@ -141,11 +152,11 @@ def fit_trajectory_weights(model, demo, ridge: float, Phi_demo=None, end_weight:
     G = _response(b_e, b_z, den, D0, D1)                                    # (T, N)
     del D0, D1
     # response to the initial state: an impulse one step before the first sample
-    pairs = [(2 + k, 5 + k) for k in range(3)] + ([(8 + k, 11 + k) for k in range(3)] if ori else [])
-    E0 = np.zeros((T + 1, len(pairs)))
+    pairs = [("e_p", "z_p")] + ([("e_o", "z_o")] if ori else [])
+    E0 = np.zeros((T + 1, 3 * len(pairs)))
     Z0 = np.zeros_like(E0)
-    E0[0] = [s0[i] for i, _ in pairs]
-    Z0[0] = [s0[j] for _, j in pairs]
+    E0[0] = np.concatenate([s0[SL[e]] for e, _ in pairs])
+    Z0[0] = np.concatenate([s0[SL[z]] for _, z in pairs])
     free = _response(b_e, b_z, den, E0, Z0)[1:]
     # targets: e of the demonstration on the grid
     target = [model.goal_position - demo.position]
@@ -165,8 +176,7 @@ def fit_trajectory_weights(model, demo, ridge: float, Phi_demo=None, end_weight:
     Sp, So = model.compiled("scaling")(U[:, 0], P)
     W_p = np.linalg.lstsq(Sp, V[:3], rcond=None)[0]
     W_o = np.linalg.lstsq(So, V[3:], rcond=None)[0] if ori else None
-    info = {"trajectory_rmse_position": float(np.sqrt(np.mean(np.sum(resid[:, :3] ** 2, axis=1)))),
-            "trajectory_rmse_orientation": (float(np.sqrt(np.mean(np.sum(resid[:, 3:] ** 2, axis=1))))
-                                            if ori else None),
+    info = {"trajectory_rmse_position": rmse(np.linalg.norm(resid[:, :3], axis=1)),
+            "trajectory_rmse_orientation": rmse(np.linalg.norm(resid[:, 3:], axis=1)) if ori else None,
             "trajectory_dt": h, "trajectory_samples": T}
     return W_p, W_o, info

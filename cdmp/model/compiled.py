@@ -35,9 +35,9 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from ..errors import CdmpWarning
+from ..errors import CdmpWarning, CompilationError
 
-__all__ = ["CompiledFunction", "compile_function", "cache_dir", "compiler"]
+__all__ = ["CompiledFunction", "compile_function", "cache_dir", "compiler", "forget_loaded"]
 
 # Hidden visibility keeps CasADi's helpers (casadi_sq, casadi_fmin, ...) out of the PLT so
 # they inline; GCC_HASCLASSVISIBILITY makes CasADi mark its entry points visible.
@@ -61,8 +61,18 @@ def _cpu_id() -> str:
 
 
 _lock = threading.Lock()
-_loaded: dict[str, "CompiledFunction"] = {}
+_loaded: dict[str, CompiledFunction] = {}
 _warned = False
+
+
+def forget_loaded() -> None:
+    """Forget the libraries loaded in this process (and the fallback warning already given), so
+    the next :func:`compile_function` looks at the disk cache and the compiler again. The
+    on-disk cache is untouched. For tests, and after changing ``CC`` or ``CDMP_CACHE_DIR``."""
+    global _warned
+    with _lock:
+        _loaded.clear()
+        _warned = False
 
 
 def cache_dir() -> str:
@@ -104,9 +114,12 @@ class CompiledFunction:
             self._load(lib_path)
 
     def _load(self, path):
-        lib = ctypes.CDLL(path)
-        f = getattr(lib, self.name)
-        work = getattr(lib, self.name + "_work")
+        try:
+            lib = ctypes.CDLL(path)
+            f = getattr(lib, self.name)
+            work = getattr(lib, self.name + "_work")
+        except (OSError, AttributeError) as e:     # truncated library, or another function's
+            raise CompilationError(f"cannot load {path}: {e}") from e
         ll = ctypes.c_longlong
         sz = [ll(), ll(), ll(), ll()]
         work(*[ctypes.byref(x) for x in sz])
@@ -216,7 +229,6 @@ def _truncate_exp(code: bytes) -> bytes:
 
 
 def _build_library(fn: ca.Function, cc: str) -> str:
-    global _warned
     with tempfile.TemporaryDirectory(prefix="cdmp-cg-") as tmp:
         cname = fn.name() + ".c"
         cg = ca.CodeGenerator(cname, {"with_header": False, "casadi_int": "long long"})
@@ -241,7 +253,7 @@ def _build_library(fn: ca.Function, cc: str) -> str:
         if r.returncode != 0 and native:
             r = subprocess.run([cc, *_CFLAGS, "-o", out_tmp, src, "-lm"], capture_output=True, text=True)
         if r.returncode != 0:
-            raise RuntimeError(f"{cc} failed: {r.stderr[-2000:]}")
+            raise CompilationError(f"{cc} failed: {r.stderr[-2000:]}")
         final_tmp = lib + f".{os.getpid()}.tmp"
         shutil.copyfile(out_tmp, final_tmp)
         os.replace(final_tmp, lib)       # atomic: concurrent builders never see half a library
@@ -254,8 +266,13 @@ def compile_function(fn: ca.Function, compile: bool | None = None) -> CompiledFu
     Parameters
     ----------
     fn : casadi.Function
-    compile : force (True) or forbid (False) compilation; default: compile unless
-        ``CDMP_NO_COMPILE=1`` or no C compiler is found.
+    compile : force (True) or forbid (False) compilation; default (None): compile unless
+        ``CDMP_NO_COMPILE=1``, falling back to interpreted code (one warning) when no C
+        compiler is found or compilation fails.
+
+    Raises
+    ------
+    CompilationError : ``compile=True`` and the code could not be compiled or loaded.
     """
     global _warned
     if not all(fn.sparsity_out(i).is_dense() for i in range(fn.n_out())):
@@ -264,6 +281,7 @@ def compile_function(fn: ca.Function, compile: bool | None = None) -> CompiledFu
         ins = fn.mx_in()
         fn = ca.Function(fn.name(), ins, [ca.densify(o) for o in fn.call(ins)],
                          fn.name_in(), fn.name_out())
+    forced = compile is True
     if compile is None:
         compile = os.environ.get("CDMP_NO_COMPILE", "") not in ("1", "true", "yes")
     if not compile:
@@ -275,9 +293,12 @@ def compile_function(fn: ca.Function, compile: bool | None = None) -> CompiledFu
         cc = compiler()
         try:
             if cc is None:
-                raise RuntimeError("no C compiler found (set CC or install gcc)")
+                raise CompilationError("no C compiler found (set CC or install gcc)")
             cf = CompiledFunction(fn, _build_library(fn, cc))
-        except (RuntimeError, OSError) as e:
+        except (CompilationError, RuntimeError, OSError) as e:
+            if forced:
+                raise e if isinstance(e, CompilationError) else CompilationError(
+                    f"cannot compile or load {fn.name()}: {e}") from e
             if not _warned:
                 warnings.warn(f"cdmp: using interpreted CasADi functions (slower): {e}",
                               CdmpWarning, stacklevel=2)

@@ -317,7 +317,7 @@ class CompositeDMP:
         atomic_write_json(path, self.to_dict())
 
     @classmethod
-    def from_dict(cls, d, source="model") -> "CompositeDMP":
+    def from_dict(cls, d, source="model") -> CompositeDMP:
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             raise ModelFileError(f"{source}: not a cdmp model file (format must be {FORMAT!r})")
         if d.get("version") != VERSION:
