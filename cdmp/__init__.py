@@ -50,7 +50,7 @@ _MODULES = {"quaternion": ".quaternion", "model": ".model", "fitting": ".fitting
             "demonstration": ".demonstration"}
 
 __all__ = [
-    "CdmpError", "CdmpWarning", "CompilationError", "InfeasibleLimitsError",
+    "CdmpError", "CdmpWarning", "CompilationError", "EvaluationError", "InfeasibleLimitsError",
     "InvalidDemonstrationError", "InvalidInputError", "InvalidParameterError", "ModelFileError",
     "ProblemError", "SolverError", "UnreachableError",
     *_LAZY, "quaternion", "__version__",

@@ -19,6 +19,7 @@ __all__ = [
     "ModelFileError",
     "ProblemError",
     "CompilationError",
+    "EvaluationError",
     "CdmpWarning",
 ]
 
@@ -83,6 +84,10 @@ class ProblemError(CdmpError, ValueError):
 
 class CompilationError(CdmpError, RuntimeError):
     """Generated C code could not be compiled (cdmp falls back to interpreted code)."""
+
+
+class EvaluationError(CdmpError, FloatingPointError):
+    """A compiled or interpreted model function failed to evaluate (non-finite or invalid inputs)."""
 
 
 class CdmpWarning(UserWarning):
