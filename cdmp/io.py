@@ -13,18 +13,22 @@ import json
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 from .errors import CdmpError
 
 __all__ = ["read_bytes", "read_text", "atomic_write_text", "atomic_write_bytes", "atomic_write_json",
-           "jsonable", "data_dir", "DATA_VARIABLE", "MiB"]
+           "jsonable", "data_dir", "DATA_VARIABLE", "MiB", "PathLike"]
+
+#: What cdmp accepts as a file name: a ``str`` or an ``os.PathLike`` (e.g. ``pathlib.Path``).
+PathLike = str | os.PathLike[str]
 
 MiB = 1024 * 1024
 #: The environment variable that names the folder of the shared demonstration data.
 DATA_VARIABLE = "CDMP_DATA"
 
 
-def read_bytes(path, limit: int, what: str = "file", error=CdmpError) -> bytes:
+def read_bytes(path: PathLike, limit: int, what: str = "file", error: type[Exception] = CdmpError) -> bytes:
     """The content of ``path``, at most ``limit`` bytes, or ``error`` naming the file."""
     path = os.fspath(path)
     try:
@@ -41,7 +45,7 @@ def read_bytes(path, limit: int, what: str = "file", error=CdmpError) -> bytes:
     return raw
 
 
-def read_text(path, limit: int, what: str = "file", error=CdmpError) -> str:
+def read_text(path: PathLike, limit: int, what: str = "file", error: type[Exception] = CdmpError) -> str:
     """:func:`read_bytes` decoded as UTF-8 (a leading byte-order mark is dropped)."""
     raw = read_bytes(path, limit, what, error)
     try:
@@ -69,7 +73,7 @@ def data_dir(required: bool = True) -> Path | None:
     return None
 
 
-def jsonable(o, keep_inf: bool = False):
+def jsonable(o: Any, keep_inf: bool = False) -> Any:
     """``o`` with NumPy arrays and scalars turned into plain JSON values (recursively).
 
     Non-finite floats become ``None`` (NaN, and inf unless ``keep_inf``) or the strings
@@ -104,7 +108,7 @@ def _umask() -> int:
     return m
 
 
-def atomic_write_bytes(path, data: bytes) -> None:
+def atomic_write_bytes(path: PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
@@ -125,11 +129,11 @@ def atomic_write_bytes(path, data: bytes) -> None:
         raise
 
 
-def atomic_write_text(path, text: str) -> None:
+def atomic_write_text(path: PathLike, text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def atomic_write_json(path, obj) -> None:
+def atomic_write_json(path: PathLike, obj: Any) -> None:
     """Write ``obj`` as indented JSON to ``path`` atomically (NaN/inf are rejected)."""
     atomic_write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")

@@ -6,6 +6,7 @@ import itertools
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
+import numpy.typing as npt
 
 from .errors import InvalidParameterError
 from .validate import number, vector
@@ -114,7 +115,7 @@ class Envelope:
             raise InvalidParameterError(f"goal_rotation must be <= pi rad, got {self.goal_rotation}")
         object.__setattr__(self, "samples", tuple(dict(s) for s in self.samples))
 
-    def vertices(self, nominal_start, nominal_goal) -> list[dict]:
+    def vertices(self, nominal_start: npt.ArrayLike, nominal_goal: npt.ArrayLike) -> list[dict]:
         """Corner scenarios: every combination of box corners and time-scale extremes.
 
         Each scenario is ``{"start_position", "goal_position", "time_scale"}``.
@@ -133,7 +134,8 @@ class Envelope:
                     out.append({"start_position": p0, "goal_position": g, "time_scale": k})
         return out
 
-    def sample(self, rng, n, nominal_start, nominal_goal) -> list[dict]:
+    def sample(self, rng: np.random.Generator, n: int, nominal_start: npt.ArrayLike,
+               nominal_goal: npt.ArrayLike) -> list[dict]:
         """``n`` uniform random scenarios from inside the boxes and the time-scale range."""
         def draw(box, nominal):
             if box is None:

@@ -22,7 +22,10 @@ no ``0/0``.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+import numpy.typing as npt
 
 __all__ = [
     "identity",
@@ -47,6 +50,13 @@ __all__ = [
 #: Below this squared angle the series expansions are used (their truncation
 #: error is below 1e-19 there).
 SMALL_ANGLE_SQ = 1e-6
+
+#: A quaternion argument or result of the two-back-end functions: NumPy array (..., 4) or
+#: CasADi expression (4, 1) (``SX``/``MX``; a list or tuple is taken as a NumPy array).
+QuatLike = Any
+#: A 3-vector argument or result of the same functions (rotation vectors, ``log``, ``rotate``):
+#: NumPy array (..., 3) or CasADi expression (3, 1).
+Vec3Like = Any
 
 
 def _is_casadi(q) -> bool:
@@ -103,7 +113,7 @@ def identity() -> np.ndarray:
     return np.array([1.0, 0.0, 0.0, 0.0])
 
 
-def multiply(a, b):
+def multiply(a: QuatLike, b: QuatLike) -> QuatLike:
     """Hamilton product ``a * b`` (apply ``b`` first, then ``a``)."""
     o = _ops(a if _is_casadi(a) else b)
     aw, ax, ay, az = o.comps(a)
@@ -116,14 +126,14 @@ def multiply(a, b):
     ])
 
 
-def conjugate(q):
+def conjugate(q: QuatLike) -> QuatLike:
     """``[w, -x, -y, -z]``: the inverse of a unit quaternion."""
     o = _ops(q)
     w, x, y, z = o.comps(q)
     return o.stack([w, -x, -y, -z])
 
 
-def normalize(q):
+def normalize(q: QuatLike) -> QuatLike:
     """``q / |q|``."""
     o = _ops(q)
     c = o.comps(q)
@@ -131,7 +141,7 @@ def normalize(q):
     return o.stack([ci / n for ci in c])
 
 
-def exp(v):
+def exp(v: Vec3Like) -> QuatLike:
     """Exponential of the pure quaternion ``(0, v)``: ``(cos|v|, sin|v| v/|v|)``.
 
     Parameters
@@ -153,7 +163,7 @@ def exp(v):
     return o.stack([cos, sinc * x, sinc * y, sinc * z])
 
 
-def log(q):
+def log(q: QuatLike) -> Vec3Like:
     """Logarithm of a unit quaternion on the hemisphere ``w >= 0``.
 
     Returns ``v`` (..., 3) with ``exp(v) = q`` up to sign and ``|v| <= pi/2``.
@@ -174,24 +184,24 @@ def log(q):
     return o.stack([k * x, k * y, k * z])
 
 
-def from_rotation_vector(r):
+def from_rotation_vector(r: Vec3Like) -> QuatLike:
     """Quaternion of the rotation vector ``r`` (axis times angle, rad): ``exp(r/2)``."""
     o = _ops(r)
     return exp(o.stack([c / 2.0 for c in o.comps(r)]))
 
 
-def to_rotation_vector(q):
+def to_rotation_vector(q: QuatLike) -> Vec3Like:
     """Rotation vector ``2 log(q)``, norm ``<= pi``."""
     o = _ops(q)
     return o.stack([2.0 * c for c in o.comps(log(q))])
 
 
-def log_error(qa, qb):
+def log_error(qa: QuatLike, qb: QuatLike) -> Vec3Like:
     """``2 log(qa * conj(qb))``: rotation vector from ``qb`` to ``qa`` (world frame)."""
     return to_rotation_vector(multiply(qa, conjugate(qb)))
 
 
-def rotate(q, v):
+def rotate(q: QuatLike, v: Vec3Like) -> Vec3Like:
     """Rotate the vector(s) ``v`` (..., 3) by the unit quaternion(s) ``q``."""
     o = _ops(q if _is_casadi(q) else v)
     vx, vy, vz = o.comps(v)
@@ -200,7 +210,7 @@ def rotate(q, v):
     return o.stack(o.comps(r)[1:])
 
 
-def to_matrix(q) -> np.ndarray:
+def to_matrix(q: npt.ArrayLike) -> np.ndarray:
     """Rotation matrix (..., 3, 3) of unit quaternion(s) (NumPy only)."""
     q = np.asarray(q, dtype=float)
     w, x, y, z = (q[..., i] for i in range(4))
@@ -211,7 +221,7 @@ def to_matrix(q) -> np.ndarray:
     ], -2)
 
 
-def from_matrix(R) -> np.ndarray:
+def from_matrix(R: npt.ArrayLike) -> np.ndarray:
     """Unit quaternion (w >= 0) of rotation matrix (..., 3, 3) (NumPy only, Shepperd's method)."""
     R = np.asarray(R, dtype=float)
     flat = R.reshape(-1, 3, 3)
@@ -237,7 +247,7 @@ def from_matrix(R) -> np.ndarray:
     return normalize(out).reshape(R.shape[:-2] + (4,))
 
 
-def make_continuous(q) -> tuple[np.ndarray, int]:
+def make_continuous(q: npt.ArrayLike) -> tuple[np.ndarray, int]:
     """Flip signs along a sequence (T, 4) so consecutive quaternions lie in one hemisphere.
 
     Returns
@@ -256,7 +266,7 @@ def make_continuous(q) -> tuple[np.ndarray, int]:
     return q, int(np.count_nonzero(flips))
 
 
-def slerp(q0, q1, s):
+def slerp(q0: npt.ArrayLike, q1: npt.ArrayLike, s: npt.ArrayLike) -> np.ndarray:
     """Spherical linear interpolation from ``q0`` (s=0) to ``q1`` (s=1) along the short arc.
 
     ``s`` may be an array (S,); returns (S, 4) then.
@@ -270,18 +280,18 @@ def slerp(q0, q1, s):
     return multiply(exp(s[..., None] * r), q0)
 
 
-def to_xyzw(q) -> np.ndarray:
+def to_xyzw(q: npt.ArrayLike) -> np.ndarray:
     """``[w, x, y, z]`` -> Pinocchio / Eigen / SciPy order ``[x, y, z, w]``."""
     q = np.asarray(q, dtype=float)
     return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
 
 
-def from_xyzw(q) -> np.ndarray:
+def from_xyzw(q: npt.ArrayLike) -> np.ndarray:
     """Pinocchio / Eigen / SciPy order ``[x, y, z, w]`` -> ``[w, x, y, z]``."""
     q = np.asarray(q, dtype=float)
     return np.concatenate([q[..., 3:], q[..., :3]], axis=-1)
 
 
-def angle_between(qa, qb) -> np.ndarray:
+def angle_between(qa: npt.ArrayLike, qb: npt.ArrayLike) -> np.ndarray:
     """Geodesic angle (rad, in [0, pi]) between rotations, vectorised (NumPy)."""
     return np.linalg.norm(log_error(qa, qb), axis=-1)

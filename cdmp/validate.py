@@ -10,8 +10,11 @@ from __future__ import annotations
 import difflib
 import math
 import numbers
+from collections.abc import Collection
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from .errors import InvalidInputError, InvalidParameterError
 
@@ -25,8 +28,9 @@ def _say(name: str, msg: str) -> str:
     return f"{name} {msg}" if name else msg
 
 
-def number(v, name: str = "", *, positive=False, nonneg=False, integer=False, lo=None, hi=None,
-           unit: str = "", strict: bool = False, error=InvalidParameterError):
+def number(v: Any, name: str = "", *, positive: bool = False, nonneg: bool = False, integer: bool = False,
+           lo: float | None = None, hi: float | None = None, unit: str = "", strict: bool = False,
+           error: type[Exception] = InvalidParameterError) -> float:
     """``v`` as a finite ``float`` (``int`` with ``integer=True``) within the stated range.
 
     ``strict``: only real numbers are accepted (no strings, no booleans); otherwise anything
@@ -58,7 +62,8 @@ def number(v, name: str = "", *, positive=False, nonneg=False, integer=False, lo
     return x
 
 
-def vector(v, n: int, name: str = "", default=None, *, strict: bool = False, error=InvalidInputError):
+def vector(v: npt.ArrayLike | None, n: int, name: str = "", default: npt.ArrayLike | None = None, *,
+           strict: bool = False, error: type[Exception] = InvalidInputError) -> np.ndarray | None:
     """``n`` finite numbers as a float array (a copy); ``None`` gives ``default`` (or None)."""
     if v is None:
         return None if default is None else np.array(default, dtype=float)
@@ -79,8 +84,9 @@ def vector(v, n: int, name: str = "", default=None, *, strict: bool = False, err
     return a
 
 
-def unit_quaternion(q, name: str = "", default=None, *, tol: float = UNIT_TOL, strict: bool = False,
-                    error=InvalidInputError):
+def unit_quaternion(q: npt.ArrayLike | None, name: str = "", default: npt.ArrayLike | None = None, *,
+                    tol: float = UNIT_TOL, strict: bool = False,
+                    error: type[Exception] = InvalidInputError) -> np.ndarray | None:
     """A unit quaternion ``[w, x, y, z]`` (normalised when its norm is within ``tol`` of 1)."""
     a = vector(q, 4, name, default, strict=strict, error=error)
     if a is None:
@@ -92,7 +98,7 @@ def unit_quaternion(q, name: str = "", default=None, *, tol: float = UNIT_TOL, s
     return a / nrm
 
 
-def choice(v, options, name: str = "", *, error=InvalidParameterError):
+def choice(v: Any, options: Collection[Any], name: str = "", *, error: type[Exception] = InvalidParameterError) -> str:
     """``v`` if it is one of ``options``; otherwise an error that lists them (and the nearest)."""
     if isinstance(v, str) and v in options:
         return v

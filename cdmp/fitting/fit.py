@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -15,13 +16,16 @@ from ..model.primitive import CompositeDMP
 from ..validate import choice, number
 from .targets import basis_layout, fit_gd, fit_lstsq, forcing_targets, rmse, scaling_mask
 
+if TYPE_CHECKING:
+    from ..limits import Envelope, Limits
+
 __all__ = ["fit"]
 
 
-def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits=None, time_scale=1.0,
-        envelope=None, *, objective: str = "forcing", end_weight: float = 0.0, epochs: int = 300,
-        lr_position: float = 0.1, lr_orientation: float = 0.15, nlp_options: dict | None = None,
-        **dmp_params) -> CompositeDMP:
+def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits: Limits | dict | None = None,
+        time_scale: float = 1.0, envelope: Envelope | None = None, *, objective: str = "forcing",
+        end_weight: float = 0.0, epochs: int = 300, lr_position: float = 0.1, lr_orientation: float = 0.15,
+        nlp_options: dict | None = None, **dmp_params: Any) -> CompositeDMP:
     """Fit a composite DMP to one demonstration.
 
     Parameters

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from .. import quaternion as Q
 from ..demonstration import Demonstration
@@ -16,7 +17,7 @@ from ..model.primitive import CompositeDMP
 __all__ = ["basis_layout", "scaling_mask", "forcing_targets", "fit_lstsq", "fit_gd", "rmse", "reproduction_rmse"]
 
 
-def rmse(residual) -> float:
+def rmse(residual: npt.ArrayLike) -> float:
     """Root mean square of every entry of ``residual``: ``sqrt(mean(r²))`` (the one RMSE of cdmp;
     pass per-sample error norms or angles for a vector RMSE)."""
     return float(np.sqrt(np.mean(np.square(residual))))
@@ -46,7 +47,7 @@ def reproduction_rmse(model: CompositeDMP, demo: Demonstration, time_scale: floa
     return rp, rmse(Q.angle_between(q, demo.orientation))
 
 
-def basis_layout(params: DMPParams):
+def basis_layout(params: DMPParams) -> tuple[np.ndarray, np.ndarray]:
     """Centres ``c_i = exp(-alpha_x (i-1)/(N-1))`` and widths from neighbour spacing."""
     N = params.n_basis
     c = np.exp(-params.alpha_x * np.arange(N) / (N - 1))
@@ -55,11 +56,11 @@ def basis_layout(params: DMPParams):
     return c, h
 
 
-def scaling_mask(disp, tol):
+def scaling_mask(disp: npt.ArrayLike, tol: float) -> np.ndarray:
     return (np.abs(disp) >= tol).astype(float)
 
 
-def forcing_targets(model: CompositeDMP, demo: Demonstration):
+def forcing_targets(model: CompositeDMP, demo: Demonstration) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Phases and forcing-term targets of a demonstration (paper eqs. 27-28, signs of DESIGN §1).
 
     Returns
@@ -85,13 +86,13 @@ def forcing_targets(model: CompositeDMP, demo: Demonstration):
     return x, F_p, F_o
 
 
-def fit_lstsq(Phi, F, ridge):
+def fit_lstsq(Phi: np.ndarray, F: np.ndarray, ridge: float) -> np.ndarray:
     A = Phi.T @ Phi
     lam = ridge * np.trace(A) / A.shape[0]
     return np.linalg.solve(A + lam * np.eye(A.shape[0]), Phi.T @ F).T    # (D, N)
 
 
-def fit_gd(Phi, F, lr, epochs, momentum=0.9):
+def fit_gd(Phi: np.ndarray, F: np.ndarray, lr: npt.ArrayLike, epochs: int, momentum: float = 0.9) -> np.ndarray:
     """The paper's RBFNN gradient descent on the eq. 29 error (full batch, Nesterov momentum).
 
     Minimises ``E(w) = 1/(2T) sum_k (f_d,k - w.phi_k)^2`` per degree of freedom with

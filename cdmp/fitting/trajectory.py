@@ -31,10 +31,17 @@ uniform grid first; the rollout step of the fit is then that grid's.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ..errors import InvalidParameterError
 from .targets import rmse
+
+if TYPE_CHECKING:
+    from ..demonstration import Demonstration
+    from ..model.params import DMPParams
+    from ..model.primitive import CompositeDMP
 
 __all__ = ["fit_trajectory_weights", "rk4_affine", "axis_system", "MAX_GRID"]
 
@@ -42,7 +49,7 @@ __all__ = ["fit_trajectory_weights", "rk4_affine", "axis_system", "MAX_GRID"]
 MAX_GRID = 10_001
 
 
-def rk4_affine(A: np.ndarray, B: np.ndarray, h: float):
+def rk4_affine(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """One classical RK4 step of ``s' = A s + B u(t)`` with ``u`` given at the four stages.
 
     Returns ``M`` (n, n) and ``C`` (n, 4) with ``s_next = M s + C [u1, u2, u3, u4]`` exactly.
@@ -61,7 +68,7 @@ def rk4_affine(A: np.ndarray, B: np.ndarray, h: float):
     return M, C
 
 
-def axis_system(params, tau: float) -> tuple[np.ndarray, np.ndarray]:
+def axis_system(params: DMPParams, tau: float) -> tuple[np.ndarray, np.ndarray]:
     """``A``, ``B`` of one error axis ``[e, z]' = A [e, z] + B u`` at constant τ (DESIGN §1).
 
     A small copy of the model's linear part, tied to :func:`cdmp.model.symbolic.build` by a
@@ -97,7 +104,9 @@ def _grid(demo):
     return np.linspace(0.0, t[-1], min(demo.n_samples, MAX_GRID)), False
 
 
-def fit_trajectory_weights(model, demo, ridge: float, Phi_demo=None, end_weight: float = 0.0):
+def fit_trajectory_weights(model: CompositeDMP, demo: Demonstration, ridge: float,
+                           Phi_demo: np.ndarray | None = None,
+                           end_weight: float = 0.0) -> tuple[np.ndarray, np.ndarray | None, dict]:
     """Weights minimising the reproduction's squared error (see the module docstring).
 
     Parameters

@@ -31,9 +31,11 @@ import subprocess
 import tempfile
 import threading
 import warnings
+from collections.abc import Callable, Sequence
 
 import casadi as ca
 import numpy as np
+import numpy.typing as npt
 
 from ..errors import CdmpWarning, CompilationError
 
@@ -136,11 +138,11 @@ class CompiledFunction:
         self._w_p = self._w.ctypes.data
         self.backend = "compiled"
 
-    def new_outputs(self):
+    def new_outputs(self) -> list[np.ndarray]:
         """Preallocated output buffers (Fortran order) for :meth:`call_into`."""
         return [np.zeros(s, order="F") for s in self.out_shapes]
 
-    def call_into(self, inputs, outputs) -> None:
+    def call_into(self, inputs: Sequence[np.ndarray], outputs: Sequence[np.ndarray]) -> None:
         """Evaluate into preallocated ``outputs``; inputs must be contiguous float64 arrays.
 
         With the compiled backend this is one C call and no allocation.
@@ -159,7 +161,7 @@ class CompiledFunction:
             for r, o in zip(outputs, outs):
                 r[...] = np.asarray(o.full()).reshape(r.shape, order="F")
 
-    def bind(self, inputs, outputs):
+    def bind(self, inputs: Sequence[np.ndarray], outputs: Sequence[np.ndarray]) -> Callable[[], None]:
         """A zero-argument callable evaluating ``inputs`` -> ``outputs`` (fixed buffers).
 
         The pointers are taken once, so a call costs one C call (~0.3 µs of overhead).
@@ -185,7 +187,7 @@ class CompiledFunction:
                 raise FloatingPointError(f"{self.name}: evaluation failed")
         return call
 
-    def __call__(self, *inputs):
+    def __call__(self, *inputs: npt.ArrayLike) -> tuple[np.ndarray, ...]:
         ins = []
         for a, s in zip(inputs, self.in_shapes):
             a = np.asarray(a, dtype=float)

@@ -15,13 +15,18 @@ an ``int``), so adding an entry changes one line here and nothing else.
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from ..choices import BASES, SPATIAL_SCALINGS
 from ..errors import InvalidParameterError
+
+if TYPE_CHECKING:
+    import casadi as ca
 
 __all__ = ["Layout", "Structure", "ParamLayout", "SCALARS"]
 
@@ -39,7 +44,7 @@ class Layout:
 
     __slots__ = ("slices", "size", "_names")
 
-    def __init__(self, items):
+    def __init__(self, items: Iterable[tuple[str, int]]):
         self.slices: dict[str, slice] = {}
         k = 0
         for name, n in items:
@@ -54,7 +59,7 @@ class Layout:
     def __contains__(self, name: str) -> bool:
         return name in self.slices
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[str]:
         return iter(self._names)
 
     def __len__(self) -> int:
@@ -80,11 +85,11 @@ class Layout:
         s = self.slices[name]
         return s.stop - s.start
 
-    def split(self, v) -> dict:
+    def split(self, v: np.ndarray | ca.SX | ca.MX) -> dict[str, Any]:
         """Named views (NumPy) or sub-expressions (CasADi) of ``v``; scalars as single entries."""
         return {n: (v[s.start] if s.stop - s.start == 1 else v[s]) for n, s in self.slices.items()}
 
-    def pack(self, **values) -> np.ndarray:
+    def pack(self, **values: Any) -> np.ndarray:
         """Flat vector from named values (every entry required)."""
         out = np.zeros(self.size)
         for name, s in self.slices.items():

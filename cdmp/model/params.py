@@ -75,6 +75,6 @@ class DMPParams:
         set_("tau_adaptation", bool(self.tau_adaptation))
 
     @classmethod
-    def names(cls):
+    def names(cls) -> list[str]:
         return [f.name for f in fields(cls)]
 

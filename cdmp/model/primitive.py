@@ -12,10 +12,11 @@ import json
 from dataclasses import asdict
 
 import numpy as np
+import numpy.typing as npt
 
 from .. import quaternion as Q
 from ..errors import InvalidInputError, InvalidParameterError, ModelFileError
-from ..io import MiB, atomic_write_json, jsonable, read_text
+from ..io import MiB, PathLike, atomic_write_json, jsonable, read_text
 from ..validate import number, unit_quaternion, vector
 from .compiled import CompiledFunction, compile_function
 from .layout import Structure
@@ -47,9 +48,12 @@ class CompositeDMP:
     fit_info : dict (method, seconds, forcing-term RMSE, ...)
     """
 
-    def __init__(self, params: DMPParams, weights_position, weights_orientation, centers, widths,
-                 tau_d, start_position, goal_position, start_orientation=None, goal_orientation=None,
-                 mask_position=None, mask_orientation=None, fit_info=None):
+    def __init__(self, params: DMPParams, weights_position: npt.ArrayLike,
+                 weights_orientation: npt.ArrayLike | None, centers: npt.ArrayLike, widths: npt.ArrayLike,
+                 tau_d: float, start_position: npt.ArrayLike, goal_position: npt.ArrayLike,
+                 start_orientation: npt.ArrayLike | None = None, goal_orientation: npt.ArrayLike | None = None,
+                 mask_position: npt.ArrayLike | None = None, mask_orientation: npt.ArrayLike | None = None,
+                 fit_info: dict | None = None):
         self.params = params
         self.weights_position = np.asarray(weights_position, float).reshape(3, params.n_basis)
         self.weights_orientation = (None if weights_orientation is None else
@@ -81,7 +85,7 @@ class CompositeDMP:
         """The :class:`cdmp.model.SymbolicModel` of this model's structure."""
         return build(self.structure)
 
-    def demo_displacement(self):
+    def demo_displacement(self) -> tuple[np.ndarray, np.ndarray | None]:
         """``g_d - p_0d`` and (with orientation) ``2 log(q_gd * conj(q_0d))``."""
         dp = self.goal_position - self.start_position
         if not self.has_orientation:
@@ -92,8 +96,10 @@ class CompositeDMP:
             memo = self._do_memo = (key, Q.log_error(self.goal_orientation, self.start_orientation))
         return dp, memo[1].copy()
 
-    def param_vector(self, start_position=None, start_orientation=None, time_scale=1.0,
-                     weights_position=None, weights_orientation=None) -> np.ndarray:
+    def param_vector(self, start_position: npt.ArrayLike | None = None,
+                     start_orientation: npt.ArrayLike | None = None, time_scale: float = 1.0,
+                     weights_position: npt.ArrayLike | None = None,
+                     weights_orientation: npt.ArrayLike | None = None) -> np.ndarray:
         """The flat parameter vector ``P`` of :mod:`cdmp.model` for a run from the given start."""
         k = number(time_scale, "time_scale (kappa)", positive=True)
         pr = self.params
@@ -127,8 +133,9 @@ class CompositeDMP:
         return _COMPILED[key]
 
     # ------------------------------------------------------------------ rollout
-    def goal_sequence(self, t, goal_position, goal_orientation, goal_velocity, goal_angular_velocity,
-                      goal_motion_duration, dt):
+    def goal_sequence(self, t: np.ndarray, goal_position: np.ndarray, goal_orientation: np.ndarray | None,
+                      goal_velocity: np.ndarray, goal_angular_velocity: np.ndarray | None,
+                      goal_motion_duration: float | None, dt: float) -> np.ndarray:
         """Goal inputs ``U`` (n_goal, T) at times ``t`` for a goal moving at constant velocity
         for ``goal_motion_duration`` s, then still. The velocity of the step that crosses the
         stop is the average over that step, so ``g[k+1] = g[k] + g'[k] dt`` exactly."""
@@ -154,10 +161,12 @@ class CompositeDMP:
             U[G["angular_velocity"]] = goal_angular_velocity[:, None] * frac
         return U
 
-    def rollout(self, start_position=None, start_orientation=None, goal_position=None,
-                goal_orientation=None, time_scale=1.0, goal_velocity=None, goal_angular_velocity=None,
-                goal_motion_duration=None, duration=None, dt=0.001, start_velocity=None,
-                start_angular_velocity=None) -> Trajectory:
+    def rollout(self, start_position: npt.ArrayLike | None = None, start_orientation: npt.ArrayLike | None = None,
+                goal_position: npt.ArrayLike | None = None, goal_orientation: npt.ArrayLike | None = None,
+                time_scale: float = 1.0, goal_velocity: npt.ArrayLike | None = None,
+                goal_angular_velocity: npt.ArrayLike | None = None, goal_motion_duration: float | None = None,
+                duration: float | None = None, dt: float = 0.001, start_velocity: npt.ArrayLike | None = None,
+                start_angular_velocity: npt.ArrayLike | None = None) -> Trajectory:
         """Roll the DMP out from a start pose toward a (possibly moving) goal.
 
         Parameters
@@ -216,7 +225,8 @@ class CompositeDMP:
             raise InvalidInputError("the rollout diverged (non-finite values); check dt and the gains")
         return self._trajectory(t, Y, U)
 
-    def roll(self, s, U, dt, P, states: bool = False):
+    def roll(self, s: npt.ArrayLike, U: np.ndarray, dt: float, P: npt.ArrayLike,
+             states: bool = False) -> tuple[np.ndarray, ...]:
         """Run the compiled RK4 step over the goal inputs ``U`` from the state ``s``.
 
         Parameters
@@ -274,11 +284,11 @@ class CompositeDMP:
                           goal_orientation=U[G["orientation"]].T.copy() if ori else None)
 
     # ------------------------------------------------------------------ forcing terms
-    def phase(self, t, time_scale=1.0):
+    def phase(self, t: npt.ArrayLike, time_scale: float = 1.0) -> np.ndarray:
         """Phase ``x(t) = exp(-alpha_x t / (kappa tau_d))`` for a fixed tau."""
         return np.exp(-self.params.alpha_x * np.asarray(t, float) / (time_scale * self.tau_d))
 
-    def basis_matrix(self, x) -> np.ndarray:
+    def basis_matrix(self, x: npt.ArrayLike) -> np.ndarray:
         """``Phi[k, i] = phi_i(x_k)`` from the symbolic model's basis, (T, N)."""
         x = np.asarray(x, float).ravel()
         n = x.size
@@ -292,7 +302,7 @@ class CompositeDMP:
             f.call_into((xp[a:a + CHUNK], P), (out[:, a:a + CHUNK],))
         return out[:, :n].T                                      # (T, N), C-contiguous
 
-    def forcing(self, x):
+    def forcing(self, x: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray | None]:
         """Learned forcing terms at phases ``x``: ``f_p`` (T, 3), ``f_o`` (T, 3) or None."""
         Phi = self.basis_matrix(x)
         fo = None if not self.has_orientation else Phi @ self.weights_orientation.T
@@ -312,12 +322,12 @@ class CompositeDMP:
              "fit_info": jsonable(self.fit_info)}
         return d
 
-    def save(self, path) -> None:
+    def save(self, path: PathLike) -> None:
         """Write the model as versioned JSON, atomically."""
         atomic_write_json(path, self.to_dict())
 
     @classmethod
-    def from_dict(cls, d, source="model") -> CompositeDMP:
+    def from_dict(cls, d: dict, source: str = "model") -> CompositeDMP:
         if not isinstance(d, dict) or d.get("format") != FORMAT:
             raise ModelFileError(f"{source}: not a cdmp model file (format must be {FORMAT!r})")
         if d.get("version") != VERSION:
@@ -348,7 +358,7 @@ class CompositeDMP:
         return m
 
     @classmethod
-    def load(cls, path) -> CompositeDMP:
+    def load(cls, path: PathLike) -> CompositeDMP:
         """Read a model written by :meth:`save`; validates format, version, shapes and values."""
         text = read_text(path, MAX_MODEL_BYTES, "model file", ModelFileError)
         try:
@@ -359,7 +369,7 @@ class CompositeDMP:
             raise ModelFileError(f"{path}: not a cdmp model file ({type(e).__name__})") from None
         return cls.from_dict(d, source=str(path))
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         kind = "composite" if self.has_orientation else "position-only"
         return (f"CompositeDMP({kind}, N={self.params.n_basis}, tau_d={self.tau_d:g} s, "
                 f"fit={self.fit_info.get('method', '?')})")

@@ -10,7 +10,7 @@ import numpy as np
 
 from .. import quaternion as Q
 from ..errors import InvalidInputError
-from ..io import MiB, atomic_write_text, read_text
+from ..io import MiB, PathLike, atomic_write_text, read_text
 
 __all__ = ["Trajectory", "CSV_COLUMNS", "MAX_CSV_ROWS"]
 
@@ -68,7 +68,7 @@ class Trajectory:
             return 0.0
         return float(Q.angle_between(self.orientation[-1], self.goal_orientation[-1]))
 
-    def to_csv(self, path) -> None:
+    def to_csv(self, path: PathLike) -> None:
         """Write every field (and the tracked goal) as CSV, atomically; read back by :meth:`from_csv`.
 
         Columns ``t, x, y, z, vx, vy, vz, ax, ay, az[, qw, qx, qy, qz, wx, wy, wz, dwx, dwy,
@@ -86,7 +86,7 @@ class Trajectory:
         atomic_write_text(path, buf.getvalue())
 
     @classmethod
-    def from_csv(cls, path) -> Trajectory:
+    def from_csv(cls, path: PathLike) -> Trajectory:
         """Read a file written by :meth:`to_csv`; :class:`~cdmp.InvalidInputError` names what is wrong."""
         path = os.fspath(path)
         text = read_text(path, MAX_CSV_BYTES, "trajectory file", InvalidInputError)
