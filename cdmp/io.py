@@ -135,5 +135,11 @@ def atomic_write_text(path: PathLike, text: str) -> None:
 
 
 def atomic_write_json(path: PathLike, obj: Any) -> None:
-    """Write ``obj`` as indented JSON to ``path`` atomically (NaN/inf are rejected)."""
-    atomic_write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
+    """Write ``obj`` as indented JSON to ``path`` atomically (NaN/inf are rejected: pass it
+    through :func:`jsonable` first); nothing is written when it cannot be encoded."""
+    try:
+        text = json.dumps(obj, indent=2, allow_nan=False) + "\n"
+    except (TypeError, ValueError) as e:
+        raise CdmpError(f"{os.fspath(path)}: cannot be written as JSON ({e}); "
+                        "convert the values with cdmp.io.jsonable") from e
+    atomic_write_text(path, text)

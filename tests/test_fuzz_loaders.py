@@ -94,9 +94,7 @@ def test_atomic_write_keeps_usual_permissions_and_no_temp_files(tmp_path):
     os.umask(umask)
     assert mode == 0o666 & ~umask
     assert [p.name for p in target.parent.iterdir()] == ["r.json"]
-    try:
-        atomic_write_json(target, {"bad": float("nan")})      # refused: nothing half-written
-    except ValueError:
-        pass
+    with pytest.raises(cdmp.CdmpError, match="jsonable"):     # refused: nothing half-written
+        atomic_write_json(target, {"bad": float("nan")})
     assert target.read_text().strip() == '{\n  "a": 1\n}'
     assert [p.name for p in target.parent.iterdir()] == ["r.json"]

@@ -37,7 +37,7 @@ import casadi as ca
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import CdmpWarning, CompilationError
+from ..errors import CdmpWarning, CompilationError, EvaluationError, InvalidInputError
 
 __all__ = ["CompiledFunction", "compile_function", "cache_dir", "compiler", "forget_loaded"]
 
@@ -154,7 +154,7 @@ class CompiledFunction:
             for i, r in enumerate(outputs):
                 res[i] = r.ctypes.data
             if self._f(arg, res, self._iw_p, self._w_p, 0):
-                raise FloatingPointError(f"{self.name}: evaluation failed")
+                raise EvaluationError(f"{self.name}: evaluation failed (non-finite or invalid inputs)")
         else:
             outs = self.fn.call([ca.DM(np.asarray(a).reshape(s, order="F")) for a, s in
                                  zip(inputs, self.in_shapes)])
@@ -173,7 +173,7 @@ class CompiledFunction:
         res = (ctypes.c_void_p * len(self._res))()
         for i, a in enumerate(inputs):
             if not (a.flags.f_contiguous and a.dtype == np.float64):
-                raise ValueError("bind needs contiguous float64 buffers")
+                raise InvalidInputError("bind needs contiguous float64 buffers")
             arg[i] = a.ctypes.data
         for i, r in enumerate(outputs):
             res[i] = r.ctypes.data
@@ -184,7 +184,7 @@ class CompiledFunction:
 
         def call(_keep=keep):
             if f(arg, res, iwp, wp, 0):
-                raise FloatingPointError(f"{self.name}: evaluation failed")
+                raise EvaluationError(f"{self.name}: evaluation failed (non-finite or invalid inputs)")
         return call
 
     def __call__(self, *inputs: npt.ArrayLike) -> tuple[np.ndarray, ...]:
@@ -195,7 +195,7 @@ class CompiledFunction:
                 if a.size == 1:
                     a = np.full(s, float(a.ravel()[0]))
                 else:
-                    raise ValueError(f"{self.name}: input of size {a.size}, expected {s}")
+                    raise InvalidInputError(f"{self.name}: input of size {a.size}, expected {s}")
             ins.append(np.asfortranarray(a.reshape(s, order="F")))
         outs = self.new_outputs()
         self.call_into(ins, outs)

@@ -73,7 +73,7 @@ class Layout:
         """Position of a scalar entry."""
         s = self.slices[name]
         if s.stop - s.start != 1:
-            raise KeyError(f"{name!r} is not a scalar entry (length {s.stop - s.start})")
+            raise InvalidParameterError(f"{name!r} is not a scalar entry (length {s.stop - s.start})")
         return s.start
 
     def span(self, name: str) -> tuple[int, int]:

@@ -32,6 +32,7 @@ from functools import lru_cache
 import casadi as ca
 
 from .. import quaternion as Q
+from ..errors import InvalidParameterError
 from .layout import ParamLayout, Structure
 
 __all__ = ["SymbolicModel", "build"]
@@ -40,7 +41,7 @@ __all__ = ["SymbolicModel", "build"]
 def _stack(layout, parts: dict):
     """``vertcat`` of named parts in the layout's order (every entry, nothing else)."""
     if set(parts) != set(layout):
-        raise KeyError(f"parts {sorted(parts)} do not match the layout {list(layout)}")
+        raise InvalidParameterError(f"parts {sorted(parts)} do not match the layout {list(layout)}")
     return ca.vertcat(*(parts[k] for k in layout))
 
 
