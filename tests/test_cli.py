@@ -333,10 +333,11 @@ def test_fuzz_trajectory_loader_only_cdmp_errors(tmp_path, text):
 
 
 # =========================================================================== pluggable stages
-# cdmp.Planner and cdmp.certify are developed separately; these tests drive the adapters
-# (report.planner_planner, report.library_certifier) through stand-ins with the fixed API of
-# DESIGN §3, built on the model's own compiled step function, so that swapping in the real ones
-# is a one-line change that is already exercised.
+# The planner and certifier stages are plain functions passed to plan_stage/certify_stage/solve.
+# These tests drive the adapters (report.planner_planner, report.library_certifier) with stand-ins
+# of the DESIGN §3 API passed explicitly: a planner class built on the model's own compiled step
+# function (no filter), and a certify function that records its calls.
+import functools  # noqa: E402
 from types import SimpleNamespace  # noqa: E402
 
 from cdmp.app import report  # noqa: E402
@@ -353,36 +354,37 @@ class StepPlanner:
         self.s = None
 
     def reset(self, position, orientation=None):
-        self.pose = np.asarray(position, float) if orientation is None else np.concatenate(
-            [position, orientation])
+        st = self.model.structure
+        self.pose = st.pose.pack(position=position, **({} if orientation is None else {"orientation": orientation}))
+        self.twist = np.zeros(st.twist.size)                       # start at rest
         self.s = None
 
     def step(self, goal_position, goal_orientation=None, goal_velocity=None, goal_angular_velocity=None):
+        st = self.model.structure
         ori = self.model.has_orientation
-        u = np.concatenate([goal_position, goal_velocity] +
-                           ([goal_orientation, goal_angular_velocity] if ori else []))
+        u = st.goal.pack(position=goal_position, velocity=goal_velocity,
+                         **({"orientation": goal_orientation, "angular_velocity": goal_angular_velocity}
+                            if ori else {}))
         if self.s is None:
-            (self.s,) = self.model.compiled("init_state")(self.pose, np.zeros(6 if ori else 3), u, self.P)
+            (self.s,) = self.model.compiled("init_state")(self.pose, self.twist, u, self.P)
             self.s = self.s.ravel()
         s_next, y = self.step_fn(self.s, u, self.dt, self.P)
-        y = y.ravel()
-        sl = cdmp.model.layout.OUTPUT_NAMES(ori)
-        get = lambda k: y[sl[k][0]:sl[k][1]]  # noqa: E731
+        y = st.output.split(y.ravel())
         self.s = s_next.ravel()
-        return SimpleNamespace(position=get("position"), velocity=get("velocity"),
-                               orientation=get("orientation") if ori else None,
-                               angular_velocity=get("angular_velocity") if ori else None,
-                               tau=float(get("tau")[0]), phase=float(get("phase")[0]))
+        return SimpleNamespace(position=y["position"], velocity=y["velocity"],
+                               orientation=y["orientation"] if ori else None,
+                               angular_velocity=y["angular_velocity"] if ori else None,
+                               tau=float(y["tau"]), phase=float(y["phase"]))
 
 
 @pytest.mark.parametrize("name", ["paper_fig7", "paper_fig4"])
-def test_planner_adapter_reproduces_the_rollout(monkeypatch, name):
-    monkeypatch.setattr(cdmp, "Planner", StepPlanner, raising=False)
+def test_planner_adapter_reproduces_the_rollout(name):
     problem = builtin_problem(name, ["task.dt=0.002", "task.duration=6.0"])
     demo = problem.load_demonstration()
     model = cdmp.fit(demo, **problem.dmp_params())
     limits = problem.make_limits()
-    a, sec_a = report.plan_stage(model, problem, limits, planner=report.planner_planner)
+    stepped = functools.partial(report.planner_planner, planner_class=StepPlanner)
+    a, sec_a = report.plan_stage(model, problem, limits, planner=stepped)
     b, sec_b = report.plan_stage(model, problem, limits, planner=report.rollout_planner)
     assert sec_a["method"] == "planner" and sec_b["method"] == "rollout"
     np.testing.assert_allclose(a.t, b.t)
@@ -397,7 +399,15 @@ def test_planner_adapter_reproduces_the_rollout(monkeypatch, name):
         assert sec_a[k] == pytest.approx(sec_b[k], abs=1e-9)
 
 
-def test_library_certifier_adapter(monkeypatch):
+def test_default_planner_is_the_filtered_planner():
+    """plan_stage without a planner steps cdmp.Planner with the task's filter (reported as such)."""
+    problem = builtin_problem("paper_fig4", ["task.dt=0.005", "task.duration=5.0"])
+    model = cdmp.fit(problem.load_demonstration(), **problem.dmp_params())
+    _, sec = report.plan_stage(model, problem, problem.make_limits())
+    assert sec["method"] == "planner" and sec["filter"] == "qp"
+
+
+def test_library_certifier_adapter():
     """The adapter certifies the problem's task: nominal start/goal, dt, goal motion, and the
     filter; the goal speed of the envelope covers the task's moving goal."""
     seen = []
@@ -408,11 +418,11 @@ def test_library_certifier_adapter(monkeypatch):
                                peak={"linear_velocity": 0.2}, margin={"linear_velocity": 0.05},
                                worst_case={"goal_position": [0, 0, 0]})
 
-    monkeypatch.setattr(cdmp, "certify", fake_certify, raising=False)
     problem = builtin_problem("paper_fig7", ["task.dt=0.005"])
     model = cdmp.fit(problem.load_demonstration(), **problem.dmp_params())
     limits, env = problem.make_limits(), problem.make_envelope()
-    sec = report.certify_stage(model, problem, limits, env, None, certifier=report.library_certifier)
+    certifier = functools.partial(report.library_certifier, certify_fn=fake_certify)
+    sec = report.certify_stage(model, problem, limits, env, None, certifier=certifier)
     assert sec["holds"] is True and sec["method"] == "vertex-enumeration"
     assert sec["margin"] == {"linear_velocity": 0.05} and "seconds" in sec
     assert sec["dmp"]["holds"] is False                 # the unfiltered certificate, beside it
@@ -423,6 +433,23 @@ def test_library_certifier_adapter(monkeypatch):
         assert call["envelope"].goal_box is env.goal_box or np.allclose(call["envelope"].goal_box, env.goal_box)
         assert call["envelope"].goal_speed == pytest.approx(np.linalg.norm(problem.task["goal_velocity"]))
         assert np.allclose(call["nominal"]["goal_position"], problem.task["goal_position"])
+
+
+def test_solve_takes_its_stages_explicitly(tmp_path):
+    """solve(planner=, certifier=) uses the stages it is given, and says so in the report."""
+    problem = builtin_problem("paper_fig4", ["task.dt=0.005", "task.duration=5.0"])
+    rep = report.solve(problem, tmp_path, plots=False, planner=report.rollout_planner,
+                       certifier=report.nominal_rollout_check)
+    assert rep["plan"]["method"] == "rollout" and rep["plan"]["filter"].startswith("none")
+    assert rep["certificate"]["method"] == "nominal-rollout-check"
+    assert json.loads((tmp_path / "report.json").read_text())["plan"]["method"] == "rollout"
+
+
+def test_nominal_check_needs_problem_or_trajectory():
+    problem = builtin_problem("paper_fig4")
+    model = cdmp.fit(problem.load_demonstration(), n_basis=5)
+    with pytest.raises(cdmp.InvalidParameterError, match="problem or the trajectory"):
+        report.nominal_rollout_check(model, problem.make_limits())
 
 
 def test_nominal_check_margin_is_bound_minus_peak():

@@ -24,7 +24,7 @@ Names (:data:`DEMONSTRATIONS`):
     Composite: A -> B (0.32 m, bowed 6 cm) with 60 deg about an oblique axis and a 20 deg bump, 3 s.
 
 :data:`PROBLEMS` holds the matching default problems (as dicts in the problem-file layout of
-:mod:`cdmp.problem`); ``problems/paper_*.toml`` in the repository are the same problems as files.
+:mod:`cdmp.app.problem`); ``problems/paper_*.toml`` in the repository are the same problems as files.
 """
 
 from __future__ import annotations
@@ -36,12 +36,13 @@ import numpy as np
 from .. import quaternion as Q
 from ..demonstration import Demonstration
 from ..errors import ProblemError
+from ..validate import choice
 
 __all__ = ["DEMONSTRATIONS", "PROBLEMS", "DEFAULT_PROBLEM", "demonstration", "problem_dict",
            "minimum_jerk"]
 
 
-def minimum_jerk(u):
+def minimum_jerk(u: np.ndarray | float) -> np.ndarray:
     """Minimum-jerk time law ``s(u) = 10u^3 - 15u^4 + 6u^5`` on ``u in [0, 1]`` (clipped)."""
     u = np.clip(np.asarray(u, float), 0.0, 1.0)
     return u ** 3 * (10.0 - 15.0 * u + 6.0 * u * u)
@@ -95,12 +96,7 @@ DEMONSTRATIONS = {
 
 def demonstration(name: str) -> Demonstration:
     """The built-in synthetic demonstration ``name`` (a key of :data:`DEMONSTRATIONS`)."""
-    if name not in DEMONSTRATIONS:
-        import difflib
-        near = difflib.get_close_matches(str(name), DEMONSTRATIONS, n=1)
-        hint = f"; did you mean {near[0]!r}?" if near else ""
-        raise ProblemError(f"unknown built-in demonstration {name!r}{hint} "
-                           f"(available: {', '.join(DEMONSTRATIONS)})")
+    choice(name, tuple(DEMONSTRATIONS), "built-in demonstration", error=ProblemError)
     t, p, q = DEMONSTRATIONS[name][1]()
     return Demonstration(t, p, q)
 
@@ -153,6 +149,5 @@ DEFAULT_PROBLEM = "paper_fig7"
 
 def problem_dict(name: str = DEFAULT_PROBLEM) -> dict:
     """A deep copy of the built-in problem ``name`` (a key of :data:`PROBLEMS`)."""
-    if name not in PROBLEMS:
-        raise ProblemError(f"unknown built-in problem {name!r} (available: {', '.join(PROBLEMS)})")
+    choice(name, tuple(PROBLEMS), "built-in problem", error=ProblemError)
     return copy.deepcopy(PROBLEMS[name])

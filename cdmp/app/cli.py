@@ -20,10 +20,26 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import time
 import traceback
 import warnings
+from collections.abc import Sequence
+
+from .. import __version__
+from ..errors import CdmpError, ProblemError
+from ..io import atomic_write_json, jsonable
+from ..model.primitive import CompositeDMP
+from ..model.trajectory import Trajectory
+from .builtin import PROBLEMS
+from .certify_stage import certify_stage
+from .fit_stage import fit_stage
+from .plan_stage import plan_stage
+from .plot import save_report_figures
+from .problem import Problem, apply_overrides, builtin_problem, load_problem, problem_from_dict
+from .report import solve
+from .schema import ORIENTATION_TASK_FIELDS
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_INPUT", "EXIT_USAGE", "EXIT_INTERNAL"]
 
@@ -46,11 +62,11 @@ The problem file format is documented in problems/README.md.
 """
 
 
-class _Usage(Exception):
+class _Usage(CdmpError):
     """A usage error found after parsing (exit 2)."""
 
 
-class _Failed(Exception):
+class _Failed(CdmpError):
     """A --strict check failed (exit 1)."""
 
 
@@ -68,8 +84,7 @@ class _Out:
     def result(self, summary: dict, lines):
         """The machine-readable summary (--json) or the human lines (unless --quiet)."""
         if self.json:
-            from .report import _jsonable
-            print(json.dumps(_jsonable(summary), indent=2, allow_nan=False))
+            print(json.dumps(jsonable(summary), indent=2, allow_nan=False))
         elif not self.quiet:
             for line in lines:
                 print(line)
@@ -77,7 +92,6 @@ class _Out:
 
 def _safe_name(name: str) -> str:
     """A problem name usable as one file or folder name (no separators, no '..')."""
-    import re
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "problem"
 
 
@@ -125,8 +139,7 @@ def _cert_lines(cert):
 
 
 # =========================================================================== loading
-def _problem(args):
-    from .problem import builtin_problem, load_problem
+def _problem(args) -> Problem:
     sets = getattr(args, "set", None) or []
     if getattr(args, "problem", None) and getattr(args, "builtin", None):
         raise _Usage("give a PROBLEM file or --builtin, not both")
@@ -150,8 +163,7 @@ def _strict(args, plan=None, cert=None):
 
 
 # =========================================================================== commands
-def cmd_solve(args, out):
-    from .report import solve
+def cmd_solve(args: argparse.Namespace, out: _Out) -> None:
     problem = _problem(args)
     out_dir = args.out or os.path.join("cdmp-output", _safe_name(problem.name))
     report = solve(problem, out_dir, plots=not args.no_plots, progress=out.progress,
@@ -169,8 +181,7 @@ def cmd_solve(args, out):
     _strict(args, plan, cert)
 
 
-def cmd_fit(args, out):
-    from .report import fit_stage
+def cmd_fit(args: argparse.Namespace, out: _Out) -> None:
     problem = _problem(args)
     demo = problem.load_demonstration()
     model, sec = fit_stage(problem, demo, out.progress)
@@ -184,7 +195,6 @@ def cmd_fit(args, out):
 
 def _plan_problem(args, model):
     """The problem of ``plan``/``certify``: a file, or the model's own task with CLI overrides."""
-    from .problem import problem_from_dict
     sets = list(getattr(args, "set", None) or [])
     for opt, key in (("goal_position", "goal_position"), ("goal_velocity", "goal_velocity"),
                      ("goal_motion_duration", "goal_motion_duration"), ("time_scale", "time_scale"),
@@ -193,20 +203,16 @@ def _plan_problem(args, model):
         if v is not None:
             sets.append(f"task.{key}={json.dumps(v)}")
     if args.problem:
-        from .problem import load_problem
         return load_problem(args.problem, sets)
-    from .problem import apply_overrides
     data = apply_overrides({"demo": {"builtin": "paper_fig7"}}, sets, "command line")
     return problem_from_dict(data, source="command line")
 
 
-def _load_model(path):
-    from ..model.primitive import CompositeDMP
+def _load_model(path) -> CompositeDMP:
     return CompositeDMP.load(path)
 
 
-def cmd_plan(args, out):
-    from .report import plan_stage
+def cmd_plan(args: argparse.Namespace, out: _Out) -> None:
     model = _load_model(args.model)
     problem = _plan_problem(args, model)
     limits = problem.make_limits()
@@ -217,29 +223,25 @@ def cmd_plan(args, out):
     _strict(args, plan=sec)
 
 
-def cmd_certify(args, out):
-    from ..io import atomic_write_json
-    from .report import _jsonable, certify_stage, plan_stage
+def cmd_certify(args: argparse.Namespace, out: _Out) -> None:
     model = _load_model(args.model)
     problem = _plan_problem(args, model)
     limits = problem.make_limits()
     if not limits.items():
-        raise _InputError(f"{problem.source}: limits: no [limits] given; there is nothing to certify")
+        raise ProblemError(f"{problem.source}: limits: no [limits] given; there is nothing to certify "
+                           "(add a [limits] section, e.g. linear_velocity = 0.25)")
     traj, _ = plan_stage(model, problem, limits, progress=out.progress)
     cert = certify_stage(model, problem, limits, problem.make_envelope(), traj, progress=out.progress)
     path = args.out or "certificate.json"
-    atomic_write_json(path, _jsonable(cert))
+    atomic_write_json(path, jsonable(cert))
     out.result({"certificate_file": path, "certificate": cert}, _cert_lines(cert) + [f"wrote {path}"])
     _strict(args, cert=cert)
 
 
-def cmd_plot(args, out):
-    from .plot import save_report_figures
-    from ..model.trajectory import Trajectory
+def cmd_plot(args: argparse.Namespace, out: _Out) -> None:
     traj = Trajectory.from_csv(args.trajectory)
     limits, demo, title = None, None, os.path.splitext(os.path.basename(args.trajectory))[0]
     if args.problem:
-        from .problem import load_problem
         problem = load_problem(args.problem)
         limits, demo, title = problem.make_limits(), problem.load_demonstration(), problem.name
     out_dir = args.out or "figures"
@@ -249,15 +251,14 @@ def cmd_plot(args, out):
                [f"wrote {os.path.join(out_dir, n)}" for n in names])
 
 
-def cmd_check(args, out):
+def cmd_check(args: argparse.Namespace, out: _Out) -> None:
     problem = _problem(args)
     demo = problem.load_demonstration()
     if not demo.has_orientation:
-        bad = [k for k in ("start_orientation", "goal_orientation", "goal_angular_velocity",
-                           "start_angular_velocity") if k in problem.task]
+        bad = [k for k in ORIENTATION_TASK_FIELDS if k in problem.task]
         if bad:
-            raise _InputError(f"{problem.source}: task.{bad[0]}: given, but the demonstration has "
-                              "no orientation")
+            raise problem.error(f"task.{bad[0]}", "given, but the demonstration has no orientation; "
+                                "remove it or use a demonstration with orientation")
     problem.make_limits()
     problem.make_envelope()
     out.result({"problem": problem.to_dict(), "demo": {"n_samples": demo.n_samples,
@@ -266,13 +267,9 @@ def cmd_check(args, out):
                [f"{problem.source}: ok ({demo!r})"])
 
 
-class _InputError(Exception):
-    pass
-
-
 # =========================================================================== parser
-def build_parser() -> argparse.ArgumentParser:
-    from .. import __version__
+def _common_options() -> argparse.ArgumentParser:
+    """``--quiet``, ``--json``, ``--debug``: accepted before and after the command."""
     common = argparse.ArgumentParser(add_help=False)
     g = common.add_argument_group("output")
     g.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
@@ -281,34 +278,46 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print a machine-readable JSON summary on stdout")
     g.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                    help="show the full traceback on errors")
+    return common
 
-    p = argparse.ArgumentParser(
-        prog="cdmp", parents=[common], formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Composite (position + orientation) dynamic movement primitives: fit one "
-                    "demonstration, replay it toward new and moving goals within velocity limits.",
-        epilog=_EPILOG)
-    p.add_argument("--version", action="version", version=f"cdmp {__version__}")
-    sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
+def _problem_args(sp: argparse.ArgumentParser, optional: bool = True) -> None:
+    if optional:
+        sp.add_argument("problem", nargs="?", metavar="PROBLEM",
+                        help="problem file (TOML); default: the built-in paper Fig. 7 problem")
+        sp.add_argument("--builtin", choices=list(PROBLEMS),
+                        help="run this built-in problem instead of a file")
+    sp.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                    help="override one problem field (TOML value), e.g. --set task.dt=0.005; "
+                         "repeatable")
+
+
+def _task_args(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument("model", metavar="MODEL.json", help="a model written by 'cdmp fit'")
+    sp.add_argument("problem", nargs="?", metavar="PROBLEM",
+                    help="problem file for [task], [limits], [envelope] (default: the model's "
+                         "own demonstrated task, no limits)")
+    sp.add_argument("--goal-position", type=float, nargs=3, metavar=("X", "Y", "Z"),
+                    help="goal position, m")
+    sp.add_argument("--goal-velocity", type=float, nargs=3, metavar=("VX", "VY", "VZ"),
+                    help="goal velocity while it moves, m/s")
+    sp.add_argument("--goal-motion-duration", type=float, metavar="S", help="how long the goal moves, s")
+    sp.add_argument("--time-scale", type=float, metavar="K", help="kappa (2 = twice as slow)")
+    sp.add_argument("--duration", type=float, metavar="S", help="planned duration, s")
+    sp.add_argument("--dt", type=float, metavar="S", help="time step, s")
+    _problem_args(sp, optional=False)
+
+
+def _add_commands(sub, common: argparse.ArgumentParser) -> None:
     def add(name, help_, func, **kw):
         sp = sub.add_parser(name, parents=[common], help=help_, description=help_,
                             formatter_class=argparse.RawDescriptionHelpFormatter, **kw)
         sp.set_defaults(func=func)
         return sp
 
-    def problem_args(sp, optional=True):
-        if optional:
-            sp.add_argument("problem", nargs="?", metavar="PROBLEM",
-                            help="problem file (TOML); default: the built-in paper Fig. 7 problem")
-            sp.add_argument("--builtin", choices=["paper_fig4", "paper_fig6", "paper_fig7"],
-                            help="run this built-in problem instead of a file")
-        sp.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
-                        help="override one problem field (TOML value), e.g. --set task.dt=0.005; "
-                             "repeatable")
-
     sp = add("solve", "fit, plan and certify a problem; write report.json and PNG figures",
              cmd_solve, epilog="Writes DIR/report.json, DIR/model.json and DIR/*.png.")
-    problem_args(sp)
+    _problem_args(sp)
     sp.add_argument("--out", "-o", metavar="DIR",
                     help="output folder (default: cdmp-output/<problem name>)")
     sp.add_argument("--no-plots", action="store_true", help="skip the figures")
@@ -317,32 +326,17 @@ def build_parser() -> argparse.ArgumentParser:
                     help="exit 1 if the plan breaks a limit, misses the goal or is not certified")
 
     sp = add("fit", "fit the problem's demonstration; write the model (JSON)", cmd_fit)
-    problem_args(sp)
+    _problem_args(sp)
     sp.add_argument("--out", "-o", metavar="MODEL.json", help="model file (default: <name>.model.json)")
 
-    def task_args(sp):
-        sp.add_argument("model", metavar="MODEL.json", help="a model written by 'cdmp fit'")
-        sp.add_argument("problem", nargs="?", metavar="PROBLEM",
-                        help="problem file for [task], [limits], [envelope] (default: the model's "
-                             "own demonstrated task, no limits)")
-        sp.add_argument("--goal-position", type=float, nargs=3, metavar=("X", "Y", "Z"),
-                        help="goal position, m")
-        sp.add_argument("--goal-velocity", type=float, nargs=3, metavar=("VX", "VY", "VZ"),
-                        help="goal velocity while it moves, m/s")
-        sp.add_argument("--goal-motion-duration", type=float, metavar="S", help="how long the goal moves, s")
-        sp.add_argument("--time-scale", type=float, metavar="K", help="kappa (2 = twice as slow)")
-        sp.add_argument("--duration", type=float, metavar="S", help="planned duration, s")
-        sp.add_argument("--dt", type=float, metavar="S", help="time step, s")
-        problem_args(sp, optional=False)
-
     sp = add("plan", "plan a task with a model; write the trajectory (CSV)", cmd_plan)
-    task_args(sp)
+    _task_args(sp)
     sp.add_argument("--out", "-o", metavar="TRAJ.csv", help="trajectory file (default: trajectory.csv)")
     sp.add_argument("--strict", action="store_true", help="exit 1 if a limit breaks or the goal is missed")
 
     sp = add("certify", "check the velocity bounds of a model over the problem's task and envelope",
              cmd_certify)
-    task_args(sp)
+    _task_args(sp)
     sp.add_argument("--out", "-o", metavar="CERT.json", help="certificate file (default: certificate.json)")
     sp.add_argument("--strict", action="store_true", help="exit 1 if the certificate does not hold")
 
@@ -352,27 +346,30 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", "-o", metavar="DIR", help="output folder (default: figures)")
 
     sp = add("check", "validate a problem file and its demonstration without solving", cmd_check)
-    problem_args(sp)
+    _problem_args(sp)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``cdmp`` argument parser (commands ``solve, fit, plan, certify, plot, check``)."""
+    common = _common_options()
+    p = argparse.ArgumentParser(
+        prog="cdmp", parents=[common], formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Composite (position + orientation) dynamic movement primitives: fit one "
+                    "demonstration, replay it toward new and moving goals within velocity limits.",
+        epilog=_EPILOG)
+    p.add_argument("--version", action="version", version=f"cdmp {__version__}")
+    _add_commands(p.add_subparsers(dest="command", metavar="COMMAND"), common)
     return p
 
 
+# =========================================================================== running
 def _one_line(msg) -> str:
     return " ".join(str(msg).split()) or "(no message)"
 
 
-def main(argv=None) -> int:
-    """Entry point of the ``cdmp`` command; returns the exit status."""
-    parser = build_parser()
-    try:
-        args = parser.parse_args(argv)
-    except SystemExit as e:  # argparse: --help / --version (0) or usage errors (2)
-        return int(e.code or 0) if isinstance(e.code, int) else EXIT_USAGE
+def _run(args: argparse.Namespace, out: _Out) -> int:
+    """Run the command of ``args``; map its outcome to an exit status with a one-line message."""
     debug = getattr(args, "debug", False)
-    if getattr(args, "command", None) is None:
-        parser.print_help(sys.stderr)
-        return EXIT_USAGE
-    out = _Out(args)
-    from ..errors import CdmpError
 
     def show_warning(message, category, filename, lineno, file=None, line=None):
         if not out.quiet:
@@ -388,10 +385,10 @@ def main(argv=None) -> int:
         warnings.showwarning = show_warning
         try:
             args.func(args, out)
-        except (CdmpError, _InputError, _Failed) as e:
-            return fail(EXIT_INPUT, e)
         except _Usage as e:
             return fail(EXIT_USAGE, e)
+        except CdmpError as e:  # bad input, an infeasible task, a failed --strict check
+            return fail(EXIT_INPUT, e)
         except OSError as e:  # e.g. the output folder cannot be written
             return fail(EXIT_INPUT, f"{e.strerror or e}: {e.filename}" if e.filename else e)
         except KeyboardInterrupt:
@@ -401,6 +398,19 @@ def main(argv=None) -> int:
             return fail(EXIT_INTERNAL, f"internal error: {type(e).__name__}: {e} "
                         "(rerun with --debug for the traceback and please report it)")
     return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``cdmp`` command; returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # argparse: --help / --version (0) or usage errors (2)
+        return int(e.code or 0) if isinstance(e.code, int) else EXIT_USAGE
+    if getattr(args, "command", None) is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    return _run(args, _Out(args))
 
 
 if __name__ == "__main__":  # pragma: no cover

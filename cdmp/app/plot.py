@@ -16,10 +16,24 @@ from __future__ import annotations
 
 import io
 import os
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .. import quaternion as Q
+from ..demonstration import Demonstration
+from ..io import atomic_write_bytes
+from ..limits import Limits
+from ..model.trajectory import Trajectory
+
+if TYPE_CHECKING:  # matplotlib is imported where a figure is drawn, not with this module
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+    from ..online.joint_filter import ExecutionReport
+
+#: ``axes=`` of the plot functions: None (a new figure), one Axes or a sequence of them.
+AxesArg = Any
 
 __all__ = ["plot_path", "plot_positions", "plot_velocities", "plot_speeds", "plot_orientation",
            "plot_angular_velocity", "plot_orientation_error", "plot_tau", "save_figure",
@@ -31,7 +45,8 @@ AXES = ("x", "y", "z")
 COLORS = ("tab:red", "tab:green", "tab:blue", "tab:purple")
 
 
-def new_figure(rows=1, cols=1, *, figsize=None, projection=None, sharex=True):
+def new_figure(rows: int = 1, cols: int = 1, *, figsize: tuple[float, float] | None = None,
+               projection: str | None = None, sharex: bool = True) -> tuple[Figure, list[Axes]]:
     """A matplotlib ``Figure`` (not registered with pyplot) and its axes (flat list)."""
     from matplotlib.figure import Figure
     fig = Figure(figsize=figsize or (7.0, 2.2 * rows + 0.8), layout="constrained")
@@ -71,7 +86,8 @@ def _goal_velocity(traj):
         np.zeros_like(traj.goal_position)
 
 
-def plot_path(traj, demo=None, ax=None, title="3-D path", label="plan"):
+def plot_path(traj: Trajectory, demo: Demonstration | None = None, ax: Axes | None = None,
+              title: str = "3-D path", label: str = "plan") -> Figure:
     """3-D path of the plan (and the demonstration), with the goal's path and the end points."""
     if ax is None:
         fig, (ax,) = new_figure(1, figsize=(6.4, 5.6), projection="3d")
@@ -99,7 +115,8 @@ def plot_path(traj, demo=None, ax=None, title="3-D path", label="plan"):
     return fig
 
 
-def plot_positions(traj, demo=None, axes=None, title="Position", goal=True):
+def plot_positions(traj: Trajectory, demo: Demonstration | None = None, axes: AxesArg = None,
+                   title: str = "Position", goal: bool = True) -> Figure:
     """Per-axis position against time, with the goal's (dashed) and the demonstration's (dotted)."""
     fig, axs = _axes(axes, 3)
     i = _idx(len(traj.t))
@@ -120,7 +137,7 @@ def plot_positions(traj, demo=None, axes=None, title="Position", goal=True):
     return fig
 
 
-def plot_velocities(traj, axes=None, title="Velocity", goal=True):
+def plot_velocities(traj: Trajectory, axes: AxesArg = None, title: str = "Velocity", goal: bool = True) -> Figure:
     """Per-axis linear velocity against time, with the goal's velocity (dashed)."""
     fig, axs = _axes(axes, 3)
     i = _idx(len(traj.t))
@@ -138,7 +155,8 @@ def plot_velocities(traj, axes=None, title="Velocity", goal=True):
     return fig
 
 
-def plot_speeds(traj, limits=None, axes=None, title="Speed against the limits"):
+def plot_speeds(traj: Trajectory, limits: Limits | None = None, axes: AxesArg = None,
+                title: str = "Speed against the limits") -> Figure:
     """``|v|`` (and ``|omega|``) against time with the limits of ``limits`` (a :class:`cdmp.Limits`)."""
     ori = traj.angular_velocity is not None
     fig, axs = _axes(axes, 2 if ori else 1)
@@ -165,8 +183,9 @@ def plot_speeds(traj, limits=None, axes=None, title="Speed against the limits"):
     return fig
 
 
-def plot_orientation(traj, demo=None, axes=None, title="Orientation (unit quaternion)", goal=True,
-                     label="plan", style="-"):
+def plot_orientation(traj: Trajectory, demo: Demonstration | None = None, axes: AxesArg = None,
+                     title: str = "Orientation (unit quaternion)", goal: bool = True, label: str = "plan",
+                     style: str = "-") -> Figure:
     """Quaternion components ``w, x, y, z`` against time, with the goal's (dashed)."""
     fig, axs = _axes(axes, 4)
     i = _idx(len(traj.t))
@@ -189,8 +208,9 @@ def plot_orientation(traj, demo=None, axes=None, title="Orientation (unit quater
     return fig
 
 
-def plot_angular_velocity(traj, axes=None, title="Angular velocity", label="plan", style="-",
-                          t=None, omega=None):
+def plot_angular_velocity(traj: Trajectory, axes: AxesArg = None, title: str = "Angular velocity",
+                          label: str = "plan", style: str = "-", t: np.ndarray | None = None,
+                          omega: np.ndarray | None = None) -> Figure:
     """Per-axis angular velocity ``omega`` (world frame) against time (or given ``t``, ``omega``)."""
     fig, axs = _axes(axes, 3)
     t = traj.t if t is None else t
@@ -207,7 +227,8 @@ def plot_angular_velocity(traj, axes=None, title="Angular velocity", label="plan
     return fig
 
 
-def plot_orientation_error(traj, ax=None, title="Orientation error to the goal", tolerance=1e-3):
+def plot_orientation_error(traj: Trajectory, ax: Axes | None = None, title: str = "Orientation error to the goal",
+                           tolerance: float | None = 1e-3) -> Figure:
     """Geodesic angle between the plan's and the goal's orientation (log scale), rad."""
     if ax is None:
         fig, (ax,) = new_figure(1, figsize=(7.0, 3.0))
@@ -224,7 +245,8 @@ def plot_orientation_error(traj, ax=None, title="Orientation error to the goal",
     return ax.figure
 
 
-def plot_tau(traj, axes=None, title="Temporal scaling", phase=True, rate=True):
+def plot_tau(traj: Trajectory, axes: AxesArg = None, title: str = "Temporal scaling", phase: bool = True,
+             rate: bool = True) -> Figure:
     """``tau`` (s) and, optionally, its rate ``tau'`` and the phase ``x`` against time."""
     rows = 1 + int(rate) + int(phase)
     fig, axs = _axes(axes, rows)
@@ -248,16 +270,16 @@ def plot_tau(traj, axes=None, title="Temporal scaling", phase=True, rate=True):
     return fig
 
 
-def save_figure(fig, path, dpi=110) -> str:
+def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = 110) -> str | os.PathLike:
     """Write ``fig`` as PNG to ``path`` atomically; returns ``path``."""
-    from ..io import atomic_write_bytes
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi)
     atomic_write_bytes(path, buf.getvalue())
     return path
 
 
-def save_report_figures(traj, demo, limits, out_dir, title="") -> list[str]:
+def save_report_figures(traj: Trajectory, demo: Demonstration | None, limits: Limits | None,
+                        out_dir: str | os.PathLike, title: str = "") -> list[str]:
     """Draw the standard figures of a solved problem into ``out_dir``; returns their file names."""
     os.makedirs(out_dir, exist_ok=True)
     pre = f"{title}: " if title else ""
@@ -283,7 +305,54 @@ def save_report_figures(traj, demo, limits, out_dir, title="") -> list[str]:
     return names
 
 
-def plot_execution(report, goal_position=None, path=None, title=None):
+def _joint_velocity_panel(ax: Axes, r: ExecutionReport) -> None:
+    ratio = r.qdot / r.velocity_limits
+    for i in range(ratio.shape[1]):
+        ax.plot(r.t, ratio[:, i], lw=1, label=f"joint {i + 1} ({r.velocity_limits[i]:.3g} rad/s)")
+    ax.axhline(1, color="k", ls="--", lw=1)
+    ax.axhline(-1, color="k", ls="--", lw=1)
+    ax.set(xlabel="t [s]", ylabel="q'_i / q'_max,i", title="joint velocities / their limits")
+    ax.legend(fontsize=7, ncol=2, loc="lower right")
+    _shade(ax, r)
+
+
+def _cartesian_path_panel(ax: Axes, r: ExecutionReport, goal_position: np.ndarray | None) -> None:
+    P, Pr = r.position, r.reference_position
+    ax.plot(*Pr.T, "k--", lw=1.5, label="DMP reference")
+    ax.plot(*P.T, color="C0", lw=1, label=f"{r.robot_name} (FK of executed q)")
+    if goal_position is not None:
+        G = np.asarray(goal_position)
+        ax.plot(*G.T, color="C3", lw=3, alpha=0.6, label="goal (conveyor)")
+    ax.scatter(*P[0], color="g", s=30, label="start")
+    ax.scatter(*P[-1], color="C3", s=30, marker="x", label="end")
+    ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="Cartesian path vs reference")
+    ax.legend(fontsize=7, loc="upper left")
+
+
+def _cartesian_speed_panel(ax: Axes, r: ExecutionReport) -> None:
+    ax.plot(r.t, r.linear_speed, color="C0", label="|v| = |J_v q'| [m/s]")
+    ax.plot(r.t, r.angular_speed, color="C1", label="|w| = |J_w q'| [rad/s]")
+    if r.linear_velocity_limit is not None:
+        ax.axhline(r.linear_velocity_limit, color="C0", ls="--", lw=1, label="v_max")
+    if r.angular_velocity_limit is not None:
+        ax.axhline(r.angular_velocity_limit, color="C1", ls="--", lw=1, label="w_max")
+    ax.set(xlabel="t [s]", title="Cartesian speeds of the commanded twist")
+    ax.legend(fontsize=7)
+    _shade(ax, r)
+
+
+def _tracking_panel(ax: Axes, r: ExecutionReport) -> None:
+    ax.semilogy(r.t, np.maximum(r.tracking_error_position, 1e-9) * 1e3, label="position [mm]")
+    ax.semilogy(r.t, np.maximum(r.tracking_error_orientation, 1e-9) * 1e3, label="orientation [mrad]")
+    ax.axhline(1.0, color="k", ls=":", lw=1, label="1 mm")
+    ax.axhline(10.0, color="gray", ls=":", lw=1, label="10 mrad")
+    ax.set(xlabel="t [s]", title="tracking error (reference vs FK)")
+    ax.legend(fontsize=7)
+    _shade(ax, r)
+
+
+def plot_execution(report: ExecutionReport, goal_position: np.ndarray | None = None,
+                   path: str | os.PathLike | None = None, title: str | None = None) -> Figure:
     """Figure of an execution: joint velocities against their limits, the Cartesian path against
     the reference, Cartesian speeds against their bounds, tracking errors.
 
@@ -305,47 +374,10 @@ def plot_execution(report, goal_position=None, path=None, title=None):
 
     r = report
     fig = plt.figure(figsize=(13, 9))
-    ax = fig.add_subplot(2, 2, 1)
-    ratio = r.qdot / r.velocity_limits
-    for i in range(ratio.shape[1]):
-        ax.plot(r.t, ratio[:, i], lw=1, label=f"joint {i + 1} ({r.velocity_limits[i]:.3g} rad/s)")
-    ax.axhline(1, color="k", ls="--", lw=1)
-    ax.axhline(-1, color="k", ls="--", lw=1)
-    ax.set(xlabel="t [s]", ylabel="q'_i / q'_max,i", title="joint velocities / their limits")
-    ax.legend(fontsize=7, ncol=2, loc="lower right")
-    _shade(ax, r)
-
-    ax = fig.add_subplot(2, 2, 2, projection="3d")
-    P, Pr = r.position, r.reference_position
-    ax.plot(*Pr.T, "k--", lw=1.5, label="DMP reference")
-    ax.plot(*P.T, color="C0", lw=1, label=f"{r.robot_name} (FK of executed q)")
-    if goal_position is not None:
-        G = np.asarray(goal_position)
-        ax.plot(*G.T, color="C3", lw=3, alpha=0.6, label="goal (conveyor)")
-    ax.scatter(*P[0], color="g", s=30, label="start")
-    ax.scatter(*P[-1], color="C3", s=30, marker="x", label="end")
-    ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="Cartesian path vs reference")
-    ax.legend(fontsize=7, loc="upper left")
-
-    ax = fig.add_subplot(2, 2, 3)
-    ax.plot(r.t, r.linear_speed, color="C0", label="|v| = |J_v q'| [m/s]")
-    ax.plot(r.t, r.angular_speed, color="C1", label="|w| = |J_w q'| [rad/s]")
-    if r.linear_velocity_limit is not None:
-        ax.axhline(r.linear_velocity_limit, color="C0", ls="--", lw=1, label="v_max")
-    if r.angular_velocity_limit is not None:
-        ax.axhline(r.angular_velocity_limit, color="C1", ls="--", lw=1, label="w_max")
-    ax.set(xlabel="t [s]", title="Cartesian speeds of the commanded twist")
-    ax.legend(fontsize=7)
-    _shade(ax, r)
-
-    ax = fig.add_subplot(2, 2, 4)
-    ax.semilogy(r.t, np.maximum(r.tracking_error_position, 1e-9) * 1e3, label="position [mm]")
-    ax.semilogy(r.t, np.maximum(r.tracking_error_orientation, 1e-9) * 1e3, label="orientation [mrad]")
-    ax.axhline(1.0, color="k", ls=":", lw=1, label="1 mm")
-    ax.axhline(10.0, color="gray", ls=":", lw=1, label="10 mrad")
-    ax.set(xlabel="t [s]", title="tracking error (reference vs FK)")
-    ax.legend(fontsize=7)
-    _shade(ax, r)
+    _joint_velocity_panel(fig.add_subplot(2, 2, 1), r)
+    _cartesian_path_panel(fig.add_subplot(2, 2, 2, projection="3d"), r, goal_position)
+    _cartesian_speed_panel(fig.add_subplot(2, 2, 3), r)
+    _tracking_panel(fig.add_subplot(2, 2, 4), r)
     fig.suptitle(title or f"{r.robot_name}: {r.joint_velocity_violations} joint-velocity, "
                  f"{r.joint_position_violations} joint-position, {r.cartesian_violations} Cartesian "
                  "violations (grey: a limit active)")
@@ -356,7 +388,7 @@ def plot_execution(report, goal_position=None, path=None, title=None):
     return fig
 
 
-def _shade(ax, r):
+def _shade(ax: Axes, r: ExecutionReport) -> None:
     a = r.limit_active
     if not a.any():
         return

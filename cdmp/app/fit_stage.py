@@ -1,0 +1,52 @@
+"""The fit stage: :func:`cdmp.fit` with ``[dmp]`` and ``[fit]``, and the ``fit`` section of the report."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from ..demonstration import Demonstration
+from ..fitting.fit import fit
+from ..model.primitive import CompositeDMP
+from .metrics import reproduction_error
+from .problem import Problem
+
+__all__ = ["fit_stage"]
+
+
+def _noop(_msg: str) -> None:
+    pass
+
+
+def fit_stage(problem: Problem, demo: Demonstration,
+              progress: Callable[[str], None] = _noop) -> tuple[CompositeDMP, dict]:
+    """Fit the model of ``[dmp]`` / ``[fit]`` to ``demo``.
+
+    The ``nlp`` method gets the problem's limits, envelope and time scale (the limits hold
+    there). The reproduction RMSE is :func:`cdmp.app.metrics.reproduction_error`: the model
+    replayed with the demonstration's own start, goal and tau, against the demonstration.
+
+    Returns
+    -------
+    model : CompositeDMP
+    section : dict with ``method, rmse_position (m), rmse_orientation (rad or None), seconds``,
+        ``n_basis``, the forcing-term RMSE and the method's own information.
+    """
+    opts = problem.fit_options()
+    method = opts.pop("method")
+    kw = dict(problem.dmp_params())
+    if method == "nlp":
+        kw.update(limits=problem.make_limits(), envelope=problem.make_envelope(),
+                  time_scale=problem.task.get("time_scale", 1.0))
+    progress(f"fitting: method {method}, N = {kw.get('n_basis', 10)} basis functions, "
+             f"{demo.n_samples} samples")
+    t0 = time.perf_counter()
+    model = fit(demo, method=method, **opts, **kw)
+    seconds = time.perf_counter() - t0
+    rp, ro = reproduction_error(model, demo)
+    info = {k: v for k, v in model.fit_info.items() if k not in ("method", "seconds")}
+    section = {"method": method, "rmse_position": rp, "rmse_orientation": ro, "seconds": seconds,
+               "n_basis": model.params.n_basis, **info}
+    progress(f"fitted in {seconds:.2f} s: reproduction RMSE {rp * 1e3:.3g} mm"
+             + ("" if ro is None else f", {ro:.3g} rad"))
+    return model, section

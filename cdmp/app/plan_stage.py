@@ -1,0 +1,163 @@
+"""The plan stage: the task of ``[task]`` planned, then measured (:mod:`cdmp.app.metrics`).
+
+A *planner* is a function ``planner(model, problem, limits) -> Trajectory``. Two are provided:
+
+:func:`planner_planner` (the default)
+    :class:`cdmp.Planner` with the safety filter of ``task.filter``, stepped at ``task.dt``
+    toward the goal schedule of :meth:`cdmp.CompositeDMP.goal_sequence`.
+:func:`rollout_planner`
+    The open-loop :meth:`cdmp.CompositeDMP.rollout` (no safety filter).
+
+The report names the planner by its ``method`` attribute (``"planner"``, ``"rollout"``), else by
+its ``__name__``; a :func:`functools.partial` is named after the function it wraps, so
+``partial(planner_planner, planner_class=MyPlanner)`` is reported as ``"planner"``.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from ..limits import Limits
+from ..model.trajectory import Trajectory
+from ..online.planner import Planner
+from .metrics import trajectory_metrics
+from .problem import Problem
+
+__all__ = ["plan_stage", "planner_planner", "rollout_planner", "planner_method", "goal_schedule",
+           "PlannerFunction"]
+
+#: ``planner(model, problem, limits) -> Trajectory``.
+PlannerFunction = Callable[..., Trajectory]
+
+
+def _noop(_msg: str) -> None:
+    pass
+
+
+def rollout_planner(model, problem: Problem, limits: Limits) -> Trajectory:
+    """Plan ``[task]`` with the open-loop rollout (no safety filter): a :class:`cdmp.Trajectory`."""
+    return model.rollout(**problem.rollout_kwargs(model))
+
+
+rollout_planner.method = "rollout"
+
+
+def goal_schedule(model, kw: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Times ``t`` (T,) and goal inputs ``U`` (n_goal, T) of the task keywords ``kw``
+    (:meth:`cdmp.app.problem.Problem.rollout_kwargs`), as :meth:`cdmp.CompositeDMP.rollout` has them.
+
+    The goal moves at constant velocity for ``goal_motion_duration`` s, then stands still; the
+    default duration is ``time_scale * tau_d`` plus the motion time of a moving goal.
+    """
+    ori = model.has_orientation
+    dt = kw.get("dt", 0.001)
+    tm = kw.get("goal_motion_duration")
+    gv = np.asarray(kw.get("goal_velocity", np.zeros(3)))
+    wg = np.asarray(kw.get("goal_angular_velocity", np.zeros(3))) if ori else None
+    moving = np.any(gv != 0) or (ori and np.any(wg != 0))
+    duration = kw.get("duration")
+    if duration is None:
+        duration = kw.get("time_scale", 1.0) * model.tau_d + (tm if (moving and tm is not None) else 0.0)
+    t = np.arange(int(round(duration / dt)) + 1) * dt
+    g0 = np.asarray(kw.get("goal_position", model.goal_position), float)
+    qg0 = kw.get("goal_orientation", model.goal_orientation) if ori else None
+    return t, model.goal_sequence(t, g0, qg0, gv, wg, tm, dt)
+
+
+def _step_through(planner, model, U: np.ndarray) -> dict[str, np.ndarray]:
+    """Step ``planner`` once per column of ``U``; the references stacked along axis 0."""
+    G = model.structure.goal
+    ori = model.has_orientation
+    n = U.shape[1]
+    out = {"position": np.empty((n, 3)), "velocity": np.empty((n, 3)), "tau": np.empty(n),
+           "phase": np.empty(n)}
+    if ori:
+        out["orientation"], out["angular_velocity"] = np.empty((n, 4)), np.empty((n, 3))
+    for k in range(n):
+        u = G.split(U[:, k])
+        if ori:
+            ref = planner.step(u["position"], u["orientation"], goal_velocity=u["velocity"],
+                               goal_angular_velocity=u["angular_velocity"])
+            out["orientation"][k], out["angular_velocity"][k] = ref.orientation, ref.angular_velocity
+        else:
+            ref = planner.step(u["position"], None, goal_velocity=u["velocity"])
+        out["position"][k], out["velocity"][k] = ref.position, ref.velocity
+        out["tau"][k], out["phase"][k] = ref.tau, ref.phase
+    return out
+
+
+def planner_planner(model, problem: Problem, limits: Limits, *, planner_class: type = Planner) -> Trajectory:
+    """Plan ``[task]`` with :class:`cdmp.Planner` (the safety filter of ``task.filter``), step by step.
+
+    The goal follows the same schedule as :meth:`cdmp.CompositeDMP.goal_sequence` (constant
+    velocity for ``goal_motion_duration`` s, then still). Returns a :class:`cdmp.Trajectory` of
+    the references; accelerations are finite differences of the reference velocities.
+
+    ``planner_class`` is anything with the :class:`cdmp.Planner` API of DESIGN §3
+    (``planner_class(model, limits=, dt=, filter=, time_scale=)``, ``reset``, ``step``).
+    """
+    kw = problem.rollout_kwargs(model)
+    ori = model.has_orientation
+    dt = kw.get("dt", 0.001)
+    t, U = goal_schedule(model, kw)
+    planner = planner_class(model, limits=limits, dt=dt, filter=problem.task.get("filter", "qp"),
+                            time_scale=kw.get("time_scale", 1.0))
+    planner.reset(kw.get("start_position", model.start_position),
+                  kw.get("start_orientation", model.start_orientation) if ori else None)
+    r = _step_through(planner, model, U)
+    G = model.structure.goal
+    return Trajectory(t=t, position=r["position"], velocity=r["velocity"],
+                      acceleration=np.gradient(r["velocity"], dt, axis=0),
+                      orientation=r.get("orientation"), angular_velocity=r.get("angular_velocity"),
+                      angular_acceleration=np.gradient(r["angular_velocity"], dt, axis=0) if ori else None,
+                      tau=r["tau"], phase=r["phase"], goal_position=U[G["position"]].T.copy(),
+                      goal_orientation=U[G["orientation"]].T.copy() if ori else None)
+
+
+planner_planner.method = "planner"
+
+
+def planner_method(planner: PlannerFunction) -> str:
+    """The name of ``planner`` in the report: its ``method`` attribute, else its ``__name__``
+    (a :func:`functools.partial` is named after the function it wraps)."""
+    while isinstance(planner, functools.partial):
+        planner = planner.func
+    return getattr(planner, "method", None) or getattr(planner, "__name__", "planner")
+
+
+def plan_stage(model, problem: Problem, limits: Limits, planner: PlannerFunction | None = None,
+               progress: Callable[[str], None] = _noop) -> tuple[Trajectory, dict]:
+    """Plan ``[task]`` and measure the result.
+
+    Parameters
+    ----------
+    planner : ``planner(model, problem, limits) -> Trajectory`` (default :func:`planner_planner`)
+    progress : callable taking one-line progress messages
+
+    Returns
+    -------
+    trajectory : cdmp.Trajectory
+    section : dict of :func:`cdmp.app.metrics.trajectory_metrics` plus ``method``, ``seconds``
+        and ``filter``.
+    """
+    planner = planner or planner_planner
+    method = planner_method(planner)
+    problem.check_steps(model.tau_d)
+    progress(f"planning the task ({method})")
+    t0 = time.perf_counter()
+    traj = planner(model, problem, limits)
+    seconds = time.perf_counter() - t0
+    section = {"method": method, **trajectory_metrics(traj, limits), "seconds": seconds}
+    if method == "rollout":
+        section["filter"] = "none (open-loop rollout; the safety filter is not applied)"
+    else:
+        section["filter"] = problem.task.get("filter", "qp")
+    eo = section["final_orientation_error"]
+    progress(f"planned in {seconds:.2f} s: final error {section['final_position_error'] * 1e3:.3g} mm"
+             + ("" if eo is None else f" / {eo:.3g} rad")
+             + f", {section['limit_violations']} limit violation(s)")
+    return traj, section
