@@ -1,4 +1,4 @@
-"""``python -m cdmp``: the ``cdmp`` command (see :mod:`cdmp.cli`)."""
+"""``python -m cdmp``: the ``cdmp`` command (see :mod:`cdmp.app.cli`)."""
 
 import sys
 

@@ -1,16 +1,21 @@
 """The ``cdmp`` command: solve (default and every problem file), subcommands, exit codes, errors."""
 
+import functools
 import json
 import os
 import pathlib
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import cdmp
-from cdmp.app import cli
+from cdmp.app import cli, report
+from cdmp.app.problem import builtin_problem
 from cdmp.model.trajectory import Trajectory
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -195,6 +200,16 @@ def test_usage_errors_exit_2(capsys, argv):
     assert code == 2 and "usage" in err
 
 
+def test_cli_import_loads_no_heavy_optional_module():
+    """The command line imports its stages at the top; none of them loads OSQP, Pinocchio,
+    matplotlib or scipy.sparse until it is used."""
+    code = ("import sys, cdmp.app.cli; heavy = [m for m in ('osqp', 'pinocchio', 'matplotlib', 'scipy.sparse') "
+            "if m in sys.modules]; print(heavy); sys.exit(bool(heavy))")
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
 def test_version_and_help(capsys):
     code, out, _ = main(capsys, "--version")
     assert code == 0 and out.strip() == f"cdmp {cdmp.__version__}"
@@ -261,8 +276,8 @@ def test_fit_plan_certify_plot_chain(tmp_path, capsys):
 def test_plan_with_command_line_task(tmp_path, capsys):
     model = tmp_path / "m.json"
     assert main(capsys, "fit", "--builtin", "paper_fig4", "--out", model)[0] == 0
-    code, out, err = main(capsys, "plan", model, "--goal-position", "0.6", "0.1", "0.3",
-                          "--time-scale", "2", "--dt", "0.002", "--duration", "15", "--out", tmp_path / "t.csv", "--json")
+    code, out, err = main(capsys, "plan", model, "--goal-position", "0.6", "0.1", "0.3", "--time-scale", "2",
+                          "--dt", "0.002", "--duration", "15", "--out", tmp_path / "t.csv", "--json")
     assert code == 0, err
     tr = Trajectory.from_csv(tmp_path / "t.csv")
     np.testing.assert_allclose(tr.goal_position[-1], [0.6, 0.1, 0.3])
@@ -315,7 +330,6 @@ def test_problem_and_builtin_together_is_usage_error(capsys):
     assert code == 2 and "not both" in err
 
 
-from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -337,11 +351,6 @@ def test_fuzz_trajectory_loader_only_cdmp_errors(tmp_path, text):
 # These tests drive the adapters (report.planner_planner, report.library_certifier) with stand-ins
 # of the DESIGN §3 API passed explicitly: a planner class built on the model's own compiled step
 # function (no filter), and a certify function that records its calls.
-import functools  # noqa: E402
-from types import SimpleNamespace  # noqa: E402
-
-from cdmp.app import report  # noqa: E402
-from cdmp.app.problem import builtin_problem  # noqa: E402
 
 
 class StepPlanner:

@@ -11,8 +11,10 @@ from collections.abc import Callable
 import numpy as np
 
 from .. import quaternion as Q
+from ..demonstration import Demonstration
 from ..fitting.targets import rmse
 from ..limits import Limits
+from ..model.primitive import CompositeDMP
 from ..model.trajectory import Trajectory
 
 __all__ = ["reproduction_error", "trajectory_metrics", "limit_series", "LIMIT_SERIES",
@@ -59,7 +61,7 @@ def limit_series(traj: Trajectory, limits: Limits) -> dict[str, tuple[float, np.
     return out
 
 
-def reproduction_error(model, demo, dt: float | None = None) -> tuple[float, float | None]:
+def reproduction_error(model: CompositeDMP, demo: Demonstration, dt: float | None = None) -> tuple[float, float | None]:
     """RMSE of the model replayed with the demonstration's own start, goal and tau.
 
     Parameters

@@ -22,6 +22,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..limits import Limits
+from ..model.primitive import CompositeDMP
 from ..model.trajectory import Trajectory
 from ..online.planner import Planner
 from .metrics import trajectory_metrics
@@ -38,7 +39,7 @@ def _noop(_msg: str) -> None:
     pass
 
 
-def rollout_planner(model, problem: Problem, limits: Limits) -> Trajectory:
+def rollout_planner(model: CompositeDMP, problem: Problem, limits: Limits) -> Trajectory:
     """Plan ``[task]`` with the open-loop rollout (no safety filter): a :class:`cdmp.Trajectory`."""
     return model.rollout(**problem.rollout_kwargs(model))
 
@@ -46,7 +47,7 @@ def rollout_planner(model, problem: Problem, limits: Limits) -> Trajectory:
 rollout_planner.method = "rollout"
 
 
-def goal_schedule(model, kw: dict) -> tuple[np.ndarray, np.ndarray]:
+def goal_schedule(model: CompositeDMP, kw: dict) -> tuple[np.ndarray, np.ndarray]:
     """Times ``t`` (T,) and goal inputs ``U`` (n_goal, T) of the task keywords ``kw``
     (:meth:`cdmp.app.problem.Problem.rollout_kwargs`), as :meth:`cdmp.CompositeDMP.rollout` has them.
 
@@ -68,7 +69,7 @@ def goal_schedule(model, kw: dict) -> tuple[np.ndarray, np.ndarray]:
     return t, model.goal_sequence(t, g0, qg0, gv, wg, tm, dt)
 
 
-def _step_through(planner, model, U: np.ndarray) -> dict[str, np.ndarray]:
+def _step_through(planner, model: CompositeDMP, U: np.ndarray) -> dict[str, np.ndarray]:
     """Step ``planner`` once per column of ``U``; the references stacked along axis 0."""
     G = model.structure.goal
     ori = model.has_orientation
@@ -90,7 +91,8 @@ def _step_through(planner, model, U: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def planner_planner(model, problem: Problem, limits: Limits, *, planner_class: type = Planner) -> Trajectory:
+def planner_planner(model: CompositeDMP, problem: Problem, limits: Limits, *,
+                    planner_class: type = Planner) -> Trajectory:
     """Plan ``[task]`` with :class:`cdmp.Planner` (the safety filter of ``task.filter``), step by step.
 
     The goal follows the same schedule as :meth:`cdmp.CompositeDMP.goal_sequence` (constant
@@ -129,7 +131,7 @@ def planner_method(planner: PlannerFunction) -> str:
     return getattr(planner, "method", None) or getattr(planner, "__name__", "planner")
 
 
-def plan_stage(model, problem: Problem, limits: Limits, planner: PlannerFunction | None = None,
+def plan_stage(model: CompositeDMP, problem: Problem, limits: Limits, planner: PlannerFunction | None = None,
                progress: Callable[[str], None] = _noop) -> tuple[Trajectory, dict]:
     """Plan ``[task]`` and measure the result.
 

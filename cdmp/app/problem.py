@@ -31,6 +31,7 @@ from ..demonstration import Demonstration
 from ..errors import CdmpError, ProblemError
 from ..io import DATA_VARIABLE, MiB, data_dir, read_text
 from ..limits import Envelope, Limits
+from ..model.primitive import CompositeDMP
 from . import builtin
 from .schema import MAX_STEPS, ORIENTATION_TASK_FIELDS, QUATERNION_TOLERANCE, SCHEMA, FieldError
 
@@ -141,7 +142,7 @@ class Problem:
             return None
         return Envelope(**self.envelope)
 
-    def rollout_kwargs(self, model) -> dict:
+    def rollout_kwargs(self, model: CompositeDMP) -> dict:
         """Keyword arguments of :meth:`cdmp.CompositeDMP.rollout` from ``[task]``.
 
         Checks the orientation fields against the model (position-only models take none).
