@@ -12,7 +12,7 @@ import numpy as np
 
 from .. import quaternion as Q
 from ..demonstration import Demonstration
-from ..fitting.targets import rmse
+from ..fitting.targets import reproduction_rmse
 from ..limits import Limits
 from ..model.primitive import CompositeDMP
 from ..model.trajectory import Trajectory
@@ -62,29 +62,14 @@ def limit_series(traj: Trajectory, limits: Limits) -> dict[str, tuple[float, np.
 
 
 def reproduction_error(model: CompositeDMP, demo: Demonstration, dt: float | None = None) -> tuple[float, float | None]:
-    """RMSE of the model replayed with the demonstration's own start, goal and tau.
-
-    Parameters
-    ----------
-    model : CompositeDMP
-    demo : Demonstration
-    dt : rollout step, s (default: the demonstration's median sample spacing, at most 1 ms)
+    """RMSE of the model replayed with the demonstration's own start, goal and tau: the one
+    definition, :func:`cdmp.fitting.targets.reproduction_rmse`.
 
     Returns
     -------
     rmse_position : m; rmse_orientation : rad (geodesic angle) or None without orientation
     """
-    t = demo.t - demo.t[0]
-    if dt is None:
-        dt = float(min(1e-3, np.median(np.diff(t))))
-    tr = model.rollout(duration=demo.duration, dt=dt)
-    p = np.column_stack([np.interp(t, tr.t, tr.position[:, i]) for i in range(3)])
-    rp = rmse(np.linalg.norm(p - demo.position, axis=1))       # RMS of the distance
-    if not model.has_orientation:
-        return rp, None
-    q = Q.normalize(np.column_stack([np.interp(t, tr.t, tr.orientation[:, i]) for i in range(4)]))
-    ro = rmse(Q.angle_between(q, demo.orientation))
-    return rp, ro
+    return reproduction_rmse(model, demo, dt=dt)
 
 
 def _settling(traj: Trajectory, ep: np.ndarray, eo: np.ndarray) -> tuple[bool, float | None]:
