@@ -47,29 +47,32 @@ def table1(demo):
           "horizon 1.5 tau\n")
     print(f"{'model':14s} {'what':44s} {'rollouts':>8s} {'seconds':>8s} {'peak m/s':>10s}")
     for name, d in (("position-only", cdmp.Demonstration(demo.t, demo.position)), ("composite", demo)):
-        m = cdmp.fit(d, n_basis=30, tau_adaptation=False)
-        env = envelope(m, time_scale=(1.0, 2.0))
-        lim = cdmp.Limits(linear_velocity=0.25)
-        certify(m, lim, env, dt=1e-3)                  # warm-up: compile / load the cached code
-        t8, c8 = best_of(lambda: certify(m, lim, env, dt=1e-3))
-        t64, c64 = best_of(lambda: certify(m, lim, env, dt=1e-3, vertex_mode="all"), n=1)
-        verts = env.vertices(m.start_position, m.goal_position)
-        verts = [v for v in verts if v["time_scale"] == 1.0]
+        table1_rows(name, cdmp.fit(d, n_basis=30, tau_adaptation=False))
 
-        def baseline():
-            pk = 0.0
-            for v in verts:
-                tr = m.rollout(start_position=v["start_position"], goal_position=v["goal_position"],
-                               time_scale=1.0, dt=1e-3, duration=1.5 * m.tau_d)
-                pk = max(pk, tr.speed.max())
-            return pk
-        tb, pb = best_of(baseline, n=1)
-        print(f"{name:14s} {'certify, exact 8-pair reduction (default)':44s} {c8.n_scenarios:8d} {t8:8.3f} "
-              f"{c8.peak['linear_velocity']:10.6f}")
-        print(f"{'':14s} {'certify, vertex_mode=all':44s} {c64.n_scenarios:8d} {t64:8.3f} "
-              f"{c64.peak['linear_velocity']:10.6f}")
-        print(f"{'':14s} {'baseline: 64 x rollout(), sampled max only':44s} {len(verts):8d} {tb:8.3f} "
-              f"{pb:10.6f}")
+
+def table1_rows(name, m):
+    env = envelope(m, time_scale=(1.0, 2.0))
+    lim = cdmp.Limits(linear_velocity=0.25)
+    certify(m, lim, env, dt=1e-3)                  # warm-up: compile / load the cached code
+    t8, c8 = best_of(lambda: certify(m, lim, env, dt=1e-3))
+    t64, c64 = best_of(lambda: certify(m, lim, env, dt=1e-3, vertex_mode="all"), n=1)
+    verts = env.vertices(m.start_position, m.goal_position)
+    verts = [v for v in verts if v["time_scale"] == 1.0]
+
+    def baseline():
+        pk = 0.0
+        for v in verts:
+            tr = m.rollout(start_position=v["start_position"], goal_position=v["goal_position"],
+                           time_scale=1.0, dt=1e-3, duration=1.5 * m.tau_d)
+            pk = max(pk, tr.speed.max())
+        return pk
+    tb, pb = best_of(baseline, n=1)
+    print(f"{name:14s} {'certify, exact 8-pair reduction (default)':44s} {c8.n_scenarios:8d} {t8:8.3f} "
+          f"{c8.peak['linear_velocity']:10.6f}")
+    print(f"{'':14s} {'certify, vertex_mode=all':44s} {c64.n_scenarios:8d} {t64:8.3f} "
+          f"{c64.peak['linear_velocity']:10.6f}")
+    print(f"{'':14s} {'baseline: 64 x rollout(), sampled max only':44s} {len(verts):8d} {tb:8.3f} "
+          f"{pb:10.6f}")
 
 
 def table2(demo):

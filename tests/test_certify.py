@@ -13,17 +13,24 @@ The issue's "must show" items:
 
 import json
 import math
-import os
 from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from conftest import robotasks_path
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import cdmp
-from conftest import robotasks_path
-from cdmp.verification.certify import (Certificate, certify, largest_certified_envelope,
-                          smallest_certified_time_scale, _probe_function)
+from cdmp.verification.certify import (
+    Certificate,
+    certify,
+    largest_certified_envelope,
+    probe_function,
+    scaled_envelope,
+    smallest_certified_time_scale,
+)
+from cdmp.verification.probe import probe_rows
 
 BOTTLE = str(robotasks_path("bottle2shelf"))
 
@@ -138,12 +145,14 @@ def test_probe_jerk_matches_finite_differences(bottle_composite_model):
     tr = m.rollout(dt=dt, goal_velocity=[0.01, 0.0, -0.01], goal_motion_duration=5.0,
                    goal_orientation=cdmp.quaternion.multiply(
                        cdmp.quaternion.from_rotation_vector([0.0, 0.1, 0.0]), m.goal_orientation))
-    f = _probe_function(m.structure, True)
+    f = probe_function(m.structure, True)
+    rows = probe_rows(True)
     P = m.param_vector()
     U = m.goal_sequence(tr.t, m.goal_position, tr.goal_orientation[0], np.array([0.01, 0.0, -0.01]),
                         np.zeros(3), 5.0, dt)
-    pose = np.concatenate([m.start_position, m.start_orientation])
-    (s,) = m.compiled("init_state")(pose, np.zeros(6), U[:, 0], P)
+    st_ = m.structure
+    pose = st_.pose.pack(position=m.start_position, orientation=m.start_orientation)
+    (s,) = m.compiled("init_state")(pose, np.zeros(st_.twist.size), U[:, 0], P)
     s = s.ravel()
     worst = 0.0
     for k in range(0, 3000):
@@ -152,9 +161,10 @@ def test_probe_jerk_matches_finite_differences(bottle_composite_model):
             jd = np.linalg.norm((tr.acceleration[k + 1] - tr.acceleration[k - 1]) / (2 * dt))
             wdd = np.linalg.norm((tr.angular_acceleration[k + 1] - tr.angular_acceleration[k - 1]) / (2 * dt))
             q = np.asarray(q).ravel()
-            assert q[0] == pytest.approx(tr.speed[k], rel=1e-12)
-            assert q[3] == pytest.approx(tr.angular_speed[k], rel=1e-12)
-            worst = max(worst, abs(q[2] - jd) / max(jd, 1e-3), abs(q[5] - wdd) / max(wdd, 1e-3))
+            v, w, j, wj = (q[rows.index(n)] for n in ("velocity", "angular_velocity", "jerk", "angular_jerk"))
+            assert v == pytest.approx(tr.speed[k], rel=1e-12)
+            assert w == pytest.approx(tr.angular_speed[k], rel=1e-12)
+            worst = max(worst, abs(j - jd) / max(jd, 1e-3), abs(wj - wdd) / max(wdd, 1e-3))
         s = np.asarray(s_next).ravel()
     assert worst < 1e-3
 
@@ -268,8 +278,7 @@ def test_largest_certified_envelope(bottle_position_model):
     lim = cdmp.Limits(linear_velocity=1.1 * c0.peak["linear_velocity"])
     s, env_s, cs = largest_certified_envelope(m, lim, env, rtol=0.01, dt=dt)
     assert 0 < s < 1 and cs.holds
-    from cdmp.verification.certify import _scaled_envelope
-    assert not certify(m, lim, _scaled_envelope(env, s + 0.02), dt=dt).holds
+    assert not certify(m, lim, scaled_envelope(env, s + 0.02), dt=dt).holds
     assert np.allclose(env_s.goal_box[1] - env_s.goal_box[0], s * (env.goal_box[1] - env.goal_box[0]))
     with pytest.raises(cdmp.InfeasibleLimitsError):
         largest_certified_envelope(m, cdmp.Limits(linear_velocity=0.5 * c0.peak["linear_velocity"]),
@@ -310,13 +319,33 @@ def test_certificate_json_round_trip(bottle_composite_model):
         Certificate.from_dict({"format": "other"})
 
 
+@pytest.mark.parametrize("bad", [
+    "not json", "[1, 2", None,
+    json.dumps({"format": "cdmp.Certificate", "version": 2}),
+    json.dumps({"format": "cdmp.Certificate", "version": 1, "holds": True}),
+    json.dumps({"format": "cdmp.Certificate", "version": 1, "holds": True, "method": {}, "verdict": {},
+                "peak": {"linear_velocity": "fast"}, "margin": {}}),
+    json.dumps({"format": "cdmp.Certificate", "version": 1, "holds": True, "method": {}, "verdict": {},
+                "peak": {}, "margin": {"linear_velocity": [1.0]}}),
+])
+def test_malformed_certificate_files_raise_cdmp_errors(bad):
+    """Every malformed file is an InvalidParameterError naming the problem (never a bare
+    KeyError/TypeError/JSONDecodeError)."""
+    with pytest.raises(cdmp.InvalidParameterError):
+        Certificate.from_json(bad)
+
+
 def test_position_only_model_angular_limit_not_applicable(bottle_position_model):
     c = certify(bottle_position_model, cdmp.Limits(linear_velocity=1.0, angular_velocity=0.1), None, dt=0.02)
     assert c.verdict["angular_velocity"] == "not applicable" and c.holds
 
 
 @pytest.mark.parametrize("kw", [dict(method="proof"), dict(filter="mpc"), dict(dt=-1.0), dict(dt=float("nan")),
-                                dict(samples=-1), dict(vertex_mode="some"), dict(horizon=0.0)])
+                                dict(samples=-1), dict(vertex_mode="some"), dict(horizon=0.0), dict(dt="fast"),
+                                dict(samples=2.5), dict(samples=True), dict(recheck=0), dict(search_dt=0.0),
+                                dict(goal_motion_duration=-1.0), dict(goal_motion_duration=float("inf")),
+                                dict(seed="x"), dict(seed=-3), dict(nominal={"goal_position": [0.0, 1.0]}),
+                                dict(nominal={"goal_position": "far"}), dict(filter=3)])
 def test_invalid_arguments_raise_cdmp_errors(bottle_position_model, kw):
     with pytest.raises(cdmp.InvalidParameterError):
         certify(bottle_position_model, cdmp.Limits(linear_velocity=1.0), None, **kw)
@@ -440,6 +469,10 @@ def test_nominal_task_other_than_the_demonstration(bottle_composite_model):
     assert c.assumptions["nominal"]["goal_position"] == pytest.approx(g2.tolist())
     with pytest.raises(cdmp.InvalidParameterError):
         certify(m, cdmp.Limits(linear_velocity=1.0), None, nominal={"goal": g2})
+    with pytest.raises(cdmp.InvalidParameterError, match="unit quaternion"):
+        certify(m, cdmp.Limits(linear_velocity=1.0), None, nominal={"goal_orientation": [1.0, 0.5, 0.0, 0.0]})
+    with pytest.raises(cdmp.InvalidParameterError, match="envelope sample"):
+        certify(m, cdmp.Limits(linear_velocity=1.0), cdmp.Envelope(samples=({"goal_position": "far"},)), dt=0.02)
 
 
 def test_search_never_exceeds_the_exact_bound(bottle_position_model):

@@ -1,0 +1,150 @@
+"""What one :func:`cdmp.certify` call works on: its checked options, the task and the findings so far."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..choices import CERTIFY_METHODS, FILTERS
+from ..errors import InvalidParameterError
+from ..limits import Envelope, Limits
+from ..model.primitive import CompositeDMP
+from ..validate import choice, number
+from .certificate import LIMIT_NAMES
+from .rollouts import Roller
+from .scenarios import Nominal, nominal_task
+
+__all__ = ["Options", "Findings", "Context", "VERTEX_MODES", "DEFAULT_DT"]
+
+#: ``certify(vertex_mode=...)``: the 8 displacement-corner pairs (exact), or all 64 vertex pairs.
+VERTEX_MODES = ("displacement", "all")
+#: s, the RK4 step certified by default (the planner's).
+DEFAULT_DT = 0.001
+
+
+@dataclass(frozen=True)
+class Options:
+    """The checked arguments of :func:`cdmp.certify` (see there)."""
+
+    method: str = "auto"
+    dt: float = DEFAULT_DT
+    filter: str | None = None
+    samples: int = 64
+    seed: object = 0
+    search_starts: int = 3
+    search_evals: int = 120
+    search_dt: float | None = None
+    recheck: int = 8
+    horizon: float = 1.5
+    goal_motion_duration: float | None = None
+    vertex_mode: str = "displacement"
+
+    @classmethod
+    def checked(cls, *, method: str, dt: float | None, filter: str | None, samples: int, seed: object,
+                search_starts: int, search_evals: int, search_dt: float | None, recheck: int, horizon: float,
+                goal_motion_duration: float | None, vertex_mode: str) -> Options:
+        """Validated options (:class:`~cdmp.InvalidParameterError` naming the argument)."""
+        if filter is not None and choice(filter, FILTERS, "filter (None, 'none', 'qp' or 'temporal')") == "none":
+            filter = None
+        try:
+            np.random.default_rng(seed)
+        except (TypeError, ValueError) as e:
+            raise InvalidParameterError(f"seed must be an integer >= 0 (or None), got {seed!r:.60}") from e
+        count = lambda v, name, lo=0: number(v, name, integer=True, lo=lo)
+        if goal_motion_duration is not None:      # checked, kept as given (it is stated as given)
+            number(goal_motion_duration, "goal_motion_duration", nonneg=True, unit="s")
+        return cls(
+            method=choice(method, CERTIFY_METHODS, "method"),
+            dt=DEFAULT_DT if dt is None else number(dt, "dt", positive=True, unit="s"),
+            filter=filter, samples=count(samples, "samples"), seed=seed,
+            search_starts=count(search_starts, "search_starts"), search_evals=count(search_evals, "search_evals"),
+            search_dt=None if search_dt is None else number(search_dt, "search_dt", positive=True, unit="s"),
+            recheck=count(recheck, "recheck", 1), horizon=number(horizon, "horizon", positive=True),
+            goal_motion_duration=goal_motion_duration,
+            vertex_mode=choice(vertex_mode, VERTEX_MODES, "vertex_mode"))
+
+
+@dataclass
+class Findings:
+    """Per limit: how it was decided, the verdict and numbers (filled in step by step)."""
+
+    method: dict = field(default_factory=dict)
+    verdict: dict = field(default_factory=dict)
+    peak: dict = field(default_factory=dict)
+    sampled_peak: dict = field(default_factory=dict)
+    worst: dict = field(default_factory=dict)
+    statements: dict = field(default_factory=dict)
+    details: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
+
+    def decide(self, name: str, method: str, verdict: str, peak: float | None = None,
+               sampled_peak: float | None = None) -> None:
+        """Record limit ``name``'s method and verdict (and its peaks, when given)."""
+        self.method[name], self.verdict[name] = method, verdict
+        if peak is not None:
+            self.peak[name], self.sampled_peak[name] = peak, sampled_peak
+
+
+@dataclass
+class Context:
+    """The model, limits, envelope, nominal task and options of one certification.
+
+    Attributes
+    ----------
+    lims : limit name -> bound
+    names : the limits set, in :data:`~cdmp.verification.certificate.LIMIT_NAMES` order
+    rollers : every :class:`~cdmp.verification.rollouts.Roller` made (their counts add up to
+        ``n_scenarios``)
+    """
+
+    model: CompositeDMP
+    limits: Limits
+    env: Envelope
+    nom: Nominal
+    opts: Options
+    lims: dict = field(default_factory=dict)
+    names: list = field(default_factory=list)
+    rollers: list = field(default_factory=list)
+
+    @classmethod
+    def of(cls, model: CompositeDMP, limits: Limits, envelope: Envelope | None, nominal: dict | None,
+           opts: Options) -> Context:
+        """Checked inputs (:class:`~cdmp.InvalidParameterError` naming the wrong one)."""
+        if not isinstance(model, CompositeDMP):
+            raise InvalidParameterError(f"model must be a cdmp.CompositeDMP, got {type(model).__name__}")
+        if not isinstance(limits, Limits):
+            raise InvalidParameterError(f"limits must be a cdmp.Limits, got {type(limits).__name__}")
+        if not limits.items():
+            raise InvalidParameterError("limits has no bound set; give e.g. Limits(linear_velocity=0.25)")
+        env = Envelope() if envelope is None else envelope
+        if not isinstance(env, Envelope):
+            raise InvalidParameterError(f"envelope must be a cdmp.Envelope or None, got {type(env).__name__}")
+        lims = dict(limits.items())
+        return cls(model=model, limits=limits, env=env, nom=nominal_task(model, nominal), opts=opts,
+                   lims=lims, names=[n for n in LIMIT_NAMES if n in lims])
+
+    # ---- what the envelope and the model allow ----------------------------------------------
+    @property
+    def static_goal(self) -> bool:
+        return self.env.goal_speed == 0
+
+    @property
+    def linear_ok(self) -> bool:
+        """The spatial scaling keeps the position DMP linear in the goal."""
+        return self.model.params.spatial_scaling in ("diagonal", "none")
+
+    @property
+    def adaptive(self) -> bool:
+        return bool(self.model.params.tau_adaptation)
+
+    @property
+    def k0(self) -> float:
+        return self.env.time_scale[0]
+
+    def roller(self, names: list, dt: float | None = None) -> Roller:
+        """A new :class:`Roller` for limits ``names`` at step ``dt`` (default: the certified dt)."""
+        o = self.opts
+        r = Roller(self.model, o.dt if dt is None else dt, o.horizon, o.goal_motion_duration, names, self.nom)
+        self.rollers.append(r)
+        return r
