@@ -31,6 +31,7 @@ from cdmp.verification.certify import (
     smallest_certified_time_scale,
 )
 from cdmp.verification.probe import probe_rows
+from cdmp.verification.rollouts import interval_bounds
 
 BOTTLE = str(robotasks_path("bottle2shelf"))
 
@@ -167,6 +168,36 @@ def test_probe_jerk_matches_finite_differences(bottle_composite_model):
             worst = max(worst, abs(j - jd) / max(jd, 1e-3), abs(wj - wdd) / max(wdd, 1e-3))
         s = np.asarray(s_next).ravel()
     assert worst < 1e-3
+
+
+@pytest.mark.parametrize("h", [0.05, 0.2, 0.5])
+def test_interval_bounds_cover_the_signal_between_samples(h):
+    """The inter-sample bound on a known signal y(t) = (sin(w t + phi), 0.3 cos(2 t), 0): at
+    every coarse step h it covers the dense maximum of |y| (second-order bound) and of |y'|
+    (first-order bound), and the sampled peak is the largest sample."""
+    w = np.array([1.0, 3.0, 7.0, 11.0])                       # M = 4 scenarios
+    phi = np.array([0.0, 0.3, 1.0, 2.0])
+    t = np.arange(0.0, 4.0 + 1e-12, h)
+
+    def norms(tt):
+        a = w[None, :] * tt[:, None] + phi[None, :]
+        y = np.stack([np.sin(a), 0.3 * np.cos(2 * tt)[:, None] + 0 * a, 0 * a])
+        d1 = np.stack([w * np.cos(a), -0.6 * np.sin(2 * tt)[:, None] + 0 * a, 0 * a])
+        d2 = np.stack([-w ** 2 * np.sin(a), -1.2 * np.cos(2 * tt)[:, None] + 0 * a, 0 * a])
+        d3 = np.stack([-w ** 3 * np.cos(a), 2.4 * np.sin(2 * tt)[:, None] + 0 * a, 0 * a])
+        return np.stack([np.linalg.norm(v, axis=0) for v in (y, d1, d2, d3)])   # (4, L, M)
+
+    X = norms(t)
+    valid = np.ones(X.shape[1:], bool)
+    dense = norms(np.linspace(0.0, t[-1], 20001))
+    for row, d1, d2 in ((0, 1, 2), (1, 2, None)):
+        sampled, bound, k = interval_bounds(X, row, d1, d2, valid, h)
+        assert np.array_equal(sampled, X[row].max(axis=0))
+        assert np.all(bound >= dense[row].max(axis=0))
+        assert np.all(bound >= sampled) and np.all((0 <= k) & (k < len(t)))
+    # a single sample (no interval): the bound is the sample
+    s1, b1, k1 = interval_bounds(X[:, :1], 0, 1, 2, valid[:1], h)
+    assert np.array_equal(s1, X[0, 0]) and np.array_equal(b1, X[0, 0]) and np.all(k1 == 0)
 
 
 # --------------------------------------------------------------------------- item 2

@@ -21,7 +21,7 @@ from .rollouts import Roller
 from .scenarios import EnvelopeSpace, extra_scenario, scenario_json, scenario_key
 from .statements import search_statement
 
-__all__ = ["search_part", "compass_search", "SEARCH_STEP", "SEARCH_STEP_MIN", "COARSE_DT"]
+__all__ = ["search_part", "compass_search", "SearchRecord", "SEARCH_STEP", "SEARCH_STEP_MIN", "COARSE_DT"]
 
 #: Initial and smallest step of the compass search, in unit-cube coordinates.
 SEARCH_STEP = 0.25
@@ -31,7 +31,7 @@ COARSE_DT = 0.005
 
 
 @dataclass
-class _Found:
+class SearchRecord:
     """Every rollout of one limit so far: sampled peaks, bounds, their times and scenarios."""
 
     sampled: list = field(default_factory=list)
@@ -89,7 +89,7 @@ def _neighbours(X: list, h: list, active: list[int], k: int) -> tuple[list, list
 
 
 def compass_search(space: EnvelopeSpace, roller: Roller, j: int, X: list, fX: list, budget: int,
-                   found: _Found) -> int:
+                   found: SearchRecord) -> int:
     """Maximise the bound of limit column ``j`` from the points ``X`` (values ``fX``).
 
     Every rollout is recorded in ``found``; returns the number of rollouts spent (the last batch
@@ -121,7 +121,8 @@ def compass_search(space: EnvelopeSpace, roller: Roller, j: int, X: list, fX: li
     return n_eval
 
 
-def _recheck(found: _Found, fine: Roller, j: int, recheck: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list]:
+def _recheck(found: SearchRecord, fine: Roller, j: int,
+             recheck: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list]:
     """Re-roll at the certified dt the worst distinct bounds and the 2 worst samples."""
     S_, B_, _ = found.arrays()
     sc = found.scenarios
@@ -154,7 +155,7 @@ def search_part(ctx: Context, names: list[str], found: Findings) -> None:
     t0 = time.perf_counter()
     do_search = o.method != "sampling" and space.k > 0 and o.search_evals > 0 and o.search_starts > 0
     for j, nm in enumerate(names):
-        mine = _Found()
+        mine = SearchRecord()
         mine.add(smp[:, j], bnd[:, j], when[:, j], list(scen))
         found.details.setdefault(nm, {}).update(n_samples=len(scen), search_dt=float(search_dt))
         n_eval, n_starts = 0, 0
