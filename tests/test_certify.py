@@ -1,5 +1,6 @@
-"""Tests of cdmp.certify: the exact-vertex proof, the searched parts, the filter statements,
-the inverse problems and the certificate file format.
+"""Tests of cdmp.certify: the exact-vertex proof, the searched parts, the filter statements and
+the inverse problems (the probe, the inter-sample bound, the certificate file format and input
+validation: tests/test_certify_parts.py).
 
 The issue's "must show" items:
 1. analytic case: ``test_exact_peak_equals_analytic_and_holds_flips_there``
@@ -11,19 +12,23 @@ The issue's "must show" items:
    lstsq model and certifies the slowed one found by :func:`smallest_certified_time_scale`.
 """
 
-import json
 import math
-import os
 from dataclasses import replace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from conftest import robotasks_path
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import cdmp
-from conftest import robotasks_path
-from cdmp.verification.certify import (Certificate, certify, largest_certified_envelope,
-                          smallest_certified_time_scale, _probe_function)
+from cdmp.verification.certify import (
+    Certificate,
+    certify,
+    largest_certified_envelope,
+    scaled_envelope,
+    smallest_certified_time_scale,
+)
 
 BOTTLE = str(robotasks_path("bottle2shelf"))
 
@@ -129,34 +134,6 @@ def test_worst_case_reproduces_with_model_rollout(bottle_position_model):
     assert tr.speed.max() >= c.peak["linear_velocity"] * (1 - 0.01)
     k = int(np.argmin(np.abs(tr.t - c.worst_case["linear_velocity"]["time"])))
     assert tr.speed[k] >= tr.speed.max() * (1 - 1e-3)
-
-
-def test_probe_jerk_matches_finite_differences(bottle_composite_model):
-    """The jerk used by the inter-sample bound is d/dt of the acceleration output."""
-    m = bottle_composite_model
-    dt = 1e-3
-    tr = m.rollout(dt=dt, goal_velocity=[0.01, 0.0, -0.01], goal_motion_duration=5.0,
-                   goal_orientation=cdmp.quaternion.multiply(
-                       cdmp.quaternion.from_rotation_vector([0.0, 0.1, 0.0]), m.goal_orientation))
-    f = _probe_function(m.structure, True)
-    P = m.param_vector()
-    U = m.goal_sequence(tr.t, m.goal_position, tr.goal_orientation[0], np.array([0.01, 0.0, -0.01]),
-                        np.zeros(3), 5.0, dt)
-    pose = np.concatenate([m.start_position, m.start_orientation])
-    (s,) = m.compiled("init_state")(pose, np.zeros(6), U[:, 0], P)
-    s = s.ravel()
-    worst = 0.0
-    for k in range(0, 3000):
-        s_next, q = f(s, U[:, k], dt, P)
-        if 1 <= k and k % 97 == 0:
-            jd = np.linalg.norm((tr.acceleration[k + 1] - tr.acceleration[k - 1]) / (2 * dt))
-            wdd = np.linalg.norm((tr.angular_acceleration[k + 1] - tr.angular_acceleration[k - 1]) / (2 * dt))
-            q = np.asarray(q).ravel()
-            assert q[0] == pytest.approx(tr.speed[k], rel=1e-12)
-            assert q[3] == pytest.approx(tr.angular_speed[k], rel=1e-12)
-            worst = max(worst, abs(q[2] - jd) / max(jd, 1e-3), abs(q[5] - wdd) / max(wdd, 1e-3))
-        s = np.asarray(s_next).ravel()
-    assert worst < 1e-3
 
 
 # --------------------------------------------------------------------------- item 2
@@ -268,15 +245,14 @@ def test_largest_certified_envelope(bottle_position_model):
     lim = cdmp.Limits(linear_velocity=1.1 * c0.peak["linear_velocity"])
     s, env_s, cs = largest_certified_envelope(m, lim, env, rtol=0.01, dt=dt)
     assert 0 < s < 1 and cs.holds
-    from cdmp.verification.certify import _scaled_envelope
-    assert not certify(m, lim, _scaled_envelope(env, s + 0.02), dt=dt).holds
+    assert not certify(m, lim, scaled_envelope(env, s + 0.02), dt=dt).holds
     assert np.allclose(env_s.goal_box[1] - env_s.goal_box[0], s * (env.goal_box[1] - env.goal_box[0]))
     with pytest.raises(cdmp.InfeasibleLimitsError):
         largest_certified_envelope(m, cdmp.Limits(linear_velocity=0.5 * c0.peak["linear_velocity"]),
                                    env, dt=dt)
 
 
-# --------------------------------------------------------------------------- filter, format, errors
+# --------------------------------------------------------------------------- filter, coarse search, extra tasks
 def test_filter_holds_by_construction_with_its_argument(bottle_composite_model):
     m = bottle_composite_model
     lim = cdmp.Limits(linear_velocity=0.01, angular_velocity=0.01, linear_acceleration=0.1,
@@ -292,46 +268,6 @@ def test_filter_holds_by_construction_with_its_argument(bottle_composite_model):
     # without the filter the same tight limits are violated
     c = certify(m, cdmp.Limits(linear_velocity=0.01), None, dt=0.01)
     assert not c.holds and c.verdict["linear_velocity"] == "violated"
-
-
-def test_certificate_json_round_trip(bottle_composite_model):
-    m = bottle_composite_model
-    c = certify(m, cdmp.Limits(linear_velocity=0.3, angular_velocity=2.0), _env(m, goal_rotation=0.1),
-                dt=0.02, samples=4, search_evals=8)
-    text = c.to_json()
-    d = json.loads(text)
-    assert d["format"] == "cdmp.Certificate" and d["holds"] == c.holds
-    c2 = Certificate.from_json(text)
-    assert c2.to_dict() == c.to_dict()
-    assert c2.assumptions["integrator"] == "RK4" and c2.assumptions["dt"] == 0.02
-    assert set(c2.assumptions["envelope"]) >= {"goal_box", "start_box", "time_scale", "goal_speed"}
-    assert "linear_velocity" in c.summary()
-    with pytest.raises(cdmp.CdmpError):
-        Certificate.from_dict({"format": "other"})
-
-
-def test_position_only_model_angular_limit_not_applicable(bottle_position_model):
-    c = certify(bottle_position_model, cdmp.Limits(linear_velocity=1.0, angular_velocity=0.1), None, dt=0.02)
-    assert c.verdict["angular_velocity"] == "not applicable" and c.holds
-
-
-@pytest.mark.parametrize("kw", [dict(method="proof"), dict(filter="mpc"), dict(dt=-1.0), dict(dt=float("nan")),
-                                dict(samples=-1), dict(vertex_mode="some"), dict(horizon=0.0)])
-def test_invalid_arguments_raise_cdmp_errors(bottle_position_model, kw):
-    with pytest.raises(cdmp.InvalidParameterError):
-        certify(bottle_position_model, cdmp.Limits(linear_velocity=1.0), None, **kw)
-
-
-def test_invalid_inputs_and_exact_vertex_on_nonlinear_parts(bottle_composite_model):
-    m = bottle_composite_model
-    with pytest.raises(cdmp.InvalidParameterError):
-        certify(m, cdmp.Limits(), None)
-    with pytest.raises(cdmp.InvalidParameterError):
-        certify(m, {"linear_velocity": 1.0}, None)
-    with pytest.raises(cdmp.InvalidParameterError, match="orientation"):
-        certify(m, cdmp.Limits(angular_velocity=1.0), None, method="exact-vertex")
-    with pytest.raises(cdmp.InvalidParameterError, match="moving goal"):
-        certify(m, cdmp.Limits(linear_velocity=1.0), _env(m, goal_speed=0.1), method="exact-vertex")
 
 
 def test_coarse_search_is_rechecked_at_dt(bottle_composite_model):
@@ -440,6 +376,10 @@ def test_nominal_task_other_than_the_demonstration(bottle_composite_model):
     assert c.assumptions["nominal"]["goal_position"] == pytest.approx(g2.tolist())
     with pytest.raises(cdmp.InvalidParameterError):
         certify(m, cdmp.Limits(linear_velocity=1.0), None, nominal={"goal": g2})
+    with pytest.raises(cdmp.InvalidParameterError, match="unit quaternion"):
+        certify(m, cdmp.Limits(linear_velocity=1.0), None, nominal={"goal_orientation": [1.0, 0.5, 0.0, 0.0]})
+    with pytest.raises(cdmp.InvalidParameterError, match="envelope sample"):
+        certify(m, cdmp.Limits(linear_velocity=1.0), cdmp.Envelope(samples=({"goal_position": "far"},)), dt=0.02)
 
 
 def test_search_never_exceeds_the_exact_bound(bottle_position_model):
