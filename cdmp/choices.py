@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 __all__ = ["SPATIAL_SCALINGS", "BASES", "ORIENTATION_TARGETS", "FIT_METHODS", "OBJECTIVES", "FILTERS",
-           "CERTIFY_METHODS", "ROBOT_PLACEMENTS", "TOOL_ORIENTATIONS"]
+           "CERTIFY_METHODS", "VERTEX_MODES", "ROBOT_PLACEMENTS", "TOOL_ORIENTATIONS"]
 
 #: ``DMPParams.spatial_scaling``: the paper's ``diag(g - p_0)``, the rotation-and-scale option, or none.
 SPATIAL_SCALINGS = ("diagonal", "rotation", "none")
@@ -19,6 +19,8 @@ OBJECTIVES = ("forcing", "trajectory")
 FILTERS = ("qp", "temporal", "none")
 #: ``cdmp.certify(method=...)``.
 CERTIFY_METHODS = ("auto", "exact-vertex", "search", "sampling")
+#: ``cdmp.certify(vertex_mode=...)``: the 8 displacement-corner pairs (exact), or all 64 vertex pairs.
+VERTEX_MODES = ("displacement", "all")
 #: ``[robot] place`` of a problem file.
 ROBOT_PLACEMENTS = ("none", "start", "middle")
 #: ``[robot] tool_orientation`` of a problem file.

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..choices import CERTIFY_METHODS, FILTERS
+from ..choices import CERTIFY_METHODS, FILTERS, VERTEX_MODES
 from ..errors import InvalidParameterError
 from ..limits import Envelope, Limits
 from ..model.primitive import CompositeDMP
@@ -17,8 +17,6 @@ from .scenarios import Nominal, nominal_task
 
 __all__ = ["Options", "Findings", "Context", "VERTEX_MODES", "DEFAULT_DT"]
 
-#: ``certify(vertex_mode=...)``: the 8 displacement-corner pairs (exact), or all 64 vertex pairs.
-VERTEX_MODES = ("displacement", "all")
 #: s, the RK4 step certified by default (the planner's).
 DEFAULT_DT = 0.001
 
