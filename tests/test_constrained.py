@@ -1,4 +1,4 @@
-"""Constrained fitting (cdmp.constrained, ``cdmp.fit(method="nlp")``) on the real pouring demonstration.
+"""Constrained fitting (cdmp.fitting.constrained, ``cdmp.fit(method="nlp")``) on the real pouring demonstration.
 
 What is proved here:
 - the symbolic step is affine in the weights (so the position part is a QP) and the affine
@@ -15,11 +15,10 @@ import time
 
 import numpy as np
 import pytest
+from conftest import robotasks_path
 
 import cdmp
 from cdmp.fitting import constrained as C
-
-from conftest import robotasks_path
 
 DATA = robotasks_path("pouring")        # ../shared/data/robotasks9/pouring.npy (or $CDMP_DATA)
 
@@ -81,13 +80,13 @@ def test_affine_rollout_is_the_model_rollout(lstsq):
     ar = C.affine_rollout(lstsq, scen, 0.01, 1.2)
     Wp = lstsq.weights_position * (1 + 0.3 * rng.standard_normal((3, N)))
     Wo = lstsq.weights_orientation * (1 + 0.3 * rng.standard_normal((3, N)))
-    other = C._with_weights(lstsq, Wp, Wo, {})
-    tr = other.rollout(duration=ar.t[-1], dt=ar.dt, **C._rollout_kwargs(lstsq, scen))
+    other = C.with_weights(lstsq, Wp, Wo)
+    tr = other.rollout(duration=ar.t[-1], dt=ar.dt, **C.rollout_kwargs(lstsq, scen))
     y = ar.position_outputs(Wp.ravel())
-    for k, (a, b) in (("position", (0, 3)), ("velocity", (3, 6)), ("acceleration", (6, 9))):
+    for k in ("position", "velocity", "acceleration"):
         ref = getattr(tr, k)
-        assert np.abs(y[:, a:b] - ref).max() <= 1e-9 * (1 + np.abs(ref).max()), k
-    onlp = C._OrientationNLP(lstsq, [ar], ["angular_velocity", "angular_acceleration"], None, None, "euclidean")
+        assert np.abs(y[:, ar.gp[k]] - ref).max() <= 1e-9 * (1 + np.abs(ref).max()), k
+    onlp = C.OrientationNLP(lstsq, [ar], ["angular_velocity", "angular_acceleration"], None, None, "euclidean")
     vals = onlp.values(Wo.ravel())[0]
     np.testing.assert_allclose(vals["angular_velocity"], tr.angular_speed, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(vals["angular_acceleration"],
@@ -100,11 +99,10 @@ def test_grid_bound_covers_what_happens_between_samples(lstsq):
     scen = C.scenarios(lstsq, KAPPA)[0]
     ar = C.affine_rollout(lstsq, scen, h, 1.5)
     peaks, tr = C.dense_peaks(lstsq, scen, ar.t[-1], h / factor)
-    margins = C._margins(ar, tr, list(peaks), factor)
-    sl = cdmp.model.layout.OUTPUT_NAMES(True)
+    margins = C.grid_margins(ar, tr, list(peaks), factor)
+    out = lstsq.structure.output
     for name, peak in peaks.items():
-        a, b = sl[C.LIMIT_OUTPUTS[name]]
-        grid_peak = np.linalg.norm(ar.Y0[a:b], axis=0).max()
+        grid_peak = np.linalg.norm(ar.Y0[out[C.LIMIT_OUTPUTS[name]]], axis=0).max()
         assert peak <= grid_peak + margins[name] / 2 + 1e-12, name
         if name.endswith("velocity"):      # (acceleration peaks at t = 0, a grid sample)
             assert peak > grid_peak        # the grid alone under-estimates: the margin is needed
@@ -140,7 +138,7 @@ def test_item1_nominal_limits_hold_at_ten_times_finer_dt(lstsq, nlp, omega_max):
     assert fi["rmse_position"] > fi["rmse_position_lstsq"] and fi["rmse_growth_position"] > 0
     assert fi["rmse_growth_orientation"] is not None and np.isfinite(fi["rmse_growth_orientation"])
     # the reported RMSE is the one of a rollout against the time-scaled demonstration
-    rp, _ = C._rmse(nlp, cdmp.Demonstration.from_robotasks(DATA, index=0), KAPPA)
+    rp, _ = C.reproduction_rmse(nlp, cdmp.Demonstration.from_robotasks(DATA, index=0), KAPPA)
     assert rp == pytest.approx(fi["rmse_position"], rel=1e-9)
 
 
@@ -223,7 +221,7 @@ def test_item4_infeasible_limit_raises_with_the_smallest_feasible_peak(demo, lst
     # velocities scale as 1/time_scale (test above); the margin makes it a little conservative
     assert KAPPA * small / v <= e.feasible_time_scale <= 1.05 * KAPPA * small / v
     # the number is achieved: the min-peak weights reach it on the constraint grid (dense: + margin)
-    best = C._with_weights(lstsq, e.weights.reshape(3, N), lstsq.weights_orientation, {})
+    best = C.with_weights(lstsq, e.weights.reshape(3, N), lstsq.weights_orientation)
     dense = best.rollout(time_scale=KAPPA, dt=1e-3, duration=1.5 * KAPPA * lstsq.tau_d).speed.max()
     assert dense <= small * 1.01
     # the reported time scale works: the requested bound is met there (1 % above it)
@@ -245,21 +243,22 @@ def test_solver_failure_raises_solver_error_with_status(demo_p, lstsq_p):
     assert ei.value.status == "Maximum_Iterations_Exceeded"
 
 
-def test_too_small_margin_is_caught_by_the_dense_verification(demo_p, lstsq_p, monkeypatch):
+def test_too_small_margin_is_caught_by_the_dense_verification(demo_p, lstsq_p):
     """With the margin switched off on a coarse grid the first solution violates the bound
     between samples; the dense check tightens and re-solves: the returned weights comply."""
-    monkeypatch.setattr(C, "_margins", lambda ar, tr, names, factor=10: {k: 0.0 for k in names})
-    m = C.fit_constrained(lstsq_p, demo_p, cdmp.Limits(linear_velocity=V_MAX), time_scale=KAPPA, dt=0.05)
+    m = C.fit_constrained(lstsq_p, demo_p, cdmp.Limits(linear_velocity=V_MAX), time_scale=KAPPA, dt=0.05,
+                          margins={"linear_velocity": 0.0})
+    assert m.fit_info["margins"] == {"linear_velocity": 0.0}
     assert m.fit_info["refinements"] >= 1
+    assert m.fit_info["imposed_bounds"]["linear_velocity"] < V_MAX       # tightened by the verification
     tr = m.rollout(time_scale=KAPPA, dt=DENSE_DT, duration=1.5 * KAPPA * lstsq_p.tau_d)
     assert tr.speed.max() <= V_MAX * (1 + RTOL)
 
 
-def test_verification_failure_raises_rather_than_returning_violated_weights(demo_p, lstsq_p, monkeypatch):
-    monkeypatch.setattr(C, "_margins", lambda ar, tr, names, factor=10: {k: 0.0 for k in names})
+def test_verification_failure_raises_rather_than_returning_violated_weights(demo_p, lstsq_p):
     with pytest.raises(cdmp.SolverError) as ei:
         C.fit_constrained(lstsq_p, demo_p, cdmp.Limits(linear_velocity=V_MAX), time_scale=KAPPA, dt=0.05,
-                          max_refinements=0)
+                          max_refinements=0, margins={"linear_velocity": 0.0})
     assert ei.value.status == "verification_failed"
 
 
@@ -309,6 +308,14 @@ def test_acceleration_bound(demo_p, lstsq_p):
     (dict(limits=cdmp.Limits(linear_velocity=0.2), dt=0.5), "coarse"),
     (dict(limits=cdmp.Limits(linear_velocity=0.2), envelope="box"), "Envelope"),
     (dict(limits=cdmp.Limits(linear_velocity=0.2), verify_dt=0.0), "verify_dt"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), verify_dt=0.02), "verify_dt"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), horizon=0.5), "horizon"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), trajectory_weight=-1.0), "trajectory_weight"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), max_iter=0), "max_iter"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), ipopt_options="tol"), "ipopt_options"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), margins={"angular_velocity": 0.0}), "margins"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), margins={"linear_velocity": -1.0}), "margins"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), time_scale="fast"), "time_scale"),
 ])
 def test_invalid_options(demo_p, lstsq_p, kw, match):
     with pytest.raises(cdmp.InvalidParameterError, match=match):

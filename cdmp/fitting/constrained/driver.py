@@ -1,0 +1,183 @@
+""":func:`fit_constrained`: validate, build the problem, solve both parts, verify densely, report."""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+
+from ...demonstration import Demonstration
+from ...errors import SolverError
+from ...limits import Envelope, Limits
+from ...model.primitive import CompositeDMP
+from ..targets import rmse
+from .infeasible import raise_infeasible
+from .ipopt import ipopt, norm_constraints, position_exprs
+from .problem import Problem, build_problem, check_options
+from .qp import QPInfeasible, solve_position_qp
+from .verify import VERIFY_RTOL, dense_peaks, reproduction_rmse, with_weights
+
+__all__ = ["fit_constrained"]
+
+
+def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | dict | None = None,
+                    time_scale: float = 1.0, envelope: Envelope | None = None, *, dt: float = 0.01,
+                    horizon: float = 1.5, trajectory_weight: float = 0.0, ridge: float | None = None,
+                    norm: str = "euclidean", solver: str = "auto", verify_dt: float | None = None,
+                    tol: float = 1e-9, max_refinements: int = 4, max_iter: int = 500,
+                    ipopt_options: dict | None = None, margins: dict | None = None, **unknown) -> CompositeDMP:
+    """Constrained weights for a model fitted by lstsq (``cdmp.fit(..., method="nlp")``).
+
+    Parameters
+    ----------
+    model : CompositeDMP with lstsq weights (the warm start)
+    demo : the Demonstration it was fitted to
+    limits : cdmp.Limits (or dict), at least one bound set; angular bounds need orientation
+    time_scale : kappa of the nominal task (0.5: twice as fast)
+    envelope : cdmp.Envelope or None; its vertices and samples are constraint scenarios
+    dt : s, constraint grid and integration step of the constrained rollouts (<= 0.05 s)
+    horizon : constrained time per scenario, in units of that scenario's tau (>= 1)
+    trajectory_weight : mu >= 0, weight of the trajectory error (relative units, see
+        :mod:`~cdmp.fitting.constrained.objective`)
+    ridge : relative ridge (default the model's ``params.ridge``, i.e. lstsq's)
+    norm : ``"euclidean"`` (``|v| <= v_max``) or ``"box"`` (``|v_i| <= v_max`` per axis)
+    solver : ``"auto"`` (QP for the affine position part, IPOPT for orientation) or ``"ipopt"``
+    verify_dt : s, spacing of the dense verification rollouts (default ``dt / 10``)
+    tol : relative constraint tolerance of the cutting-plane QP
+    max_refinements : re-solves with a tightened bound when the dense verification fails
+    max_iter : IPOPT iteration limit
+    ipopt_options : dict of extra IPOPT options (e.g. ``{"ipopt.tol": 1e-12}``)
+    margins : {limit name: margin} in the limit's unit, replacing the estimated grid-to-
+        continuous margin of those limits (default: estimated,
+        :func:`~cdmp.fitting.constrained.verify.grid_margins`). A margin that is too small is
+        caught by the dense verification, which tightens the bound and re-solves, or raises:
+        weights that violate a limit are never returned.
+
+    Returns
+    -------
+    CompositeDMP with constrained weights; ``fit_info`` records solver status, iterations,
+    seconds, peaks (nominal, envelope; lstsq and nlp), margins and the RMSE growth.
+
+    Raises
+    ------
+    InvalidParameterError : bad options or limits
+    InfeasibleLimitsError : no weights meet a limit (message: the smallest feasible bound and
+        the time scale at which the requested one becomes feasible)
+    SolverError : the solver failed, or a bound still fails the dense verification
+    """
+    t_start = time.perf_counter()
+    lim, time_scale, opts = check_options(
+        model, limits, time_scale, envelope, unknown, dt=dt, horizon=horizon, trajectory_weight=trajectory_weight,
+        ridge=ridge, norm=norm, solver=solver, verify_dt=verify_dt, tol=tol, max_refinements=max_refinements,
+        max_iter=max_iter, ipopt_options=ipopt_options, margins=margins)
+    prob = build_problem(model, demo, lim, time_scale, envelope, opts)
+    new, peaks, refinements, info_solver, t_solve = _solve_verified(prob)
+    new.fit_info = _report(prob, new, peaks, refinements, info_solver, t_solve, t_start)
+    return new
+
+
+def _solve_verified(prob: Problem):
+    """Solve, verify on dense rollouts, tighten the violated bounds and re-solve.
+
+    Returns ``(model, dense peaks per scenario, refinements, solver info, solve seconds)``.
+    """
+    model, opts, names, lim = prob.model, prob.opts, prob.names, prob.limits
+    N = model.params.n_basis
+    w_p = model.weights_position.ravel().copy()
+    w_o = model.weights_orientation.ravel().copy() if model.has_orientation else None
+    info_solver = {}
+    t_solve = 0.0
+    for refinements in range(opts.max_refinements + 1):
+        ts = time.perf_counter()
+        if prob.position.names or opts.mu > 0:
+            w_p, info_solver["position"] = _solve_position(prob, w_p)
+        if prob.orientation is not None:
+            w_o, info_solver["orientation"] = _solve_orientation(prob, w_o)
+        t_solve += time.perf_counter() - ts
+        new = with_weights(model, w_p.reshape(3, N), None if w_o is None else w_o.reshape(3, N))
+        peaks = [dense_peaks(new, ar.scenario, ar.t[-1], opts.verify_dt, names, opts.norm)[0] for ar in prob.ars]
+        worst = {k: max(p[k] for p in peaks) for k in names}
+        bad = {k: v for k, v in worst.items() if v > lim[k] * (1 + VERIFY_RTOL)}
+        if not bad:
+            return new, peaks, refinements, info_solver, t_solve
+        for k, v in bad.items():
+            prob.bounds[k] -= 1.5 * (v - lim[k])
+            if prob.bounds[k] <= 0:
+                raise SolverError(f"{k}: the dense verification keeps failing (peak {v:.6g} > {lim[k]:g}); "
+                                  "use a finer dt", status="verification_failed")
+    raise SolverError(f"bounds still violated on the dense verification after {opts.max_refinements} "
+                      f"refinements: {bad}; use a finer dt", status="verification_failed")
+
+
+def _solve_position(prob: Problem, w_p):
+    """The position part: cutting-plane QP (IPOPT with ``solver="ipopt"`` or as the fallback
+    of a QP that does not converge). Returns ``(w_p, solver info)``."""
+    tp = time.perf_counter()
+    pq, opts = prob.position, prob.opts
+    use_ipopt = opts.solver == "ipopt"
+    fallback = None
+    if not use_ipopt:
+        try:
+            w_p, inf = solve_position_qp(pq.H, pq.q, pq.blocks, prob.bounds, w_p, opts.norm, opts.tol)
+            info = {"solver": "osqp (cutting planes)", **inf}
+        except QPInfeasible as e:
+            raise_infeasible(prob, "position", w_p, e.status)
+        except SolverError as e:          # Kelley's tail on a degenerate problem: IPOPT
+            use_ipopt, fallback = True, f"{e} ({e.status})"
+    if use_ipopt:
+        w = ca.MX.sym("w_p", w_p.size)
+        g, ub, lb = norm_constraints(position_exprs(w, pq.blocks), prob.bounds, opts.norm)
+        w_new, st = ipopt(w, pq.objective(w), g, ub, w_p, lbg=lb, max_iter=opts.max_iter, extra=opts.ipopt_options)
+        status = st["return_status"]
+        if not st["success"]:
+            raise_infeasible(prob, "position", w_p, status)
+        w_p = w_new
+        info = {"solver": "ipopt", "status": status, "iterations": st["iter_count"]}
+        if fallback:
+            info["qp_fallback_reason"] = fallback
+    info["seconds"] = time.perf_counter() - tp
+    return w_p, info
+
+
+def _solve_orientation(prob: Problem, w_o):
+    """The orientation part: IPOPT on the screened samples. Returns ``(w_o, solver info)``."""
+    to = time.perf_counter()
+    opts = prob.opts
+    w_new, _, st, it, rnds = prob.orientation.run(w_o, prob.bounds, opts.tol, max_iter=opts.max_iter,
+                                                  extra=opts.ipopt_options)
+    status = st["return_status"]
+    if not st["success"]:
+        raise_infeasible(prob, "orientation", w_o, status)
+    return w_new, {"solver": "ipopt", "status": status, "iterations": it, "screening_rounds": rnds,
+                   "seconds": time.perf_counter() - to}
+
+
+def _report(prob: Problem, new: CompositeDMP, peaks, refinements, info_solver, t_solve, t_start) -> dict:
+    """``fit_info`` of the constrained model (see docs/constrained.md)."""
+    model, demo, opts, names, env = prob.model, prob.demo, prob.opts, prob.names, prob.envelope
+    info = dict(model.fit_info)
+    rp_ls, ro_ls = reproduction_rmse(model, demo, prob.time_scale)
+    rp, ro = reproduction_rmse(new, demo, prob.time_scale)
+    x, F_p, F_o = prob.targets
+    Phi = model.basis_matrix(x)
+    info.update({
+        "method": "nlp", "limits": dict(prob.limits), "time_scale": float(prob.time_scale), "norm": opts.norm,
+        "envelope": None if env is None else env.to_dict(),
+        "grid_dt": opts.dt, "horizon": opts.horizon, "verify_dt": opts.verify_dt, "trajectory_weight": opts.mu,
+        "n_scenarios": len(prob.scenarios), "solver": info_solver, "refinements": refinements,
+        "margins": prob.margins, "imposed_bounds": prob.bounds, "structure": dict(prob.affine),
+        "seconds_build": prob.t_build, "seconds_solve": t_solve,
+        "seconds_constrained": time.perf_counter() - t_start,
+        "peak_nominal": peaks[0], "peak_nominal_lstsq": prob.peaks_ls[0],
+        "peak_envelope": {k: max(p[k] for p in peaks) for k in names} if env is not None else None,
+        "peak_envelope_lstsq": ({k: max(p[k] for p in prob.peaks_ls) for k in names}
+                                if env is not None else None),
+        "rmse_position": rp, "rmse_position_lstsq": rp_ls, "rmse_growth_position": rp - rp_ls,
+        "rmse_orientation": ro, "rmse_orientation_lstsq": ro_ls,
+        "rmse_growth_orientation": None if ro is None else ro - ro_ls,
+        "forcing_rmse_position": rmse(F_p - Phi @ new.weights_position.T),
+        "forcing_rmse_orientation": None if F_o is None else rmse(F_o - Phi @ new.weights_orientation.T),
+        "forcing_rmse_position_lstsq": model.fit_info.get("forcing_rmse_position"),
+        "forcing_rmse_orientation_lstsq": model.fit_info.get("forcing_rmse_orientation"),
+    })
+    return info

@@ -1,0 +1,208 @@
+"""The orientation part of the constrained fit as an NLP with lifted states and screening.
+
+``omega`` is a nonlinear function of the orientation state (``omega = omega(e_o, e_o',
+omega_g)``), the state itself is affine in ``w_o``; IPOPT (via ``casadi.nlpsol``),
+warm-started from lstsq, solves it on the screened grid samples.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+
+from ...model.layout import Layout
+from ...model.primitive import CompositeDMP
+from .ipopt import ipopt
+from .rollout import AffineRollout
+from .scenarios import LIMIT_OUTPUTS
+from .structure import ORIENTATION_STATE, complement, rows
+
+__all__ = ["OrientationNLP"]
+
+
+def _scatter(n: int, pieces) -> ca.SX:
+    """The (n,) vector whose entries at the indices ``idx`` are those of ``v``, for each
+    ``(idx, v)`` of ``pieces`` (which together cover every index once)."""
+    elems = [None] * n
+    for idx, v in pieces:
+        for j, i in enumerate(range(n)[idx] if isinstance(idx, slice) else idx):
+            elems[i] = v[j]
+    return ca.vertcat(*elems)
+
+
+class OrientationNLP:
+    """The orientation part as an NLP with lifted states and constraint screening.
+
+    Decision variables: ``w_o`` (3N) and, for the screened samples ``k`` of each scenario,
+    the orientation states ``y_k = [e_o; z_o]`` (6), tied to the weights by the exact affine
+    rollout ``y_k = y_k(W0) + A_k (w_o - w_o0)`` (linear equality constraints). The bounded
+    outputs are the model's symbolic ``output`` function of ``y_k`` (mapped), so the Lagrangian
+    Hessian is block-sparse and cheap. Screening: the samples whose bounded quantities exceed
+    ``screen`` times the bound at the current weights, plus every sample violating the bound
+    after a solve (re-solved, warm-started, until no grid sample violates).
+
+    Parameters
+    ----------
+    model : CompositeDMP with orientation; ars : the scenarios' :class:`AffineRollout`
+    names : the orientation limits that are set (``angular_velocity``, ``angular_acceleration``)
+    w_sym : MX (3N,) symbol of ``w_o``; J : MX objective in ``w_sym`` (both may be None when
+        only :meth:`values` is used)
+    norm : ``"euclidean"`` or ``"box"``
+    """
+
+    #: lift the orientation states as variables (block-sparse Hessian; ~3x faster than
+    #: substituting the affine map, measured on the pouring task)
+    lifted = True
+
+    def __init__(self, model: CompositeDMP, ars: list[AffineRollout], names, w_sym: ca.MX | None,
+                 J: ca.MX | None, norm: str):
+        self.model, self.ars, self.names, self.w, self.J, self.norm = model, ars, list(names), w_sym, J, norm
+        st = model.structure
+        S, O, L = st.state, st.output, st.params
+        self.wo = L["w_o"]                              # w_o in P
+        self.p_rest = complement(L, ("w_o",))           # everything else in P
+        self.s_o = rows(S, ORIENTATION_STATE)           # the lifted states
+        self.s_rest = complement(S, ORIENTATION_STATE)
+        self.n = L.length("w_o")
+        self.output = model.symbolic.output
+        self.O = O
+        #: rows of the bounded outputs in the output of :attr:`fo`
+        self.bounded = Layout([(nm, O.length(LIMIT_OUTPUTS[nm])) for nm in self.names])
+        n_o = sum(S.length(k) for k in ORIENTATION_STATE)
+        yo_s = ca.SX.sym("y6", n_o)
+        rest_s = ca.SX.sym("s8", S.size - n_o)
+        u = ca.SX.sym("u", st.n_goal)
+        wv = ca.SX.sym("w", self.n)
+        Pr = ca.SX.sym("Pr", L.size - self.n)
+        P = _scatter(L.size, [(self.wo, wv), (self.p_rest, Pr)])
+        y = self.output(_scatter(S.size, [(self.s_rest, rest_s), (self.s_o, yo_s)]), u, P)
+        yo = ca.vertcat(*(y[O[LIMIT_OUTPUTS[nm]]] for nm in self.names))
+        self.uses_w = bool(ca.depends_on(yo, wv))
+        # bounded orientation outputs from (y6, s8, u, w_o, P without w_o): small Hessian blocks
+        self.fo = ca.Function("cdmp_ori_out", [yo_s, rest_s, u, wv, Pr], [yo])
+
+    def _P(self, ar: AffineRollout, w) -> np.ndarray:
+        P = ar.P.copy()
+        P[self.wo] = w
+        return P
+
+    def _states(self, ar: AffineRollout, w) -> np.ndarray:
+        """(n_state, K) grid states of ``ar`` at orientation weights ``w``."""
+        S = ar.S0.copy()
+        S[self.s_o] += (ar.Ao @ (w - ar.w0[ar.weights["w_o"]])).T
+        return S
+
+    def values(self, w) -> list:
+        """Per scenario: {limit name: (K,) norms (or per-axis max abs)} at weights ``w`` (3N,)."""
+        out = []
+        for ar in self.ars:
+            Y = np.asarray(self.output.map(ar.K)(self._states(ar, w), ar.U, self._P(ar, w)))
+            d = {}
+            for nm in self.names:
+                y = Y[self.O[LIMIT_OUTPUTS[nm]]]
+                d[nm] = np.linalg.norm(y, axis=0) if self.norm == "euclidean" else np.abs(y).max(axis=0)
+            out.append(d)
+        return out
+
+    def screen(self, w, bounds: dict, frac: float) -> tuple[list, list]:
+        """Per scenario the samples where a bounded quantity exceeds ``frac`` times its bound,
+        and :meth:`values` at ``w``."""
+        vals = self.values(w)
+        return [np.nonzero(np.any([v[nm] > frac * bounds[nm] for nm in self.names], axis=0))[0]
+                for v in vals], vals
+
+    def _lifted(self, ar, idx, w_start, xs, x0, geq):
+        """The orientation states at the samples ``idx`` (6, m): lifted variables tied to ``w``
+        by the affine rollout (appended to ``xs``, ``x0``, ``geq``), or the affine map itself."""
+        m = idx.size
+        w0_o = ar.w0[ar.weights["w_o"]]
+        A = ar.Ao[idx].reshape(m * 6, self.n)
+        c = (ar.S0[self.s_o][:, idx] - (ar.Ao[idx] @ w0_o).T).T.ravel()      # rows j*6 + r
+        if not self.lifted:
+            return ca.reshape(ca.DM(c) + ca.mtimes(ca.DM(A), self.w), 6, m)
+        Ys = ca.MX.sym("y", 6, m)
+        geq.append(ca.vec(Ys) - ca.DM(c) - ca.mtimes(ca.DM(A), self.w))
+        xs.append(ca.vec(Ys))
+        x0.append(self._states(ar, w_start)[self.s_o][:, idx].T.ravel())
+        return Ys
+
+    def _bounds_of(self, Y, m, bounds, peak_of, s, gin, ub, lb):
+        """Constraints ``|y|²/b² <= 1`` (or ``<= s`` for the peak search; box: per axis)."""
+        for nm in self.names:
+            if peak_of and nm != peak_of:
+                continue
+            e = Y[self.bounded[nm], :] / bounds[nm]
+            sv = s if peak_of else 1.0
+            if self.norm == "euclidean":
+                gin.append(ca.sum1(e * e).T - sv)
+                ub.append(np.zeros(m))
+                lb.append(-np.inf * np.ones(m))
+            else:
+                gin.append(ca.vertcat(ca.vec(e) - sv, -ca.vec(e) - sv))
+                ub.append(np.zeros(6 * m))
+                lb.append(-np.inf * np.ones(6 * m))
+
+    def solve(self, w_start, bounds: dict, sel: list, peak_of: str | None = None, max_iter: int = 500,
+              extra: dict | None = None) -> tuple[np.ndarray, float | None, dict]:
+        """IPOPT on the screened samples ``sel`` (per scenario). ``peak_of``: minimise the peak
+        of that limit instead (extra variable ``s``, constraints ``|y|² <= s bound²``).
+        Returns ``(w, s, stats)`` (``s``: squared ratio for the euclidean norm, else None)."""
+        xs, x0, geq, gin, ub, lb = [self.w], [w_start], [], [], [], []
+        s = ca.MX.sym("s") if peak_of else None
+        for ar, idx in zip(self.ars, sel):
+            m = idx.size
+            if m == 0:
+                continue
+            Ys = self._lifted(ar, idx, w_start, xs, x0, geq)
+            Pr = ar.P[self.p_rest]
+            Y = self.fo.map(m)(Ys, ca.DM(ar.S0[self.s_rest][:, idx]), ca.DM(ar.U[:, idx]),
+                               self.w if self.uses_w else ca.DM(w_start), ca.DM(Pr))
+            self._bounds_of(Y, m, bounds, peak_of, s, gin, ub, lb)
+        f = self.J
+        if peak_of:
+            s0 = max(float(v[peak_of].max()) for v in self.values(w_start)) / bounds[peak_of]
+            xs.append(s)
+            x0.append([s0 * s0 if self.norm == "euclidean" else s0])
+            f = s + 1e-8 * self.J
+        ne = sum(int(g.shape[0]) for g in geq)
+        xsol, st = ipopt(ca.vertcat(*xs), f, ca.vertcat(*geq, *gin), np.concatenate([np.zeros(ne)] + ub),
+                         np.concatenate([np.ravel(v) for v in x0]), lbg=np.concatenate([np.zeros(ne)] + lb),
+                         max_iter=max_iter, extra=extra)
+        return xsol[:self.n], (float(xsol[-1]) if peak_of else None), st
+
+    def run(self, w_start, bounds: dict, tol: float, max_iter: int = 500, extra: dict | None = None,
+            screen: float = 0.9, max_rounds: int = 8, peak_of: str | None = None):
+        """Screened solve, re-solved with every violating sample until none violates.
+
+        Returns ``(w, s, stats, IPOPT iterations, rounds)`` (``s`` as :meth:`solve`).
+        """
+        sel, _ = self.screen(w_start, bounds, screen)
+        w = w_start
+        iters = 0
+        for rnd in range(max_rounds):
+            w_new, s, st = self.solve(w, bounds, sel, peak_of=peak_of, max_iter=max_iter, extra=extra)
+            iters += int(st["iter_count"])
+            if not st["success"]:
+                return w_new, s, st, iters, rnd + 1
+            w = w_new
+            sr = (math.sqrt(max(s, 0.0)) if self.norm == "euclidean" else s) if peak_of else 1.0
+            sel, add = self._grow(sel, self.values(w), {nm: bounds[nm] * sr for nm in self.names}, tol, peak_of)
+            if not add:
+                return w, s, st, iters, rnd + 1
+        return w, s, {**st, "success": False, "return_status": "screening_not_converged"}, iters, max_rounds
+
+    def _grow(self, sel, vals, lim, tol, peak_of):
+        """The screened samples plus every violating and nearly active one; and whether a
+        violating sample was not screened yet."""
+        names = [nm for nm in self.names if not peak_of or nm == peak_of]
+        add = False
+        new_sel = []
+        for idx, v in zip(sel, vals):
+            viol = np.nonzero(np.any([v[nm] > lim[nm] * (1 + tol) for nm in names], axis=0))[0]
+            near = np.nonzero(np.any([v[nm] > lim[nm] * (1 - 0.05) for nm in names], axis=0))[0]
+            if viol.size and not np.isin(viol, idx).all():
+                add = True
+            new_sel.append(np.union1d(idx, np.union1d(viol, near)).astype(int))
+        return new_sel, add

@@ -1,0 +1,158 @@
+"""The grid rollout of one scenario as an exact affine function of the weights.
+
+With the structure :func:`~cdmp.fitting.constrained.structure.affine_structure` proves, the
+state at every grid sample is ``s_k(W) = s_k(W0) + A_k (W - W0)`` with the sensitivities
+``A_{k+1} = M_k A_k + B_k`` from the step Jacobians ``M_k = ds'/ds``, ``B_k = ds'/dW``: one
+compiled mapped CasADi evaluation per :data:`~cdmp.model.primitive.CHUNK` steps and a NumPy
+recursion.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...model.layout import Layout, Structure
+from ...model.primitive import CHUNK, CompositeDMP
+from .scenarios import scenario_inputs
+from .structure import (
+    ORIENTATION_STATE,
+    POSITION_OUTPUTS,
+    rows,
+    step_jacobians_chunk,
+    sub_layout,
+    weight_layout,
+)
+
+__all__ = ["AffineRollout", "affine_rollout"]
+
+
+@dataclass
+class AffineRollout:
+    """The grid rollout of one scenario as an exact affine function of the weights.
+
+    Attributes
+    ----------
+    scenario : dict; t : (K,) s, grid times; dt : s
+    U : (n_goal, K) goal inputs; P : (n_P,) parameter vector at the base weights ``W0``
+    w0 : (6N,) or (3N,) base weights ``W0 = [w_p; w_o]`` (axis-major; :func:`weight_layout`)
+    S0, Y0 : (n_state, K), (n_out, K) states and outputs at ``W0``
+    Gp : (K, 9, 3N) d[position; velocity; acceleration]/dw_p at every sample (rows: :attr:`gp`)
+    Ao : (K, 6, 3N) d[e_o; z_o]/dw_o at every sample (rows: :attr:`ao`; None without orientation)
+    structure : the model's :class:`~cdmp.model.layout.Structure` (the layouts of all of these)
+    """
+
+    scenario: dict
+    t: np.ndarray
+    dt: float
+    U: np.ndarray
+    P: np.ndarray
+    w0: np.ndarray
+    S0: np.ndarray
+    Y0: np.ndarray
+    Gp: np.ndarray
+    Ao: np.ndarray | None
+    structure: Structure
+
+    @property
+    def K(self) -> int:
+        """Number of grid samples."""
+        return self.t.size
+
+    @property
+    def gp(self) -> Layout:
+        """Layout of the rows (axis 1) of :attr:`Gp`: position, velocity, acceleration."""
+        return sub_layout(self.structure.output, POSITION_OUTPUTS)
+
+    @property
+    def ao(self) -> Layout:
+        """Layout of the rows (axis 1) of :attr:`Ao`: e_o, z_o."""
+        return sub_layout(self.structure.state, ORIENTATION_STATE)
+
+    @property
+    def weights(self) -> Layout:
+        """Layout of :attr:`w0` (and of the weight columns of the sensitivities)."""
+        return weight_layout(self.structure)
+
+    def position_outputs(self, w_p) -> np.ndarray:
+        """(K, 9) ``[p, p', p'']`` (columns: :attr:`gp`) at weights ``w_p`` (3N,)."""
+        base = self.Y0[rows(self.structure.output, POSITION_OUTPUTS)].T
+        return base + self.Gp @ (np.asarray(w_p, float) - self.w0[self.weights["w_p"]])
+
+
+def affine_rollout(model: CompositeDMP, scen: dict, dt: float, horizon: float) -> AffineRollout:
+    """Grid rollout of ``scen`` over ``horizon * tau`` seconds as an affine map of the weights.
+
+    Uses the symbolic step: the states at ``W0`` from the compiled rollout, the step
+    Jacobians from one mapped CasADi call per chunk, the sensitivities by
+    ``A_{k+1} = M_k A_k + B_k``.
+    """
+    st = model.structure
+    P, s0, t, U = _grid_task(model, scen, dt, horizon)
+    Y, _, S = model.roll(s0, U, dt, P, states=True)
+    M, B, C, D = _jacobians_along(st, S, U, dt, P)
+    Gp, Ao = _sensitivities(st, M, B, C, D)
+    w0 = np.concatenate([model.weights_position.ravel()]
+                        + ([model.weights_orientation.ravel()] if st.orientation else []))
+    return AffineRollout(dict(scen), t, float(dt), U, P, w0, S, Y, Gp, Ao, st)
+
+
+def _grid_task(model, scen, dt, horizon):
+    """Parameters, initial state, grid times and goal inputs of the scenario's grid rollout."""
+    st = model.structure
+    ori = st.orientation
+    p0, g, q0, qg, k = scenario_inputs(model, scen)
+    P = model.param_vector(p0, q0, k)
+    pose0 = st.pose.pack(position=p0, orientation=q0) if ori else st.pose.pack(position=p0)
+    twist0 = np.zeros(st.twist.size)
+    z3 = np.zeros(3)
+    U1 = model.goal_sequence(np.zeros(1), g, qg, z3, z3 if ori else None, None, dt)
+    (s0,) = model.compiled("init_state")(pose0, twist0, U1[:, 0], P)
+    tau0 = float(np.ravel(s0)[st.state.index("tau")])
+    K = int(math.ceil(horizon * tau0 / dt)) + 1
+    t = np.arange(K) * dt
+    U = model.goal_sequence(t, g, qg, z3, z3 if ori else None, None, dt)
+    return P, s0, t, U
+
+
+def _jacobians_along(st, S, U, dt, P):
+    """Step Jacobians at every grid state: M (K, ns, ns), B (K, ns, nw), C (K, ny, ns), D (K, ny, nw)."""
+    K = S.shape[1]
+    jac = step_jacobians_chunk(st)
+    parts = [[], [], [], []]
+    for a in range(0, K, CHUNK):
+        b = min(a + CHUNK, K)
+        Sc, Uc = S[:, a:b], U[:, a:b]
+        if b - a < CHUNK:
+            pad = CHUNK - (b - a)
+            Sc = np.concatenate([Sc, np.repeat(Sc[:, -1:], pad, axis=1)], axis=1)
+            Uc = np.concatenate([Uc, np.repeat(Uc[:, -1:], pad, axis=1)], axis=1)
+        for lst, v in zip(parts, jac(Sc, Uc, dt, P)):
+            w_ = v.shape[1] // CHUNK
+            lst.append(v[:, : (b - a) * w_])
+    M, B, C, D = (np.hstack(p) for p in parts)
+    ns, ny, nw = st.n_state, st.n_out, B.shape[1] // K
+    return (M.reshape(ns, K, ns).transpose(1, 0, 2), B.reshape(ns, K, nw).transpose(1, 0, 2),
+            C.reshape(ny, K, ns).transpose(1, 0, 2), D.reshape(ny, K, nw).transpose(1, 0, 2))
+
+
+def _sensitivities(st, M, B, C, D):
+    """``Gp[k] = d[p; p'; p'']/dw_p`` and ``Ao[k] = d[e_o; z_o]/dw_o`` by ``A_{k+1} = M_k A_k + B_k``."""
+    K, ns, nw = B.shape
+    W = weight_layout(st)
+    wp = W["w_p"]
+    out_p = rows(st.output, POSITION_OUTPUTS)
+    Gp = np.empty((K, len(sub_layout(st.output, POSITION_OUTPUTS)), W.length("w_p")))
+    Ao = None
+    if st.orientation:
+        wo, s_o = W["w_o"], rows(st.state, ORIENTATION_STATE)
+        Ao = np.empty((K, len(sub_layout(st.state, ORIENTATION_STATE)), W.length("w_o")))
+    A = np.zeros((ns, nw))
+    for i in range(K):
+        Gp[i] = C[i, out_p] @ A[:, wp] + D[i, out_p, wp]
+        if Ao is not None:
+            Ao[i] = A[s_o, wo]
+        A = M[i] @ A + B[i]
+    return Gp, Ao

@@ -1,0 +1,106 @@
+"""Dense verification of constrained weights, the grid margin, and the reproduction error.
+
+Between grid samples: for a C² quantity ``y(t)`` on ``[t_k, t_k + h]``,
+``|y(t) - l(t)| <= h²/8 max|y''|`` with ``l`` the linear interpolant of the samples, and
+``|l(t)| <= max(|y_k|, |y_{k+1}|)``, so ``|y(t)| <= max_k |y_k| + h²/8 max|y''|``.
+:func:`grid_margins` is that term plus the measured grid-vs-dense integration difference,
+times 2 (for the change of weights); :func:`dense_peaks` is the check that decides.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ... import quaternion as Q
+from ...demonstration import Demonstration
+from ...model.primitive import CompositeDMP
+from ...model.trajectory import Trajectory
+from ..targets import rmse
+from .rollout import AffineRollout
+from .scenarios import LIMIT_OUTPUTS, rollout_kwargs
+
+__all__ = ["VERIFY_RTOL", "with_weights", "dense_peaks", "grid_margins", "reproduction_rmse"]
+
+#: Relative tolerance of the dense verification (a peak above ``bound * (1 + VERIFY_RTOL)`` fails).
+VERIFY_RTOL = 1e-9
+
+
+def with_weights(model: CompositeDMP, weights_position, weights_orientation, fit_info: dict | None = None
+                 ) -> CompositeDMP:
+    """A copy of ``model`` with other weights ((3, N) each; orientation None for position-only)."""
+    return CompositeDMP(model.params, weights_position, weights_orientation, model.centers, model.widths,
+                        model.tau_d, model.start_position, model.goal_position, model.start_orientation,
+                        model.goal_orientation, model.mask_position, model.mask_orientation, fit_info or {})
+
+
+def dense_peaks(model: CompositeDMP, scen: dict, duration: float, dt: float, names=None,
+                norm: str = "euclidean") -> tuple[dict, Trajectory]:
+    """Peaks of the bounded quantities on a rollout of ``scen`` at spacing ``dt``.
+
+    Parameters
+    ----------
+    model : CompositeDMP; scen : scenario dict (:func:`~cdmp.fitting.constrained.scenarios`)
+    duration, dt : s
+    names : limit names (default every name of :data:`LIMIT_OUTPUTS` the model has)
+    norm : ``"euclidean"`` (peak of ``|y|``) or ``"box"`` (peak of ``max_i |y_i|``)
+
+    Returns
+    -------
+    ``({limit name: peak}, trajectory)``
+    """
+    tr = model.rollout(duration=duration, dt=dt, **rollout_kwargs(model, scen))
+    out = {}
+    for name in (names or LIMIT_OUTPUTS):
+        v = getattr(tr, LIMIT_OUTPUTS[name])
+        if v is not None:
+            out[name] = float(np.linalg.norm(v, axis=1).max() if norm == "euclidean" else np.abs(v).max())
+    return out, tr
+
+
+def grid_margins(ar: AffineRollout, tr: Trajectory, names, factor: int = 10) -> dict:
+    """Grid-to-continuous margin per limit: ``2 (h²/8 max|y''| + eps_rk4)``.
+
+    Parameters
+    ----------
+    ar : the grid rollout (spacing ``h = ar.dt``) of a scenario at the warm-start weights
+    tr : the dense rollout of the same scenario and weights at spacing ``h / factor``
+    names : limit names
+
+    Returns
+    -------
+    {limit name: margin} in the limit's unit; ``y''`` is estimated by finite differences on
+    ``tr``, ``eps_rk4`` is the largest grid-vs-dense difference of ``y`` at the grid samples.
+    """
+    O = ar.structure.output
+    out = {}
+    h = ar.dt
+    for name in names:
+        key = LIMIT_OUTPUTS[name]
+        y = getattr(tr, key)
+        dtv = tr.t[1] - tr.t[0]
+        ypp = np.gradient(np.gradient(y, dtv, axis=0), dtv, axis=0)
+        yg = ar.Y0[O[key]].T
+        m = min(yg.shape[0], (y.shape[0] - 1) // factor + 1)
+        eps = np.linalg.norm(yg[:m] - y[::factor][:m], axis=1).max()
+        out[name] = 2.0 * (h * h / 8.0 * float(np.linalg.norm(ypp, axis=1).max()) + float(eps))
+    return out
+
+
+def reproduction_rmse(model: CompositeDMP, demo: Demonstration, time_scale: float) -> tuple[float, float | None]:
+    """Position RMSE (m) and orientation RMSE (rad) against the time-scaled demonstration.
+
+    The rollout of ``model`` at ``time_scale`` (1 ms or finer) is compared with the
+    demonstration at its sample times scaled by ``time_scale``: ``sqrt(mean_k |p(t_k) - p_k|²)``
+    (positions interpolated) and ``sqrt(mean_k angle(q(t_k), q_k)²)`` (nearest sample).
+    Returns ``(rmse_position, rmse_orientation or None)``.
+    """
+    td = demo.t - demo.t[0]
+    tr = model.rollout(time_scale=time_scale, duration=time_scale * td[-1], dt=min(1e-3, time_scale * td[-1] / 2000))
+    tq = time_scale * td
+    p = np.stack([np.interp(tq, tr.t, tr.position[:, i]) for i in range(3)], axis=1)
+    rp = rmse(np.linalg.norm(p - demo.position, axis=1))
+    ro = None
+    if model.has_orientation:
+        idx = np.clip(np.round(tq / (tr.t[1] - tr.t[0])).astype(int), 0, tr.t.size - 1)
+        ro = rmse(np.asarray(Q.angle_between(tr.orientation[idx], demo.orientation)))
+    return rp, ro
