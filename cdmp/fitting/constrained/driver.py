@@ -25,7 +25,7 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
                     horizon: float = 1.5, trajectory_weight: float = 0.0, ridge: float | None = None,
                     norm: str = "euclidean", solver: str = "auto", verify_dt: float | None = None,
                     tol: float = 1e-9, max_refinements: int = 4, max_iter: int = 500,
-                    ipopt_options: dict | None = None, margins: dict | None = None, **unknown) -> CompositeDMP:
+                    ipopt_options: dict | None = None, margins: dict | None = None, **unknown: object) -> CompositeDMP:
     """Constrained weights for a model fitted by lstsq (``cdmp.fit(..., method="nlp")``).
 
     Parameters
@@ -67,7 +67,7 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
     """
     t_start = time.perf_counter()
     lim, time_scale, opts = check_options(
-        model, limits, time_scale, envelope, unknown, dt=dt, horizon=horizon, trajectory_weight=trajectory_weight,
+        model, demo, limits, time_scale, envelope, unknown, dt=dt, horizon=horizon, trajectory_weight=trajectory_weight,
         ridge=ridge, norm=norm, solver=solver, verify_dt=verify_dt, tol=tol, max_refinements=max_refinements,
         max_iter=max_iter, ipopt_options=ipopt_options, margins=margins)
     prob = build_problem(model, demo, lim, time_scale, envelope, opts)

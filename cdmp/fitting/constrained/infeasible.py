@@ -23,7 +23,7 @@ from .scenarios import ORDER, UNITS
 __all__ = ["smallest_peak", "infeasible_message", "raise_infeasible"]
 
 
-def smallest_peak(prob: Problem, part: str, name: str, w_start) -> tuple[float, dict]:
+def smallest_peak(prob: Problem, part: str, name: str, w_start: np.ndarray) -> tuple[float, dict]:
     """The smallest peak of limit ``name`` any weights of ``part`` (``"position"`` or
     ``"orientation"``) reach over the scenarios; ``stats["weights"]`` reach it."""
     lim, norm = prob.limits, prob.opts.norm
@@ -56,7 +56,7 @@ def infeasible_message(name: str, requested: float, bound_eff: float, peak: floa
     return msg, {name: peak}, ts
 
 
-def raise_infeasible(prob: Problem, part: str, w_start, status: str) -> NoReturn:
+def raise_infeasible(prob: Problem, part: str, w_start: np.ndarray, status: str) -> NoReturn:
     """After the solver of ``part`` failed with ``status``: compute the smallest feasible
     peaks of its limits and raise.
 

@@ -11,14 +11,15 @@ import math
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ...errors import InvalidParameterError, SolverError
 
 __all__ = ["ipopt", "position_exprs", "norm_constraints", "min_peak"]
 
 
-def ipopt(x: ca.MX, f: ca.MX, g: ca.MX, ubg, x0, lbg=None, max_iter: int = 500, tol: float = 1e-12,
-          extra: dict | None = None) -> tuple[np.ndarray, dict]:
+def ipopt(x: ca.MX, f: ca.MX, g: ca.MX, ubg: ArrayLike, x0: ArrayLike, lbg: ArrayLike | None = None,
+          max_iter: int = 500, tol: float = 1e-12, extra: dict | None = None) -> tuple[np.ndarray, dict]:
     """``min f(x) s.t. lbg <= g(x) <= ubg`` by IPOPT from ``x0``.
 
     ``extra``: further IPOPT options (e.g. ``{"ipopt.tol": 1e-12}``). Returns
@@ -79,7 +80,7 @@ def norm_constraints(exprs: dict, bounds: dict, norm: str) -> tuple[ca.MX, np.nd
     return ca.vertcat(*g), np.concatenate(ub), np.concatenate(lb)
 
 
-def min_peak(w: ca.MX, w_start, J: ca.MX, exprs_one: list, b_ref: float, peak0: float, norm: str,
+def min_peak(w: ca.MX, w_start: np.ndarray, J: ca.MX, exprs_one: list, b_ref: float, peak0: float, norm: str,
              max_iter: int = 300) -> tuple[float, dict]:
     """Smallest peak of one bounded quantity any weights reach (over the same rollouts).
 

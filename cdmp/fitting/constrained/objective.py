@@ -20,7 +20,7 @@ __all__ = ["forcing_objective", "quad_forcing", "demo_at", "position_trajectory_
            "orientation_objective"]
 
 
-def forcing_objective(model: CompositeDMP, targets, ridge: float) -> dict:
+def forcing_objective(model: CompositeDMP, targets: tuple, ridge: float) -> dict:
     """Quadratic forcing-term objective per part.
 
     Parameters
@@ -47,7 +47,7 @@ def forcing_objective(model: CompositeDMP, targets, ridge: float) -> dict:
     return out
 
 
-def quad_forcing(obj) -> tuple[np.ndarray, np.ndarray, float]:
+def quad_forcing(obj: tuple) -> tuple[np.ndarray, np.ndarray, float]:
     """``J(w) = (sum_i w_i^T H w_i - 2 w_i^T b_i + F^T F) / scale`` as ``(Hq (3N,3N), q (3N,), c)``
     with ``J = w^T Hq w + 2 q^T w + c``."""
     H, PtF, FtF, scale = obj
@@ -56,7 +56,7 @@ def quad_forcing(obj) -> tuple[np.ndarray, np.ndarray, float]:
     return Hq, q, FtF / scale
 
 
-def demo_at(demo: Demonstration, t) -> tuple[np.ndarray, np.ndarray | None]:
+def demo_at(demo: Demonstration, t: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
     """Demonstrated positions (T, 3) and log-errors to the goal (T, 3) or None at demo times
     ``t`` (clamped to the demonstration)."""
     td = demo.t - demo.t[0]
@@ -85,7 +85,7 @@ def position_trajectory_term(ar: AffineRollout, pd: np.ndarray, demo: Demonstrat
             mu / (Kn * sc) * float(c.ravel() @ c.ravel()))
 
 
-def orientation_objective(obj, w: ca.MX, ar: AffineRollout, eod: np.ndarray | None, mu: float) -> ca.MX:
+def orientation_objective(obj: tuple, w: ca.MX, ar: AffineRollout, eod: np.ndarray | None, mu: float) -> ca.MX:
     """The orientation objective ``J_f + mu J_traj`` as a CasADi expression of ``w`` (3N,).
 
     ``obj``: the orientation entry of :func:`forcing_objective`; ``ar``: the nominal grid

@@ -8,6 +8,7 @@ warm-started from lstsq, solves it on the screened grid samples.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import casadi as ca
 import numpy as np
@@ -56,7 +57,7 @@ class OrientationNLP:
     #: substituting the affine map, measured on the pouring task)
     lifted = True
 
-    def __init__(self, model: CompositeDMP, ars: list[AffineRollout], names, w_sym: ca.MX | None,
+    def __init__(self, model: CompositeDMP, ars: list[AffineRollout], names: Sequence[str], w_sym: ca.MX | None,
                  J: ca.MX | None, norm: str):
         self.model, self.ars, self.names, self.w, self.J, self.norm = model, ars, list(names), w_sym, J, norm
         st = model.structure
@@ -70,7 +71,7 @@ class OrientationNLP:
         self.O = O
         #: rows of the bounded outputs in the output of :attr:`fo`
         self.bounded = Layout([(nm, O.length(LIMIT_OUTPUTS[nm])) for nm in self.names])
-        n_o = sum(S.length(k) for k in ORIENTATION_STATE)
+        self.n_o = n_o = sum(S.length(k) for k in ORIENTATION_STATE)     # lifted states per sample
         yo_s = ca.SX.sym("y6", n_o)
         rest_s = ca.SX.sym("s8", S.size - n_o)
         u = ca.SX.sym("u", st.n_goal)
@@ -94,7 +95,7 @@ class OrientationNLP:
         S[self.s_o] += (ar.Ao @ (w - ar.w0[ar.weights["w_o"]])).T
         return S
 
-    def values(self, w) -> list:
+    def values(self, w: np.ndarray) -> list[dict]:
         """Per scenario: {limit name: (K,) norms (or per-axis max abs)} at weights ``w`` (3N,)."""
         out = []
         for ar in self.ars:
@@ -106,7 +107,7 @@ class OrientationNLP:
             out.append(d)
         return out
 
-    def screen(self, w, bounds: dict, frac: float) -> tuple[list, list]:
+    def screen(self, w: np.ndarray, bounds: dict, frac: float) -> tuple[list, list]:
         """Per scenario the samples where a bounded quantity exceeds ``frac`` times its bound,
         and :meth:`values` at ``w``."""
         vals = self.values(w)
@@ -118,11 +119,11 @@ class OrientationNLP:
         by the affine rollout (appended to ``xs``, ``x0``, ``geq``), or the affine map itself."""
         m = idx.size
         w0_o = ar.w0[ar.weights["w_o"]]
-        A = ar.Ao[idx].reshape(m * 6, self.n)
-        c = (ar.S0[self.s_o][:, idx] - (ar.Ao[idx] @ w0_o).T).T.ravel()      # rows j*6 + r
+        A = ar.Ao[idx].reshape(m * self.n_o, self.n)
+        c = (ar.S0[self.s_o][:, idx] - (ar.Ao[idx] @ w0_o).T).T.ravel()      # rows j*n_o + r
         if not self.lifted:
-            return ca.reshape(ca.DM(c) + ca.mtimes(ca.DM(A), self.w), 6, m)
-        Ys = ca.MX.sym("y", 6, m)
+            return ca.reshape(ca.DM(c) + ca.mtimes(ca.DM(A), self.w), self.n_o, m)
+        Ys = ca.MX.sym("y", self.n_o, m)
         geq.append(ca.vec(Ys) - ca.DM(c) - ca.mtimes(ca.DM(A), self.w))
         xs.append(ca.vec(Ys))
         x0.append(self._states(ar, w_start)[self.s_o][:, idx].T.ravel())
@@ -141,10 +142,10 @@ class OrientationNLP:
                 lb.append(-np.inf * np.ones(m))
             else:
                 gin.append(ca.vertcat(ca.vec(e) - sv, -ca.vec(e) - sv))
-                ub.append(np.zeros(6 * m))
-                lb.append(-np.inf * np.ones(6 * m))
+                ub.append(np.zeros(2 * e.numel()))
+                lb.append(-np.inf * np.ones(2 * e.numel()))
 
-    def solve(self, w_start, bounds: dict, sel: list, peak_of: str | None = None, max_iter: int = 500,
+    def solve(self, w_start: np.ndarray, bounds: dict, sel: list, peak_of: str | None = None, max_iter: int = 500,
               extra: dict | None = None) -> tuple[np.ndarray, float | None, dict]:
         """IPOPT on the screened samples ``sel`` (per scenario). ``peak_of``: minimise the peak
         of that limit instead (extra variable ``s``, constraints ``|y|² <= s bound²``).
@@ -172,8 +173,9 @@ class OrientationNLP:
                          max_iter=max_iter, extra=extra)
         return xsol[:self.n], (float(xsol[-1]) if peak_of else None), st
 
-    def run(self, w_start, bounds: dict, tol: float, max_iter: int = 500, extra: dict | None = None,
-            screen: float = 0.9, max_rounds: int = 8, peak_of: str | None = None):
+    def run(self, w_start: np.ndarray, bounds: dict, tol: float, max_iter: int = 500, extra: dict | None = None,
+            screen: float = 0.9, max_rounds: int = 8, peak_of: str | None = None
+            ) -> tuple[np.ndarray, float | None, dict, int, int]:
         """Screened solve, re-solved with every violating sample until none violates.
 
         Returns ``(w, s, stats, IPOPT iterations, rounds)`` (``s`` as :meth:`solve`).

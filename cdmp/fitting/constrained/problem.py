@@ -22,14 +22,12 @@ from .objective import demo_at, forcing_objective, orientation_objective, positi
 from .orientation import OrientationNLP
 from .qp import PositionQP, position_blocks
 from .rollout import AffineRollout, affine_rollout
-from .scenarios import ORIENTATION_LIMITS, POSITION_LIMITS, scenarios
+from .scenarios import NORMS, ORIENTATION_LIMITS, POSITION_LIMITS, scenarios
 from .structure import affine_structure
 from .verify import dense_peaks, grid_margins
 
-__all__ = ["NORMS", "SOLVERS", "OPTIONS", "MAX_GRID_DT", "Options", "Problem", "check_options", "build_problem"]
+__all__ = ["SOLVERS", "OPTIONS", "MAX_GRID_DT", "Options", "Problem", "check_options", "build_problem"]
 
-#: ``norm``: Euclidean norm bounds, or per-axis bounds.
-NORMS = ("euclidean", "box")
 #: ``solver``: QP for the affine position part and IPOPT for orientation, or IPOPT for both.
 SOLVERS = ("auto", "ipopt")
 #: The keyword options of ``fit_constrained`` (``cdmp.fit(..., nlp_options=...)``).
@@ -93,9 +91,11 @@ class Problem:
         return [] if self.orientation is None else self.orientation.names
 
 
-def check_options(model: CompositeDMP, limits, time_scale, envelope, unknown: dict, *, dt, horizon,
-                  trajectory_weight, ridge, norm, solver, verify_dt, tol, max_refinements, max_iter,
-                  ipopt_options, margins) -> tuple[dict, float, Options]:
+def check_options(model: CompositeDMP, demo: Demonstration, limits: Limits | dict | None, time_scale: float,
+                  envelope: Envelope | None, unknown: dict, *, dt: float, horizon: float,
+                  trajectory_weight: float, ridge: float | None, norm: str, solver: str, verify_dt: float | None,
+                  tol: float, max_refinements: int, max_iter: int, ipopt_options: dict | None,
+                  margins: dict | None) -> tuple[dict, float, Options]:
     """The limits (name -> bound), the time scale and the :class:`Options`, validated.
 
     Raises
@@ -105,6 +105,11 @@ def check_options(model: CompositeDMP, limits, time_scale, envelope, unknown: di
     if unknown:
         raise InvalidParameterError(f"unknown constrained-fit option(s) {sorted(unknown)}; valid: "
                                     + ", ".join(OPTIONS))
+    if not isinstance(model, CompositeDMP):
+        raise InvalidParameterError(f"model must be a cdmp.CompositeDMP (fitted by lstsq), got {type(model).__name__}")
+    if not isinstance(demo, Demonstration) or demo.has_orientation != model.has_orientation:
+        raise InvalidParameterError("demo must be the cdmp.Demonstration the model was fitted to "
+                                    "(both with orientation or both position-only)")
     lim = _check_limits(model, limits)
     if envelope is not None and not isinstance(envelope, Envelope):
         raise InvalidParameterError(f"envelope must be a cdmp.Envelope, got {type(envelope).__name__}")

@@ -68,7 +68,8 @@ def position_blocks(ars: list[AffineRollout], name: str) -> list[tuple[np.ndarra
     return out
 
 
-def osqp_solve(Hq, q, rows, ubs, w_start, eps):
+def osqp_solve(Hq: np.ndarray, q: np.ndarray, rows: list, ubs: list, w_start: np.ndarray,
+               eps: float) -> tuple[np.ndarray | None, object]:
     """OSQP on ``min w^T Hq w + 2 q^T w, rows w <= ubs`` in whitened variables ``z = L^T w``
     (``Hq = L L^T``), where the objective is isotropic and OSQP converges fast and accurately.
 
@@ -108,14 +109,16 @@ def _cholesky(H):
                           "for the basis?); use ridge > 0", status="not_positive_definite") from e
 
 
-def local_maxima(y, above) -> np.ndarray:
+def local_maxima(y: np.ndarray, above: float) -> np.ndarray:
     """Indices of the local maxima of ``y`` (K,) that exceed ``above`` (plateaus: every sample)."""
     yp = np.concatenate([[-np.inf], y, [-np.inf]])
     m = (y >= yp[:-2]) & (y >= yp[2:]) & (y > above)
     return np.nonzero(m)[0]
 
 
-def kkt_polish(Hq, q, A, u, w, y, max_iter=50, act0=None):
+def kkt_polish(Hq: np.ndarray, q: np.ndarray, A: np.ndarray, u: np.ndarray, w: np.ndarray,
+               y: np.ndarray | None, max_iter: int = 50,
+               act0: list[int] | None = None) -> tuple[np.ndarray, bool, list[int]]:
     """Exact minimiser on the active cuts (primal active-set steps from OSQP's active set).
 
     ``min w^T Hq w + 2 q^T w  s.t.  A w <= u``. Accepted only when it is a KKT point of the cut
@@ -155,7 +158,8 @@ def kkt_polish(Hq, q, A, u, w, y, max_iter=50, act0=None):
     return w, False, []
 
 
-def ldp_solve(L, Hq, q, A, u):
+def ldp_solve(L: np.ndarray, Hq: np.ndarray, q: np.ndarray, A: np.ndarray,
+              u: np.ndarray) -> tuple[np.ndarray | None, bool]:
     """Exact solution of ``min w^T Hq w + 2 q^T w  s.t.  A w <= u`` (Lawson & Hanson's LDP).
 
     With ``Hq / c = L L^T`` (c = max diag), ``z = L^T w``, ``z0 = -L^-1 q / c`` the problem is
@@ -195,7 +199,7 @@ class CutSet:
     def __init__(self):
         self.rows, self.ubs, self.seen = [], [], {}
 
-    def add(self, blocks, bounds, w, norm, tol) -> tuple[float, int]:
+    def add(self, blocks: dict, bounds: dict, w: np.ndarray, norm: str, tol: float) -> tuple[float, int]:
         """Cuts at the weights ``w``; returns (worst relative violation, number of new cuts)."""
         worst, n_new = 0.0, 0
         for name, blist in blocks.items():
@@ -238,7 +242,8 @@ class CutSet:
         return float(np.abs(v).max() / bnd - 1.0), n_new
 
 
-def solve_position_qp(Hq, q, blocks, bounds, w0, norm, tol, max_rounds=30, eps=1e-6) -> tuple[np.ndarray, dict]:
+def solve_position_qp(Hq: np.ndarray, q: np.ndarray, blocks: dict, bounds: dict, w0: np.ndarray, norm: str,
+                      tol: float, max_rounds: int = 30, eps: float = 1e-6) -> tuple[np.ndarray, dict]:
     """Cutting-plane QP: exact Euclidean (or per-axis) bounds on the affine rollouts.
 
     Parameters

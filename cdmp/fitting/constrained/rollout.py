@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ...model.layout import Layout, Structure
 from ...model.primitive import CHUNK, CompositeDMP
@@ -76,7 +77,7 @@ class AffineRollout:
         """Layout of :attr:`w0` (and of the weight columns of the sensitivities)."""
         return weight_layout(self.structure)
 
-    def position_outputs(self, w_p) -> np.ndarray:
+    def position_outputs(self, w_p: ArrayLike) -> np.ndarray:
         """(K, 9) ``[p, p', p'']`` (columns: :attr:`gp`) at weights ``w_p`` (3N,)."""
         base = self.Y0[rows(self.structure.output, POSITION_OUTPUTS)].T
         return base + self.Gp @ (np.asarray(w_p, float) - self.w0[self.weights["w_p"]])

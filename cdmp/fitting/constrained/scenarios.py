@@ -6,14 +6,18 @@ goal at ``time_scale``) first, then every vertex and sample of a :class:`~cdmp.E
 
 from __future__ import annotations
 
+import numpy as np
+
 from ...errors import InvalidParameterError
 from ...limits import Envelope
 from ...model.primitive import CompositeDMP
 from ...validate import number, unit_quaternion, vector
 
-__all__ = ["LIMIT_OUTPUTS", "POSITION_LIMITS", "ORIENTATION_LIMITS", "UNITS", "ORDER", "scenarios",
+__all__ = ["NORMS", "LIMIT_OUTPUTS", "POSITION_LIMITS", "ORIENTATION_LIMITS", "UNITS", "ORDER", "scenarios",
            "scenario_inputs", "rollout_kwargs"]
 
+#: How a bound applies to a 3-vector: to its Euclidean norm, or to each component.
+NORMS = ("euclidean", "box")
 #: Limit name -> trajectory output it bounds.
 LIMIT_OUTPUTS = {"linear_velocity": "velocity", "angular_velocity": "angular_velocity",
                  "linear_acceleration": "acceleration", "angular_acceleration": "angular_acceleration"}
@@ -54,7 +58,8 @@ def scenarios(model: CompositeDMP, time_scale: float = 1.0, envelope: Envelope |
     return out
 
 
-def scenario_inputs(model: CompositeDMP, scen: dict):
+def scenario_inputs(model: CompositeDMP, scen: dict
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None, float]:
     """Start and goal of a scenario (defaults: the demonstration's), validated.
 
     Returns
@@ -68,7 +73,7 @@ def scenario_inputs(model: CompositeDMP, scen: dict):
     if model.has_orientation:
         q0 = unit_quaternion(scen.get("start_orientation"), f"{nm}: start_orientation", model.start_orientation)
         qg = unit_quaternion(scen.get("goal_orientation"), f"{nm}: goal_orientation", model.goal_orientation)
-    return p0, g, q0, qg, float(scen["time_scale"])
+    return p0, g, q0, qg, number(scen.get("time_scale"), f"{nm}: time_scale", positive=True)
 
 
 def rollout_kwargs(model: CompositeDMP, scen: dict) -> dict:

@@ -13,6 +13,7 @@ Every index into the state, outputs and parameters goes through the layouts of
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from functools import lru_cache
 
 import casadi as ca
@@ -37,21 +38,23 @@ ORIENTATION_OUTPUTS = ("orientation", "angular_velocity", "angular_acceleration"
 WEIGHTS = ("w_p", "w_o")
 
 
-def rows(layout: Layout, names) -> slice | list[int]:
+def rows(layout: Layout, names: Iterable[str]) -> slice | list[int]:
     """Indices of the entries ``names`` of ``layout``, in that order: a ``slice`` when they
     are consecutive (views, not copies), else a list of ints."""
     idx = [i for n in names for i in range(*layout.span(n))]
+    if not idx:
+        return slice(0, 0)
     if idx == list(range(idx[0], idx[-1] + 1)):
         return slice(idx[0], idx[-1] + 1)
     return idx
 
 
-def complement(layout: Layout, names) -> slice | list[int]:
+def complement(layout: Layout, names: Iterable[str]) -> slice | list[int]:
     """Indices of every entry of ``layout`` except ``names`` (as :func:`rows`)."""
     return rows(layout, [n for n in layout if n not in names])
 
 
-def sub_layout(layout: Layout, names) -> Layout:
+def sub_layout(layout: Layout, names: Iterable[str]) -> Layout:
     """A :class:`Layout` of the entries ``names`` of ``layout`` stacked in that order (e.g.
     the rows of a sensitivity array that holds only those entries)."""
     return Layout([(n, layout.length(n)) for n in names])

@@ -9,15 +9,20 @@ times 2 (for the change of weights); :func:`dense_peaks` is the check that decid
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ... import quaternion as Q
 from ...demonstration import Demonstration
+from ...errors import InvalidParameterError
 from ...model.primitive import CompositeDMP
 from ...model.trajectory import Trajectory
+from ...validate import choice, vector
 from ..targets import rmse
 from .rollout import AffineRollout
-from .scenarios import LIMIT_OUTPUTS, rollout_kwargs
+from .scenarios import LIMIT_OUTPUTS, NORMS, rollout_kwargs
 
 __all__ = ["VERIFY_RTOL", "with_weights", "dense_peaks", "grid_margins", "reproduction_rmse"]
 
@@ -25,15 +30,22 @@ __all__ = ["VERIFY_RTOL", "with_weights", "dense_peaks", "grid_margins", "reprod
 VERIFY_RTOL = 1e-9
 
 
-def with_weights(model: CompositeDMP, weights_position, weights_orientation, fit_info: dict | None = None
-                 ) -> CompositeDMP:
+def with_weights(model: CompositeDMP, weights_position: ArrayLike, weights_orientation: ArrayLike | None,
+                 fit_info: dict | None = None) -> CompositeDMP:
     """A copy of ``model`` with other weights ((3, N) each; orientation None for position-only)."""
-    return CompositeDMP(model.params, weights_position, weights_orientation, model.centers, model.widths,
+    n = 3 * model.params.n_basis
+    Wp = vector(weights_position, n, "weights_position", error=InvalidParameterError)
+    Wo = None
+    if model.has_orientation:
+        Wo = vector(weights_orientation, n, "weights_orientation", error=InvalidParameterError)
+    elif weights_orientation is not None:
+        raise InvalidParameterError("weights_orientation given, but the model is position-only; pass None")
+    return CompositeDMP(model.params, Wp, Wo, model.centers, model.widths,
                         model.tau_d, model.start_position, model.goal_position, model.start_orientation,
                         model.goal_orientation, model.mask_position, model.mask_orientation, fit_info or {})
 
 
-def dense_peaks(model: CompositeDMP, scen: dict, duration: float, dt: float, names=None,
+def dense_peaks(model: CompositeDMP, scen: dict, duration: float, dt: float, names: Sequence[str] | None = None,
                 norm: str = "euclidean") -> tuple[dict, Trajectory]:
     """Peaks of the bounded quantities on a rollout of ``scen`` at spacing ``dt``.
 
@@ -48,16 +60,18 @@ def dense_peaks(model: CompositeDMP, scen: dict, duration: float, dt: float, nam
     -------
     ``({limit name: peak}, trajectory)``
     """
+    choice(norm, NORMS, "norm")
+    names = [choice(k, tuple(LIMIT_OUTPUTS), "limit name") for k in (names or LIMIT_OUTPUTS)]
     tr = model.rollout(duration=duration, dt=dt, **rollout_kwargs(model, scen))
     out = {}
-    for name in (names or LIMIT_OUTPUTS):
+    for name in names:
         v = getattr(tr, LIMIT_OUTPUTS[name])
         if v is not None:
             out[name] = float(np.linalg.norm(v, axis=1).max() if norm == "euclidean" else np.abs(v).max())
     return out, tr
 
 
-def grid_margins(ar: AffineRollout, tr: Trajectory, names, factor: int = 10) -> dict:
+def grid_margins(ar: AffineRollout, tr: Trajectory, names: Sequence[str], factor: int = 10) -> dict:
     """Grid-to-continuous margin per limit: ``2 (h²/8 max|y''| + eps_rk4)``.
 
     Parameters
@@ -75,7 +89,7 @@ def grid_margins(ar: AffineRollout, tr: Trajectory, names, factor: int = 10) -> 
     out = {}
     h = ar.dt
     for name in names:
-        key = LIMIT_OUTPUTS[name]
+        key = LIMIT_OUTPUTS[choice(name, tuple(LIMIT_OUTPUTS), "limit name")]
         y = getattr(tr, key)
         dtv = tr.t[1] - tr.t[0]
         ypp = np.gradient(np.gradient(y, dtv, axis=0), dtv, axis=0)
