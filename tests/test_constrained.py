@@ -316,6 +316,8 @@ def test_acceleration_bound(demo_p, lstsq_p):
     (dict(limits=cdmp.Limits(linear_velocity=0.2), margins={"angular_velocity": 0.0}), "margins"),
     (dict(limits=cdmp.Limits(linear_velocity=0.2), margins={"linear_velocity": -1.0}), "margins"),
     (dict(limits=cdmp.Limits(linear_velocity=0.2), time_scale="fast"), "time_scale"),
+    (dict(limits=cdmp.Limits(linear_velocity=0.2), solver="ipopt", ipopt_options={"ipopt.no_such": 1}),
+     "IPOPT rejected"),
 ])
 def test_invalid_options(demo_p, lstsq_p, kw, match):
     with pytest.raises(cdmp.InvalidParameterError, match=match):
