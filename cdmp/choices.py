@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["SPATIAL_SCALINGS", "BASES", "ORIENTATION_TARGETS", "FIT_METHODS", "OBJECTIVES", "FILTERS",
+__all__ = ["SPATIAL_SCALINGS", "BASES", "ORIENTATION_TARGETS", "FIT_METHODS", "OBJECTIVES", "NLP_NORMS", "NLP_SOLVERS", "FILTERS",
            "CERTIFY_METHODS", "VERTEX_MODES", "ROBOT_PLACEMENTS", "TOOL_ORIENTATIONS"]
 
 #: ``DMPParams.spatial_scaling``: the paper's ``diag(g - p_0)``, the rotation-and-scale option, or none.
@@ -15,6 +15,10 @@ ORIENTATION_TARGETS = ("log", "omega")
 FIT_METHODS = ("lstsq", "gd", "nlp")
 #: ``cdmp.fit(objective=...)`` (``lstsq`` only).
 OBJECTIVES = ("forcing", "trajectory")
+#: ``fit(method="nlp", nlp_options={"norm": ...})``: Euclidean norm bounds, or per-axis boxes.
+NLP_NORMS = ("euclidean", "box")
+#: ``fit(method="nlp", nlp_options={"solver": ...})``: QP for the linear part (auto), or IPOPT throughout.
+NLP_SOLVERS = ("auto", "ipopt")
 #: ``cdmp.Planner(filter=...)``.
 FILTERS = ("qp", "temporal", "none")
 #: ``cdmp.certify(method=...)``.

@@ -52,12 +52,13 @@ This package loads scipy.sparse, OSQP and IPOPT; :func:`cdmp.fit` imports it onl
 ``method="nlp"``.
 """
 
+from ..targets import reproduction_rmse
 from .driver import fit_constrained
 from .orientation import OrientationNLP
 from .rollout import AffineRollout, affine_rollout
 from .scenarios import LIMIT_OUTPUTS, rollout_kwargs, scenarios
 from .structure import affine_structure
-from .verify import dense_peaks, grid_margins, reproduction_rmse, with_weights
+from .verify import dense_peaks, grid_margins, with_weights
 
 __all__ = ["fit_constrained", "affine_structure", "AffineRollout", "affine_rollout", "scenarios",
            "dense_peaks", "LIMIT_OUTPUTS", "grid_margins", "reproduction_rmse", "with_weights",

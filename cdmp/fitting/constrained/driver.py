@@ -10,12 +10,12 @@ from ...demonstration import Demonstration
 from ...errors import SolverError
 from ...limits import Envelope, Limits
 from ...model.primitive import CompositeDMP
-from ..targets import rmse
+from ..targets import reproduction_rmse, rmse
 from .infeasible import raise_infeasible
 from .ipopt import ipopt, norm_constraints, position_exprs
 from .problem import Problem, build_problem, check_options
 from .qp import QPInfeasible, solve_position_qp
-from .verify import VERIFY_RTOL, dense_peaks, reproduction_rmse, with_weights
+from .verify import VERIFY_RTOL, dense_peaks, with_weights
 
 __all__ = ["fit_constrained"]
 

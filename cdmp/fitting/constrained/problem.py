@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
+from ...choices import NLP_SOLVERS
 from ...demonstration import Demonstration
 from ...errors import InvalidParameterError, SolverError
 from ...limits import Envelope, Limits
@@ -29,7 +30,7 @@ from .verify import dense_peaks, grid_margins
 __all__ = ["SOLVERS", "OPTIONS", "MAX_GRID_DT", "Options", "Problem", "check_options", "build_problem"]
 
 #: ``solver``: QP for the affine position part and IPOPT for orientation, or IPOPT for both.
-SOLVERS = ("auto", "ipopt")
+SOLVERS = NLP_SOLVERS
 #: The keyword options of ``fit_constrained`` (``cdmp.fit(..., nlp_options=...)``).
 OPTIONS = ("dt", "horizon", "trajectory_weight", "ridge", "norm", "solver", "verify_dt", "tol",
            "max_refinements", "max_iter", "ipopt_options", "margins")

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...choices import NLP_NORMS
 from ...errors import InvalidParameterError
-from ...limits import Envelope
+from ...limits import LIMIT_UNITS, Envelope
 from ...model.primitive import CompositeDMP
 from ...validate import number, unit_quaternion, vector
 
@@ -17,14 +18,13 @@ __all__ = ["NORMS", "LIMIT_OUTPUTS", "POSITION_LIMITS", "ORIENTATION_LIMITS", "U
            "scenario_inputs", "rollout_kwargs"]
 
 #: How a bound applies to a 3-vector: to its Euclidean norm, or to each component.
-NORMS = ("euclidean", "box")
+NORMS = NLP_NORMS
 #: Limit name -> trajectory output it bounds.
 LIMIT_OUTPUTS = {"linear_velocity": "velocity", "angular_velocity": "angular_velocity",
                  "linear_acceleration": "acceleration", "angular_acceleration": "angular_acceleration"}
 POSITION_LIMITS = ("linear_velocity", "linear_acceleration")
 ORIENTATION_LIMITS = ("angular_velocity", "angular_acceleration")
-UNITS = {"linear_velocity": "m/s", "angular_velocity": "rad/s", "linear_acceleration": "m/s²",
-         "angular_acceleration": "rad/s²"}
+UNITS = LIMIT_UNITS
 #: Time-derivative order of each limit's quantity (velocity 1, acceleration 2): how it scales
 #: with the time scale.
 ORDER = {"linear_velocity": 1, "angular_velocity": 1, "linear_acceleration": 2, "angular_acceleration": 2}

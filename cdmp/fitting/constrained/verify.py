@@ -14,17 +14,14 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ... import quaternion as Q
-from ...demonstration import Demonstration
 from ...errors import InvalidParameterError
 from ...model.primitive import CompositeDMP
 from ...model.trajectory import Trajectory
 from ...validate import choice, vector
-from ..targets import rmse
 from .rollout import AffineRollout
 from .scenarios import LIMIT_OUTPUTS, NORMS, rollout_kwargs
 
-__all__ = ["VERIFY_RTOL", "with_weights", "dense_peaks", "grid_margins", "reproduction_rmse"]
+__all__ = ["VERIFY_RTOL", "with_weights", "dense_peaks", "grid_margins"]
 
 #: Relative tolerance of the dense verification (a peak above ``bound * (1 + VERIFY_RTOL)`` fails).
 VERIFY_RTOL = 1e-9
@@ -98,23 +95,3 @@ def grid_margins(ar: AffineRollout, tr: Trajectory, names: Sequence[str], factor
         eps = np.linalg.norm(yg[:m] - y[::factor][:m], axis=1).max()
         out[name] = 2.0 * (h * h / 8.0 * float(np.linalg.norm(ypp, axis=1).max()) + float(eps))
     return out
-
-
-def reproduction_rmse(model: CompositeDMP, demo: Demonstration, time_scale: float) -> tuple[float, float | None]:
-    """Position RMSE (m) and orientation RMSE (rad) against the time-scaled demonstration.
-
-    The rollout of ``model`` at ``time_scale`` (1 ms or finer) is compared with the
-    demonstration at its sample times scaled by ``time_scale``: ``sqrt(mean_k |p(t_k) - p_k|²)``
-    (positions interpolated) and ``sqrt(mean_k angle(q(t_k), q_k)²)`` (nearest sample).
-    Returns ``(rmse_position, rmse_orientation or None)``.
-    """
-    td = demo.t - demo.t[0]
-    tr = model.rollout(time_scale=time_scale, duration=time_scale * td[-1], dt=min(1e-3, time_scale * td[-1] / 2000))
-    tq = time_scale * td
-    p = np.stack([np.interp(tq, tr.t, tr.position[:, i]) for i in range(3)], axis=1)
-    rp = rmse(np.linalg.norm(p - demo.position, axis=1))
-    ro = None
-    if model.has_orientation:
-        idx = np.clip(np.round(tq / (tr.t[1] - tr.t[0])).astype(int), 0, tr.t.size - 1)
-        ro = rmse(np.asarray(Q.angle_between(tr.orientation[idx], demo.orientation)))
-    return rp, ro
