@@ -18,6 +18,7 @@ from cdmp import quaternion as Q
 from cdmp.errors import CdmpError, InvalidInputError, InvalidParameterError
 from cdmp.online.filter import SafetyFilter, project_two_balls
 from cdmp.online.planner import Planner
+from cdmp.online.step_functions import rescaled_twist_function, rk4_decay
 
 from conftest import robotasks_path
 
@@ -49,6 +50,13 @@ def random_direction(rng):
     return d / np.linalg.norm(d)
 
 
+def goal_args(model, U, k):
+    """``(position, orientation, velocity, angular_velocity)`` of column ``k`` of a goal sequence
+    (the arguments of :meth:`Planner.step`), read through the model's goal layout."""
+    G = model.structure.goal.split(U[:, k])
+    return G["position"], G.get("orientation"), G["velocity"], G.get("angular_velocity")
+
+
 def run(planner, model, p0, q0, g, qg, gd=np.zeros(3), wg=np.zeros(3), t_move=0.0, settle=3.0,
         measured=None, extra=0.0):
     """Feed a goal moving at (gd, wg) for t_move s, then still; run until t_move + settle*tau
@@ -68,14 +76,15 @@ def run(planner, model, p0, q0, g, qg, gd=np.zeros(3), wg=np.zeros(3), t_move=0.
         if k >= U.shape[1]:
             raise RuntimeError("run did not finish within its horizon")
         mp = None if measured is None else measured(k, refs)
-        r = planner.step(U[0:3, k], U[6:10, k], U[3:6, k], U[10:13, k], measured_position=mp)
+        r = planner.step(*goal_args(model, U, k), measured_position=mp)
         refs.append(r)
         if k_end is None and k * dt >= t_move:
             k_end = k + int(np.ceil((settle * r.tau + extra) / dt))
         if k_end is not None and k >= k_end:
             break
         k += 1
-    return refs, U[0:3, :k + 1].T, U[6:10, :k + 1].T
+    G = model.structure.goal
+    return refs, U[G["position"], :k + 1].T, U[G["orientation"], :k + 1].T
 
 
 def arrays(refs, name):
@@ -101,7 +110,7 @@ def test_two_ball_projection_is_the_exact_projection():
         assert np.linalg.norm(p) <= r1 * (1 + 1e-12)
         assert np.linalg.norm(p - c) <= r2 * (1 + 1e-9)
         # sample the intersection (points of ball 2 that are in ball 1)
-        z = c + random_direction(rng)[None, :] * 0 + rng.normal(size=(4000, 3))
+        z = c + rng.normal(size=(4000, 3))
         z = c + (z - c) / np.linalg.norm(z - c, axis=1)[:, None] * r2 * rng.random((4000, 1)) ** (1 / 3)
         z = z[np.linalg.norm(z, axis=1) <= r1]
         if len(z) == 0:
@@ -130,6 +139,75 @@ def test_velocity_only_projection_is_the_closed_form_scaling():
             assert np.linalg.norm(b) <= m * (1 + 1e-15)
         assert active == (np.linalg.norm(v) > V_MAX or np.linalg.norm(w) > W_MAX)
         assert feasible
+
+
+# --------------------------------------------------------------------------- parity with the model
+def _states_along_a_motion(m, dt=0.002, n=600, every=100):
+    """DMP states (and the goal, the parameters) along a planner run toward a moving, turning
+    goal: the planner's copies of what the model's functions are evaluated at."""
+    pl = Planner(m, None, dt=dt, filter="none", time_scale=0.8)
+    pl.reset(m.start_position, m.start_orientation)
+    g = m.goal_position + np.array([0.03, -0.02, 0.01])
+    qg = Q.multiply(Q.from_rotation_vector(np.array([0.2, -0.1, 0.3])), m.goal_orientation)
+    gd, wg = np.array([0.04, 0.01, -0.02]), np.array([0.1, -0.2, 0.15])
+    U = m.goal_sequence(np.arange(n + 1) * dt, g, qg, gd, wg, n * dt, dt)
+    P = m.param_vector(m.start_position, m.start_orientation, 0.8)
+    out = []
+    for k in range(n):
+        pl.step(*goal_args(m, U, k))
+        if k % every == every - 1:
+            out.append((pl.state, U[:, k + 1].copy()))
+    return out, P
+
+
+def test_rescaled_twist_is_the_models_output_at_a_scaled_tau(models):
+    """The planner's closed form of the twist at a new time scaling (affine in 1/τ) equals the
+    model's own ``output`` evaluated with τ multiplied by sigma, for several sigma."""
+    m = models["pouring"]
+    st = m.structure
+    S, O = st.state, st.output
+    out = m.compiled("output")
+    twist = rescaled_twist_function(st)
+    states, P = _states_along_a_motion(m)
+    checked = 0
+    for s, u in states:
+        y = out(s, u, P)[0].ravel()
+        for sigma in (0.5, 1.0, 1.3, 2.0, 7.5):
+            s2 = s.copy()
+            s2[S.index("tau")] *= sigma
+            y2 = out(s2, u, P)[0].ravel()
+            v, w = (np.asarray(a).ravel() for a in twist(y, u, 1.0 / sigma))
+            np.testing.assert_allclose(v, y2[O["velocity"]], rtol=0, atol=1e-12)
+            np.testing.assert_allclose(w, y2[O["angular_velocity"]], rtol=0, atol=1e-12)
+            # and the part of the twist that τ does not scale is not zero here (a real check)
+            assert sigma == 1.0 or np.linalg.norm(y2[O["angular_velocity"]] - y[O["angular_velocity"]]) > 1e-6
+            checked += 1
+    assert checked >= 25
+
+
+@pytest.mark.parametrize("adapt", [True, False])
+def test_tau_decay_is_the_models_rk4_step(models, adapt):
+    """τ after one step of the model's ``step`` is affine in the τ it starts from, with slope
+    ``rk4_decay(gamma dt)`` (the planner's nominal-τ update under a time scaling sigma)."""
+    m = models["openbox"] if adapt else cdmp.fit(
+        cdmp.Demonstration.from_robotasks(robotasks_path("openbox"), index=0, duration=DEMO_DURATION),
+        n_basis=N_BASIS, tau_adaptation=False)
+    dt = 0.002
+    i_tau = m.structure.state.index("tau")
+    step = m.compiled("step")
+    states, P = _states_along_a_motion(m, dt=dt)
+    slope = rk4_decay(m.params.gamma * dt) if m.params.tau_adaptation else 1.0
+    assert (slope < 1.0) == adapt
+    for s, u in states:
+        tau = s[i_tau]
+        nxt = []
+        for sigma in (1.0, 1.5, 3.0):
+            s2 = s.copy()
+            s2[i_tau] = tau * sigma
+            nxt.append(step(s2, u, np.array([dt]), P)[0].ravel()[i_tau])
+        for sigma, tn in zip((1.5, 3.0), nxt[1:]):
+            # what Planner.step takes as the nominal τ after a step run at τ sigma
+            np.testing.assert_allclose(tn - tau * (sigma - 1.0) * slope, nxt[0], rtol=1e-13, atol=0)
 
 
 # --------------------------------------------------------------------------- item 1
@@ -305,7 +383,7 @@ def test_matches_rollout_when_no_limit_is_active(models, filter):
     pl = Planner(m, limits, dt=dt, filter=filter, time_scale=1.2)
     pl.reset(m.start_position, m.start_orientation)
     U = m.goal_sequence(traj.t, g, qg, gd, wg, t_move, dt)
-    refs = [pl.step(U[0:3, k], U[6:10, k], U[3:6, k], U[10:13, k]) for k in range(traj.t.size)]
+    refs = [pl.step(*goal_args(m, U, k)) for k in range(traj.t.size)]
     assert not any(r.filter_active for r in refs)
     for name in ("position", "velocity", "acceleration", "orientation", "angular_velocity",
                  "angular_acceleration"):
@@ -484,13 +562,13 @@ def test_divergence_is_reported_not_propagated(models):
 
 
 @pytest.mark.parametrize("filter", ["none", "qp", "temporal"])
-def test_paper_fig7_problem_matches_rollout(monkeypatch, filter):
+def test_paper_fig7_problem_matches_rollout(filter):
     """The built-in Fig. 7 problem (composite DMP, goal moving 0.04 m/s and turning 0.1 rad/s
     for 2 s, then still), with its own limits (0.25 m/s, 1 rad/s, not reached), planned step
     by step through the report's planner adapter, equals the rollout to 1e-9."""
     from cdmp.app import report
     from cdmp.app.problem import builtin_problem
-    monkeypatch.setattr(cdmp, "Planner", Planner, raising=False)
+    assert cdmp.Planner is Planner                            # the adapter plans with this class
     problem = builtin_problem("paper_fig7", [f'task.filter="{filter}"', "task.duration=7.0"])
     model = cdmp.fit(problem.load_demonstration(), **problem.dmp_params())
     limits = problem.make_limits()

@@ -37,9 +37,9 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 
-from ..model.compiled import compile_function
 from ..errors import InvalidParameterError
 from ..limits import Limits
+from ..model.compiled import compile_function
 
 __all__ = ["SafetyFilter", "project_two_balls", "projection_function", "two_ball_projection_sx", "NO_BOUND"]
 

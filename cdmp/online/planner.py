@@ -378,7 +378,8 @@ class Planner:
         if self._use_timing_scale and sig_new != sigma:
             if abs(sig_new - 1.0) < 1e-12:
                 sig_new = 1.0
-            self._dmp_step(sig_new)
+            self._s[self._i_tau] = self._tau_nom * sig_new      # also when sig_new snapped to 1
+            self._call_step()
             sigma = c[self._c_sigma] = sig_new
             info = self._post()      # filter the twist of this step's outputs, at sigma_new
         return sigma, info

@@ -26,9 +26,12 @@ import os
 import numpy as np
 
 from .. import quaternion as Q
-from ..errors import InvalidInputError, InvalidParameterError, ModelFileError, UnreachableError
+from ..choices import ROBOT_PLACEMENTS, TOOL_ORIENTATIONS
+from ..demonstration import Demonstration
+from ..errors import InvalidParameterError, ModelFileError, UnreachableError
+from ..validate import choice, number, unit_quaternion, vector
 
-__all__ = ["Robot", "ROBOTS", "example_robot_data_dir", "place_demonstration"]
+__all__ = ["Robot", "ROBOTS", "example_robot_data_dir", "place_demonstration", "pinocchio"]
 
 #: Arms known by name: URDF path inside example-robot-data's ``robots`` folder, default
 #: end-effector frame, joints to lock (fingers) and the home configuration of the arm joints.
@@ -48,7 +51,13 @@ IK_TOL_ORIENTATION = 1e-6
 IK_RESTARTS = 12
 
 
-def _pin():
+def pinocchio():
+    """The ``pinocchio`` module (imported on first use, so that ``import cdmp`` does not load it).
+
+    Raises
+    ------
+    ModelFileError : Pinocchio is not installed (the message says how to install it)
+    """
     try:
         import pinocchio
     except ImportError as e:  # pragma: no cover - pinocchio is a dependency of cdmp.robot
@@ -88,14 +97,12 @@ def example_robot_data_dir() -> str:
 
 
 def _limits_array(name, v, n, default):
+    """``n`` finite numbers (one per joint; a single number is used for every joint)."""
     if v is None:
         return np.array(default, dtype=float)
-    a = np.array(v, dtype=float).reshape(-1)
-    if a.size == 1:
-        a = np.full(n, float(a[0]))
-    if a.size != n or not np.isfinite(a).all():
-        raise InvalidParameterError(f"{name} must be {n} finite numbers (one per joint), got {v!r}")
-    return a
+    if np.size(v) == 1:
+        return np.full(n, number(np.ravel(v)[0], name))
+    return vector(v, n, f"{name} (one per joint)", error=InvalidParameterError)
 
 
 class Robot:
@@ -114,8 +121,8 @@ class Robot:
     """
 
     def __init__(self, model, frame: str, name: str | None = None, home=None, velocity_limits=None,
-                 lower=None, upper=None):
-        pin = _pin()
+                 lower=None, upper=None) -> None:
+        pin = pinocchio()
         if model.nq != model.nv:
             raise InvalidParameterError(
                 f"{model.name}: nq = {model.nq} != nv = {model.nv}; cdmp.robot supports revolute and "
@@ -145,7 +152,7 @@ class Robot:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def load(cls, name: str, frame: str | None = None, **kw) -> "Robot":
+    def load(cls, name: str, frame: str | None = None, **kw) -> Robot:
         """An arm of ``example-robot-data`` by name: ``"panda"`` (7 joints, fingers locked,
         frame ``panda_hand_tcp``) or ``"ur5"`` (6 joints, frame ``tool0``).
 
@@ -163,7 +170,7 @@ class Robot:
 
     @classmethod
     def from_urdf(cls, path, frame: str | None = None, locked_joints: dict | None = None,
-                  name: str | None = None, **kw) -> "Robot":
+                  name: str | None = None, **kw) -> Robot:
         """An arm from a URDF file (kinematics only; meshes are not read).
 
         Parameters
@@ -174,7 +181,7 @@ class Robot:
         name : label for reports (default the URDF's robot name)
         kw : ``home``, ``velocity_limits``, ``lower``, ``upper`` overrides
         """
-        pin = _pin()
+        pin = pinocchio()
         path = os.fspath(path)
         if not os.path.isfile(path):
             raise ModelFileError(f"{path}: no such URDF file")
@@ -195,32 +202,30 @@ class Robot:
             frame = model.frames[len(model.frames) - 1].name
         return cls(model, frame, name=name, **kw)
 
-    def with_limits(self, velocity_limits=None, lower=None, upper=None) -> "Robot":
+    def with_limits(self, velocity_limits=None, lower=None, upper=None) -> Robot:
         """A copy of this robot with some limits replaced (others kept)."""
         return Robot(self.model, self.frame, self.name, self.home,
                      self.velocity_limits if velocity_limits is None else velocity_limits,
                      self.lower if lower is None else lower, self.upper if upper is None else upper)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"Robot({self.name!r}, {self.n} joints, frame {self.frame!r})"
 
     # ------------------------------------------------------------------ kinematics
-    def _q(self, q):
-        q = np.asarray(q, dtype=float).reshape(-1)
-        if q.size != self.n or not np.isfinite(q).all():
-            raise InvalidInputError(f"q must be {self.n} finite joint values, got {q!r}")
-        return q
+    def check_configuration(self, q) -> np.ndarray:
+        """``q`` as ``n`` finite joint values (a float array), or :class:`cdmp.InvalidInputError`."""
+        return vector(q, self.n, "q (joint values)")
 
-    def placement(self, q):
+    def placement(self, q) -> tuple[np.ndarray, np.ndarray]:
         """``(p (3,), R (3, 3))`` of the end-effector frame in the base frame."""
-        pin = _pin()
-        pin.framesForwardKinematics(self.model, self.data, self._q(q))
+        pin = pinocchio()
+        pin.framesForwardKinematics(self.model, self.data, self.check_configuration(q))
         M = self.data.oMf[self.frame_id]
         return M.translation.copy(), M.rotation.copy()
 
-    def forward_kinematics(self, q):
+    def forward_kinematics(self, q) -> tuple[np.ndarray, np.ndarray]:
         """Position (3,) m and orientation (4,) wxyz of the end-effector frame at ``q`` (n,) rad."""
-        pin = _pin()
+        pin = pinocchio()
         p, R = self.placement(q)
         return p, Q.from_xyzw(pin.Quaternion(R).coeffs())
 
@@ -228,22 +233,22 @@ class Robot:
         """Frame Jacobian (6, n), ``LOCAL_WORLD_ALIGNED``: ``[v; omega] = J q'`` with ``v`` the
         world-frame velocity of the frame origin (m/s) and ``omega`` the world-frame angular
         velocity (rad/s)."""
-        pin = _pin()
-        return pin.computeFrameJacobian(self.model, self.data, self._q(q), self.frame_id, self._ref).copy()
+        pin = pinocchio()
+        return pin.computeFrameJacobian(self.model, self.data, self.check_configuration(q), self.frame_id, self._ref).copy()
 
-    def kinematics(self, q):
+    def kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(p (3,), R (3, 3), J (6, n))`` in one pass (the filter's hot path; no input checks).
 
         The returned arrays are fresh copies."""
-        pin = _pin()
+        pin = pinocchio()
         J = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, self._ref)
         M = self.data.oMf[self.frame_id]
         return M.translation.copy(), M.rotation.copy(), J.copy()
 
-    def forward_kinematics_path(self, qs):
+    def forward_kinematics_path(self, qs) -> tuple[np.ndarray, np.ndarray]:
         """FK along a joint path ``qs`` (T, n): positions (T, 3), orientations (T, 4) wxyz
         (sign-continuous)."""
-        pin = _pin()
+        pin = pinocchio()
         qs = np.asarray(qs, dtype=float)
         P = np.empty((qs.shape[0], 3))
         X = np.empty((qs.shape[0], 4))
@@ -255,14 +260,14 @@ class Robot:
         return P, Q.make_continuous(Q.from_xyzw(X))[0]
 
     def within_limits(self, q, tol: float = 0.0) -> bool:
-        q = self._q(q)
+        q = self.check_configuration(q)
         return bool(((q >= self.lower - tol) & (q <= self.upper + tol)).all())
 
     # ------------------------------------------------------------------ inverse kinematics
     def inverse_kinematics(self, position, orientation=None, q0=None, restarts: int = IK_RESTARTS,
                            max_iter: int = 300, tol_position: float = IK_TOL_POSITION,
                            tol_orientation: float = IK_TOL_ORIENTATION, damping: float = 1e-3,
-                           seed: int = 0):
+                           seed: int = 0) -> np.ndarray:
         """Joint configuration (n,) that puts the frame at a pose, within the joint limits.
 
         Damped least squares (``dq = J^T (J J^T + damping^2 I)^-1 e``, steps clipped to the
@@ -281,44 +286,26 @@ class Robot:
             No configuration within the limits reaches the pose; ``distance`` is the smallest
             position error found (m) and the message also gives the orientation error (rad).
         """
-        pin = _pin()
-        p_t = np.asarray(position, dtype=float).reshape(-1)
-        if p_t.size != 3 or not np.isfinite(p_t).all():
-            raise InvalidInputError(f"position must be 3 finite numbers, got {position!r}")
+        pin = pinocchio()
+        p_t = vector(position, 3, "position")
         R_t = None
         if orientation is not None:
-            qo = np.asarray(orientation, dtype=float).reshape(-1)
-            if qo.size != 4 or abs(np.linalg.norm(qo) - 1) > 1e-2:
-                raise InvalidInputError(f"orientation must be a unit quaternion [w, x, y, z], got {orientation!r}")
-            R_t = pin.Quaternion(Q.to_xyzw(qo / np.linalg.norm(qo))).toRotationMatrix()
-        seed_q = self.home.copy() if q0 is None else self._q(q0)
+            qo = unit_quaternion(orientation, "orientation")
+            R_t = pin.Quaternion(Q.to_xyzw(qo)).toRotationMatrix()
+        seed_q = self.home.copy() if q0 is None else self.check_configuration(q0)
         lo = np.where(np.isfinite(self.lower), self.lower, -np.pi)
         hi = np.where(np.isfinite(self.upper), self.upper, np.pi)
         rlo, rhi = np.maximum(lo, -np.pi), np.minimum(hi, np.pi)
         rng = np.random.default_rng(seed)
         seeds = [np.clip(seed_q, lo, hi)] + [rlo + (rhi - rlo) * rng.random(self.n) for _ in range(restarts)]
-        rows = slice(0, 6) if R_t is not None else slice(0, 3)
         best = (np.inf, np.inf, None)
         found = []
         for q in seeds:
-            q = q.copy()
-            for _ in range(max_iter):
-                J = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, self._ref)[rows]
-                M = self.data.oMf[self.frame_id]
-                e_p = p_t - M.translation
-                e_o = pin.log3(R_t @ M.rotation.T) if R_t is not None else np.zeros(3)
-                ep, eo = np.linalg.norm(e_p), np.linalg.norm(e_o)
-                if ep < tol_position and eo < tol_orientation:
-                    break
-                e = np.concatenate([e_p, e_o])[rows]
-                dq = J.T @ np.linalg.solve(J @ J.T + damping ** 2 * np.eye(J.shape[0]), e)
-                nd = np.linalg.norm(dq)
-                if nd > 0.5:
-                    dq *= 0.5 / nd
-                q = np.clip(q + dq, lo, hi)
+            q, ep, eo = self._damped_least_squares(q.copy(), p_t, R_t, lo, hi, max_iter, damping,
+                                                   tol_position, tol_orientation)
             if ep < tol_position and eo < tol_orientation:
                 found.append(q)
-                if len(found) >= 1 and np.linalg.norm(q - seed_q) < 1.0:
+                if np.linalg.norm(q - seed_q) < 1.0:
                     break
             elif ep + eo < best[0] + best[1]:
                 best = (ep, eo, q)
@@ -331,8 +318,30 @@ class Robot:
             "the robot's workspace (or relax its joint limits)", distance=float(best[0]))
 
 
-def place_demonstration(demo, robot: Robot, anchor: str = "start", orientation: str = "keep",
-                        offset=None):
+    def _damped_least_squares(self, q, p_t, R_t, lo, hi, max_iter, damping,
+                              tol_position, tol_orientation):
+        """IK iterations from ``q``: ``(q, position error, orientation error)`` at the end."""
+        pin = pinocchio()
+        rows = slice(0, 6) if R_t is not None else slice(0, 3)
+        for _ in range(max_iter):
+            J = pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, self._ref)[rows]
+            M = self.data.oMf[self.frame_id]
+            e_p = p_t - M.translation
+            e_o = pin.log3(R_t @ M.rotation.T) if R_t is not None else np.zeros(3)
+            ep, eo = np.linalg.norm(e_p), np.linalg.norm(e_o)
+            if ep < tol_position and eo < tol_orientation:
+                break
+            e = np.concatenate([e_p, e_o])[rows]
+            dq = J.T @ np.linalg.solve(J @ J.T + damping ** 2 * np.eye(J.shape[0]), e)
+            nd = np.linalg.norm(dq)
+            if nd > 0.5:
+                dq *= 0.5 / nd
+            q = np.clip(q + dq, lo, hi)
+        return q, ep, eo
+
+
+def place_demonstration(demo: Demonstration, robot: Robot, anchor: str = "start", orientation: str = "keep",
+                        offset=None) -> Demonstration:
     """A copy of a demonstration moved into a robot's workspace.
 
     The positions are translated so that the ``anchor`` lands on the position of the robot's
@@ -354,14 +363,11 @@ def place_demonstration(demo, robot: Robot, anchor: str = "start", orientation: 
     -------
     cdmp.Demonstration (same times)
     """
-    from ..demonstration import Demonstration
-    if anchor not in ("start", "middle"):
-        raise InvalidParameterError(f"anchor must be 'start' or 'middle', got {anchor!r}")
-    if orientation not in ("keep", "home"):
-        raise InvalidParameterError(f"orientation must be 'keep' or 'home', got {orientation!r}")
+    choice(anchor, tuple(a for a in ROBOT_PLACEMENTS if a != "none"), "anchor")
+    choice(orientation, TOOL_ORIENTATIONS, "orientation")
     p_home, q_home = robot.forward_kinematics(robot.home)
     if offset is not None:
-        p_home = p_home + np.asarray(offset, float).reshape(3)
+        p_home = p_home + vector(offset, 3, "offset", error=InvalidParameterError)
     P = np.asarray(demo.position)
     a = P[0] if anchor == "start" else 0.5 * (P[0] + P[-1])
     O = demo.orientation
