@@ -44,9 +44,9 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-import cdmp                                    # noqa: E402
-from cdmp import quaternion as Q               # noqa: E402
-from cdmp.online.planner import Planner               # noqa: E402
+import cdmp  # noqa: E402
+from cdmp import quaternion as Q  # noqa: E402
+from cdmp.online.planner import Planner  # noqa: E402
 
 _ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
 DATA = str(cdmp.io.data_dir() / "robotasks9")
@@ -78,19 +78,24 @@ def goal_stream(model, n, dt):
     return np.ascontiguousarray(U.T)
 
 
+def goal_args(model, u):
+    """``(position, orientation, velocity, angular_velocity)`` of one goal vector (its layout)."""
+    G = model.structure.goal.split(u)
+    return G["position"], G.get("orientation"), G["velocity"], G.get("angular_velocity")
+
+
 def bench_planner(model, n, dt, compile=None, **kw):
     pl = Planner(model, kw.pop("limits", cdmp.Limits(V_MAX, W_MAX)), dt=dt, time_scale=0.5,
                  compile=compile, **kw)
     U = goal_stream(model, n, dt)
+    args = [goal_args(model, u) for u in U]        # the step's arguments, outside the timing
     pl.reset(model.start_position, model.start_orientation)
     it = iter(range(U.shape[0]))
     meas = [model.start_position.copy()]
     use_meas = pl.phase_stopping
 
     def one():
-        k = next(it)
-        u = U[k]
-        r = pl.step(u[0:3], u[6:10], u[3:6], u[10:13], measured_position=meas[0] if use_meas else None)
+        r = pl.step(*args[next(it)], measured_position=meas[0] if use_meas else None)
         meas[0] = r.position + r.velocity * dt + (0.002 if use_meas else 0.0)   # a robot 2 mm off
         return r
     ns = time_calls(one, n)
@@ -102,9 +107,10 @@ def bench_step_alone(model, n, dt, compile=None):
     f = model.compiled("step") if compile is None else compile_function(model.symbolic.step, compile=False)
     U = goal_stream(model, n, dt)
     P = model.param_vector(time_scale=0.5)
-    pose0 = np.concatenate([model.start_position, model.start_orientation])
-    (s0,) = model.compiled("init_state")(pose0, np.zeros(6), U[0], P)
-    s, sn, y, u = s0.ravel().copy(), np.zeros(14), np.zeros(21), U[0].copy()
+    st = model.structure
+    pose0 = st.pose.pack(position=model.start_position, orientation=model.start_orientation)
+    (s0,) = model.compiled("init_state")(pose0, np.zeros(st.twist.size), U[0], P)
+    s, sn, y, u = s0.ravel().copy(), np.zeros(st.state.size), np.zeros(st.output.size), U[0].copy()
     dtb = np.array([dt])
     call = f.bind([s, u, dtb, P], [sn, y])
     it = iter(range(U.shape[0]))
@@ -201,7 +207,7 @@ def stress(n_trials, seed=12345, dt=0.005):
         k_end = None
         for k in range(K):
             u = U[k]
-            r = pl.step(u[0:3], u[6:10], u[3:6], u[10:13])
+            r = pl.step(*goal_args(m, u))
             V[k], W[k], Pp[k] = r.velocity, r.angular_velocity, r.position
             if k_end is None and k * dt >= t_move:
                 k_end = k + int(np.ceil(3.0 * r.tau / dt))
@@ -214,8 +220,9 @@ def stress(n_trials, seed=12345, dt=0.005):
         stepr = np.linalg.norm(np.diff(Pp[:n], axis=0), axis=1).max() / (V_MAX * dt)
         v_viol += int(np.sum(sp > V_MAX * (1 + 1e-9)))
         w_viol += int(np.sum(wsp > W_MAX * (1 + 1e-9)))
-        ep = float(np.linalg.norm(r.position - U[k, 0:3]))
-        eo = float(Q.angle_between(r.orientation, U[k, 6:10]))
+        g_k, qg_k, _, _ = goal_args(m, U[k])
+        ep = float(np.linalg.norm(r.position - g_k))
+        eo = float(Q.angle_between(r.orientation, qg_k))
         conv_fail += int(ep > 1e-3 or eo > 1e-3)
         active_trials += int(pl.filter_steps > 0)
         for key, val in (("speed", sp.max()), ("angular_speed", wsp.max()), ("step_ratio", stepr),

@@ -19,7 +19,8 @@ import time
 import numpy as np
 
 import cdmp
-from cdmp.online.joint_filter import JointFilter, execute
+from cdmp.online.execution import execute
+from cdmp.online.joint_filter import JointFilter
 from cdmp.online.robot import Robot, place_demonstration
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -100,9 +101,9 @@ def main():
     s, a = replay(JointFilter(robot, DT, LIMITS, fast_path=False), nominal, ref)
     row("JointFilter.step, nominal run, every step through OSQP", s, "fast_path=False")
     per = nominal.seconds / ref.t.size
+    fallbacks = nominal.fallbacks + limited.fallbacks + lagging.fallbacks
     print(f"\nexecute(): whole loop {nominal.seconds:.2f} s for {ref.t.size} steps "
-          f"({per * 1e6:.1f} us per step incl. bookkeeping); {nominal.fallbacks + limited.fallbacks + lagging.fallbacks} "
-          "solver fallbacks")
+          f"({per * 1e6:.1f} us per step incl. bookkeeping); {fallbacks} solver fallbacks")
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import robotasks_path
 
 import cdmp
 from cdmp import quaternion as Q
@@ -19,8 +20,6 @@ from cdmp.errors import CdmpError, InvalidInputError, InvalidParameterError
 from cdmp.online.filter import SafetyFilter, project_two_balls
 from cdmp.online.planner import Planner
 from cdmp.online.step_functions import rescaled_twist_function, rk4_decay
-
-from conftest import robotasks_path
 
 TASKS = ("openbox", "pouring", "bottle2shelf")
 V_MAX, W_MAX = 0.25, 1.0
@@ -57,7 +56,7 @@ def goal_args(model, U, k):
     return G["position"], G.get("orientation"), G["velocity"], G.get("angular_velocity")
 
 
-def run(planner, model, p0, q0, g, qg, gd=np.zeros(3), wg=np.zeros(3), t_move=0.0, settle=3.0,
+def run(planner, model, p0, q0, g, qg, gd=None, wg=None, t_move=0.0, settle=3.0,
         measured=None, extra=0.0):
     """Feed a goal moving at (gd, wg) for t_move s, then still; run until t_move + settle*tau
     (tau as reported when the goal stops) + extra s.
@@ -65,6 +64,8 @@ def run(planner, model, p0, q0, g, qg, gd=np.zeros(3), wg=np.zeros(3), t_move=0.
     ``measured(k, refs)`` may return a measured position for step k. Returns the list of
     references and the goal poses given (G (K, 3), QG (K, 4)).
     """
+    gd = np.zeros(3) if gd is None else gd
+    wg = np.zeros(3) if wg is None else wg
     dt = planner.dt
     planner.reset(p0, q0)
     horizon = t_move + settle * 3.0 * planner.time_scale * model.tau_d + extra + 1.0
@@ -597,7 +598,7 @@ def test_bounds_hold_under_an_adversarial_goal_stream(models, seed):
     g, qg = m.goal_position.copy(), m.goal_orientation.copy()
     V, W = [], []
     ref = None
-    for k in range(2500):
+    for _ in range(2500):
         if rng.random() < 0.01:                       # jump
             g = m.goal_position + rng.uniform(-0.2, 0.2, 3)
             qg = Q.multiply(random_rotation(rng, 0.8), m.goal_orientation)

@@ -7,14 +7,16 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st, HealthCheck
+from conftest import robotasks_path
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 import cdmp
 from cdmp import quaternion as Q
-from cdmp.online.joint_filter import JointFilter, execute, sphere_directions, VIOLATION_TOL
+from cdmp.online.dense_qp import box_qp, sphere_directions
+from cdmp.online.execution import VIOLATION_TOL, execute
+from cdmp.online.joint_filter import JointFilter
 from cdmp.online.robot import Robot, example_robot_data_dir, place_demonstration
-
-from conftest import robotasks_path
 
 POURING = robotasks_path("pouring")
 
@@ -193,11 +195,19 @@ def _objective(f, J, t, q, x):
 
 
 def test_sphere_directions_outer_polytope():
+    """13 unit directions, none repeated up to sign, covering the sphere: every unit vector is
+    within the covering angle (about 28°) of one of them, max_k |d_k . u| >= 0.88, so the slab
+    polytope {|d_k . v| <= r} contains the ball of radius r and lies inside the ball of radius
+    r / 0.88 = 1.14 r."""
     D = sphere_directions()
     assert D.shape == (13, 3)
     np.testing.assert_allclose(np.linalg.norm(D, axis=1), 1.0)
     G = np.abs(D @ D.T) - np.eye(13)
     assert G.max() < 1 - 1e-6                          # no direction repeated (up to sign)
+    u = np.random.default_rng(0).standard_normal((20000, 3))
+    u /= np.linalg.norm(u, axis=1)[:, None]
+    cover = np.abs(u @ D.T).max(axis=1)
+    assert 0.88 <= cover.min() < 0.9                   # the covering angle is real (not 0)
 
 
 def test_unconstrained_step_tracks_twist_exactly(panda):
@@ -248,7 +258,6 @@ def test_box_qp_meets_kkt(seed, n):
     """Random positive definite QPs with random boxes (containing 0): box_qp returns the point
     that satisfies the KKT conditions, the same as BVLS."""
     from scipy.optimize import lsq_linear
-    from cdmp.online.joint_filter import box_qp
     rng = np.random.default_rng(seed)
     M = rng.standard_normal((n + 3, n))
     H = M.T @ M + 1e-3 * np.eye(n)
@@ -423,14 +432,34 @@ def test_joint_velocity_limit_holds_and_arm_converges(panda_run, panda, demo):
     assert ep <= TRACK_POS and eo <= TRACK_ORI
 
 
-def test_cartesian_limit_below_plan_holds_and_recovers(panda_run, panda):
-    """A Cartesian bound below the plan's peak speed: |J q'| stays within it exactly, the arm lags
-    while the bound is active and catches up afterwards (no wind-up)."""
+def test_cartesian_limit_below_plan_is_met_exactly_and_the_lag_decays_at_the_feedback_rate(panda_run, panda):
+    """A Cartesian bound below the plan's peak speed, on a reference computed beforehand (the
+    joint filter does not re-plan). What the filter does: while a bound is active the commanded
+    twist sits exactly on it (the arm goes as fast as allowed, never faster); the commanded
+    twist changes at each release no more than the reference's acceleration plus the feedback
+    K (|v_ref| + v_max) allows (no jump); after each release the lag decays at least at the
+    feedback rate K, so nothing winds up (the feedback is proportional, with no state)."""
     _, ref, free = panda_run
     lim = cdmp.Limits(linear_velocity=0.7 * ref.speed.max(), angular_velocity=0.7 * ref.angular_speed.max())
-    rep = execute(panda, ref, limits=lim, q0=free.q[0])
+    f = JointFilter(panda, DT, lim)
+    rep = execute(panda, ref, q0=free.q[0], joint_filter=f)
     check_safe_and_tracked(rep, lim)
-    assert rep.limit_active.any()
-    last = np.nonzero(rep.limit_active)[0][-1]
-    assert rep.tracking_error_position[:last].max() > 10 * TRACK_POS    # it did lag
-    assert rep.tracking_error_position[-1] < TRACK_POS
+    act = rep.limit_active
+    assert act.sum() > 100
+    at_v = np.abs(rep.linear_speed[act] - lim.linear_velocity) <= 1e-9 * lim.linear_velocity
+    at_w = np.abs(rep.angular_speed[act] - lim.angular_velocity) <= 1e-9 * lim.angular_velocity
+    assert (at_v | at_w).all()
+    e = rep.tracking_error_position
+    assert e.max() > 10 * TRACK_POS                                   # it did lag
+    releases = np.nonzero(act[:-1] & ~act[1:])[0]
+    starts = np.nonzero(~act[:-1] & act[1:])[0] + 1
+    assert releases.size >= 1
+    dtw = np.linalg.norm(np.diff(rep.twist[:, :3], axis=0), axis=1) / DT
+    a_ref = np.linalg.norm(ref.acceleration, axis=1).max()
+    assert dtw[releases].max() <= a_ref + f.k_p * (ref.speed.max() + lim.linear_velocity)
+    for r in releases:
+        later = starts[starts > r]
+        seg = e[r:later[0] if later.size else e.size]
+        decay = seg[0] * np.exp(-0.9 * f.k_p * DT * np.arange(seg.size)) + 0.2 * TRACK_POS
+        assert (seg <= decay).all(), r
+    assert e[-1] < TRACK_POS

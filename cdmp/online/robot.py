@@ -234,7 +234,8 @@ class Robot:
         world-frame velocity of the frame origin (m/s) and ``omega`` the world-frame angular
         velocity (rad/s)."""
         pin = pinocchio()
-        return pin.computeFrameJacobian(self.model, self.data, self.check_configuration(q), self.frame_id, self._ref).copy()
+        q = self.check_configuration(q)
+        return pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, self._ref).copy()
 
     def kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(p (3,), R (3, 3), J (6, n))`` in one pass (the filter's hot path; no input checks).
