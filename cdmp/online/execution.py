@@ -17,7 +17,7 @@ import numpy as np
 from .. import quaternion as Q
 from ..errors import InvalidInputError, InvalidParameterError, UnreachableError
 from ..limits import Limits
-from .joint_filter import JointFilter
+from .joint_filter import TWIST, JointFilter
 from .robot import Robot
 
 __all__ = ["ExecutionReport", "execute", "VIOLATION_TOL"]
@@ -78,11 +78,13 @@ class ExecutionReport:
 
     @property
     def linear_speed(self) -> np.ndarray:
-        return np.linalg.norm(self.twist[:, :3], axis=1)
+        """``|v|`` of the commanded twist, (T,) m/s."""
+        return np.linalg.norm(self.twist[:, TWIST["linear"]], axis=1)
 
     @property
     def angular_speed(self) -> np.ndarray:
-        return np.linalg.norm(self.twist[:, 3:], axis=1)
+        """``|omega|`` of the commanded twist, (T,) rad/s."""
+        return np.linalg.norm(self.twist[:, TWIST["angular"]], axis=1)
 
     def max_tracking_error(self, when_free: bool = False) -> tuple[float, float]:
         """``(position m, orientation rad)`` maxima; ``when_free``: only over samples at which no
@@ -176,18 +178,20 @@ def _start_and_goal(robot, reference, P, O, q0, check_goal):
 def _run(f, q, P, V, O, W, dt):
     """The control loop: ``(Qs, QD, TW, active, step_seconds, q_end, seconds)``."""
     T, n = P.shape[0], q.size
-    Qs, QD, TW = np.empty((T, n)), np.empty((T, n)), np.empty((T, 6))
+    Qs, QD, TW = np.empty((T, n)), np.empty((T, n)), np.empty((T, TWIST.size))
     act = np.zeros(T, dtype=bool)
     st = np.empty(T)
-    zeros3 = np.zeros(3)
     ori = O is not None
+    ref_twist = np.zeros((T, TWIST.size))
+    ref_twist[:, TWIST["linear"]] = V
+    if ori:
+        ref_twist[:, TWIST["angular"]] = W
     clock = time.perf_counter
     t_start = clock()
     for k in range(T):
         Qs[k] = q
         c0 = clock()
-        tw = np.concatenate([V[k], W[k] if ori else zeros3])
-        qd = f.step(q, tw, (P[k], O[k] if ori else None))
+        qd = f.step(q, ref_twist[k], (P[k], O[k] if ori else None))
         st[k] = clock() - c0
         QD[k] = qd
         TW[k] = f.info.twist
@@ -206,9 +210,9 @@ def _violations(f, Qs, QD, TW, q_end):
     jp = int(np.count_nonzero((Qall < lo - tol * span) | (Qall > hi + tol * span)))
     cv = 0
     if f.v_max is not None:
-        cv += int(np.count_nonzero(np.linalg.norm(TW[:, :3], axis=1) > f.v_max * (1 + tol)))
+        cv += int(np.count_nonzero(np.linalg.norm(TW[:, TWIST["linear"]], axis=1) > f.v_max * (1 + tol)))
     if f.w_max is not None:
-        cv += int(np.count_nonzero(np.linalg.norm(TW[:, 3:], axis=1) > f.w_max * (1 + tol)))
+        cv += int(np.count_nonzero(np.linalg.norm(TW[:, TWIST["angular"]], axis=1) > f.w_max * (1 + tol)))
     return jv, jp, cv
 
 

@@ -27,7 +27,7 @@ e.g. a start velocity above the limit) the velocity bound wins and the point of
 ``B(0, r1)`` nearest to ``B(c, r2)`` is returned; the planner reports this.
 
 The projection is written once as CasADi expressions and evaluated as compiled C
-(:mod:`cdmp.compiled`), like the DMP step itself.
+(:mod:`cdmp.model.compiled`), like the DMP step itself.
 """
 
 from __future__ import annotations
@@ -40,11 +40,17 @@ import numpy as np
 from ..errors import InvalidParameterError
 from ..limits import Limits
 from ..model.compiled import compile_function
+from ..model.layout import Layout
+from ..validate import number
 
-__all__ = ["SafetyFilter", "project_two_balls", "projection_function", "two_ball_projection_sx", "NO_BOUND"]
+__all__ = ["SafetyFilter", "project_two_balls", "projection_function", "two_ball_projection_sx", "NO_BOUND",
+           "RADII"]
 
 #: Radius used for an absent bound (its square is still a finite double).
 NO_BOUND = 1e150
+#: The radii vector ``r`` of :func:`projection_function`: the velocity bounds and the bounds on
+#: the change of the velocities over one step.
+RADII = Layout([("v_max", 1), ("a_max_dt", 1), ("w_max", 1), ("alpha_max_dt", 1)])
 
 
 def _nrm(v):
@@ -95,15 +101,16 @@ def projection_function(orientation: bool = True) -> ca.Function:
     """The filter as one CasADi function.
 
     ``(v_d, w_d, v_prev, w_prev, r) -> (v, w, info)`` with ``r = [v_max, a_max dt,
-    w_max, alpha_max dt]`` (use :data:`NO_BOUND` for an absent bound) and
+    w_max, alpha_max dt]`` (:data:`RADII`; use :data:`NO_BOUND` for an absent bound) and
     ``info = [active, feasible]`` (active: the twist was changed). Position-only:
     the ``w`` inputs and output are still present (size 3) and ignored.
     """
     vd, wd, vp, wp = (ca.SX.sym(n, 3) for n in ("v_d", "w_d", "v_prev", "w_prev"))
-    r = ca.SX.sym("r", 4)
-    v, fv = two_ball_projection_sx(vd, r[0], vp, r[1])
+    r = ca.SX.sym("r", RADII.size)
+    R = RADII.split(r)
+    v, fv = two_ball_projection_sx(vd, R["v_max"], vp, R["a_max_dt"])
     if orientation:
-        w, fw = two_ball_projection_sx(wd, r[2], wp, r[3])
+        w, fw = two_ball_projection_sx(wd, R["w_max"], wp, R["alpha_max_dt"])
     else:
         w, fw = wd, 1.0
     changed = ca.sum1(ca.fabs(v - vd)) + ca.sum1(ca.fabs(w - wd)) > 0
@@ -113,7 +120,7 @@ def projection_function(orientation: bool = True) -> ca.Function:
                        ["v_d", "w_d", "v_prev", "w_prev", "r"], ["v", "w", "info"])
 
 
-def project_two_balls(v, r1, c=None, r2=None):
+def project_two_balls(v, r1: float | None, c=None, r2: float | None = None) -> np.ndarray:
     """Euclidean projection of ``v`` (3,) onto ``B(0, r1) ∩ B(c, r2)`` (exact, closed form).
 
     Parameters
@@ -128,7 +135,8 @@ def project_two_balls(v, r1, c=None, r2=None):
     """
     f = compile_function(projection_function(False))
     z = np.zeros(3)
-    rr = np.array([NO_BOUND if r1 is None else float(r1), NO_BOUND if r2 is None else float(r2), 0, 0])
+    rr = RADII.pack(v_max=NO_BOUND if r1 is None else number(r1, "r1", nonneg=True),
+                    a_max_dt=NO_BOUND if r2 is None else number(r2, "r2", nonneg=True), w_max=0, alpha_max_dt=0)
     out = f(np.asarray(v, float), z, z if c is None else np.asarray(c, float), z, rr)
     return out[0].ravel()
 
@@ -141,20 +149,19 @@ class SafetyFilter:
     limits : cdmp.Limits (None bounds are absent)
     dt : control period, s (turns acceleration bounds into velocity-difference bounds)
     orientation : whether there is an angular part
-    compile : passed to :func:`cdmp.compiled.compile_function` (False: interpreted CasADi)
+    compile : passed to :func:`cdmp.model.compiled.compile_function` (False: interpreted CasADi)
 
     Use :meth:`project` for single calls; the planner binds the compiled function to its
     own buffers instead.
     """
 
-    def __init__(self, limits: Limits | None, dt: float, orientation: bool = True, compile=None):
+    def __init__(self, limits: Limits | None, dt: float, orientation: bool = True,
+                 compile: bool | None = None) -> None:
         if limits is None:
             limits = Limits()
         if not isinstance(limits, Limits):
             raise InvalidParameterError(f"limits must be a cdmp.Limits, got {type(limits).__name__}")
-        dt = float(dt)
-        if not np.isfinite(dt) or dt <= 0:
-            raise InvalidParameterError(f"dt must be > 0 s, got {dt}")
+        dt = number(dt, "dt", positive=True, unit="s")
         self.limits, self.dt, self.orientation = limits, dt, bool(orientation)
         self.function = compile_function(projection_function(self.orientation), compile=compile)
 
@@ -171,11 +178,11 @@ class SafetyFilter:
 
         def rad(b, k):
             return NO_BOUND if b is None else b * k
-        return np.array([rad(L.linear_velocity, scale), rad(L.linear_acceleration, self.dt),
-                         rad(L.angular_velocity, scale), rad(L.angular_acceleration, self.dt)])
+        return RADII.pack(v_max=rad(L.linear_velocity, scale), a_max_dt=rad(L.linear_acceleration, self.dt),
+                          w_max=rad(L.angular_velocity, scale), alpha_max_dt=rad(L.angular_acceleration, self.dt))
 
     def project(self, velocity, angular_velocity=None, previous_velocity=None,
-                previous_angular_velocity=None, scale: float = 1.0):
+                previous_angular_velocity=None, scale: float = 1.0) -> tuple:
         """Filter one twist.
 
         Parameters
@@ -193,4 +200,5 @@ class SafetyFilter:
         arr = lambda a: z if a is None else np.asarray(a, float).reshape(3)  # noqa: E731
         v, w, info = self.function(arr(velocity), arr(angular_velocity), arr(previous_velocity),
                                    arr(previous_angular_velocity), self.radii(scale))
-        return (v.ravel(), w.ravel() if self.orientation else None, bool(info[0, 0]), bool(info[1, 0]))
+        info = info.ravel()
+        return (v.ravel(), w.ravel() if self.orientation else None, bool(info[0]), bool(info[1]))

@@ -45,11 +45,17 @@ import numpy as np
 from .. import quaternion as Q
 from ..errors import InvalidParameterError
 from ..limits import Limits
+from ..model.layout import Structure
 from ..validate import number
 from .dense_qp import box_qp, sphere_directions
 from .robot import Robot, pinocchio
 
-__all__ = ["JointFilter", "StepInfo"]
+__all__ = ["JointFilter", "StepInfo", "TWIST"]
+
+#: ``[v; omega]``, a robot's twist and the rows of its ``LOCAL_WORLD_ALIGNED`` frame Jacobian:
+#: the composite model's twist layout.
+TWIST = Structure(1, orientation=True).twist
+_LIN, _ANG = TWIST["linear"], TWIST["angular"]
 
 
 @dataclass
@@ -59,7 +65,7 @@ class StepInfo:
     active: bool = False           # some bound was binding (the unconstrained optimum was infeasible)
     scale: float = 1.0             # final Cartesian scaling factor (1 = none)
     status: str = "unconstrained"  # "unconstrained", "box", "scaled", OSQP status string, or "fallback: ..."
-    twist: np.ndarray = field(default_factory=lambda: np.zeros(6))  # J q' actually commanded
+    twist: np.ndarray = field(default_factory=lambda: np.zeros(TWIST.size))  # J q' actually commanded
 
 
 class JointFilter:
@@ -104,7 +110,7 @@ class JointFilter:
         self.w_max = limits.angular_velocity
         self.fast_path = bool(fast_path)
         self.n = n = robot.n
-        self.w = np.array([1.0, 1.0, 1.0] + [w_o] * 3)
+        self.w = TWIST.pack(linear=np.ones(3), angular=np.full(3, w_o))
         self.qd_max = robot.velocity_limits.copy()
         self.lo, self.hi = robot.lower.copy(), robot.upper.copy()
         self.home = robot.home.copy()
@@ -162,13 +168,13 @@ class JointFilter:
 
     def command(self, p: np.ndarray, R: np.ndarray, twist_ref, pose_ref) -> np.ndarray:
         """``t_cmd`` (6,): the reference twist plus the pose-error feedback."""
-        t = np.array(twist_ref, dtype=float).reshape(6)
+        t = np.array(twist_ref, dtype=float).reshape(TWIST.size)
         if pose_ref is not None:
             p_ref, q_ref = pose_ref
-            t[:3] += self.k_p * (p_ref - p)
+            t[_LIN] += self.k_p * (p_ref - p)
             if q_ref is not None:
                 R_ref = self._quat(Q.to_xyzw(q_ref)).toRotationMatrix()
-                t[3:] += self.k_o * self._log3(R_ref @ R.T)
+                t[_ANG] += self.k_o * self._log3(R_ref @ R.T)
         return t
 
     def step(self, q, twist_ref, pose_ref=None) -> np.ndarray:
@@ -207,8 +213,9 @@ class JointFilter:
 
     def _in_balls(self, tw) -> bool:
         """Whether the twist ``tw`` (6,) meets both Cartesian bounds."""
-        return ((self.v_max is None or float(tw[:3] @ tw[:3]) <= self._v2) and
-                (self.w_max is None or float(tw[3:] @ tw[3:]) <= self._w2))
+        v, w = tw[_LIN], tw[_ANG]
+        return ((self.v_max is None or float(v @ v) <= self._v2) and
+                (self.w_max is None or float(w @ w) <= self._w2))
 
     def _done(self, x, tw, active: bool, scale: float, status: str):
         info = self.info
@@ -250,7 +257,7 @@ class JointFilter:
             n, A, l, u = self.n, self._A, self._l, self._u
             r = A[n:] @ x
             if (r >= l[n:]).all() and (r <= u[n:]).all():
-                x, sc = self._feasible_point(x, lb, ub, J[:3], J[3:])
+                x, sc = self._feasible_point(x, lb, ub, J[_LIN], J[_ANG])
                 return self._done(x, J @ x, True, sc, "scaled")
         return self._polytope_qp(H, g, lb, ub, J, x, not ok)
 
@@ -269,9 +276,9 @@ class JointFilter:
         n = self.n
         self._l[:n], self._u[:n] = lb, ub
         if "lin" in self._rows:
-            self._A[self._rows["lin"]] = self.D @ J[:3]
+            self._A[self._rows["lin"]] = self.D @ J[_LIN]
         if "ang" in self._rows:
-            self._A[self._rows["ang"]] = self.D @ J[3:]
+            self._A[self._rows["ang"]] = self.D @ J[_ANG]
 
     def _polytope_qp(self, H, g, lb, ub, J, x, active):
         """OSQP on the polytope QP, then clipped and scaled into every bound; a solver failure
@@ -285,7 +292,7 @@ class JointFilter:
             solved = res.info.status_val in (1, 2) and np.isfinite(y).all()  # solved (inaccurate)
         except Exception as e:  # noqa: BLE001 - any solver trouble: use the safe candidates
             status, solved = f"{type(e).__name__}: {e}", False
-        Jl, Ja = J[:3], J[3:]
+        Jl, Ja = J[_LIN], J[_ANG]
         if solved:
             best, best_sc = self._feasible_point(y, lb, ub, Jl, Ja)
             return self._done(best, J @ best, active, best_sc, status)

@@ -60,8 +60,8 @@ def pinocchio():
     """
     try:
         import pinocchio
-    except ImportError as e:  # pragma: no cover - pinocchio is a dependency of cdmp.robot
-        raise ModelFileError("cdmp.robot needs Pinocchio: pip install pin example-robot-data") from e
+    except ImportError as e:  # pragma: no cover - pinocchio is a dependency of cdmp.online.robot
+        raise ModelFileError("cdmp.online.robot needs Pinocchio: pip install pin example-robot-data") from e
     return pinocchio
 
 
@@ -125,7 +125,7 @@ class Robot:
         pin = pinocchio()
         if model.nq != model.nv:
             raise InvalidParameterError(
-                f"{model.name}: nq = {model.nq} != nv = {model.nv}; cdmp.robot supports revolute and "
+                f"{model.name}: nq = {model.nq} != nv = {model.nv}; cdmp.online.robot supports revolute and "
                 "prismatic joints only (lock continuous / free joints with from_urdf(locked_joints=))")
         if not model.existFrame(frame):
             names = [f.name for f in model.frames if f.name != "universe"]
