@@ -170,6 +170,43 @@ def latency_table(n_steps, n_basis_list=(10, 50)):
 
 
 # --------------------------------------------------------------------------- stress
+def _unit(rng):
+    d = rng.normal(size=3)
+    return d / np.linalg.norm(d)
+
+
+def _trial(pl, m, rng, dt):
+    """One random trial (drawn from ``rng`` as in tests/test_planner.py), run until the goal
+    stops plus 3τ: ``(speeds, angular speeds, max |dp|/(v_max dt), final errors, steps)``."""
+    p0 = m.start_position + rng.uniform(-0.1, 0.1, 3)
+    q0 = Q.multiply(Q.from_rotation_vector(_unit(rng) * rng.uniform(0, np.radians(30))), m.start_orientation)
+    g = m.goal_position + rng.uniform(-0.1, 0.1, 3)
+    qg = Q.multiply(Q.from_rotation_vector(_unit(rng) * rng.uniform(0, np.radians(30))), m.goal_orientation)
+    gd = _unit(rng) * rng.uniform(0, 0.5 * V_MAX)
+    wg = _unit(rng) * rng.uniform(0, 0.5 * W_MAX)
+    t_move = rng.uniform(0, 2.0)
+    pl.time_scale = rng.uniform(0.3, 2.0)
+    pl.reset(p0, q0)
+    horizon = t_move + 9.0 * pl.time_scale * m.tau_d + 1.0
+    K = int(round(horizon / dt)) + 1
+    U = np.ascontiguousarray(m.goal_sequence(np.arange(K) * dt, g, qg, gd, wg, t_move, dt).T)
+    V, W, Pp = np.empty((K, 3)), np.empty((K, 3)), np.empty((K, 3))
+    k_end = None
+    for k in range(K):
+        r = pl.step(*goal_args(m, U[k]))
+        V[k], W[k], Pp[k] = r.velocity, r.angular_velocity, r.position
+        if k_end is None and k * dt >= t_move:
+            k_end = k + int(np.ceil(3.0 * r.tau / dt))
+        if k_end is not None and k >= k_end:
+            break
+    n = k + 1
+    stepr = np.linalg.norm(np.diff(Pp[:n], axis=0), axis=1).max() / (V_MAX * dt)
+    g_k, qg_k, _, _ = goal_args(m, U[k])
+    ep = float(np.linalg.norm(r.position - g_k))
+    eo = float(Q.angle_between(r.orientation, qg_k))
+    return np.linalg.norm(V[:n], axis=1), np.linalg.norm(W[:n], axis=1), stepr, ep, eo, n
+
+
 def stress(n_trials, seed=12345, dt=0.005):
     models = {}
     for name in ("openbox", "pouring", "bottle2shelf"):
@@ -179,52 +216,17 @@ def stress(n_trials, seed=12345, dt=0.005):
     planners = {n: Planner(m, limits, dt=dt, filter="qp") for n, m in models.items()}
     rng = np.random.default_rng(seed)
     names = list(models)
-    v_viol = w_viol = conv_fail = active_trials = 0
+    v_viol = w_viol = conv_fail = active_trials = n_steps = 0
     worst = dict(speed=0.0, angular_speed=0.0, step_ratio=0.0, position_error=0.0, orientation_error=0.0)
-    n_steps = 0
     t0 = time.perf_counter()
-
-    def unit(rng):
-        d = rng.normal(size=3)
-        return d / np.linalg.norm(d)
     for i in range(n_trials):
         name = names[i % 3]
-        m = models[name]
-        p0 = m.start_position + rng.uniform(-0.1, 0.1, 3)
-        q0 = Q.multiply(Q.from_rotation_vector(unit(rng) * rng.uniform(0, np.radians(30))), m.start_orientation)
-        g = m.goal_position + rng.uniform(-0.1, 0.1, 3)
-        qg = Q.multiply(Q.from_rotation_vector(unit(rng) * rng.uniform(0, np.radians(30))), m.goal_orientation)
-        gd = unit(rng) * rng.uniform(0, 0.5 * V_MAX)
-        wg = unit(rng) * rng.uniform(0, 0.5 * W_MAX)
-        t_move = rng.uniform(0, 2.0)
-        pl = planners[name]
-        pl.time_scale = rng.uniform(0.3, 2.0)
-        pl.reset(p0, q0)
-        horizon = t_move + 9.0 * pl.time_scale * m.tau_d + 1.0
-        K = int(round(horizon / dt)) + 1
-        U = np.ascontiguousarray(m.goal_sequence(np.arange(K) * dt, g, qg, gd, wg, t_move, dt).T)
-        V, W, Pp = np.empty((K, 3)), np.empty((K, 3)), np.empty((K, 3))
-        k_end = None
-        for k in range(K):
-            u = U[k]
-            r = pl.step(*goal_args(m, u))
-            V[k], W[k], Pp[k] = r.velocity, r.angular_velocity, r.position
-            if k_end is None and k * dt >= t_move:
-                k_end = k + int(np.ceil(3.0 * r.tau / dt))
-            if k_end is not None and k >= k_end:
-                break
-        n = k + 1
+        sp, wsp, stepr, ep, eo, n = _trial(planners[name], models[name], rng, dt)
         n_steps += n
-        sp = np.linalg.norm(V[:n], axis=1)
-        wsp = np.linalg.norm(W[:n], axis=1)
-        stepr = np.linalg.norm(np.diff(Pp[:n], axis=0), axis=1).max() / (V_MAX * dt)
         v_viol += int(np.sum(sp > V_MAX * (1 + 1e-9)))
         w_viol += int(np.sum(wsp > W_MAX * (1 + 1e-9)))
-        g_k, qg_k, _, _ = goal_args(m, U[k])
-        ep = float(np.linalg.norm(r.position - g_k))
-        eo = float(Q.angle_between(r.orientation, qg_k))
         conv_fail += int(ep > 1e-3 or eo > 1e-3)
-        active_trials += int(pl.filter_steps > 0)
+        active_trials += int(planners[name].filter_steps > 0)
         for key, val in (("speed", sp.max()), ("angular_speed", wsp.max()), ("step_ratio", stepr),
                          ("position_error", ep), ("orientation_error", eo)):
             worst[key] = max(worst[key], float(val))

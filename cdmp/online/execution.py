@@ -13,10 +13,12 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import quaternion as Q
 from ..errors import InvalidInputError, InvalidParameterError, UnreachableError
 from ..limits import Limits
+from ..model.trajectory import Trajectory
 from .joint_filter import TWIST, JointFilter
 from .robot import Robot
 
@@ -216,7 +218,8 @@ def _violations(f, Qs, QD, TW, q_end):
     return jv, jp, cv
 
 
-def execute(robot: Robot, reference, dt: float | None = None, limits: Limits | None = None, q0=None,
+def execute(robot: Robot, reference: Trajectory, dt: float | None = None, limits: Limits | None = None,
+            q0: ArrayLike | None = None,
             joint_filter: JointFilter | None = None, check_goal: bool = True,
             **filter_options) -> ExecutionReport:
     """Execute a DMP reference on a robot: per-step :class:`JointFilter` then ``q += q' dt``.

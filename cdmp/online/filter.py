@@ -36,6 +36,7 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..errors import InvalidParameterError
 from ..limits import Limits
@@ -57,7 +58,7 @@ def _nrm(v):
     return ca.sqrt(ca.dot(v, v))
 
 
-def two_ball_projection_sx(v, r1, c, r2):
+def two_ball_projection_sx(v: ca.SX, r1: ca.SX, c: ca.SX, r2: ca.SX) -> tuple[ca.SX, ca.SX]:
     """CasADi expression of the projection of ``v`` onto ``B(0, r1) ∩ B(c, r2)``.
 
     Returns ``(p, feasible)`` where ``feasible`` is 0 when the balls are disjoint.
@@ -120,7 +121,8 @@ def projection_function(orientation: bool = True) -> ca.Function:
                        ["v_d", "w_d", "v_prev", "w_prev", "r"], ["v", "w", "info"])
 
 
-def project_two_balls(v, r1: float | None, c=None, r2: float | None = None) -> np.ndarray:
+def project_two_balls(v: ArrayLike, r1: float | None, c: ArrayLike | None = None,
+                      r2: float | None = None) -> np.ndarray:
     """Euclidean projection of ``v`` (3,) onto ``B(0, r1) ∩ B(c, r2)`` (exact, closed form).
 
     Parameters
@@ -181,8 +183,9 @@ class SafetyFilter:
         return RADII.pack(v_max=rad(L.linear_velocity, scale), a_max_dt=rad(L.linear_acceleration, self.dt),
                           w_max=rad(L.angular_velocity, scale), alpha_max_dt=rad(L.angular_acceleration, self.dt))
 
-    def project(self, velocity, angular_velocity=None, previous_velocity=None,
-                previous_angular_velocity=None, scale: float = 1.0) -> tuple:
+    def project(self, velocity: ArrayLike, angular_velocity: ArrayLike | None = None,
+                previous_velocity: ArrayLike | None = None, previous_angular_velocity: ArrayLike | None = None,
+                scale: float = 1.0) -> tuple:
         """Filter one twist.
 
         Parameters

@@ -41,6 +41,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import quaternion as Q
 from ..errors import InvalidParameterError
@@ -166,7 +167,7 @@ class JointFilter:
         ub = np.minimum(self.qd_max, self._hi_dt - qs)
         return np.minimum(lb, 0.0, out=lb), np.maximum(ub, 0.0, out=ub)
 
-    def command(self, p: np.ndarray, R: np.ndarray, twist_ref, pose_ref) -> np.ndarray:
+    def command(self, p: np.ndarray, R: np.ndarray, twist_ref: ArrayLike, pose_ref: tuple | None) -> np.ndarray:
         """``t_cmd`` (6,): the reference twist plus the pose-error feedback."""
         t = np.array(twist_ref, dtype=float).reshape(TWIST.size)
         if pose_ref is not None:
@@ -177,7 +178,7 @@ class JointFilter:
                 t[_ANG] += self.k_o * self._log3(R_ref @ R.T)
         return t
 
-    def step(self, q, twist_ref, pose_ref=None) -> np.ndarray:
+    def step(self, q: ArrayLike, twist_ref: ArrayLike, pose_ref: tuple | None = None) -> np.ndarray:
         """Joint velocities (n,) rad/s for configuration ``q`` (n,) tracking ``twist_ref``.
 
         Parameters

@@ -42,6 +42,7 @@ The compiled helpers (goal intake, time scaling + filter, advancing) are built i
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..choices import FILTERS
 from ..errors import InvalidInputError, InvalidParameterError
@@ -67,10 +68,11 @@ __all__ = ["Planner", "Reference", "GOAL_JUMP_TOL"]
 #: than this (m, or quaternion components) is treated as a jump (the DMP state is re-synced).
 GOAL_JUMP_TOL = 1e-10
 
-# entries of the helpers' info vectors (read from one tolist() per call)
-_VALID, _QNORM, _JUMP = (INTAKE_INFO.index(n) for n in ("valid", "qnorm", "jump"))
-_SIG_NEW, _SIG_PS, _LAG, _ALAG, _TERR, _ACTIVE, _FEASIBLE, _FINITE = (POST_INFO.index(n) for n in (
-    "sigma_new", "sigma_ps", "lag", "angular_lag", "tracking_error", "active", "feasible", "finite"))
+# The helpers' info vectors are unpacked from one tolist() per call, in their layouts' order.
+assert tuple(INTAKE_INFO) == ("valid", "qnorm", "jump")
+assert tuple(POST_INFO) == ("sigma_new", "sigma_ps", "lag", "angular_lag", "tracking_error", "active",
+                            "feasible", "finite", "cap_w")
+_SIG_NEW, _ACTIVE, _FINITE = POST_INFO.index("sigma_new"), POST_INFO.index("active"), POST_INFO.index("finite")
 
 
 class Planner:
@@ -185,7 +187,12 @@ class Planner:
         self._meas = z(npose)
         self._prev = z(ntw)
         self._c = z(POST_CONSTANTS.size)
-        self._ve, self._we, self._info = z(3), z(3), z(POST_INFO.size)
+        # the executed twist: the post function writes v and w (3 each, w zero without orientation)
+        # into views of one buffer laid out as the twist, so that it is copied in one go
+        lin = st.twist["linear"]
+        self._vw, self._info = z(lin.stop + 3), z(POST_INFO.size)
+        self._ve, self._we = self._vw[lin], self._vw[lin.stop:]
+        self._n_prev = slice(0, ntw)
         self._y_ext = z(ny)
         b = lambda f, i, o: f.bind(i, o)  # noqa: E731
         self._call_step = b(self._f_step, [self._s, self._u, self._dt, self._P], [self._s_next, self._y])
@@ -201,8 +208,8 @@ class Planner:
                            [self._pose_next, self._twist_next])
 
     # ------------------------------------------------------------------ reset
-    def reset(self, position, orientation=None, velocity=None, angular_velocity=None,
-              time_scale: float | None = None) -> None:
+    def reset(self, position: ArrayLike, orientation: ArrayLike | None = None, velocity: ArrayLike | None = None,
+              angular_velocity: ArrayLike | None = None, time_scale: float | None = None) -> None:
         """Start a new motion from a pose (and twist; default at rest).
 
         The DMP state is set at the first :meth:`step` (its τ law needs the goal), exactly
@@ -247,8 +254,9 @@ class Planner:
         self._c[:] = POST_CONSTANTS.pack(**c)
 
     # ------------------------------------------------------------------ step
-    def step(self, goal_position, goal_orientation=None, goal_velocity=None, goal_angular_velocity=None,
-             measured_position=None, measured_orientation=None) -> Reference:
+    def step(self, goal_position: ArrayLike, goal_orientation: ArrayLike | None = None,
+             goal_velocity: ArrayLike | None = None, goal_angular_velocity: ArrayLike | None = None,
+             measured_position: ArrayLike | None = None, measured_orientation: ArrayLike | None = None) -> Reference:
         """Advance one control period toward the goal given now.
 
         Parameters
@@ -275,12 +283,17 @@ class Planner:
         if not self._reset_done:
             raise InvalidInputError("call reset(position, orientation) before step()")
         held, jump = self._take_goal(goal_position, goal_orientation, goal_velocity, goal_angular_velocity)
-        meas_q_ref = self._take_measurement(measured_position, measured_orientation)
-        self._resync(jump)
+        if measured_position is None and measured_orientation is None:
+            self._c[self._c_meas] = 0.0          # (the common case, without a call)
+            meas_q_ref = False
+        else:
+            meas_q_ref = self._take_measurement(measured_position, measured_orientation)
+        if self._first or self._dirty or jump > GOAL_JUMP_TOL:
+            self._resync(jump)
         self._dmp_step(self._sigma)
         sigma, info = self._scale_and_filter(meas_q_ref)
         ref = self._reference(sigma, info, held)
-        self._advance(sigma, ref.velocity, ref.angular_velocity, info[_ACTIVE] != 0.0)
+        self._advance(sigma, info[_ACTIVE] != 0.0)
         return ref
 
     def _take_goal(self, goal_position, goal_orientation, goal_velocity, goal_angular_velocity):
@@ -300,8 +313,8 @@ class Planner:
             raise InvalidInputError(f"goal inputs must be vectors of 3 (position, velocities) "
                                     f"and 4 (quaternion) numbers: {e}") from e
         self._call_intake()
-        info = self._intake_info.tolist()
-        held, qnorm, jump = info[_VALID] == 0.0, info[_QNORM], info[_JUMP]
+        valid, qnorm, jump = self._intake_info.tolist()
+        held = valid == 0.0
         if held:
             if not self._have_goal:
                 raise InvalidInputError("the first goal must be finite (there is no earlier goal to hold)")
@@ -373,52 +386,53 @@ class Planner:
         if meas_q_ref:          # no measured orientation: no orientation error
             self._meas[self._p_ori] = self._y[self._o_ori]
         sigma = c[self._c_sigma] = self._sigma
-        info = self._post()
+        self._call_post()
+        info = self._info.tolist()
         sig_new = info[_SIG_NEW]
+        if info[_FINITE] == 0.0:
+            self._diverged()
         if self._use_timing_scale and sig_new != sigma:
             if abs(sig_new - 1.0) < 1e-12:
                 sig_new = 1.0
             self._s[self._i_tau] = self._tau_nom * sig_new      # also when sig_new snapped to 1
             self._call_step()
             sigma = c[self._c_sigma] = sig_new
-            info = self._post()      # filter the twist of this step's outputs, at sigma_new
+            self._call_post()        # filter the twist of this step's outputs, at sigma_new
+            info = self._info.tolist()
+            if info[_FINITE] == 0.0:
+                self._diverged()
         return sigma, info
 
-    def _post(self) -> list:
-        self._call_post()
-        info = self._info.tolist()
-        if info[_FINITE] == 0.0:
-            raise InvalidInputError(
+    def _diverged(self):
+        raise InvalidInputError(
                 f"the DMP step diverged (non-finite values) at t = {self._k * self.dt:g} s; "
                 f"reduce dt (now {self.dt:g} s) or raise time_scale; call reset() to start again")
-        return info
 
     def _reference(self, sigma: float, info: list, held: bool) -> Reference:
         """The :class:`Reference` of this step (copies of the buffers)."""
-        active = info[_ACTIVE] != 0.0
-        slowed = sigma > info[_SIG_PS] * (1.0 + 1e-12)
-        yc, ve, prev, dt = self._y.copy(), self._ve.copy(), self._prev, self.dt
+        _, sig_ps, lag, alag, terr, active, feasible, _, _ = info
+        active = active != 0.0
+        slowed = sigma > sig_ps * (1.0 + 1e-12)
+        yc, vw, prev, dt = self._y.copy(), self._vw.copy(), self._prev, self.dt
+        ve = vw[self._t_lin]
         acc = (ve - prev[self._t_lin]) / dt if active else yc[self._o_acc]
         if self.orientation:
-            we = self._we.copy()
+            we = vw[self._t_ang]
             aacc = (we - prev[self._t_ang]) / dt if active else yc[self._o_wd]
             q = yc[self._o_ori]
         else:
             we = aacc = q = None
         return Reference(self._k * dt, yc[self._o_pos], q, ve, we, acc, aacc, self._s[self._i_tau],
-                         yc[self._i_phase], active or slowed, sigma, info[_LAG], info[_ALAG], info[_TERR], held,
-                         info[_FEASIBLE] != 0.0)
+                         yc[self._i_phase], active or slowed, sigma, lag, alag, terr, held, feasible != 0.0)
 
-    def _advance(self, sigma: float, ve, we, active: bool):
+    def _advance(self, sigma: float, active: bool):
         """Move on to the next step: nominal τ, previous twist, and the state (the DMP's own
         after the step, or the executed pose and twist to re-sync to)."""
         tau_next = self._s_next[self._i_tau]
         self._tau_nom = tau_next if sigma == 1.0 else tau_next - self._tau_nom * (sigma - 1.0) * self._tau_decay
         self._sigma = sigma
         prev = self._prev
-        prev[self._t_lin] = ve
-        if self.orientation:
-            prev[self._t_ang] = we
+        prev[:] = self._vw[self._n_prev]          # the executed twist (post's [v, w]) is the previous one
         if active:
             self.filter_steps += 1
             y, pose, a = self._y, self._pose, self._acc

@@ -22,8 +22,11 @@ from __future__ import annotations
 
 import glob
 import os
+from types import ModuleType
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .. import quaternion as Q
 from ..choices import ROBOT_PLACEMENTS, TOOL_ORIENTATIONS
@@ -51,7 +54,7 @@ IK_TOL_ORIENTATION = 1e-6
 IK_RESTARTS = 12
 
 
-def pinocchio():
+def pinocchio() -> ModuleType:
     """The ``pinocchio`` module (imported on first use, so that ``import cdmp`` does not load it).
 
     Raises
@@ -120,8 +123,9 @@ class Robot:
     Use :meth:`load` or :meth:`from_urdf` rather than this constructor.
     """
 
-    def __init__(self, model, frame: str, name: str | None = None, home=None, velocity_limits=None,
-                 lower=None, upper=None) -> None:
+    def __init__(self, model: Any, frame: str, name: str | None = None, home: ArrayLike | None = None,
+                 velocity_limits: ArrayLike | None = None, lower: ArrayLike | None = None,
+                 upper: ArrayLike | None = None) -> None:
         pin = pinocchio()
         if model.nq != model.nv:
             raise InvalidParameterError(
@@ -169,7 +173,7 @@ class Robot:
         return cls.from_urdf(path, frame or spec["frame"], locked_joints=spec["locked"], name=key, **kw)
 
     @classmethod
-    def from_urdf(cls, path, frame: str | None = None, locked_joints: dict | None = None,
+    def from_urdf(cls, path: str | os.PathLike, frame: str | None = None, locked_joints: dict | None = None,
                   name: str | None = None, **kw) -> Robot:
         """An arm from a URDF file (kinematics only; meshes are not read).
 
@@ -202,7 +206,8 @@ class Robot:
             frame = model.frames[len(model.frames) - 1].name
         return cls(model, frame, name=name, **kw)
 
-    def with_limits(self, velocity_limits=None, lower=None, upper=None) -> Robot:
+    def with_limits(self, velocity_limits: ArrayLike | None = None, lower: ArrayLike | None = None,
+                    upper: ArrayLike | None = None) -> Robot:
         """A copy of this robot with some limits replaced (others kept)."""
         return Robot(self.model, self.frame, self.name, self.home,
                      self.velocity_limits if velocity_limits is None else velocity_limits,
@@ -212,24 +217,24 @@ class Robot:
         return f"Robot({self.name!r}, {self.n} joints, frame {self.frame!r})"
 
     # ------------------------------------------------------------------ kinematics
-    def check_configuration(self, q) -> np.ndarray:
+    def check_configuration(self, q: ArrayLike) -> np.ndarray:
         """``q`` as ``n`` finite joint values (a float array), or :class:`cdmp.InvalidInputError`."""
         return vector(q, self.n, "q (joint values)")
 
-    def placement(self, q) -> tuple[np.ndarray, np.ndarray]:
+    def placement(self, q: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """``(p (3,), R (3, 3))`` of the end-effector frame in the base frame."""
         pin = pinocchio()
         pin.framesForwardKinematics(self.model, self.data, self.check_configuration(q))
         M = self.data.oMf[self.frame_id]
         return M.translation.copy(), M.rotation.copy()
 
-    def forward_kinematics(self, q) -> tuple[np.ndarray, np.ndarray]:
+    def forward_kinematics(self, q: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Position (3,) m and orientation (4,) wxyz of the end-effector frame at ``q`` (n,) rad."""
         pin = pinocchio()
         p, R = self.placement(q)
         return p, Q.from_xyzw(pin.Quaternion(R).coeffs())
 
-    def jacobian(self, q) -> np.ndarray:
+    def jacobian(self, q: ArrayLike) -> np.ndarray:
         """Frame Jacobian (6, n), ``LOCAL_WORLD_ALIGNED``: ``[v; omega] = J q'`` with ``v`` the
         world-frame velocity of the frame origin (m/s) and ``omega`` the world-frame angular
         velocity (rad/s)."""
@@ -246,7 +251,7 @@ class Robot:
         M = self.data.oMf[self.frame_id]
         return M.translation.copy(), M.rotation.copy(), J.copy()
 
-    def forward_kinematics_path(self, qs) -> tuple[np.ndarray, np.ndarray]:
+    def forward_kinematics_path(self, qs: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """FK along a joint path ``qs`` (T, n): positions (T, 3), orientations (T, 4) wxyz
         (sign-continuous)."""
         pin = pinocchio()
@@ -260,12 +265,13 @@ class Robot:
             X[k] = pin.Quaternion(M.rotation).coeffs()
         return P, Q.make_continuous(Q.from_xyzw(X))[0]
 
-    def within_limits(self, q, tol: float = 0.0) -> bool:
+    def within_limits(self, q: ArrayLike, tol: float = 0.0) -> bool:
         q = self.check_configuration(q)
         return bool(((q >= self.lower - tol) & (q <= self.upper + tol)).all())
 
     # ------------------------------------------------------------------ inverse kinematics
-    def inverse_kinematics(self, position, orientation=None, q0=None, restarts: int = IK_RESTARTS,
+    def inverse_kinematics(self, position: ArrayLike, orientation: ArrayLike | None = None,
+                           q0: ArrayLike | None = None, restarts: int = IK_RESTARTS,
                            max_iter: int = 300, tol_position: float = IK_TOL_POSITION,
                            tol_orientation: float = IK_TOL_ORIENTATION, damping: float = 1e-3,
                            seed: int = 0) -> np.ndarray:
@@ -342,7 +348,7 @@ class Robot:
 
 
 def place_demonstration(demo: Demonstration, robot: Robot, anchor: str = "start", orientation: str = "keep",
-                        offset=None) -> Demonstration:
+                        offset: ArrayLike | None = None) -> Demonstration:
     """A copy of a demonstration moved into a robot's workspace.
 
     The positions are translated so that the ``anchor`` lands on the position of the robot's

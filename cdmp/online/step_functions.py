@@ -105,9 +105,13 @@ def rescaled_twist_function(st: Structure) -> ca.Function:
     """
     O, G = st.output, st.goal
     y, u, mu = ca.SX.sym("y", O.size), ca.SX.sym("u", G.size), ca.SX.sym("mu")
-    v, w, fixed_v, fixed_w = _twist_parts(st, y, u)
-    w_s = fixed_w + mu * (w - fixed_w) if st.orientation else ca.SX.zeros(3)
-    return ca.Function("cdmp_plan_twist" + _suffix(st), [y, u, mu], [fixed_v + mu * (v - fixed_v), w_s])
+    v_s, w_s = _rescale(*_twist_parts(st, y, u), mu)
+    return ca.Function("cdmp_plan_twist" + _suffix(st), [y, u, mu], [v_s, w_s])
+
+
+def _rescale(v, w, fixed_v, fixed_w, mu):
+    """The twist with every ``1/τ`` term multiplied by ``mu`` (``w`` None: position only)."""
+    return fixed_v + mu * (v - fixed_v), (ca.SX.zeros(3) if w is None else fixed_w + mu * (w - fixed_w))
 
 
 def _twist_parts(st: Structure, y, u):
@@ -206,7 +210,7 @@ def post_function(st: Structure) -> ca.Function:
     mu = ca.if_else(k["temporal"], ca.fmax(mu, 1e-6 * mu_ps), mu_ps)
     sig_new = k["sigma"] / mu
     # the twist at sigma_new, then the exact projection onto the bounds
-    v_s, w_s = rescaled_twist_function(st)(y, u, mu)
+    v_s, w_s = _rescale(v, w, fixed_v, fixed_w, mu)      # = rescaled_twist_function(st)
     twist = {"linear": v_s, "angular": w_s}
     outs, changed, feasible = _project(st, twist, caps, prev, c)
     over = _step_overshoots(st, s_next, u_next, y, caps, k["dt"])
