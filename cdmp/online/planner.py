@@ -192,7 +192,7 @@ class Planner:
         lin = st.twist["linear"]
         self._vw, self._info = z(lin.stop + 3), z(POST_INFO.size)
         self._ve, self._we = self._vw[lin], self._vw[lin.stop:]
-        self._n_prev = slice(0, ntw)
+        self._vw_prev = self._vw[:ntw]            # the part that is the twist (a view, made once)
         self._y_ext = z(ny)
         b = lambda f, i, o: f.bind(i, o)  # noqa: E731
         self._call_step = b(self._f_step, [self._s, self._u, self._dt, self._P], [self._s_next, self._y])
@@ -432,7 +432,7 @@ class Planner:
         self._tau_nom = tau_next if sigma == 1.0 else tau_next - self._tau_nom * (sigma - 1.0) * self._tau_decay
         self._sigma = sigma
         prev = self._prev
-        prev[:] = self._vw[self._n_prev]          # the executed twist (post's [v, w]) is the previous one
+        prev[:] = self._vw_prev                   # the executed twist is the next step's previous one
         if active:
             self.filter_steps += 1
             y, pose, a = self._y, self._pose, self._acc
