@@ -50,15 +50,14 @@ from pathlib import Path
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-import numpy as np                                 # noqa: E402
+import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))       # run from anywhere: use this tree's cdmp
 
-import cdmp                                        # noqa: E402
-from cdmp import quaternion as Q                  # noqa: E402
-from cdmp.model.layout import OUTPUT_NAMES               # noqa: E402
+import cdmp  # noqa: E402
+from cdmp import quaternion as Q  # noqa: E402
 
 __all__ = ["ROBOTASKS", "data_dir", "robotasks_demo", "hand_demo", "lasa_shapes", "lasa_demo",
            "Scenario", "Run", "nominal", "CdmpMethod", "MpCartesianMethod", "MpDMPMethod", "PydmpsMethod",
@@ -238,17 +237,18 @@ class CdmpMethod:
         (s,) = model.compiled("init_state")(pose0, twist0, U[:, 0], P)
         Y = np.empty((model.structure.n_out, n))
         s = _roll_into(model, s.ravel(), U, 0, ks, dt, P, Y)
-        sl = OUTPUT_NAMES(ori)
+        st = model.structure
+        O, S = st.output, st.state
         y = np.asarray(model.symbolic.output(s, U[:, ks], P)).ravel()
-        pose = y[sl["position"][0]:sl["position"][1]]
-        twist = y[sl["velocity"][0]:sl["velocity"][1]]
+        pose, twist = y[O["position"]], y[O["velocity"]]
         if ori:
-            pose = np.concatenate([pose, y[sl["orientation"][0]:sl["orientation"][1]]])
-            twist = np.concatenate([twist, y[sl["angular_velocity"][0]:sl["angular_velocity"][1]]])
-        s = np.asarray(model.symbolic.sync_state(s[:2], pose, twist, U2[:, ks], P)).ravel()
+            pose = np.concatenate([pose, y[O["orientation"]]])
+            twist = np.concatenate([twist, y[O["angular_velocity"]]])
+        xt = np.array([s[S.index("x")], s[S.index("tau")]])
+        s = np.asarray(model.symbolic.sync_state(xt, pose, twist, U2[:, ks], P)).ravel()
         _roll_into(model, s, U2, ks, n, dt, P, Y)
-        pos = Y[sl["position"][0]:sl["position"][1]].T.copy()
-        q = Y[sl["orientation"][0]:sl["orientation"][1]].T.copy() if ori else None
+        pos = Y[O["position"]].T.copy()
+        q = Y[O["orientation"]].T.copy() if ori else None
         return Run(t, pos, q)
 
     def step_latency(self, model, sc: Scenario, n: int = 1000) -> np.ndarray:

@@ -44,8 +44,8 @@ Run (from the repository root; minutes on 2 cores)::
 from __future__ import annotations
 
 import argparse
-import itertools
 import importlib.util
+import itertools
 import math
 import os
 import sys
@@ -55,14 +55,32 @@ from collections import defaultdict
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench_core                                   # noqa: E402,F401  (sets 1 BLAS thread first)
-import numpy as np                                  # noqa: E402
-from bench_core import (ROBOTASKS, ROOT, CdmpMethod, MpCartesianMethod, MpDMPMethod,  # noqa: E402
-                        PydmpsMethod, Scenario, dtw_distance, hand_demo, lasa_demo, lasa_shapes,
-                        machine_info, no_gc, nominal, planner_class, ori_rmse, peak_speed, pos_rmse,
-                        robotasks_demo)
-import cdmp                                                                          # noqa: E402
-from cdmp import quaternion as Q                                                      # noqa: E402
+import bench_core  # noqa: E402,F401  (sets 1 BLAS thread first)
+import numpy as np  # noqa: E402
+from bench_core import (  # noqa: E402
+    ROBOTASKS,
+    ROOT,
+    CdmpMethod,
+    MpCartesianMethod,
+    MpDMPMethod,
+    PydmpsMethod,
+    Scenario,
+    dtw_distance,
+    hand_demo,
+    lasa_demo,
+    lasa_shapes,
+    machine_info,
+    no_gc,
+    nominal,
+    ori_rmse,
+    peak_speed,
+    planner_class,
+    pos_rmse,
+    robotasks_demo,
+)
+
+import cdmp  # noqa: E402
+from cdmp import quaternion as Q  # noqa: E402
 
 POSE_OFFSET = 0.20                      # m, new-goal offsets for poses (as in the core issue)
 POSE_ROTATION = math.radians(45.0)      # rad
@@ -213,7 +231,6 @@ def evaluate_demo(dataset, kind, name, demo, methods, speed: bool, limits: bool,
                   first_of_group: bool = False, nlp: bool = True):
     rep, gen, spd, lim = [], [], [], []
     ori = kind == "pose"
-    dt = float(np.median(np.diff(demo.t)))
     fitted = {}
     for m in methods:
         t0 = time.perf_counter()

@@ -40,8 +40,8 @@ _LAZY = {
     "largest_certified_envelope": ".verification.certify",
     "smallest_certified_time_scale": ".verification.certify",
     "Robot": ".online.robot", "place_demonstration": ".online.robot",
-    "JointFilter": ".online.joint_filter", "ExecutionReport": ".online.joint_filter",
-    "execute": ".online.joint_filter", "plot_execution": ".app.plot",
+    "JointFilter": ".online.joint_filter", "ExecutionReport": ".online.execution",
+    "execute": ".online.execution", "plot_execution": ".app.plot",
 }
 #: subpackages and modules reachable as attributes (``cdmp.quaternion.multiply``, ``cdmp.app``)
 _MODULES = {"quaternion": ".quaternion", "model": ".model", "fitting": ".fitting", "online": ".online",

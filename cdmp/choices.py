@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-__all__ = ["SPATIAL_SCALINGS", "BASES", "ORIENTATION_TARGETS", "FIT_METHODS", "OBJECTIVES", "NLP_NORMS", "NLP_SOLVERS", "FILTERS",
-           "CERTIFY_METHODS", "VERTEX_MODES", "ROBOT_PLACEMENTS", "TOOL_ORIENTATIONS"]
+__all__ = ["SPATIAL_SCALINGS", "BASES", "ORIENTATION_TARGETS", "FIT_METHODS", "OBJECTIVES", "NLP_NORMS",
+           "NLP_SOLVERS", "FILTERS", "CERTIFY_METHODS", "VERTEX_MODES", "ROBOT_PLACEMENTS", "TOOL_ORIENTATIONS"]
 
 #: ``DMPParams.spatial_scaling``: the paper's ``diag(g - p_0)``, the rotation-and-scale option, or none.
 SPATIAL_SCALINGS = ("diagonal", "rotation", "none")

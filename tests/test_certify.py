@@ -17,9 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from conftest import robotasks_path
-from hypothesis import given, settings
-from hypothesis import strategies as st
+from hypothesis import given, settings, strategies as st
 
 import cdmp
 from cdmp.verification.certify import (
@@ -29,6 +27,8 @@ from cdmp.verification.certify import (
     scaled_envelope,
     smallest_certified_time_scale,
 )
+
+from conftest import robotasks_path
 
 BOTTLE = str(robotasks_path("bottle2shelf"))
 

@@ -5,12 +5,13 @@ import json
 
 import numpy as np
 import pytest
-from conftest import robotasks_path
 
 import cdmp
 from cdmp.verification.certify import Certificate, certify, probe_function
 from cdmp.verification.probe import probe_rows
 from cdmp.verification.rollouts import interval_bounds
+
+from conftest import robotasks_path
 
 BOTTLE = str(robotasks_path("bottle2shelf"))
 

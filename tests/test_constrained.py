@@ -15,10 +15,11 @@ import time
 
 import numpy as np
 import pytest
-from conftest import robotasks_path
 
 import cdmp
 from cdmp.fitting import constrained as C
+
+from conftest import robotasks_path
 
 DATA = robotasks_path("pouring")        # ../shared/data/robotasks9/pouring.npy (or $CDMP_DATA)
 

@@ -2,11 +2,12 @@
 
 import numpy as np
 import pytest
-from conftest import robotasks_path
 
 import cdmp
 from cdmp import quaternion as Q
 from cdmp.fitting.targets import forcing_targets
+
+from conftest import robotasks_path
 
 POS_RMSE = 0.5e-3        # m, issue 2 item 2 (N = 50)
 ORI_RMSE = 6e-3          # rad

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import robotasks_path
 
 import cdmp
 from cdmp import quaternion as Q
 from cdmp.errors import CdmpError, InvalidInputError, InvalidParameterError
 from cdmp.online.planner import Planner
+
+from conftest import robotasks_path
 
 TASKS = ("openbox", "pouring", "bottle2shelf")
 V_MAX, W_MAX = 0.25, 1.0

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import robotasks_path
 
 import cdmp
 from cdmp import quaternion as Q
 from cdmp.online.filter import SafetyFilter, project_two_balls
 from cdmp.online.planner import Planner
 from cdmp.online.step_functions import rescaled_twist_function, rk4_decay
+
+from conftest import robotasks_path
 
 TASKS = ("openbox", "pouring", "bottle2shelf")
 V_MAX, W_MAX = 0.25, 1.0

@@ -4,14 +4,14 @@ import pathlib
 
 import numpy as np
 import pytest
-from conftest import robotasks_path
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 import cdmp
 from cdmp.app import builtin
 from cdmp.app.problem import apply_overrides, builtin_problem, load_problem, problem_from_dict, read_problem_data
 from cdmp.errors import ProblemError
+
+from conftest import robotasks_path
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"

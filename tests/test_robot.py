@@ -7,9 +7,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 import pytest
-from conftest import robotasks_path
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 import cdmp
 from cdmp import quaternion as Q
@@ -17,6 +15,8 @@ from cdmp.online.dense_qp import box_qp, sphere_directions
 from cdmp.online.execution import VIOLATION_TOL, execute
 from cdmp.online.joint_filter import JointFilter
 from cdmp.online.robot import Robot, example_robot_data_dir, place_demonstration
+
+from conftest import robotasks_path
 
 POURING = robotasks_path("pouring")
 

@@ -30,7 +30,7 @@ if TYPE_CHECKING:  # matplotlib is imported where a figure is drawn, not with th
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from ..online.joint_filter import ExecutionReport
+    from ..online.execution import ExecutionReport
 
 #: ``axes=`` of the plot functions: None (a new figure), one Axes or a sequence of them.
 AxesArg = Any

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from ..demonstration import Demonstration
 from ..limits import Limits
 from ..model.trajectory import Trajectory
-from ..online.joint_filter import ExecutionReport, execute
+from ..online.execution import ExecutionReport, execute
 from ..online.robot import Robot, place_demonstration
 from .problem import Problem
 

@@ -192,8 +192,3 @@ class Structure:
         s = f"{self.n_basis}-{int(self.orientation)}-{self.spatial_scaling}-{self.basis}"
         return hashlib.sha256(s.encode()).hexdigest()[:12]
 
-
-def OUTPUT_NAMES(orientation: bool) -> dict:  # noqa: N802  (transitional; removed once unused)
-    """Output slices as ``name -> (start, stop)``; use ``Structure.output`` instead."""
-    out = Structure(2, orientation).output
-    return {k: (s.start, s.stop) for k, s in out.slices.items()}

@@ -309,11 +309,3 @@ class JointFilter:
                 best, best_val, best_sc = c, val, sc
         return self._done(best, J @ best, active, best_sc, "fallback: " + status)
 
-
-def __getattr__(name: str):
-    # TRANSITIONAL (remove once cdmp/__init__.py, cdmp/app/report.py and examples/ import them
-    # from cdmp.online.execution): execute and ExecutionReport used to live here.
-    if name in ("execute", "ExecutionReport", "VIOLATION_TOL"):
-        from . import execution
-        return getattr(execution, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
