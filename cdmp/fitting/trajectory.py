@@ -104,6 +104,22 @@ def _grid(demo):
     return np.linspace(0.0, t[-1], min(demo.n_samples, MAX_GRID)), False
 
 
+def _reproduction_start(model: CompositeDMP, demo: Demonstration, tg: np.ndarray,
+                        h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Parameters, goal input and initial state of the reproduction, as ``model.rollout``
+    builds them (the demonstration's start pose and twist, its goal at rest)."""
+    ori = model.has_orientation
+    P = model.param_vector()
+    z3 = np.zeros(3)
+    U = model.goal_sequence(tg[:1], model.goal_position, model.goal_orientation if ori else None,
+                            z3, z3, None, h)
+    pose0 = np.concatenate([demo.position[0], demo.orientation[0]]) if ori else demo.position[0]
+    twist0 = (np.concatenate([demo.velocity[0], demo.angular_velocity[0]]) if ori
+              else demo.velocity[0])
+    (s0,) = model.compiled("init_state")(pose0, twist0, U[:, 0], P)
+    return P, U, s0.ravel()
+
+
 def fit_trajectory_weights(model: CompositeDMP, demo: Demonstration, ridge: float,
                            Phi_demo: np.ndarray | None = None,
                            end_weight: float = 0.0) -> tuple[np.ndarray, np.ndarray | None, dict]:
@@ -132,16 +148,7 @@ def fit_trajectory_weights(model: CompositeDMP, demo: Demonstration, ridge: floa
     tg, on_grid = _grid(demo)
     T = tg.shape[0]
     h = float(tg[1] - tg[0])
-    # the reproduction's initial state, exactly as model.rollout builds it
-    P = model.param_vector()
-    z3 = np.zeros(3)
-    U = model.goal_sequence(tg[:1], model.goal_position, model.goal_orientation if ori else None,
-                            z3, z3, None, h)
-    pose0 = np.concatenate([demo.position[0], demo.orientation[0]]) if ori else demo.position[0]
-    twist0 = (np.concatenate([demo.velocity[0], demo.angular_velocity[0]]) if ori
-              else demo.velocity[0])
-    (s0,) = model.compiled("init_state")(pose0, twist0, U[:, 0], P)
-    s0 = s0.ravel()
+    P, U, s0 = _reproduction_start(model, demo, tg, h)
     SL = model.structure.state
     tau = float(s0[SL.index("tau")])
     if not (np.isfinite(tau) and tau > 0):

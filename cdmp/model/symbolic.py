@@ -128,91 +128,101 @@ class SymbolicModel:
         return ca.Function(f"cdmp_roll{K}", [s0, U, dt, P], [ca.horzcat(*S), ca.horzcat(*Y)])
 
 
-@lru_cache(maxsize=32)
-def build(st: Structure) -> SymbolicModel:
-    """Build (once per structure) the symbolic model and its functions."""
-    L = st.params
-    P = ca.SX.sym("P", L.size)
-    p = L.split(P)
-    N = st.n_basis
-    ori = st.orientation
-    az, bz, ax, gam, rho = p["alpha_z"], p["beta_z"], p["alpha_x"], p["gamma"], p["rho"]
-    tau_d, kappa, tmin, adapt = p["tau_d"], p["kappa"], p["tau_min_ratio"], p["adapt"]
-    Wp = ca.reshape(p["w_p"], N, 3).T                  # (3, N), axis-major storage
-    Wo = ca.reshape(p["w_o"], N, 3).T if ori else None
+_SHORT_S = {"x": "x", "tau": "tau", "e_p": "ep", "z_p": "zp", "e_o": "eo", "z_o": "zo"}
+_SHORT_U = {"position": "g", "velocity": "gd", "orientation": "qg", "angular_velocity": "wg"}
 
-    s = ca.SX.sym("s", st.n_state)
-    u = ca.SX.sym("u", st.n_goal)
-    xs = ca.SX.sym("x")
 
-    SL, GL, OL = st.state, st.goal, st.output
-    SHORT_S = {"x": "x", "tau": "tau", "e_p": "ep", "z_p": "zp", "e_o": "eo", "z_o": "zo"}
-    SHORT_U = {"position": "g", "velocity": "gd", "orientation": "qg", "angular_velocity": "wg"}
+def _scaling_rotation(d, disp):
+    """``|disp|/|d| R(d -> disp)``: the demonstrated displacement ``d`` rotated and scaled onto
+    the new one (identity when ``d`` is ~0, zero when ``disp`` is)."""
+    nd2 = ca.dot(d, d)
+    nn2 = ca.dot(disp, disp)
+    degenerate_d = nd2 < 1e-12
+    small_n = nn2 < 1e-24
+    scale = ca.sqrt(nn2) / ca.sqrt(ca.if_else(degenerate_d, 1.0, nd2))
+    R = _minimal_rotation(ca.if_else(degenerate_d, ca.vertcat(1, 0, 0), d),
+                          ca.if_else(small_n, ca.vertcat(1, 0, 0), disp))
+    return ca.if_else(degenerate_d, ca.SX.eye(3), ca.if_else(small_n, ca.SX.zeros(3, 3), scale * R))
 
-    def unpack_s(s):
-        return {SHORT_S[k]: v for k, v in SL.split(s).items()}
 
-    def unpack_u(u):
-        return {SHORT_U[k]: v for k, v in GL.split(u).items()}
+def _omega_functions() -> tuple[ca.Function, ca.Function]:
+    """``omega(e_o, e_o', omega_g)`` (the chain rule through ``exp``) and its time derivative
+    along ``[e_o'; e_o'']`` with ``omega_g`` constant over a step (forward mode: a third of the
+    full 3 x 6 Jacobian's cost)."""
+    eo, deo, wg, ddeo = (ca.SX.sym(n, 3) for n in ("eo", "deo", "wg", "ddeo"))
+    E = Q.exp(-eo / 2)
+    Edot = ca.jtimes(E, eo, deo)
+    omega = 2 * Q.multiply(Edot, Q.conjugate(E))[1:4] + Q.rotate(E, wg)
+    f_omega = ca.Function("omega", [eo, deo, wg], [omega])
+    f_omega_dot = ca.Function("omega_dot", [eo, deo, ddeo, wg],
+                              [ca.jtimes(omega, ca.vertcat(eo, deo), ca.vertcat(deo, ddeo))])
+    return f_omega, f_omega_dot
 
-    phi = _basis(xs, p["centers"], p["widths"], st.basis)
-    f_basis = ca.Function("cdmp_basis", [xs, P], [phi])
 
-    # ---- spatial scaling ------------------------------------------------------
-    def S_rotation(d, disp):
-        """``|disp|/|d| R(d -> disp)``: the demonstrated displacement ``d`` rotated and scaled
-        onto the new one (identity when ``d`` is ~0, zero when ``disp`` is)."""
-        nd2 = ca.dot(d, d)
-        nn2 = ca.dot(disp, disp)
-        degenerate_d = nd2 < 1e-12
-        small_n = nn2 < 1e-24
-        scale = ca.sqrt(nn2) / ca.sqrt(ca.if_else(degenerate_d, 1.0, nd2))
-        R = _minimal_rotation(ca.if_else(degenerate_d, ca.vertcat(1, 0, 0), d),
-                              ca.if_else(small_n, ca.vertcat(1, 0, 0), disp))
-        return ca.if_else(degenerate_d, ca.SX.eye(3), ca.if_else(small_n, ca.SX.zeros(3, 3), scale * R))
+class _Equations:
+    """The equations of DESIGN §1 over one parameter symbol ``P``, a method per part; every
+    method returns CasADi expressions of its (state, goal) arguments and ``P``."""
 
-    def S_position(disp, demo: bool):
-        if st.spatial_scaling == "none":
+    def __init__(self, st: Structure):
+        self.st, self.ori = st, st.orientation
+        self.P = ca.SX.sym("P", st.params.size)
+        self.p = p = st.params.split(self.P)
+        N = st.n_basis
+        self.Wp = ca.reshape(p["w_p"], N, 3).T                  # (3, N), axis-major storage
+        self.Wo = ca.reshape(p["w_o"], N, 3).T if self.ori else None
+        self.f_omega, self.f_omega_dot = _omega_functions()
+
+    def unpack_s(self, s) -> dict:
+        return {_SHORT_S[k]: v for k, v in self.st.state.split(s).items()}
+
+    def unpack_u(self, u) -> dict:
+        return {_SHORT_U[k]: v for k, v in self.st.goal.split(u).items()}
+
+    # ---- spatial scaling
+    def S_position(self, disp, demo: bool):
+        mode = self.st.spatial_scaling
+        if mode == "none":
             return ca.SX.eye(3)
-        if st.spatial_scaling == "diagonal":
-            m = p["mask_p"]
+        if mode == "diagonal":
+            m = self.p["mask_p"]
             return ca.diag(m * disp + (1 - m))
         # rotation: identity at fit time
-        return ca.SX.eye(3) if demo else S_rotation(p["dp_d"], disp)
+        return ca.SX.eye(3) if demo else _scaling_rotation(self.p["dp_d"], disp)
 
-    def S_orientation(e0, demo: bool):
+    def S_orientation(self, e0, demo: bool):
         """The same three modes on the rotation vectors ``2 log(q_g * conj(q_0))``."""
-        if st.spatial_scaling == "none":
+        mode = self.st.spatial_scaling
+        if mode == "none":
             return ca.SX.eye(3)
-        if st.spatial_scaling == "diagonal":       # Koutras: diag(2 log(q_g * conj(q_0)))
-            m = p["mask_o"]
+        if mode == "diagonal":       # Koutras: diag(2 log(q_g * conj(q_0)))
+            m = self.p["mask_o"]
             return ca.diag(m * e0 + (1 - m))
-        return ca.SX.eye(3) if demo else S_rotation(p["do_d"], e0)
+        return ca.SX.eye(3) if demo else _scaling_rotation(self.p["do_d"], e0)
 
-    def goal_terms(uu):
+    def goal_terms(self, u):
         """Run-time displacements of the goal from the start: position and rotation vector."""
-        U = unpack_u(uu)
-        dp = U["g"] - p["p0"]
-        if not ori:
+        U = self.unpack_u(u)
+        dp = U["g"] - self.p["p0"]
+        if not self.ori:
             return U, dp, None
-        do = Q.log_error(U["qg"], p["q0"])
-        return U, dp, do
+        return U, dp, Q.log_error(U["qg"], self.p["q0"])
 
-    def scaling_of(uu):
-        U, dp, do = goal_terms(uu)
-        Sp = S_position(dp, demo=False)
-        So = S_orientation(do, demo=False) if ori else ca.SX.zeros(3, 3)
+    def scaling(self, u):
+        _, dp, do = self.goal_terms(u)
+        Sp = self.S_position(dp, demo=False)
+        So = self.S_orientation(do, demo=False) if self.ori else ca.SX.zeros(3, 3)
         return Sp, So
 
-    Sp_u, So_u = scaling_of(u)
-    f_scaling = ca.Function("cdmp_scaling", [u, P], [Sp_u, So_u])
-    Spd = S_position(p["dp_d"], demo=True)
-    Sod = S_orientation(p["do_d"], demo=True) if ori else ca.SX.zeros(3, 3)
-    f_scaling_demo = ca.Function("cdmp_scaling_demo", [P], [Spd, Sod])
+    def scaling_demo(self):
+        p = self.p
+        Sod = self.S_orientation(p["do_d"], demo=True) if self.ori else ca.SX.zeros(3, 3)
+        return self.S_position(p["dp_d"], demo=True), Sod
 
-    # ---- temporal scaling law (paper eqs. 20-22) --------------------------------
-    def tau_law(uu):
-        U, dp, do = goal_terms(uu)
+    # ---- temporal scaling law (paper eqs. 20-22)
+    def tau_law(self, u):
+        p, ori = self.p, self.ori
+        rho, kappa, tau_d = p["rho"], p["kappa"], p["tau_d"]
+        U, dp, do = self.goal_terms(u)
         w6 = ca.vertcat(1, 1, 1, rho, rho, rho) if ori else ca.SX.ones(3)
         e = ca.vertcat(dp, do) if ori else dp
         ed = ca.vertcat(p["dp_d"], p["do_d"]) if ori else p["dp_d"]
@@ -231,108 +241,118 @@ def build(st: Structure) -> SymbolicModel:
         dratio = ca.if_else(nd_ok, ca.dot(We, w6 * edot) / (n * nd), 0.0)
         ta = kappa * tau_d * ratio
         dta = kappa * tau_d * dratio
-        floor = tmin * kappa * tau_d
+        floor = p["tau_min_ratio"] * kappa * tau_d
         clipped = ta < floor
         return ca.if_else(clipped, floor, ta), ca.if_else(clipped, 0.0, dta)
 
-    ta_u, dta_u = tau_law(u)
-    f_tau_a = ca.Function("cdmp_tau_a", [u, P], [ta_u, dta_u])
-
-    # ---- dynamics ---------------------------------------------------------------
-    def deriv(ss, uu):
-        S = unpack_s(ss)
+    # ---- dynamics
+    def deriv(self, s, u):
+        p = self.p
+        az, bz = p["alpha_z"], p["beta_z"]
+        S = self.unpack_s(s)
         x, tau = S["x"], S["tau"]
-        psi, scale = _basis_parts(x, p["centers"], p["widths"], st.basis)
-        Sp, So = scaling_of(uu)
-        dx = -ax * x / tau
+        psi, scale = _basis_parts(x, p["centers"], p["widths"], self.st.basis)
+        Sp, So = self.scaling(u)
+        dx = -p["alpha_x"] * x / tau
         dep = S["zp"] / tau
         # W phi = (W psi) * scale: the common factor applied to 3 sums, not to N terms
-        dzp = (-az * (bz * S["ep"] + S["zp"]) - Sp @ ((Wp @ psi) * scale)) / tau
-        ta, dta = tau_law(uu)
-        dtau = adapt * (-gam * (tau - ta) + dta)
+        dzp = (-az * (bz * S["ep"] + S["zp"]) - Sp @ ((self.Wp @ psi) * scale)) / tau
+        ta, dta = self.tau_law(u)
+        dtau = p["adapt"] * (-p["gamma"] * (tau - ta) + dta)
         parts = {"x": dx, "tau": dtau, "e_p": dep, "z_p": dzp}
-        if ori:
+        if self.ori:
             parts["e_o"] = S["zo"] / tau
-            parts["z_o"] = (-az * (bz * S["eo"] + S["zo"]) - So @ ((Wo @ psi) * scale)) / tau
-        return _stack(SL, parts)
+            parts["z_o"] = (-az * (bz * S["eo"] + S["zo"]) - So @ ((self.Wo @ psi) * scale)) / tau
+        return _stack(self.st.state, parts)
 
-    ds = deriv(s, u)
-    f_deriv = ca.Function("cdmp_deriv", [s, u, P], [ds])
-
-    # angular velocity as a function of (e_o, e_o', omega_g): chain rule through exp
-    eo_s, deo_s, wg_s = ca.SX.sym("eo", 3), ca.SX.sym("deo", 3), ca.SX.sym("wg", 3)
-    E = Q.exp(-eo_s / 2)
-    Edot = ca.jtimes(E, eo_s, deo_s)
-    omega_expr = 2 * Q.multiply(Edot, Q.conjugate(E))[1:4] + Q.rotate(E, wg_s)
-    f_omega = ca.Function("omega", [eo_s, deo_s, wg_s], [omega_expr])
-    # its time derivative (omega_g constant over a step): the directional derivative along
-    # [e_o'; e_o''], forward mode (a third of the full 3 x 6 Jacobian's cost)
-    dd_s = ca.SX.sym("ddeo", 3)
-    f_omega_dot = ca.Function("omega_dot", [eo_s, deo_s, dd_s, wg_s],
-                              [ca.jtimes(omega_expr, ca.vertcat(eo_s, deo_s), ca.vertcat(deo_s, dd_s))])
-
-    def outputs(ss, uu):
-        S, U = unpack_s(ss), unpack_u(uu)
-        d = deriv(ss, uu)
+    def outputs(self, s, u):
+        SL = self.st.state
+        S, U = self.unpack_s(s), self.unpack_u(u)
+        d = self.deriv(s, u)
         tau, dtau = S["tau"], d[SL.index("tau")]
         pos = U["g"] - S["ep"]
         vel = U["gd"] - S["zp"] / tau
         acc = -d[SL["z_p"]] / tau + S["zp"] * dtau / tau**2
         parts = {"position": pos, "velocity": vel, "acceleration": acc, "tau": tau, "phase": S["x"]}
-        if ori:
+        if self.ori:
             deo = S["zo"] / tau
             ddeo = d[SL["z_o"]] / tau - S["zo"] * dtau / tau**2
             q = Q.multiply(Q.exp(-S["eo"] / 2), U["qg"])
-            w = f_omega(S["eo"], deo, U["wg"])
+            w = self.f_omega(S["eo"], deo, U["wg"])
             # omega_g is constant over a step, so d(omega)/dt = J [e_o'; e_o'']
-            wd = f_omega_dot(S["eo"], deo, ddeo, U["wg"])
+            wd = self.f_omega_dot(S["eo"], deo, ddeo, U["wg"])
             parts.update(orientation=q, angular_velocity=w, angular_acceleration=wd)
-        return _stack(OL, parts)
+        return _stack(self.st.output, parts)
 
-    y = outputs(s, u)
-    f_output = ca.Function("cdmp_output", [s, u, P], [y])
-
-    # ---- RK4 step with the goal extrapolated at its velocity --------------------
-    dt = ca.SX.sym("dt")
-
-    def goal_at(uu, h):
-        U = unpack_u(uu)
+    def goal_at(self, u, h):
+        """The goal extrapolated ``h`` s ahead at its stated (constant) velocities."""
+        U = self.unpack_u(u)
         parts = {"position": U["g"] + h * U["gd"], "velocity": U["gd"]}
-        if ori:
+        if self.ori:
             parts.update(orientation=Q.multiply(Q.exp(h * U["wg"] / 2), U["qg"]), angular_velocity=U["wg"])
-        return _stack(GL, parts)
+        return _stack(self.st.goal, parts)
 
-    f_goal_at = ca.Function("cdmp_goal_at", [u, dt], [goal_at(u, dt)])
-    u_half, u_full = goal_at(u, dt / 2), goal_at(u, dt)
+    def state_from_kinematics(self, x, tau, pose, twist, u):
+        """The state with phase ``x`` and ``tau`` whose outputs are ``pose`` and ``twist``."""
+        st = self.st
+        U = self.unpack_u(u)
+        ep0 = U["g"] - pose[st.pose["position"]]
+        zp0 = tau * (U["gd"] - twist[st.twist["linear"]])
+        parts = {"x": x, "tau": tau, "e_p": ep0, "z_p": zp0}
+        if self.ori:
+            qn = pose[st.pose["orientation"]] / ca.norm_2(pose[st.pose["orientation"]])
+            eo0 = Q.log_error(U["qg"], qn)
+            deo = ca.SX.sym("deo", 3)
+            A = ca.jacobian(self.f_omega(eo0, deo, U["wg"]), deo)     # omega is affine in e_o'
+            b = self.f_omega(eo0, ca.SX.zeros(3), U["wg"])
+            deo0 = ca.solve(A, twist[st.twist["angular"]] - b)
+            parts.update(e_o=eo0, z_o=tau * deo0)
+        return _stack(st.state, parts)
+
+
+def _rk4_step(eq: _Equations, f_deriv: ca.Function, f_output: ca.Function) -> ca.Function:
+    """One classical RK4 step with the goal extrapolated at its velocity inside the step."""
+    st, P = eq.st, eq.P
+    s, u, dt = ca.SX.sym("s", st.n_state), ca.SX.sym("u", st.n_goal), ca.SX.sym("dt")
+    u_half, u_full = eq.goal_at(u, dt / 2), eq.goal_at(u, dt)
     k1 = f_deriv(s, u, P)
     k2 = f_deriv(s + dt / 2 * k1, u_half, P)
     k3 = f_deriv(s + dt / 2 * k2, u_half, P)
     k4 = f_deriv(s + dt * k3, u_full, P)
     s_next = s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    f_step = ca.Function("cdmp_step", [s, u, dt, P], ca.cse([s_next, f_output(s, u, P)]),
-                         ["s", "u", "dt", "P"], ["s_next", "y"])
+    return ca.Function("cdmp_step", [s, u, dt, P], ca.cse([s_next, f_output(s, u, P)]),
+                       ["s", "u", "dt", "P"], ["s_next", "y"])
 
-    # ---- state from kinematics ----------------------------------------------------
-    pose = ca.SX.sym("pose", st.pose.size)
-    twist = ca.SX.sym("twist", st.twist.size)
+
+def _kinematic_state_functions(eq: _Equations) -> tuple[ca.Function, ca.Function]:
+    """``sync_state`` (keeps x and tau, sets e, z from a pose and twist) and ``init_state``
+    (x = 1 and the τ law's τ_a, or κ τ_d without adaptation)."""
+    st, P, p = eq.st, eq.P, eq.p
+    pose, twist = ca.SX.sym("pose", st.pose.size), ca.SX.sym("twist", st.twist.size)
+    u = ca.SX.sym("u", st.n_goal)
     x_in, tau_in = ca.SX.sym("x_in"), ca.SX.sym("tau_in")
-    U = unpack_u(u)
-    ep0 = U["g"] - pose[st.pose["position"]]
-    zp0 = tau_in * (U["gd"] - twist[st.twist["linear"]])
-    parts = {"x": x_in, "tau": tau_in, "e_p": ep0, "z_p": zp0}
-    if ori:
-        qn = pose[st.pose["orientation"]] / ca.norm_2(pose[st.pose["orientation"]])
-        eo0 = Q.log_error(U["qg"], qn)
-        zero3 = ca.SX.zeros(3)
-        A = ca.jacobian(f_omega(eo0, deo_s, U["wg"]), deo_s)     # omega is affine in e_o'
-        b = f_omega(eo0, zero3, U["wg"])
-        deo0 = ca.solve(A, twist[st.twist["angular"]] - b)
-        parts.update(e_o=eo0, z_o=tau_in * deo0)
-    s_sync = _stack(SL, parts)
+    s_sync = eq.state_from_kinematics(x_in, tau_in, pose, twist, u)
     f_sync = ca.Function("cdmp_sync_state", [ca.vertcat(x_in, tau_in), pose, twist, u, P], [s_sync])
-    tau0 = adapt * ta_u + (1 - adapt) * kappa * tau_d
+    ta_u, _ = eq.tau_law(u)
+    tau0 = p["adapt"] * ta_u + (1 - p["adapt"]) * p["kappa"] * p["tau_d"]
     s_init = ca.substitute(s_sync, ca.vertcat(x_in, tau_in), ca.vertcat(1.0, tau0))
-    f_init = ca.Function("cdmp_init_state", [pose, twist, u, P], [s_init])
+    return f_sync, ca.Function("cdmp_init_state", [pose, twist, u, P], [s_init])
 
-    return SymbolicModel(st, L, f_basis, f_scaling, f_scaling_demo, f_deriv, f_output, f_step,
+
+@lru_cache(maxsize=32)
+def build(st: Structure) -> SymbolicModel:
+    """Build (once per structure) the symbolic model and its functions."""
+    eq = _Equations(st)
+    P, p = eq.P, eq.p
+    s, u, xs, h = ca.SX.sym("s", st.n_state), ca.SX.sym("u", st.n_goal), ca.SX.sym("x"), ca.SX.sym("dt")
+    f_basis = ca.Function("cdmp_basis", [xs, P], [_basis(xs, p["centers"], p["widths"], st.basis)])
+    f_scaling = ca.Function("cdmp_scaling", [u, P], list(eq.scaling(u)))
+    f_scaling_demo = ca.Function("cdmp_scaling_demo", [P], list(eq.scaling_demo()))
+    f_tau_a = ca.Function("cdmp_tau_a", [u, P], list(eq.tau_law(u)))
+    f_deriv = ca.Function("cdmp_deriv", [s, u, P], [eq.deriv(s, u)])
+    f_output = ca.Function("cdmp_output", [s, u, P], [eq.outputs(s, u)])
+    f_goal_at = ca.Function("cdmp_goal_at", [u, h], [eq.goal_at(u, h)])
+    f_step = _rk4_step(eq, f_deriv, f_output)
+    f_sync, f_init = _kinematic_state_functions(eq)
+    return SymbolicModel(st, st.params, f_basis, f_scaling, f_scaling_demo, f_deriv, f_output, f_step,
                          f_init, f_sync, f_tau_a, f_goal_at)
