@@ -26,3 +26,42 @@ def data_dir():
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+# ---------------------------------------------------------------- certification (bottle2shelf demo 0)
+@pytest.fixture(scope="session")
+def bottle():
+    import cdmp
+    return cdmp.Demonstration.from_robotasks(robotasks_path("bottle2shelf"), index=0)
+
+
+@pytest.fixture(scope="session")
+def bottle_position_model(bottle):
+    import cdmp
+    return cdmp.fit(cdmp.Demonstration(bottle.t, bottle.position), n_basis=30, tau_adaptation=False)
+
+
+@pytest.fixture(scope="session")
+def bottle_composite_model(bottle):
+    import cdmp
+    return cdmp.fit(bottle, n_basis=20, tau_adaptation=False)
+
+
+def certify_envelope(model, dp=0.01, dg=0.05, kappa=(1.0, 1.5), **kw):
+    """Start box +-dp, goal box +-dg (m) around the model's demonstration, time scales ``kappa``."""
+    import cdmp
+    p0, g = model.start_position, model.goal_position
+    return cdmp.Envelope(start_box=(p0 - dp, p0 + dp), goal_box=(g - dg, g + dg), time_scale=kappa, **kw)
+
+
+# ---------------------------------------------------------------- planner tests
+def random_direction(rng):
+    d = rng.normal(size=3)
+    return d / np.linalg.norm(d)
+
+
+def goal_args(model, U, k):
+    """``(position, orientation, velocity, angular_velocity)`` of column ``k`` of a goal sequence
+    (the arguments of :meth:`Planner.step`), read through the model's goal layout."""
+    G = model.structure.goal.split(U[:, k])
+    return G["position"], G.get("orientation"), G["velocity"], G.get("angular_velocity")

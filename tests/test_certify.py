@@ -28,34 +28,10 @@ from cdmp.verification.certify import (
     smallest_certified_time_scale,
 )
 
-from conftest import robotasks_path
-
-BOTTLE = str(robotasks_path("bottle2shelf"))
+from conftest import certify_envelope
 
 REL_ANALYTIC = 1e-6       # item 1: exact peak vs analytic peak
 N_RANDOM = 500            # item 2: seeded scenarios at 10x finer dt in this test (~20-30 s)
-
-
-# --------------------------------------------------------------------------- fixtures
-@pytest.fixture(scope="module")
-def bottle():
-    return cdmp.Demonstration.from_robotasks(BOTTLE, index=0)
-
-
-@pytest.fixture(scope="module")
-def bottle_position_model(bottle):
-    demo = cdmp.Demonstration(bottle.t, bottle.position)
-    return cdmp.fit(demo, n_basis=30, tau_adaptation=False)
-
-
-@pytest.fixture(scope="module")
-def bottle_composite_model(bottle):
-    return cdmp.fit(bottle, n_basis=20, tau_adaptation=False)
-
-
-def _env(model, dp=0.01, dg=0.05, kappa=(1.0, 1.5), **kw):
-    p0, g = model.start_position, model.goal_position
-    return cdmp.Envelope(start_box=(p0 - dp, p0 + dp), goal_box=(g - dg, g + dg), time_scale=kappa, **kw)
 
 
 def _critically_damped_model(duration=30.0):
@@ -111,7 +87,7 @@ def test_exact_peak_equals_analytic_and_holds_flips_there():
 def test_vertex_reduction_is_exact(bottle_position_model):
     """The 8 displacement-corner pairs give the same certified peak as all 64 vertices."""
     m = bottle_position_model
-    env = _env(m, dp=0.02, dg=0.08)
+    env = certify_envelope(m, dp=0.02, dg=0.08)
     lim = cdmp.Limits(linear_velocity=1.0, linear_acceleration=10.0)
     c8 = certify(m, lim, env, dt=0.01)
     c64 = certify(m, lim, env, dt=0.01, vertex_mode="all")
@@ -124,7 +100,7 @@ def test_vertex_reduction_is_exact(bottle_position_model):
 def test_worst_case_reproduces_with_model_rollout(bottle_position_model):
     """Parity: the batched certification probe and CompositeDMP.rollout agree on the worst case."""
     m = bottle_position_model
-    env = _env(m)
+    env = certify_envelope(m)
     dt = 0.005
     c = certify(m, cdmp.Limits(linear_velocity=1.0), env, dt=dt)
     sc = c.worst_case["linear_velocity"]["scenario"]
@@ -141,7 +117,7 @@ def test_exact_bound_dominates_random_scenarios_at_finer_dt(bottle_position_mode
     """The certified exact peak at dt is >= the peak of every seeded random scenario from inside
     the envelope rolled out independently (CompositeDMP.rollout) at dt/10."""
     m = bottle_position_model
-    env = _env(m)
+    env = certify_envelope(m)
     dt = 0.01
     c = certify(m, cdmp.Limits(linear_velocity=1.0, linear_acceleration=10.0), env, dt=dt)
     assert c.method == {"linear_velocity": "exact-vertex", "linear_acceleration": "exact-vertex"}
@@ -166,7 +142,7 @@ def test_adaptive_tau_bound_is_conservative(bottle):
     """With tau adaptation the corners are rolled out at a lower bound of tau: the exact bound
     still dominates random scenarios of the adaptive model."""
     m = cdmp.fit(cdmp.Demonstration(bottle.t, bottle.position), n_basis=30, tau_adaptation=True)
-    env = _env(m, kappa=(1.0, 1.2))
+    env = certify_envelope(m, kappa=(1.0, 1.2))
     c = certify(m, cdmp.Limits(linear_velocity=1.0), env, dt=0.01, samples=0, search_evals=0)
     assert c.method["linear_velocity"] == "exact-vertex" and c.verdict["linear_velocity"] == "proved"
     tau_lb = c.assumptions["tau_lower_bound"]
@@ -183,7 +159,7 @@ def test_search_reports_a_violation_whenever_sampling_finds_one(bottle_composite
     """Non-linear parts (orientation, moving goal): when independent seeded scenarios violate a
     limit, certify says holds=False; with the limit above everything it finds, 'no violation found'."""
     m = bottle_composite_model
-    env = _env(m, goal_rotation=0.3, goal_speed=0.05)
+    env = certify_envelope(m, goal_rotation=0.3, goal_speed=0.05)
     dt = 0.01
     rng = np.random.default_rng(99)
     w_max = v_max = 0.0
@@ -221,7 +197,7 @@ def test_search_reports_a_violation_whenever_sampling_finds_one(bottle_composite
 # --------------------------------------------------------------------------- item 3 and inverse problems
 def test_lstsq_model_flagged_and_slower_time_scale_certified(bottle_position_model):
     m = bottle_position_model
-    env = _env(m, kappa=(1.0, 1.0))
+    env = certify_envelope(m, kappa=(1.0, 1.0))
     dt = 0.01
     c1 = certify(m, cdmp.Limits(linear_velocity=1.0), env, dt=dt)
     vmax = 0.8 * c1.peak["linear_velocity"]
@@ -239,7 +215,7 @@ def test_lstsq_model_flagged_and_slower_time_scale_certified(bottle_position_mod
 
 def test_largest_certified_envelope(bottle_position_model):
     m = bottle_position_model
-    env = _env(m, dp=0.02, dg=0.2, kappa=(1.0, 1.0))
+    env = certify_envelope(m, dp=0.02, dg=0.2, kappa=(1.0, 1.0))
     dt = 0.01
     c0 = certify(m, cdmp.Limits(linear_velocity=1.0), replace(env, start_box=None, goal_box=None), dt=dt)
     lim = cdmp.Limits(linear_velocity=1.1 * c0.peak["linear_velocity"])
@@ -258,7 +234,7 @@ def test_filter_holds_by_construction_with_its_argument(bottle_composite_model):
     lim = cdmp.Limits(linear_velocity=0.01, angular_velocity=0.01, linear_acceleration=0.1,
                       angular_acceleration=0.1)
     for filt in ("qp", "temporal"):
-        c = certify(m, lim, _env(m, goal_speed=0.1), filter=filt)
+        c = certify(m, lim, certify_envelope(m, goal_speed=0.1), filter=filt)
         assert c.holds and c.proved and c.n_scenarios == 0
         assert set(c.method.values()) == {"filter"} and set(c.verdict.values()) == {"by construction"}
         assert "zero twist" in c.statements["linear_velocity"]
@@ -274,7 +250,7 @@ def test_coarse_search_is_rechecked_at_dt(bottle_composite_model):
     """search_dt explores coarsely; the verdict and peak come from re-rolls at dt, which
     CompositeDMP.rollout reproduces."""
     m = bottle_composite_model
-    env = _env(m, goal_rotation=0.3, kappa=(1.0, 1.0))
+    env = certify_envelope(m, goal_rotation=0.3, kappa=(1.0, 1.0))
     dt = 0.01
     c = certify(m, cdmp.Limits(angular_velocity=5.0), env, dt=dt, search_dt=0.04, samples=16,
                 search_evals=40, recheck=4)
@@ -290,7 +266,7 @@ def test_coarse_search_is_rechecked_at_dt(bottle_composite_model):
 def test_envelope_extra_samples_are_certified_too(bottle_position_model):
     """An explicit extra task of the envelope (here far outside the boxes) enters the exact part."""
     m = bottle_position_model
-    env = _env(m, kappa=(1.0, 1.0))
+    env = certify_envelope(m, kappa=(1.0, 1.0))
     c = certify(m, cdmp.Limits(linear_velocity=1.0), env, dt=0.01)
     far = m.goal_position + np.array([0.0, -1.0, 0.0])
     c2 = certify(m, cdmp.Limits(linear_velocity=1.0), replace(env, samples=({"goal_position": far},)), dt=0.01)
@@ -333,7 +309,7 @@ def test_moving_goal_fixed_tau_conservative_vertex_bound(bottle_position_model):
     """Fixed tau, goal moving at constant velocity: affine in (d, goal velocity); the cube around
     the velocity ball gives a conservative vertex bound that dominates random moving-goal tasks."""
     m = bottle_position_model
-    env = _env(m, kappa=(1.0, 1.0), goal_speed=0.02)
+    env = certify_envelope(m, kappa=(1.0, 1.0), goal_speed=0.02)
     dt = 0.01
     c = certify(m, cdmp.Limits(linear_velocity=1.0), env, dt=dt)
     assert c.method["linear_velocity"] == "exact-vertex" and c.verdict["linear_velocity"] == "proved"
@@ -386,7 +362,7 @@ def test_search_never_exceeds_the_exact_bound(bottle_position_model):
     """Cross-check on a linear part: a search over the same envelope finds at most the proved peak
     (and gets close to it, since the worst case is a vertex)."""
     m = bottle_position_model
-    env = _env(m, kappa=(1.0, 1.5))
+    env = certify_envelope(m, kappa=(1.0, 1.5))
     lim = cdmp.Limits(linear_velocity=1.0)
     exact = certify(m, lim, env, dt=0.01)
     searched = certify(m, lim, env, dt=0.01, method="search", samples=16, search_evals=60)
@@ -401,7 +377,7 @@ def test_inter_sample_bound_covers_the_fine_motion_at_coarse_dt(bottle_position_
     between samples: every vertex task rolled out at 1 ms stays below the certified peak, while
     the sampled peak alone would not always do."""
     m = bottle_position_model
-    env = _env(m, kappa=(1.0, 1.0))
+    env = certify_envelope(m, kappa=(1.0, 1.0))
     c = certify(m, cdmp.Limits(linear_velocity=1.0, linear_acceleration=10.0), env, dt=dt)
     fine_v = fine_a = 0.0
     p_lo, p_hi = env.start_box

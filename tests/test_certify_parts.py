@@ -11,29 +11,7 @@ from cdmp.verification.certify import Certificate, certify, probe_function
 from cdmp.verification.probe import probe_rows
 from cdmp.verification.rollouts import interval_bounds
 
-from conftest import robotasks_path
-
-BOTTLE = str(robotasks_path("bottle2shelf"))
-
-
-@pytest.fixture(scope="module")
-def bottle():
-    return cdmp.Demonstration.from_robotasks(BOTTLE, index=0)
-
-
-@pytest.fixture(scope="module")
-def bottle_position_model(bottle):
-    return cdmp.fit(cdmp.Demonstration(bottle.t, bottle.position), n_basis=30, tau_adaptation=False)
-
-
-@pytest.fixture(scope="module")
-def bottle_composite_model(bottle):
-    return cdmp.fit(bottle, n_basis=20, tau_adaptation=False)
-
-
-def _env(model, dp=0.01, dg=0.05, kappa=(1.0, 1.5), **kw):
-    p0, g = model.start_position, model.goal_position
-    return cdmp.Envelope(start_box=(p0 - dp, p0 + dp), goal_box=(g - dg, g + dg), time_scale=kappa, **kw)
+from conftest import certify_envelope
 
 
 def test_probe_jerk_matches_finite_differences(bottle_composite_model):
@@ -99,7 +77,7 @@ def test_interval_bounds_cover_the_signal_between_samples(h):
 
 def test_certificate_json_round_trip(bottle_composite_model):
     m = bottle_composite_model
-    c = certify(m, cdmp.Limits(linear_velocity=0.3, angular_velocity=2.0), _env(m, goal_rotation=0.1),
+    c = certify(m, cdmp.Limits(linear_velocity=0.3, angular_velocity=2.0), certify_envelope(m, goal_rotation=0.1),
                 dt=0.02, samples=4, search_evals=8)
     text = c.to_json()
     d = json.loads(text)
@@ -154,4 +132,4 @@ def test_invalid_inputs_and_exact_vertex_on_nonlinear_parts(bottle_composite_mod
     with pytest.raises(cdmp.InvalidParameterError, match="orientation"):
         certify(m, cdmp.Limits(angular_velocity=1.0), None, method="exact-vertex")
     with pytest.raises(cdmp.InvalidParameterError, match="moving goal"):
-        certify(m, cdmp.Limits(linear_velocity=1.0), _env(m, goal_speed=0.1), method="exact-vertex")
+        certify(m, cdmp.Limits(linear_velocity=1.0), certify_envelope(m, goal_speed=0.1), method="exact-vertex")

@@ -20,7 +20,7 @@ from cdmp import quaternion as Q
 from cdmp.errors import CdmpError, InvalidInputError, InvalidParameterError
 from cdmp.online.planner import Planner
 
-from conftest import robotasks_path
+from conftest import goal_args, random_direction, robotasks_path
 
 TASKS = ("openbox", "pouring", "bottle2shelf")
 V_MAX, W_MAX = 0.25, 1.0
@@ -45,16 +45,6 @@ def random_rotation(rng, max_angle):
     return Q.from_rotation_vector(axis * rng.uniform(0, max_angle))
 
 
-def random_direction(rng):
-    d = rng.normal(size=3)
-    return d / np.linalg.norm(d)
-
-
-def goal_args(model, U, k):
-    """``(position, orientation, velocity, angular_velocity)`` of column ``k`` of a goal sequence
-    (the arguments of :meth:`Planner.step`), read through the model's goal layout."""
-    G = model.structure.goal.split(U[:, k])
-    return G["position"], G.get("orientation"), G["velocity"], G.get("angular_velocity")
 
 
 def run(planner, model, p0, q0, g, qg, gd=None, wg=None, t_move=0.0, settle=3.0,

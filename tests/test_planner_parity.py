@@ -16,7 +16,7 @@ from cdmp.online.filter import SafetyFilter, project_two_balls
 from cdmp.online.planner import Planner
 from cdmp.online.step_functions import rescaled_twist_function, rk4_decay
 
-from conftest import robotasks_path
+from conftest import goal_args, random_direction, robotasks_path
 
 TASKS = ("openbox", "pouring", "bottle2shelf")
 V_MAX, W_MAX = 0.25, 1.0
@@ -31,16 +31,6 @@ def models():
             for name in TASKS}
 
 
-def random_direction(rng):
-    d = rng.normal(size=3)
-    return d / np.linalg.norm(d)
-
-
-def goal_args(model, U, k):
-    """``(position, orientation, velocity, angular_velocity)`` of column ``k`` of a goal sequence
-    (the arguments of :meth:`Planner.step`), read through the model's goal layout."""
-    G = model.structure.goal.split(U[:, k])
-    return G["position"], G.get("orientation"), G["velocity"], G.get("angular_velocity")
 
 
 def arrays(refs, name):
