@@ -5,10 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdmp.io import data_dir as _data_dir
+import cdmp.io
 
 ROOT = Path(__file__).resolve().parents[1]
-DATA = _data_dir()
+DATA = cdmp.io.data_dir()
 
 
 def robotasks_path(task: str) -> Path:
