@@ -17,11 +17,13 @@ from .errors import (
     CdmpError,
     CdmpWarning,
     CompilationError,
+    EvaluationError,
     InfeasibleLimitsError,
     InvalidDemonstrationError,
     InvalidInputError,
     InvalidParameterError,
     ModelFileError,
+    OutputError,
     ProblemError,
     SolverError,
     UnreachableError,
@@ -51,7 +53,7 @@ _MODULES = {"quaternion": ".quaternion", "model": ".model", "fitting": ".fitting
 
 __all__ = [
     "CdmpError", "CdmpWarning", "CompilationError", "EvaluationError", "InfeasibleLimitsError",
-    "InvalidDemonstrationError", "InvalidInputError", "InvalidParameterError", "ModelFileError",
+    "InvalidDemonstrationError", "InvalidInputError", "InvalidParameterError", "ModelFileError", "OutputError",
     "ProblemError", "SolverError", "UnreachableError",
     *_LAZY, "quaternion", "__version__",
 ]

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 __all__ = ["SPATIAL_SCALINGS", "BASES", "ORIENTATION_TARGETS", "FIT_METHODS", "OBJECTIVES", "NLP_NORMS",
-           "NLP_SOLVERS", "FILTERS", "CERTIFY_METHODS", "VERTEX_MODES", "ROBOT_PLACEMENTS", "TOOL_ORIENTATIONS"]
+           "NLP_SOLVERS", "FILTERS", "CERTIFY_METHODS", "VERTEX_MODES", "ROBOT_NAMES", "ROBOT_PLACEMENTS",
+           "TOOL_ORIENTATIONS"]
 
 #: ``DMPParams.spatial_scaling``: the paper's ``diag(g - p_0)``, the rotation-and-scale option, or none.
 SPATIAL_SCALINGS = ("diagonal", "rotation", "none")
@@ -25,6 +26,8 @@ FILTERS = ("qp", "temporal", "none")
 CERTIFY_METHODS = ("auto", "exact-vertex", "search", "sampling")
 #: ``cdmp.certify(vertex_mode=...)``: the 8 displacement-corner pairs (exact), or all 64 vertex pairs.
 VERTEX_MODES = ("displacement", "all")
+#: ``cdmp.Robot.load(name)`` / ``[robot] name``: the arms of example-robot-data cdmp knows by name.
+ROBOT_NAMES = ("panda", "ur5")
 #: ``[robot] place`` of a problem file.
 ROBOT_PLACEMENTS = ("none", "start", "middle")
 #: ``[robot] tool_orientation`` of a problem file.

@@ -20,6 +20,7 @@ __all__ = [
     "ProblemError",
     "CompilationError",
     "EvaluationError",
+    "OutputError",
     "CdmpWarning",
 ]
 
@@ -88,6 +89,11 @@ class CompilationError(CdmpError, RuntimeError):
 
 class EvaluationError(CdmpError, FloatingPointError):
     """A compiled or interpreted model function failed to evaluate (non-finite or invalid inputs)."""
+
+
+class OutputError(CdmpError, OSError):
+    """A result (model, report, trajectory, figure, output folder) cannot be written where asked;
+    the message names the target, not a temporary file."""
 
 
 class CdmpWarning(UserWarning):

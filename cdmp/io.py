@@ -11,14 +11,16 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
 
-from .errors import CdmpError
+from .errors import CdmpError, OutputError
 
-__all__ = ["read_bytes", "read_text", "atomic_write_text", "atomic_write_bytes", "atomic_write_json",
-           "jsonable", "data_dir", "DATA_VARIABLE", "MiB", "PathLike"]
+__all__ = ["read_bytes", "read_text", "check_output_file", "check_output_dir", "staged_dir",
+           "atomic_write_text", "atomic_write_bytes", "atomic_write_json", "jsonable", "data_dir",
+           "DATA_VARIABLE", "MiB", "PathLike"]
 
 #: What cdmp accepts as a file name: a ``str`` or an ``os.PathLike`` (e.g. ``pathlib.Path``).
 PathLike = str | os.PathLike[str]
@@ -112,8 +114,13 @@ def atomic_write_bytes(path: PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=folder)
+    if os.path.isdir(path):
+        raise OutputError(f"{path}: is a folder; give a file name to write to")
+    try:
+        os.makedirs(folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", dir=folder)
+    except OSError as e:
+        raise OutputError(f"{path}: cannot write there: {e.strerror or e}") from e
     try:
         os.fchmod(fd, 0o666 & ~_umask())      # mkstemp makes 0600; give the usual permissions
         with os.fdopen(fd, "wb") as f:
@@ -121,11 +128,13 @@ def atomic_write_bytes(path: PathLike, data: bytes) -> None:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(e, OSError):         # name the target, not the temporary file
+            raise OutputError(f"{path}: cannot write: {e.strerror or e}") from e
         raise
 
 
@@ -143,3 +152,70 @@ def atomic_write_json(path: PathLike, obj: Any) -> None:
         raise CdmpError(f"{os.fspath(path)}: cannot be written as JSON ({e}); "
                         "convert the values with cdmp.io.jsonable") from e
     atomic_write_text(path, text)
+
+
+def check_output_file(path: PathLike, marker: bytes, what: str) -> None:
+    """Refuse, before any work, to write ``path`` when it is a folder or an existing file that is
+    not a ``what`` (one whose first 4 KiB do not contain ``marker``): nothing else is overwritten."""
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise OutputError(f"{path}: is a folder; give a file name for the {what}")
+    if os.path.lexists(path):
+        try:
+            with open(path, "rb") as f:
+                head = f.read(4096)
+        except OSError as e:
+            raise OutputError(f"{path}: exists and cannot be read ({e.strerror or e}); not overwritten") from e
+        if marker not in head:
+            raise OutputError(f"{path}: exists and is not a {what}; not overwritten (remove it or "
+                              "choose another name)")
+
+
+def check_output_dir(path: PathLike) -> None:
+    """Refuse, before any work, an output folder that is an existing file."""
+    path = os.fspath(path)
+    if os.path.lexists(path) and not os.path.isdir(path):
+        raise OutputError(f"{path}: is a file, not a folder; choose another output folder")
+
+
+class staged_dir:  # noqa: N801  (a context manager used like a function)
+    """Build an output folder all or nothing: ``with staged_dir(out) as tmp:`` writes into a
+    temporary folder beside ``out``; on success its files replace those of ``out`` (a new
+    ``out`` appears in one rename; into an existing one ``report.json`` moves last), on any
+    error or interruption the temporary folder is removed and ``out`` is untouched."""
+
+    LAST = "report.json"
+
+    def __init__(self, out_dir: PathLike):
+        self.out = os.path.abspath(os.fspath(out_dir))
+        check_output_dir(self.out)
+        self.tmp = None
+
+    def __enter__(self) -> str:
+        parent = os.path.dirname(self.out)
+        try:
+            os.makedirs(parent, exist_ok=True)
+            self.tmp = tempfile.mkdtemp(prefix=f".{os.path.basename(self.out)}.tmp-", dir=parent)
+        except OSError as e:
+            raise OutputError(f"{self.out}: cannot write there: {e.strerror or e}") from e
+        return self.tmp
+
+    def __exit__(self, kind, value, tb) -> None:
+        if kind is None:
+            try:
+                self._publish()
+            except OSError as e:
+                raise OutputError(f"{self.out}: cannot write: {e.strerror or e}") from e
+            finally:
+                shutil.rmtree(self.tmp, ignore_errors=True)
+        else:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+
+    def _publish(self) -> None:
+        os.chmod(self.tmp, 0o777 & ~_umask())
+        if not os.path.lexists(self.out):
+            os.rename(self.tmp, self.out)
+            return
+        names = sorted(os.listdir(self.tmp), key=lambda n: n == self.LAST)
+        for name in names:
+            os.replace(os.path.join(self.tmp, name), os.path.join(self.out, name))

@@ -29,9 +29,9 @@ from collections.abc import Sequence
 
 from .. import __version__
 from ..errors import CdmpError, ProblemError
-from ..io import atomic_write_json, jsonable
-from ..model.primitive import CompositeDMP
-from ..model.trajectory import Trajectory
+from ..io import atomic_write_json, check_output_file, jsonable
+from ..model.primitive import MODEL_MARKER, CompositeDMP
+from ..model.trajectory import TRAJECTORY_MARKER, Trajectory
 from .builtin import PROBLEMS
 from .certify_stage import certify_stage
 from .fit_stage import fit_stage
@@ -183,9 +183,10 @@ def cmd_solve(args: argparse.Namespace, out: _Out) -> None:
 
 def cmd_fit(args: argparse.Namespace, out: _Out) -> None:
     problem = _problem(args)
+    path = args.out or f"{_safe_name(problem.name)}.model.json"
+    check_output_file(path, MODEL_MARKER, "cdmp model file")        # before any work
     demo = problem.load_demonstration()
     model, sec = fit_stage(problem, demo, out.progress)
-    path = args.out or f"{_safe_name(problem.name)}.model.json"
     model.save(path)
     out.result({"model": path, "fit": sec},
                [f"fitted {model!r}: reproduction RMSE {_fmt(sec['rmse_position'], 'mm', 1e3)}"
@@ -213,11 +214,12 @@ def _load_model(path) -> CompositeDMP:
 
 
 def cmd_plan(args: argparse.Namespace, out: _Out) -> None:
+    path = args.out or "trajectory.csv"
+    check_output_file(path, TRAJECTORY_MARKER, "cdmp trajectory file")   # before any work
     model = _load_model(args.model)
     problem = _plan_problem(args, model)
     limits = problem.make_limits()
     traj, sec = plan_stage(model, problem, limits, progress=out.progress)
-    path = args.out or "trajectory.csv"
     traj.to_csv(path)
     out.result({"trajectory": path, "plan": sec}, _plan_lines(sec) + [f"wrote {path}"])
     _strict(args, plan=sec)

@@ -24,6 +24,7 @@ import difflib
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -156,11 +157,14 @@ class Problem:
         return kw
 
     def check_steps(self, tau_d: float) -> None:
-        """Reject a ``duration / dt`` that would need too many samples."""
+        """Reject a ``duration / dt`` of fewer than one step or of too many samples."""
         t = self.task
         dt = t.get("dt", 0.001)
         dur = t.get("duration", t.get("time_scale", 1.0) * tau_d + t.get("goal_motion_duration", 0.0))
         n = dur / dt
+        if round(n) < 1:
+            raise self.error("task.duration", f"{dur:g} s is shorter than one step (dt = {dt:g} s); "
+                             "give a duration of at least dt")
         if n > MAX_STEPS:
             raise self.error("task.dt", f"duration/dt = {n:.3g} samples exceed {MAX_STEPS}; raise dt "
                              "or shorten task.duration")
@@ -343,10 +347,40 @@ def read_problem_data(path: str | os.PathLike) -> dict:
         text = read_text(path, MAX_PROBLEM_BYTES, "problem file", ProblemError)
     except ProblemError as e:
         raise ProblemError(_one_line(str(e))) from None
+    return parse_toml(text, path)
+
+
+#: Deepest nesting of tables and arrays a problem file may have (the schema needs 3: a box).
+MAX_TOML_DEPTH = 8
+
+
+def parse_toml(text: str, source: str) -> dict:
+    """``text`` parsed as TOML, nested at most :data:`MAX_TOML_DEPTH` deep; ProblemError otherwise
+    (also for integers too long to convert and nesting too deep for the parser itself)."""
     try:
-        return tomllib.loads(text)
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ProblemError(_one_line(f"{path}: not valid TOML: {e}")) from None
+        raise ProblemError(_one_line(f"{source}: not valid TOML: {e}")) from None
+    except RecursionError:
+        raise ProblemError(f"{source}: tables or arrays nested too deeply (at most {MAX_TOML_DEPTH})") from None
+    except ValueError as e:                  # e.g. an integer of more than 4300 digits
+        raise ProblemError(_one_line(f"{source}: a value cannot be read: {e}")) from None
+    if _depth(data) > MAX_TOML_DEPTH:
+        raise ProblemError(f"{source}: tables or arrays nested too deeply (at most {MAX_TOML_DEPTH})")
+    return data
+
+
+def _depth(v: Any) -> int:
+    """Nesting depth of tables and arrays, iteratively (no recursion limit to hit)."""
+    deepest, stack = 0, [(v, 0)]
+    while stack:
+        x, d = stack.pop()
+        deepest = max(deepest, d)
+        if isinstance(x, dict):
+            stack.extend((y, d + 1) for y in x.values())
+        elif isinstance(x, list):
+            stack.extend((y, d + 1) for y in x)
+    return deepest
 
 
 def apply_overrides(data: dict, overrides: Sequence[str] | None, source: str = "<problem>") -> dict:
@@ -364,9 +398,13 @@ def apply_overrides(data: dict, overrides: Sequence[str] | None, source: str = "
         if len(parts) != 2 or not all(parts):
             raise ProblemError(f"--set {item!r}: the key must be SECTION.KEY, e.g. task.dt")
         try:
-            v = tomllib.loads(f"v = {value}")["v"]
+            tomllib.loads(f"v = {value}")
         except tomllib.TOMLDecodeError:
             v = value  # a bare word: a string
+        except (RecursionError, ValueError):
+            v = parse_toml(f"v = {value}", f"--set {key}")["v"]          # raises, naming the key
+        else:
+            v = parse_toml(f"v = {value}", f"--set {key}")["v"]
         sec = data.setdefault(parts[0], {})
         if not isinstance(sec, dict):
             raise ProblemError(f"{source}: {parts[0]}: is not a section")

@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable
 
 from .. import __version__
-from ..io import atomic_write_json, jsonable
+from ..io import atomic_write_json, check_output_dir, jsonable, staged_dir
 from ..model.primitive import CompositeDMP
 from ..model.trajectory import Trajectory
 from .certify_stage import (
@@ -109,6 +109,8 @@ def solve(problem: Problem, out_dir: str | os.PathLike | None = None, *, plots: 
     seconds`` (and ``robot`` with ``[robot]``).
     """
     t0 = time.perf_counter()
+    if out_dir is not None:
+        check_output_dir(out_dir)            # before any work
     demo = problem.load_demonstration()
     limits = problem.make_limits()
     envelope = problem.make_envelope()
@@ -128,14 +130,15 @@ def solve(problem: Problem, out_dir: str | os.PathLike | None = None, *, plots: 
     execution = None
     if robot is not None:
         execution, report["robot"] = robot_stage(robot, problem, traj, limits, progress)
-    if out_dir is not None:
-        out_dir = os.fspath(out_dir)
-        _write_files(report, out_dir, problem, model, traj, demo, limits, execution=execution,
+    if out_dir is None:
+        report["seconds"] = time.perf_counter() - t0
+        return report
+    with staged_dir(out_dir) as tmp:         # all or nothing: report.json with its files
+        _write_files(report, tmp, problem, model, traj, demo, limits, execution=execution,
                      robot_name=None if robot is None else robot.name, plots=plots,
                      save_model=save_model, save_trajectory=save_trajectory, progress=progress)
-    report["seconds"] = time.perf_counter() - t0
-    if out_dir is not None:
-        write_report(report, os.path.join(out_dir, "report.json"))
+        report["seconds"] = time.perf_counter() - t0
+        write_report(report, os.path.join(tmp, "report.json"))
     return report
 
 

@@ -24,11 +24,13 @@ from ..choices import (
     FIT_METHODS,
     OBJECTIVES,
     ORIENTATION_TARGETS,
+    ROBOT_NAMES,
     ROBOT_PLACEMENTS,
     SPATIAL_SCALINGS,
     TOOL_ORIENTATIONS,
 )
 from ..errors import ProblemError
+from ..model.params import MAX_BASIS
 from ..validate import choice, number, unit_quaternion, vector
 
 __all__ = ["SCHEMA", "FieldError", "Validator", "num", "integer", "boolean", "string", "one_of", "vec3",
@@ -81,6 +83,11 @@ def one_of(options: Sequence[str]) -> Validator:
     return lambda v: choice(v, options, error=FieldError)
 
 
+def robot_name(v: Any) -> str:
+    """An arm cdmp knows by name (case-insensitive), see :data:`cdmp.choices.ROBOT_NAMES`."""
+    return choice(string(v).lower(), ROBOT_NAMES, error=FieldError)
+
+
 def vec3(v: Any) -> np.ndarray:
     """A list of 3 numbers, as a (3,) float array."""
     return vector(v, 3, strict=True, error=FieldError)
@@ -121,7 +128,7 @@ SCHEMA: dict[str, dict[str, Validator]] = {
     "demo": {"file": string, "builtin": string, "lasa": string, "index": integer(nonneg=True),
              "position_scale": num(positive=True), "duration": num(positive=True, unit="s"),
              "window": integer(lo=5)},
-    "dmp": {"n_basis": integer(lo=2, hi=2000), "alpha_z": num(positive=True),
+    "dmp": {"n_basis": integer(lo=2, hi=MAX_BASIS), "alpha_z": num(positive=True),
             "beta_z": num(positive=True), "alpha_x": num(positive=True), "gamma": num(positive=True),
             "rho": num(positive=True),
             "spatial_scaling": one_of(SPATIAL_SCALINGS),
@@ -145,6 +152,6 @@ SCHEMA: dict[str, dict[str, Validator]] = {
              "dt": num(positive=True, hi=1.0, unit="s"), "filter": one_of(FILTERS)},
     "envelope": {"goal_box": box, "start_box": box, "goal_rotation": num(nonneg=True, hi=math.pi),
                  "time_scale": time_scale_range, "goal_speed": num(nonneg=True, unit="m/s")},
-    "robot": {"name": string, "urdf": string, "frame": string, "place": one_of(ROBOT_PLACEMENTS),
+    "robot": {"name": robot_name, "urdf": string, "frame": string, "place": one_of(ROBOT_PLACEMENTS),
               "tool_orientation": one_of(TOOL_ORIENTATIONS)},
 }

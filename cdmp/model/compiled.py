@@ -104,8 +104,9 @@ class CompiledFunction:
     a tuple of output arrays, or :meth:`call_into` with preallocated buffers in a hot loop.
     """
 
-    def __init__(self, fn: ca.Function, lib_path: str | None = None):
+    def __init__(self, fn: ca.Function, lib_path: str | None = None, key: str | None = None):
         self.fn = fn
+        self.key = key
         self.name = fn.name()
         self.n_in, self.n_out = fn.n_in(), fn.n_out()
         self.in_shapes = [fn.size_in(i) for i in range(self.n_in)]
@@ -122,6 +123,15 @@ class CompiledFunction:
             work = getattr(lib, self.name + "_work")
         except (OSError, AttributeError) as e:     # truncated library, or another function's
             raise CompilationError(f"cannot load {path}: {e}") from e
+        if self.key is not None:                   # the library says which code it was built from
+            try:
+                kf = getattr(lib, self.name + "_cdmp_key")
+            except AttributeError:
+                raise CompilationError(f"{path} has no build key: not a library cdmp built") from None
+            kf.restype = ctypes.c_char_p
+            kf.argtypes = []
+            if kf() != self.key.encode():
+                raise CompilationError(f"{path} was built from other code (another model structure?)")
         ll = ctypes.c_longlong
         sz = [ll(), ll(), ll(), ll()]
         work(*[ctypes.byref(x) for x in sz])
@@ -230,7 +240,10 @@ def _truncate_exp(code: bytes) -> bytes:
     return code[:end] + _EXP_DEF + code[end:]
 
 
-def _build_library(fn: ca.Function, cc: str) -> str:
+def _build_library(fn: ca.Function, cc: str) -> tuple[str, str, bool]:
+    """``(library path, build key, freshly built)``: the cached library of ``fn``'s generated
+    code for this compiler, flags and CPU, built when missing. The key (a hash of all of that)
+    is compiled into the library as ``<name>_cdmp_key()``, so a load can check it."""
     with tempfile.TemporaryDirectory(prefix="cdmp-cg-") as tmp:
         cname = fn.name() + ".c"
         cg = ca.CodeGenerator(cname, {"with_header": False, "casadi_int": "long long"})
@@ -239,16 +252,17 @@ def _build_library(fn: ca.Function, cc: str) -> str:
         src = os.path.join(tmp, cname)
         with open(src, "rb") as f:
             code = _truncate_exp(f.read())
-        with open(src, "wb") as f:
-            f.write(code)
         native = [] if os.environ.get("CDMP_PORTABLE", "") in ("1", "true", "yes") else _NATIVE
         flags = _CFLAGS + native
-        key = hashlib.sha256(code + " ".join([cc] + flags).encode() + ca.__version__.encode()
+        key = hashlib.sha256(_LAYOUT_TAG + code + " ".join([cc] + flags).encode() + ca.__version__.encode()
                              + (_cpu_id().encode() if native else b""))
         folder = cache_dir()
-        lib = os.path.join(folder, f"{fn.name()}_{key.hexdigest()[:20]}.so")
+        keyhex = key.hexdigest()[:20]
+        lib = os.path.join(folder, f"{fn.name()}_{keyhex}.so")
         if os.path.exists(lib):
-            return lib
+            return lib, keyhex, False
+        with open(src, "wb") as f:
+            f.write(code + _KEY_FUNCTION % (fn.name().encode(), keyhex.encode()))
         os.makedirs(folder, exist_ok=True)
         out_tmp = os.path.join(tmp, "out.so")
         r = subprocess.run([cc, *flags, "-o", out_tmp, src, "-lm"], capture_output=True, text=True)
@@ -259,7 +273,39 @@ def _build_library(fn: ca.Function, cc: str) -> str:
         final_tmp = lib + f".{os.getpid()}.tmp"
         shutil.copyfile(out_tmp, final_tmp)
         os.replace(final_tmp, lib)       # atomic: concurrent builders never see half a library
-        return lib
+        return lib, keyhex, True
+
+
+#: Bump when the library layout changes (v1: the build key is compiled in), so older cached
+#: libraries are not mistaken for broken ones.
+_LAYOUT_TAG = b"cdmp-lib-v1\n"
+_KEY_FUNCTION = (b'\n__attribute__((visibility("default"))) const char* %s_cdmp_key(void) '
+                 b'{ return "%s"; }\n')
+
+
+def _load_verified(fn: ca.Function, cc: str) -> CompiledFunction:
+    """Load ``fn``'s cached library, checking its symbols and build key; a broken or foreign
+    cached library is rebuilt, once, with a warning."""
+    lib, key, fresh = _build_library(fn, cc)
+    try:
+        return CompiledFunction(fn, lib, key)
+    except CompilationError as e:
+        if fresh:
+            raise
+        warnings.warn(f"cdmp: the cached library {lib} is broken ({e}); rebuilding it", CdmpWarning,
+                      stacklevel=3)
+    try:
+        os.remove(lib)
+    except OSError:
+        pass
+    lib, key, _ = _build_library(fn, cc)
+    # load a private copy: this process may still map the bad file under the same path
+    private = f"{lib}.{os.getpid()}-{id(fn)}.so"
+    shutil.copyfile(lib, private)
+    try:
+        return CompiledFunction(fn, private, key)
+    finally:
+        os.remove(private)
 
 
 def compile_function(fn: ca.Function, compile: bool | None = None) -> CompiledFunction:
@@ -296,7 +342,7 @@ def compile_function(fn: ca.Function, compile: bool | None = None) -> CompiledFu
         try:
             if cc is None:
                 raise CompilationError("no C compiler found (set CC or install gcc)")
-            cf = CompiledFunction(fn, _build_library(fn, cc))
+            cf = _load_verified(fn, cc)
         except (CompilationError, RuntimeError, OSError) as e:
             if forced:
                 raise e if isinstance(e, CompilationError) else CompilationError(

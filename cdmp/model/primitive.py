@@ -17,20 +17,22 @@ import numpy.typing as npt
 from .. import quaternion as Q
 from ..errors import InvalidInputError, InvalidParameterError, ModelFileError
 from ..io import MiB, PathLike, atomic_write_json, jsonable, read_text
-from ..validate import number, unit_quaternion, vector
+from ..validate import UNIT_TOL, number, unit_quaternion, vector
 from .compiled import CompiledFunction, compile_function
 from .layout import Structure
 from .params import DMPParams
 from .symbolic import SymbolicModel, build
 from .trajectory import Trajectory
 
-__all__ = ["CompositeDMP", "FORMAT", "VERSION", "CHUNK", "MAX_ROLLOUT_STEPS"]
+__all__ = ["CompositeDMP", "FORMAT", "VERSION", "MODEL_MARKER", "CHUNK", "MAX_ROLLOUT_STEPS"]
 
 FORMAT = "cdmp.CompositeDMP"
 VERSION = 1
+#: Bytes every model file written by :meth:`CompositeDMP.save` starts with (after ``{``).
+MODEL_MARKER = b'"format": "cdmp.CompositeDMP"'
 CHUNK = 256                 # steps per compiled rollout call
 MAX_ROLLOUT_STEPS = 20_000_000
-MAX_MODEL_BYTES = 256 * MiB
+MAX_MODEL_BYTES = 16 * MiB
 _COMPILED: dict = {}        # (Structure, function name) -> CompiledFunction, per process
 
 
@@ -212,6 +214,9 @@ class CompositeDMP:
                 duration += goal_motion_duration
         duration = number(duration, "duration", positive=True, unit="s")
         n = int(round(duration / dt)) + 1
+        if n < 2:
+            raise InvalidParameterError(f"duration {duration:g} s is shorter than one step (dt = {dt:g} s); "
+                                        "give a duration of at least dt")
         if n > MAX_ROLLOUT_STEPS:
             raise InvalidParameterError(f"{n} steps (duration/dt) exceed {MAX_ROLLOUT_STEPS}; raise dt")
         t = np.arange(n) * dt
@@ -353,8 +358,7 @@ class CompositeDMP:
             raise ModelFileError(f"{source}: missing field {e}") from e
         except (InvalidParameterError, TypeError, ValueError) as e:
             raise ModelFileError(f"{source}: invalid content: {e}") from e
-        if not (np.isfinite(m.tau_d) and m.tau_d > 0):
-            raise ModelFileError(f"{source}: tau_d must be > 0")
+        _check_model_values(m, source)
         return m
 
     @classmethod
@@ -373,6 +377,30 @@ class CompositeDMP:
         kind = "composite" if self.has_orientation else "position-only"
         return (f"CompositeDMP({kind}, N={self.params.n_basis}, tau_d={self.tau_d:g} s, "
                 f"fit={self.fit_info.get('method', '?')})")
+
+
+def _check_model_values(m: CompositeDMP, source: str) -> None:
+    """Refuse a model whose numbers no fit produces: the basis must be a basis, masks 0/1,
+    orientations unit quaternions, tau_d positive (a tampered file would otherwise plan a
+    motion metres off, or divide by zero)."""
+    def bad(what):
+        raise ModelFileError(f"{source}: {what}; refit the model (cdmp fit) rather than editing it")
+    if not (np.isfinite(m.tau_d) and m.tau_d > 0):
+        bad(f"tau_d must be > 0 s, got {m.tau_d}")
+    if not (m.widths > 0).all():
+        bad("widths must all be > 0")
+    c = m.centers
+    if not ((c > 0).all() and (c <= 1.0 + 1e-12).all() and (np.diff(c) < 0).all()):
+        bad("centers must be phases in (0, 1], strictly decreasing")
+    masks = [("mask_position", m.mask_position)]
+    if m.has_orientation:
+        masks.append(("mask_orientation", m.mask_orientation))
+        for name, q in (("start_orientation", m.start_orientation), ("goal_orientation", m.goal_orientation)):
+            if abs(float(np.linalg.norm(q)) - 1.0) > UNIT_TOL:
+                bad(f"{name} must be a unit quaternion [w, x, y, z]")
+    for name, mk in masks:
+        if not np.isin(mk, (0.0, 1.0)).all():
+            bad(f"{name} must hold only 0 and 1 (whether an axis is spatially scaled), got {mk.tolist()}")
 
 
 def _checked(source, key, value, shape):

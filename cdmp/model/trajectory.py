@@ -12,7 +12,7 @@ from .. import quaternion as Q
 from ..errors import InvalidInputError
 from ..io import MiB, PathLike, atomic_write_text, read_text
 
-__all__ = ["Trajectory", "CSV_COLUMNS", "MAX_CSV_ROWS"]
+__all__ = ["Trajectory", "CSV_COLUMNS", "MAX_CSV_ROWS", "TRAJECTORY_MARKER"]
 
 #: Field -> CSV columns, in file order (after ``t``).
 CSV_COLUMNS = {
@@ -23,6 +23,8 @@ CSV_COLUMNS = {
     "goal_orientation": ["gqw", "gqx", "gqy", "gqz"],
 }
 _ORI_FIELDS = ("orientation", "angular_velocity", "angular_acceleration", "goal_orientation")
+#: The start of the header of every trajectory file written by :meth:`Trajectory.to_csv`.
+TRAJECTORY_MARKER = b"t,x,y,z,vx,vy,vz,"
 #: Trajectory files with more rows than this are rejected (20 min at 1 kHz).
 MAX_CSV_ROWS = 1_200_000
 MAX_CSV_BYTES = 512 * MiB
