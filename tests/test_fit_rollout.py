@@ -392,6 +392,11 @@ def test_size_caps_give_clear_errors():
 
 
 def test_too_few_samples_for_the_basis():
-    demo = fig4_demo()
+    full = fig4_demo()
+    demo = cdmp.Demonstration(full.t[::8], full.position[::8],
+                              None if full.orientation is None else full.orientation[::8])
+    assert demo.n_samples + 1 <= cdmp.model.params.MAX_BASIS
     with pytest.raises(cdmp.InvalidParameterError, match="cannot determine"):
         cdmp.fit(demo, n_basis=demo.n_samples + 1)
+    with pytest.raises(cdmp.InvalidParameterError, match="<= 200"):
+        cdmp.fit(full, n_basis=cdmp.model.params.MAX_BASIS + 1)
