@@ -57,7 +57,7 @@ def _basis_parts(x, c, h, kind):
     # Normalised: shifting every exponent by the smallest one cancels in the ratio, so
     # this is the same function; the largest term is exactly 1, so nothing underflows
     # late in the phase (x below the last centre) and the compiled code may drop terms
-    # below exp(-40) relative to it (see cdmp.compiled) without changing the result.
+    # below exp(-40) relative to it (see cdmp.model.compiled) without changing the result.
     psi = ca.exp(ca.mmin(a) - a)
     return psi, x / ca.sum1(psi)
 
