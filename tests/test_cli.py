@@ -460,7 +460,7 @@ def test_nominal_check_needs_problem_or_trajectory():
         report.nominal_rollout_check(model, problem.make_limits())
 
 
-def test_nominal_check_margin_is_bound_minus_peak():
+def test_nominal_check_margin_is_relative_like_the_certificate():
     problem = builtin_problem("paper_fig7", ["task.dt=0.002"])
     model = cdmp.fit(problem.load_demonstration(), **problem.dmp_params())
     limits = cdmp.Limits(linear_velocity=0.2, angular_velocity=1.0, linear_acceleration=5.0)
@@ -468,7 +468,7 @@ def test_nominal_check_margin_is_bound_minus_peak():
     c = report.nominal_rollout_check(model, limits, trajectory=traj)
     assert c["method"] == "nominal-rollout-check" and c["envelope_checked"] is False
     assert c["peak"]["linear_velocity"] == pytest.approx(traj.speed.max())
-    assert c["margin"]["linear_velocity"] == pytest.approx(0.2 - traj.speed.max())
+    assert c["margin"]["linear_velocity"] == pytest.approx(1.0 - traj.speed.max() / 0.2)
     assert c["peak"]["linear_acceleration"] == pytest.approx(np.linalg.norm(traj.acceleration, axis=1).max())
     assert c["holds"] is False and traj.speed.max() > 0.2       # this bound is broken
     m = report.trajectory_metrics(traj, limits)

@@ -54,8 +54,8 @@ def nominal_rollout_check(model: CompositeDMP, limits: Limits, envelope: Envelop
 
     Returns
     -------
-    dict with ``holds`` (bool), ``method``, ``peak`` and ``margin`` (bound - peak, keyed by limit
-    name), ``bounds``, ``envelope_checked``, ``note``.
+    dict with ``holds`` (bool), ``method``, ``peak`` and ``margin`` (``1 - peak/limit`` as in
+    :class:`cdmp.Certificate`, keyed by limit name), ``bounds``, ``envelope_checked``, ``note``.
     """
     if trajectory is None:
         if problem is None:
@@ -65,9 +65,9 @@ def nominal_rollout_check(model: CompositeDMP, limits: Limits, envelope: Envelop
     peak, margin = {}, {}
     for name, (bound, s) in limit_series(trajectory, limits).items():
         peak[name] = float(np.max(s))
-        margin[name] = float(bound - peak[name])
+        margin[name] = float(1.0 - peak[name] / bound)
     bounds = limits.to_dict()
-    return {"holds": all(m >= -LIMIT_TOLERANCE * bounds[k] for k, m in margin.items()),
+    return {"holds": all(m >= -LIMIT_TOLERANCE for m in margin.values()),
             "method": "nominal-rollout-check", "peak": peak, "margin": margin,
             "bounds": bounds, "envelope_checked": False,
             "note": "placeholder verdict: only the nominal plan of [task] was checked, at its "
