@@ -36,13 +36,13 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import CdmpError, InvalidParameterError, OutputError
+from ..errors import CdmpError, InvalidParameterError, OutputError, ProblemError
 from ..io import atomic_write_json, jsonable
-from .problem import problem_from_dict
+from .problem import apply_overrides, problem_from_dict
 from .report import solve
 
-__all__ = ["run", "run_job", "jobs_from", "job_id", "read_results", "summarize", "local_client",
-           "RESULTS_FILE", "SUMMARY_FILE", "SUMMARY_METRICS"]
+__all__ = ["run", "run_job", "jobs_from", "parse_sweep", "job_problem_dict", "job_id", "read_results",
+           "summarize", "local_client", "RESULTS_FILE", "SUMMARY_FILE", "SUMMARY_METRICS"]
 
 RESULTS_FILE = "results.jsonl"
 SUMMARY_FILE = "summary.json"
@@ -122,6 +122,29 @@ def jobs_from(template: Mapping, demo_files: Iterable[str], sweeps: Mapping[str,
             job = {"demo": demo, "set": sets}
             jobs.append({"id": job_id(job), **job})
     return jobs
+
+
+def parse_sweep(item: str) -> tuple[str, list]:
+    """``"SECTION.KEY=V1,V2,..."`` as ``(key, [v1, v2, ...])``; values are TOML literals (parsed as by
+    :func:`cdmp.app.problem.apply_overrides`; bare words are strings),
+    e.g. ``task.goal_position=[0.5,0,0.2],[0.6,0,0.2]``.
+
+    Raises
+    ------
+    ProblemError : no ``=``, a key that is not SECTION.KEY, or no value.
+    """
+    key, eq, values = (s.strip() for s in item.partition("="))
+    parts = key.split(".")
+    if not eq or len(parts) != 2 or not all(parts) or not values:
+        raise ProblemError(f"--sweep {item!r}: expected SECTION.KEY=V1,V2,... (TOML values), e.g. "
+                           "task.time_scale=1.0,1.5")
+    try:
+        whole = apply_overrides({}, [f"{key}=[{values}]"], "--sweep")[parts[0]][parts[1]]
+    except ProblemError:
+        whole = None
+    if isinstance(whole, list) and whole:
+        return key, whole
+    return key, [apply_overrides({}, [f"{key}={v}"], "--sweep")[parts[0]][parts[1]] for v in values.split(",")]
 
 
 def job_problem_dict(template: Mapping, job: Mapping) -> dict:
@@ -270,7 +293,7 @@ def _run_serial(runner: Runner, jobs: list[dict], args: tuple, emit: Callable[[d
 
 
 def _run_dask(client: Any, runner: Runner, jobs: list[dict], args: tuple, emit: Callable[[dict], None]) -> None:
-    from distributed import as_completed   # lazily: `import cdmp` and the CLI never load Dask
+    from distributed import as_completed  # lazily: `import cdmp` and the CLI never load Dask
 
     template = client.scatter([args[0]], broadcast=True)[0] if jobs else args[0]
     futures = {client.submit(runner, template, job, *args[1:], retries=RETRIES, pure=False): job for job in jobs}

@@ -32,12 +32,20 @@ from ..errors import CdmpError, ProblemError
 from ..io import atomic_write_json, check_output_file, jsonable
 from ..model.primitive import MODEL_MARKER, CompositeDMP
 from ..model.trajectory import TRAJECTORY_MARKER, Trajectory
-from .builtin import PROBLEMS
+from . import batch
+from .builtin import DEFAULT_PROBLEM, PROBLEMS, problem_dict
 from .certify_stage import certify_stage
 from .fit_stage import fit_stage
 from .plan_stage import plan_stage
 from .plot import save_report_figures
-from .problem import Problem, apply_overrides, builtin_problem, load_problem, problem_from_dict
+from .problem import (
+    Problem,
+    apply_overrides,
+    builtin_problem,
+    load_problem,
+    problem_from_dict,
+    read_problem_data,
+)
 from .report import solve
 from .schema import ORIENTATION_TASK_FIELDS
 
@@ -55,6 +63,7 @@ examples:
   cdmp certify model.json P.toml --out certificate.json
   cdmp plot trajectory.csv --problem P.toml --out figures/
   cdmp check P.toml
+  cdmp batch P.toml --demos data/*.npy --out out/batch --sweep task.time_scale=1.0,1.5
 
 exit status: 0 ok, 1 bad input or infeasible (and, with --strict, a failed check),
 2 usage, 3 internal error (rerun with --debug for the traceback).
@@ -269,6 +278,58 @@ def cmd_check(args: argparse.Namespace, out: _Out) -> None:
                [f"{problem.source}: ok ({demo!r})"])
 
 
+def _batch_template(args) -> tuple[dict, str | None, str]:
+    """The template of ``batch`` (a file or a built-in problem, with ``--set``), validated as is."""
+    if args.problem and args.builtin:
+        raise _Usage("give a PROBLEM file or --builtin, not both")
+    if args.problem:
+        data, base, src = read_problem_data(args.problem), os.path.dirname(os.path.abspath(args.problem)), args.problem
+    else:
+        name = args.builtin or DEFAULT_PROBLEM
+        data, base, src = problem_dict(name), None, f"builtin:{name}"
+    data = apply_overrides(data, args.set, src)
+    problem_from_dict(data, source=src, base_dir=base)
+    return data, base, src
+
+
+def _batch_lines(summary: dict, out_dir: str) -> list[str]:
+    lines = [f"batch: {summary['jobs']} job(s), {summary['done']} done, {summary['failed']} failed, "
+             f"{summary['skipped']} skipped (already in results.jsonl)",
+             f"  {'figure':32s} {'median':>12s} {'worst':>12s}"]
+    for key, m in summary["metrics"].items():
+        lines.append(f"  {key:32s} {_fmt(m['median'], digits=4):>12s} {_fmt(m['worst'], digits=4):>12s}")
+    share = summary["certificate_holds"]
+    lines.append(f"  {'certificate.holds (share)':32s} {_fmt(share, digits=4):>12s}")
+    lines.append(f"  wrote    {os.path.join(out_dir, batch.RESULTS_FILE)} and {batch.SUMMARY_FILE}")
+    return lines
+
+
+def cmd_batch(args: argparse.Namespace, out: _Out) -> None:
+    template, base, src = _batch_template(args)
+    sweeps = dict(batch.parse_sweep(item) for item in args.sweep or ())
+    for key, values in sweeps.items():             # a bad swept key or value: exit 1 before any job
+        for v in values:
+            problem_from_dict(batch.job_problem_dict(template, {"set": {key: v}}), source=f"--sweep {key}",
+                              base_dir=base)
+    jobs = batch.jobs_from(template, args.demos, sweeps)
+    if args.workers is not None and args.workers < 0:
+        raise _Usage(f"--workers: must be >= 0, got {args.workers}")
+    kw = dict(out_dir=args.out, resume=args.resume, figures=args.figures, progress=out.progress,
+              base_dir=base, source=src)
+    out.progress(f"{len(jobs)} job(s)")
+    if args.workers == 0:
+        rows = batch.run(template, jobs, None, **kw)
+    else:
+        with batch.local_client(args.workers, args.scheduler) as client:
+            out.progress(f"Dask: {len(client.scheduler_info().get('workers', {}))} worker(s) at "
+                         f"{client.scheduler.address}")
+            rows = batch.run(template, jobs, client, **kw)
+    with open(os.path.join(args.out, batch.SUMMARY_FILE)) as f:
+        summary = json.load(f)
+    out.result({"results": os.path.join(args.out, batch.RESULTS_FILE), "summary": summary,
+                "rows": len(rows)}, _batch_lines(summary, args.out))
+
+
 # =========================================================================== parser
 def _common_options() -> argparse.ArgumentParser:
     """``--quiet``, ``--json``, ``--debug``: accepted before and after the command."""
@@ -347,12 +408,28 @@ def _add_commands(sub, common: argparse.ArgumentParser) -> None:
     sp.add_argument("--problem", metavar="PROBLEM", help="problem file: adds its limits and demonstration")
     sp.add_argument("--out", "-o", metavar="DIR", help="output folder (default: figures)")
 
+    sp = add("batch", "run fit -> plan -> certify over many demonstrations and swept keys (Dask)",
+             cmd_batch, epilog="Writes DIR/results.jsonl (one JSON line per job) and DIR/summary.json; "
+                               "see docs/batch.md.")
+    _problem_args(sp)
+    sp.add_argument("--demos", nargs="+", required=True, metavar="FILE",
+                    help="demonstrations: .csv, .npz, .npy (every demo of it), lasa:NAME[:INDEX]")
+    sp.add_argument("--out", "-o", required=True, metavar="DIR", help="output folder")
+    g = sp.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, metavar="N",
+                   help="local Dask worker processes (default: the cores; 0: serially in this process)")
+    g.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. tcp://host:8786")
+    sp.add_argument("--sweep", action="append", metavar="SECTION.KEY=V1,V2,...",
+                    help="values of a key (TOML), one job per combination; repeatable")
+    sp.add_argument("--resume", action="store_true", help="skip the jobs already in DIR/results.jsonl")
+    sp.add_argument("--figures", action="store_true", help="also write each job's figures into DIR/jobs/ID")
+
     sp = add("check", "validate a problem file and its demonstration without solving", cmd_check)
     _problem_args(sp)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The ``cdmp`` argument parser (commands ``solve, fit, plan, certify, plot, check``)."""
+    """The ``cdmp`` argument parser (commands ``solve, fit, plan, certify, plot, check, batch``)."""
     common = _common_options()
     p = argparse.ArgumentParser(
         prog="cdmp", parents=[common], formatter_class=argparse.RawDescriptionHelpFormatter,
