@@ -295,8 +295,9 @@ def _run_serial(runner: Runner, jobs: list[dict], args: tuple, emit: Callable[[d
 def _run_dask(client: Any, runner: Runner, jobs: list[dict], args: tuple, emit: Callable[[dict], None]) -> None:
     from distributed import as_completed  # lazily: `import cdmp` and the CLI never load Dask
 
-    template = client.scatter([args[0]], broadcast=True)[0] if jobs else args[0]
-    futures = {client.submit(runner, template, job, *args[1:], retries=RETRIES, pure=False): job for job in jobs}
+    # the template travels inside every task (a few hundred bytes), not scattered: a scattered copy can be
+    # lost with the workers holding it, and a hashed scatter key is shared (and released) between batches
+    futures = {client.submit(runner, args[0], job, *args[1:], retries=RETRIES, pure=False): job for job in jobs}
     for fut in as_completed(futures):
         try:
             row = fut.result()
