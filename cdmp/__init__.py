@@ -46,7 +46,8 @@ _LAZY = {
     "execute": ".online.execution", "plot_execution": ".app.plot",
 }
 #: subpackages and modules reachable as attributes (``cdmp.quaternion.multiply``, ``cdmp.app``)
-_MODULES = {"quaternion": ".quaternion", "model": ".model", "fitting": ".fitting", "online": ".online",
+_MODULES = {"quaternion": ".quaternion", "batch": ".app.batch", "model": ".model", "fitting": ".fitting",
+            "online": ".online",
             "verification": ".verification", "app": ".app", "io": ".io", "validate": ".validate",
             "choices": ".choices", "errors": ".errors", "limits": ".limits",
             "demonstration": ".demonstration"}

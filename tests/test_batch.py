@@ -186,3 +186,11 @@ def test_cli_import_loads_no_dask():
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_batch_is_reachable_as_cdmp_batch():
+    """DESIGN §3 names the API ``cdmp.batch.run`` (dask is imported only when a client is used:
+    test_cli_import_loads_no_dask)."""
+    import cdmp
+    from cdmp.app import batch
+    assert cdmp.batch is batch and cdmp.batch.run is batch.run
