@@ -173,8 +173,8 @@ def test_portable_and_native_builds_are_cached_apart(tmp_path, monkeypatch):
     assert np.isclose(a(0.7)[0].item(), b(0.7)[0].item(), rtol=1e-15)
 
 
-def test_broken_compiler_falls_back_to_interpreted_with_one_warning(tmp_path, monkeypatch):
-    from cdmp.errors import CdmpWarning
+def _use_broken_compiler(tmp_path, monkeypatch):
+    """CC is a compiler that always fails (saying 'cc: internal error'); a fresh cache."""
     from cdmp.model import compiled
     cc = tmp_path / "broken-cc"
     cc.write_text("#!/bin/sh\necho 'cc: internal error' >&2\nexit 1\n")
@@ -182,6 +182,11 @@ def test_broken_compiler_falls_back_to_interpreted_with_one_warning(tmp_path, mo
     monkeypatch.setenv("CC", str(cc))
     monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path / "cache"))
     compiled.forget_loaded()
+
+
+def test_broken_compiler_falls_back_to_interpreted_with_one_warning(tmp_path, monkeypatch):
+    from cdmp.errors import CdmpWarning
+    _use_broken_compiler(tmp_path, monkeypatch)
     with pytest.warns(CdmpWarning, match="interpreted"):
         cf = compile_function(_tiny_function("broken"))
     assert cf.backend == "interpreted"
@@ -194,15 +199,10 @@ def test_forced_compilation_raises_compilation_error(tmp_path, monkeypatch):
     import casadi as ca
 
     from cdmp.model import compiled
-    cc = tmp_path / "cc"
-    cc.write_text("#!/bin/sh\necho broken >&2\nexit 1\n")
-    cc.chmod(0o755)
-    monkeypatch.setenv("CC", str(cc))
-    monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path / "cache"))
-    compiled.forget_loaded()
+    _use_broken_compiler(tmp_path, monkeypatch)
     x = ca.SX.sym("x")
     fn = ca.Function("cdmp_forced_test", [x], [x * 3.0])
-    with pytest.raises(cdmp.CompilationError, match="broken"):
+    with pytest.raises(cdmp.CompilationError, match="internal error"):
         compiled.compile_function(fn, compile=True)
     f = compiled.compile_function(fn, compile=False)
     assert f.backend == "interpreted" and f(2.0)[0].item() == 6.0
