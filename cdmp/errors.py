@@ -22,6 +22,7 @@ __all__ = [
     "EvaluationError",
     "OutputError",
     "CdmpWarning",
+    "one_line",
 ]
 
 
@@ -98,3 +99,8 @@ class OutputError(CdmpError, OSError):
 
 class CdmpWarning(UserWarning):
     """Something was repaired (e.g. quaternion sign flips); the message says what and how often."""
+
+
+def one_line(msg: object) -> str:
+    """``msg`` as one line (white space folded): the form of every message cdmp prints."""
+    return " ".join(str(msg).split()) or "(no message)"

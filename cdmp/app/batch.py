@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import CdmpError, InvalidParameterError, OutputError, ProblemError
+from ..errors import CdmpError, InvalidParameterError, OutputError, ProblemError, one_line
 from ..io import atomic_write_json, jsonable
 from .problem import apply_overrides, problem_from_dict
 from .report import solve
@@ -61,9 +61,6 @@ _PROGRESS_EVERY = 1.0
 
 Runner = Callable[..., dict]
 
-
-def _one_line(msg: Any) -> str:
-    return " ".join(str(msg).split()) or "(no message)"
 
 
 # =========================================================================== jobs
@@ -189,7 +186,7 @@ def run_job(template: Mapping, job: Mapping, base_dir: str | None = None, figure
         report = solve(problem, out, plots=figures_dir is not None)
         row.update(jsonable({k: report[k] for k in ("fit", "plan", "certificate")}))
     except CdmpError as e:
-        row["error"] = _one_line(e)
+        row["error"] = one_line(e)
     row["seconds"] = time.perf_counter() - t0
     return row
 
@@ -280,7 +277,7 @@ class _Progress:
 
 def _failed_row(job: Mapping, exc: BaseException) -> dict:
     return {"id": job["id"], "demo": jsonable(job.get("demo")), "set": jsonable(job.get("set") or {}),
-            "error": _one_line(f"internal error: {type(exc).__name__}: {exc}")}
+            "error": one_line(f"internal error: {type(exc).__name__}: {exc}")}
 
 
 def _run_serial(runner: Runner, jobs: list[dict], args: tuple, emit: Callable[[dict], None]) -> None:

@@ -29,7 +29,7 @@ from ..model.trajectory import Trajectory
 from ..verification.certify import certify
 from .metrics import LIMIT_TOLERANCE, limit_series
 from .plan_stage import rollout_planner
-from .problem import Problem
+from .problem import Problem, no_progress
 
 __all__ = ["certify_stage", "library_certifier", "nominal_rollout_check", "certificate_section",
            "task_envelope", "CertifierFunction"]
@@ -39,9 +39,6 @@ CertifierFunction = Callable[..., Any]
 #: Filters under which the executed motion is bounded by construction.
 _FILTERED = ("qp", "temporal")
 
-
-def _noop(_msg: str) -> None:
-    pass
 
 
 def nominal_rollout_check(model: CompositeDMP, limits: Limits, envelope: Envelope | None = None, *,
@@ -133,7 +130,7 @@ def library_certifier(model: CompositeDMP, limits: Limits, envelope: Envelope | 
 
 def certify_stage(model: CompositeDMP, problem: Problem, limits: Limits, envelope: Envelope | None,
                   trajectory: Trajectory | None, certifier: CertifierFunction | None = None,
-                  progress: Callable[[str], None] = _noop) -> dict:
+                  progress: Callable[[str], None] = no_progress) -> dict:
     """Run the certifier (default :func:`library_certifier`); returns the ``certificate`` section
     (``holds, method, margin, ...`` and ``seconds``)."""
     certifier = certifier or library_certifier

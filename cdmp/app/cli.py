@@ -28,7 +28,7 @@ import warnings
 from collections.abc import Sequence
 
 from .. import __version__
-from ..errors import CdmpError, ProblemError
+from ..errors import CdmpError, ProblemError, one_line
 from ..io import atomic_write_json, check_output_file, jsonable
 from ..model.primitive import MODEL_MARKER, CompositeDMP
 from ..model.trajectory import TRAJECTORY_MARKER, Trajectory
@@ -442,9 +442,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # =========================================================================== running
-def _one_line(msg) -> str:
-    return " ".join(str(msg).split()) or "(no message)"
-
 
 def _run(args: argparse.Namespace, out: _Out) -> int:
     """Run the command of ``args``; map its outcome to an exit status with a one-line message."""
@@ -452,12 +449,12 @@ def _run(args: argparse.Namespace, out: _Out) -> int:
 
     def show_warning(message, category, filename, lineno, file=None, line=None):
         if not out.quiet:
-            print(f"cdmp: warning: {_one_line(message)}", file=sys.stderr)
+            print(f"cdmp: warning: {one_line(message)}", file=sys.stderr)
 
     def fail(code, msg):
         if debug:
             traceback.print_exc()
-        print(f"cdmp: error: {_one_line(msg)}", file=sys.stderr)
+        print(f"cdmp: error: {one_line(msg)}", file=sys.stderr)
         return code
 
     with warnings.catch_warnings():

@@ -9,17 +9,14 @@ from ..demonstration import Demonstration
 from ..fitting.fit import fit
 from ..model.primitive import CompositeDMP
 from .metrics import reproduction_error
-from .problem import Problem
+from .problem import Problem, no_progress
 
 __all__ = ["fit_stage"]
 
 
-def _noop(_msg: str) -> None:
-    pass
-
 
 def fit_stage(problem: Problem, demo: Demonstration,
-              progress: Callable[[str], None] = _noop) -> tuple[CompositeDMP, dict]:
+              progress: Callable[[str], None] = no_progress) -> tuple[CompositeDMP, dict]:
     """Fit the model of ``[dmp]`` / ``[fit]`` to ``demo``.
 
     The ``nlp`` method gets the problem's limits, envelope and time scale (the limits hold

@@ -26,7 +26,7 @@ from ..model.primitive import CompositeDMP
 from ..model.trajectory import Trajectory
 from ..online.planner import Planner
 from .metrics import trajectory_metrics
-from .problem import Problem
+from .problem import Problem, no_progress
 
 __all__ = ["plan_stage", "planner_planner", "rollout_planner", "planner_method", "goal_schedule",
            "PlannerFunction"]
@@ -34,9 +34,6 @@ __all__ = ["plan_stage", "planner_planner", "rollout_planner", "planner_method",
 #: ``planner(model, problem, limits) -> Trajectory``.
 PlannerFunction = Callable[..., Trajectory]
 
-
-def _noop(_msg: str) -> None:
-    pass
 
 
 def rollout_planner(model: CompositeDMP, problem: Problem, limits: Limits) -> Trajectory:
@@ -132,7 +129,7 @@ def planner_method(planner: PlannerFunction) -> str:
 
 
 def plan_stage(model: CompositeDMP, problem: Problem, limits: Limits, planner: PlannerFunction | None = None,
-               progress: Callable[[str], None] = _noop) -> tuple[Trajectory, dict]:
+               progress: Callable[[str], None] = no_progress) -> tuple[Trajectory, dict]:
     """Plan ``[task]`` and measure the result.
 
     Parameters

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..demonstration import Demonstration
-from ..errors import CdmpError, ProblemError
+from ..errors import CdmpError, ProblemError, one_line
 from ..io import DATA_VARIABLE, MiB, data_dir, read_text
 from ..limits import Envelope, Limits
 from ..model.primitive import CompositeDMP
@@ -42,7 +42,8 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 __all__ = ["Problem", "load_problem", "read_problem_data", "apply_overrides", "problem_from_dict",
-           "builtin_problem", "resolve_path", "SCHEMA", "MAX_PROBLEM_BYTES", "QUATERNION_TOLERANCE"]
+           "builtin_problem", "resolve_path", "no_progress", "parse_toml", "SCHEMA", "MAX_PROBLEM_BYTES",
+           "QUATERNION_TOLERANCE"]
 
 #: Problem files larger than this are rejected (they are a few hundred bytes normally).
 MAX_PROBLEM_BYTES = MiB
@@ -58,8 +59,8 @@ def _nearest(key: str, valid: Iterable[str]) -> str:
     return f"; valid: {', '.join(sorted(valid))}"
 
 
-def _one_line(s: str) -> str:
-    return " ".join(str(s).split())
+def no_progress(_msg: str) -> None:
+    """The default progress callback of the stages: says nothing."""
 
 
 # =========================================================================== the problem
@@ -91,7 +92,7 @@ class Problem:
     # ------------------------------------------------------------------ errors
     def error(self, field_name: str, message: str) -> ProblemError:
         """A :class:`ProblemError` ``"<source>: <field>: <message>"`` (one line)."""
-        return ProblemError(_one_line(f"{self.source}: {field_name}: {message}"))
+        return ProblemError(one_line(f"{self.source}: {field_name}: {message}"))
 
     # ------------------------------------------------------------------ derived objects
     def load_demonstration(self) -> Demonstration:
@@ -207,7 +208,7 @@ class _Checker:
         self.source = source
 
     def __call__(self, fld: str, msg: str) -> ProblemError:
-        return ProblemError(_one_line(f"{self.source}: {fld}: {msg}"))
+        return ProblemError(one_line(f"{self.source}: {fld}: {msg}"))
 
     def value(self, fld: str, validator, v):
         try:
@@ -346,7 +347,7 @@ def read_problem_data(path: str | os.PathLike) -> dict:
     try:
         text = read_text(path, MAX_PROBLEM_BYTES, "problem file", ProblemError)
     except ProblemError as e:
-        raise ProblemError(_one_line(str(e))) from None
+        raise ProblemError(one_line(str(e))) from None
     return parse_toml(text, path)
 
 
@@ -360,11 +361,11 @@ def parse_toml(text: str, source: str) -> dict:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ProblemError(_one_line(f"{source}: not valid TOML: {e}")) from None
+        raise ProblemError(one_line(f"{source}: not valid TOML: {e}")) from None
     except RecursionError:
         raise ProblemError(f"{source}: tables or arrays nested too deeply (at most {MAX_TOML_DEPTH})") from None
     except ValueError as e:                  # e.g. an integer of more than 4300 digits
-        raise ProblemError(_one_line(f"{source}: a value cannot be read: {e}")) from None
+        raise ProblemError(one_line(f"{source}: a value cannot be read: {e}")) from None
     if _depth(data) > MAX_TOML_DEPTH:
         raise ProblemError(f"{source}: tables or arrays nested too deeply (at most {MAX_TOML_DEPTH})")
     return data

@@ -54,7 +54,7 @@ from .metrics import (
 )
 from .plan_stage import PlannerFunction, plan_stage, planner_planner, rollout_planner
 from .plot import plot_execution, save_report_figures
-from .problem import Problem
+from .problem import Problem, no_progress
 from .robot_stage import load_robot, robot_stage
 
 __all__ = ["solve", "write_report", "fit_stage", "plan_stage", "certify_stage", "robot_stage", "load_robot",
@@ -62,9 +62,6 @@ __all__ = ["solve", "write_report", "fit_stage", "plan_stage", "certify_stage", 
            "certificate_section", "trajectory_metrics", "reproduction_error",
            "GOAL_POSITION_TOLERANCE", "GOAL_ORIENTATION_TOLERANCE", "LIMIT_TOLERANCE"]
 
-
-def _noop(_msg: str) -> None:
-    pass
 
 
 def _write_files(report: dict, out_dir: str, problem: Problem, model: CompositeDMP, traj: Trajectory,
@@ -90,7 +87,7 @@ def _write_files(report: dict, out_dir: str, problem: Problem, model: CompositeD
 
 def solve(problem: Problem, out_dir: str | os.PathLike | None = None, *, plots: bool = True,
           planner: PlannerFunction | None = None, certifier: CertifierFunction | None = None,
-          progress: Callable[[str], None] = _noop, save_model: bool = True,
+          progress: Callable[[str], None] = no_progress, save_model: bool = True,
           save_trajectory: bool = False) -> dict:
     """Fit, plan and certify ``problem``; write ``report.json`` and figures into ``out_dir``.
 

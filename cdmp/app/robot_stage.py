@@ -14,13 +14,10 @@ from ..limits import Limits
 from ..model.trajectory import Trajectory
 from ..online.execution import ExecutionReport, execute
 from ..online.robot import Robot, place_demonstration
-from .problem import Problem
+from .problem import Problem, no_progress
 
 __all__ = ["load_robot", "robot_stage"]
 
-
-def _noop(_msg: str) -> None:
-    pass
 
 
 def load_robot(problem: Problem, demo: Demonstration) -> tuple[Robot, Demonstration]:
@@ -44,7 +41,7 @@ def load_robot(problem: Problem, demo: Demonstration) -> tuple[Robot, Demonstrat
 
 
 def robot_stage(robot: Robot, problem: Problem, traj: Trajectory, limits: Limits,
-                progress: Callable[[str], None] = _noop) -> tuple[ExecutionReport, dict]:
+                progress: Callable[[str], None] = no_progress) -> tuple[ExecutionReport, dict]:
     """Execute the planned reference on the arm (joint-space QP filter, kinematic simulation).
 
     Returns the :class:`cdmp.ExecutionReport` and the report's ``robot`` section
