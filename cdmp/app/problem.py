@@ -355,13 +355,18 @@ def read_problem_data(path: str | os.PathLike) -> dict:
 MAX_TOML_DEPTH = 8
 
 
+class TomlSyntaxError(ProblemError):
+    """The text is not TOML (as opposed to TOML that is too deep or holds an unreadable value)."""
+
+
 def parse_toml(text: str, source: str) -> dict:
     """``text`` parsed as TOML, nested at most :data:`MAX_TOML_DEPTH` deep; ProblemError otherwise
-    (also for integers too long to convert and nesting too deep for the parser itself)."""
+    (:class:`TomlSyntaxError` for text that is not TOML; also for integers too long to convert and
+    nesting too deep for the parser itself)."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ProblemError(one_line(f"{source}: not valid TOML: {e}")) from None
+        raise TomlSyntaxError(one_line(f"{source}: not valid TOML: {e}")) from None
     except RecursionError:
         raise ProblemError(f"{source}: tables or arrays nested too deeply (at most {MAX_TOML_DEPTH})") from None
     except ValueError as e:                  # e.g. an integer of more than 4300 digits
@@ -399,13 +404,9 @@ def apply_overrides(data: dict, overrides: Sequence[str] | None, source: str = "
         if len(parts) != 2 or not all(parts):
             raise ProblemError(f"--set {item!r}: the key must be SECTION.KEY, e.g. task.dt")
         try:
-            tomllib.loads(f"v = {value}")
-        except tomllib.TOMLDecodeError:
-            v = value  # a bare word: a string
-        except (RecursionError, ValueError):
-            v = parse_toml(f"v = {value}", f"--set {key}")["v"]          # raises, naming the key
-        else:
             v = parse_toml(f"v = {value}", f"--set {key}")["v"]
+        except TomlSyntaxError:
+            v = value  # a bare word: a string (too deep or unreadable values still raise)
         sec = data.setdefault(parts[0], {})
         if not isinstance(sec, dict):
             raise ProblemError(f"{source}: {parts[0]}: is not a section")
