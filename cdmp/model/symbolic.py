@@ -89,7 +89,6 @@ class SymbolicModel:
     """CasADi functions derived from the one model (see module docstring)."""
 
     structure: Structure
-    layout: ParamLayout
     basis: ca.Function          # (x, P) -> phi (N,)
     scaling: ca.Function        # (u, P) -> S_p (3x3), S_o (3x3)      [at run time]
     scaling_demo: ca.Function   # (P) -> S_pd, S_od                    [at fit time]
@@ -100,6 +99,11 @@ class SymbolicModel:
     sync_state: ca.Function     # (s, pose, twist, u, P) -> s     keeps x and tau, sets e, z
     tau_a: ca.Function          # (u, P) -> (tau_a, tau_a_dot)
     goal_at: ca.Function        # (u, h) -> u extrapolated h s ahead at its stated velocity
+
+    @property
+    def layout(self) -> ParamLayout:
+        """The parameter layout (``structure.params``)."""
+        return self.structure.params
 
     def basis_chunk(self, K: int) -> ca.Function:
         """``basis`` mapped over ``K`` phases: (x (1 x K), P) -> Phi (N x K)."""
@@ -354,5 +358,5 @@ def build(st: Structure) -> SymbolicModel:
     f_goal_at = ca.Function("cdmp_goal_at", [u, h], [eq.goal_at(u, h)])
     f_step = _rk4_step(eq, f_deriv, f_output)
     f_sync, f_init = _kinematic_state_functions(eq)
-    return SymbolicModel(st, st.params, f_basis, f_scaling, f_scaling_demo, f_deriv, f_output, f_step,
+    return SymbolicModel(st, f_basis, f_scaling, f_scaling_demo, f_deriv, f_output, f_step,
                          f_init, f_sync, f_tau_a, f_goal_at)
