@@ -38,7 +38,7 @@ import numpy.typing as npt
 
 from . import quaternion as Q
 from .errors import CdmpWarning, InvalidDemonstrationError
-from .io import MiB, PathLike, atomic_write_text, read_text
+from .io import MiB, PathLike, atomic_write_text, read_bytes, read_text
 from .validate import number
 
 __all__ = [
@@ -410,13 +410,7 @@ _MAGIC = {"npy": (b"\x93NUMPY",), "npz": (b"PK\x03\x04", b"PK\x05\x06")}
 
 def _expect_kind(path: PathLike, kind: str) -> None:
     """Refuse a file whose content is not ``kind`` (``.npy`` or ``.npz``), whatever its name says."""
-    try:
-        with open(os.fspath(path), "rb") as f:
-            head = f.read(8)
-    except FileNotFoundError:
-        raise InvalidDemonstrationError(f"{path}: no such file") from None
-    except OSError as e:
-        raise InvalidDemonstrationError(f"{path}: cannot read: {e.strerror or e}") from None
+    head = read_bytes(path, 8, f".{kind} file", InvalidDemonstrationError, head=True)
     if head.startswith(_MAGIC[kind]):
         return
     other = next((k for k, m in _MAGIC.items() if head.startswith(m)), None)

@@ -30,12 +30,14 @@ MiB = 1024 * 1024
 DATA_VARIABLE = "CDMP_DATA"
 
 
-def read_bytes(path: PathLike, limit: int, what: str = "file", error: type[Exception] = CdmpError) -> bytes:
-    """The content of ``path``, at most ``limit`` bytes, or ``error`` naming the file."""
+def read_bytes(path: PathLike, limit: int, what: str = "file", error: type[Exception] = CdmpError,
+               head: bool = False) -> bytes:
+    """The content of ``path``, at most ``limit`` bytes, or ``error`` naming the file; with
+    ``head=True`` its first ``limit`` bytes, whatever its size (to tell a file's kind)."""
     path = os.fspath(path)
     try:
         with open(path, "rb") as f:
-            raw = f.read(limit + 1)
+            raw = f.read(limit if head else limit + 1)
     except FileNotFoundError:
         raise error(f"{path}: no such file (expected a {what})") from None
     except IsADirectoryError:
@@ -161,12 +163,7 @@ def check_output_file(path: PathLike, marker: bytes, what: str) -> None:
     if os.path.isdir(path):
         raise OutputError(f"{path}: is a folder; give a file name for the {what}")
     if os.path.lexists(path):
-        try:
-            with open(path, "rb") as f:
-                head = f.read(4096)
-        except OSError as e:
-            raise OutputError(f"{path}: exists and cannot be read ({e.strerror or e}); not overwritten") from e
-        if marker not in head:
+        if marker not in read_bytes(path, 4096, what, OutputError, head=True):
             raise OutputError(f"{path}: exists and is not a {what}; not overwritten (remove it or "
                               "choose another name)")
 
