@@ -15,7 +15,8 @@ from .infeasible import raise_infeasible
 from .ipopt import ipopt, norm_constraints, position_exprs
 from .problem import Problem, build_problem, check_options
 from .qp import QPInfeasible, solve_position_qp
-from .verify import VERIFY_RTOL, dense_peaks, with_weights
+from .scenarios import describe
+from .verify import VERIFY_RTOL, dense_peaks, probe_envelope, with_weights
 
 __all__ = ["fit_constrained"]
 
@@ -25,7 +26,9 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
                     horizon: float = 1.5, trajectory_weight: float = 0.0, ridge: float | None = None,
                     norm: str = "euclidean", solver: str = "auto", verify_dt: float | None = None,
                     tol: float = 1e-9, max_refinements: int = 4, max_iter: int = 500,
-                    ipopt_options: dict | None = None, margins: dict | None = None, **unknown: object) -> CompositeDMP:
+                    ipopt_options: dict | None = None, margins: dict | None = None, verify_samples: int = 32,
+                    verify_evals: int = 120, seed: int = 0, exchange_rounds: int = 4,
+                    **unknown: object) -> CompositeDMP:
     """Constrained weights for a model fitted by lstsq (``cdmp.fit(..., method="nlp")``).
 
     Parameters
@@ -52,6 +55,12 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
         :func:`~cdmp.fitting.constrained.verify.grid_margins`). A margin that is too small is
         caught by the dense verification, which tightens the bound and re-solves, or raises:
         weights that violate a limit are never returned.
+    verify_samples, verify_evals : with an envelope, the seeded points of the whole envelope
+        the result is checked on, and the rollouts of the compass search from the worst of them
+        (:func:`~cdmp.fitting.constrained.verify.probe_envelope`)
+    seed : seed of that check
+    exchange_rounds : how often a task the check finds over a limit joins the constraint
+        scenarios and the problem is solved again; then :class:`~cdmp.SolverError` names it
 
     Returns
     -------
@@ -69,15 +78,57 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
     lim, time_scale, opts = check_options(
         model, demo, limits, time_scale, envelope, unknown, dt=dt, horizon=horizon, trajectory_weight=trajectory_weight,
         ridge=ridge, norm=norm, solver=solver, verify_dt=verify_dt, tol=tol, max_refinements=max_refinements,
-        max_iter=max_iter, ipopt_options=ipopt_options, margins=margins)
+        max_iter=max_iter, ipopt_options=ipopt_options, margins=margins, verify_samples=verify_samples,
+        verify_evals=verify_evals, seed=seed, exchange_rounds=exchange_rounds)
     prob = build_problem(model, demo, lim, time_scale, envelope, opts)
-    new, peaks, refinements, info_solver, t_solve = _solve_verified(prob)
+    new, peaks, refinements, info_solver, t_solve, probes = _solve_exchanged(prob)
     new.fit_info = _report(prob, new, peaks, refinements, info_solver, t_solve, t_start)
+    new.fit_info["envelope_check"] = probes
     return new
 
 
-def _solve_verified(prob: Problem):
-    """Solve, verify on dense rollouts, tighten the violated bounds and re-solve.
+def _solve_exchanged(prob: Problem):
+    """Solve and verify; then check the whole envelope (:func:`probe_envelope`) and constrain
+    the tasks over a limit too, until none is found (at most ``exchange_rounds`` times).
+
+    Returns what :func:`_solve_verified` does plus the record of the envelope checks.
+    """
+    opts, lim = prob.opts, prob.limits
+    w_start = None
+    t_solve, rounds = 0.0, []
+    for rnd in range(opts.exchange_rounds + 1):
+        new, peaks, refinements, info_solver, ts = _solve_verified(prob, w_start)
+        t_solve += ts
+        if prob.envelope is None:
+            return new, peaks, refinements, info_solver, t_solve, None
+        tp = time.perf_counter()
+        pr = probe_envelope(new, prob.envelope, lim, opts.norm, opts.horizon, opts.dt, opts.verify_dt,
+                            opts.verify_samples, opts.verify_evals, opts.seed + rnd)
+        bad = [(r, sc) for r, sc in zip(pr.ratios, pr.scenarios) if r > 1 + VERIFY_RTOL]
+        rounds.append({"worst_ratio": pr.worst, "violating": len(bad), "sampled": pr.n_sampled,
+                       "searched": pr.n_searched, "rechecked": pr.n_dense,
+                       "seconds": time.perf_counter() - tp})
+        if not bad:
+            return new, peaks, refinements, info_solver, t_solve, {
+                "rounds": rounds, "added_scenarios": len(prob.scenarios) - prob.n_initial,
+                "worst_ratio": pr.worst, "worst_scenario": pr.scenarios[0] if pr.scenarios else None}
+        if rnd == opts.exchange_rounds:
+            r, sc = bad[0]
+            raise SolverError(
+                f"the constrained weights exceed a limit by {100 * (r - 1):.3g} % on a task inside the envelope "
+                f"after {opts.exchange_rounds} rounds of adding such tasks to the constraints ({describe(sc)}); "
+                "raise exchange_rounds, use a finer dt, or narrow the envelope", status="envelope_check_failed")
+        for i, (_, sc) in enumerate(bad[:3]):
+            sc["name"] = f"probe{rnd}.{i}"
+        prob.add_scenarios([sc for _, sc in bad[:3]])
+        w_start = (new.weights_position.ravel().copy(),
+                   new.weights_orientation.ravel().copy() if new.has_orientation else None)
+    raise AssertionError("unreachable")
+
+
+def _solve_verified(prob: Problem, w_start: tuple | None = None):
+    """Solve (from ``w_start = (w_p, w_o)``, default the lstsq weights), verify on dense
+    rollouts, tighten the violated bounds and re-solve.
 
     Returns ``(model, dense peaks per scenario, refinements, solver info, solve seconds)``.
     """
@@ -85,6 +136,8 @@ def _solve_verified(prob: Problem):
     N = model.params.n_basis
     w_p = model.weights_position.ravel().copy()
     w_o = model.weights_orientation.ravel().copy() if model.has_orientation else None
+    if w_start is not None:
+        w_p, w_o = w_start
     info_solver = {}
     t_solve = 0.0
     for refinements in range(opts.max_refinements + 1):
@@ -140,16 +193,34 @@ def _solve_position(prob: Problem, w_p):
 
 
 def _solve_orientation(prob: Problem, w_o):
-    """The orientation part: IPOPT on the screened samples. Returns ``(w_o, solver info)``."""
+    """The orientation part: sequential convex programming on every grid sample
+    (:meth:`OrientationNLP.scp`; ``solver="auto"``), or IPOPT on the screened samples
+    (``solver="ipopt"``, and the fallback of an SCP that does not converge). Returns
+    ``(w_o, solver info)``."""
     to = time.perf_counter()
     opts = prob.opts
+    fallback = None
+    if opts.solver != "ipopt":
+        try:
+            w_new, inf = prob.orientation.scp(w_o, prob.bounds, opts.tol)
+        except QPInfeasible as e:
+            raise_infeasible(prob, "orientation", w_o, e.status)
+        except SolverError as e:
+            inf, fallback = {"success": False}, f"{e} ({e.status})"
+        if inf["success"]:
+            return w_new, {"solver": "osqp (sequential convex, cutting planes)", **inf,
+                           "seconds": time.perf_counter() - to}
+        fallback = fallback or f"not converged in {inf['iterations']} iterations"
     w_new, _, st, it, rnds = prob.orientation.run(w_o, prob.bounds, opts.tol, max_iter=opts.max_iter,
                                                   extra=opts.ipopt_options)
     status = st["return_status"]
     if not st["success"]:
         raise_infeasible(prob, "orientation", w_o, status)
-    return w_new, {"solver": "ipopt", "status": status, "iterations": it, "screening_rounds": rnds,
-                   "seconds": time.perf_counter() - to}
+    info = {"solver": "ipopt", "status": status, "iterations": it, "screening_rounds": rnds,
+            "seconds": time.perf_counter() - to}
+    if fallback:
+        info["scp_fallback_reason"] = fallback
+    return w_new, info
 
 
 def _report(prob: Problem, new: CompositeDMP, peaks, refinements, info_solver, t_solve, t_start) -> dict:

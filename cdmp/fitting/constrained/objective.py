@@ -17,7 +17,7 @@ from ...model.primitive import CompositeDMP
 from .rollout import AffineRollout
 
 __all__ = ["forcing_objective", "quad_forcing", "demo_at", "position_trajectory_term",
-           "orientation_objective"]
+           "orientation_objective", "orientation_quadratic"]
 
 
 def forcing_objective(model: CompositeDMP, targets: tuple, ridge: float) -> dict:
@@ -83,6 +83,19 @@ def position_trajectory_term(ar: AffineRollout, pd: np.ndarray, demo: Demonstrat
     Gf = G.reshape(-1, n)
     return (mu / (Kn * sc) * Gf.T @ Gf, mu / (Kn * sc) * Gf.T @ c.ravel(),
             mu / (Kn * sc) * float(c.ravel() @ c.ravel()))
+
+
+def orientation_quadratic(obj: tuple, ar: AffineRollout, eod: np.ndarray | None,
+                          mu: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """The orientation objective of :func:`orientation_objective` (quadratic in ``w``: ``e_o``
+    is affine in it) as ``(Hq, q, c)`` in the form of :func:`quad_forcing`."""
+    Ho, qo, co = quad_forcing(obj)
+    if mu > 0:
+        A = ar.Ao[:, ar.ao["e_o"]].reshape(-1, ar.weights.length("w_o"))
+        e0 = (ar.S0[ar.structure.state["e_o"]].T - eod).ravel() - A @ ar.w0[ar.weights["w_o"]]
+        f = mu / (ar.K * max(float(np.mean(np.sum(eod ** 2, axis=1))), 1e-12))
+        Ho, qo, co = Ho + f * A.T @ A, qo + f * A.T @ e0, co + f * float(e0 @ e0)
+    return Ho, qo, co
 
 
 def orientation_objective(obj: tuple, w: ca.MX, ar: AffineRollout, eod: np.ndarray | None, mu: float) -> ca.MX:

@@ -16,6 +16,7 @@ import numpy as np
 from ...model.layout import Layout
 from ...model.primitive import CompositeDMP
 from .ipopt import ipopt
+from .qp import solve_position_qp
 from .rollout import AffineRollout
 from .scenarios import LIMIT_OUTPUTS
 from .structure import ORIENTATION_STATE, complement, rows
@@ -56,6 +57,8 @@ class OrientationNLP:
     #: lift the orientation states as variables (block-sparse Hessian; ~3x faster than
     #: substituting the affine map, measured on the pouring task)
     lifted = True
+    #: ``(Hq, q, c)``: the objective as a quadratic form (set by the problem; :meth:`scp`)
+    quad: tuple | None = None
 
     def __init__(self, model: CompositeDMP, ars: list[AffineRollout], names: Sequence[str], w_sym: ca.MX | None,
                  J: ca.MX | None, norm: str):
@@ -83,6 +86,8 @@ class OrientationNLP:
         self.uses_w = bool(ca.depends_on(yo, wv))
         # bounded orientation outputs from (y6, s8, u, w_o, P without w_o): small Hessian blocks
         self.fo = ca.Function("cdmp_ori_out", [yo_s, rest_s, u, wv, Pr], [yo])
+        self.fo_jac = ca.Function("cdmp_ori_out_jac", [yo_s, rest_s, u, wv, Pr],
+                                  [yo, ca.jacobian(yo, yo_s), ca.jacobian(yo, wv)])
 
     def _P(self, ar: AffineRollout, w) -> np.ndarray:
         P = ar.P.copy()
@@ -106,6 +111,61 @@ class OrientationNLP:
                 d[nm] = np.linalg.norm(y, axis=0) if self.norm == "euclidean" else np.abs(y).max(axis=0)
             out.append(d)
         return out
+
+    def linearised(self, w: np.ndarray) -> dict:
+        """The bounded outputs linearised at ``w``: ``{limit name: [(c (K, 3), G (K, 3, 3N))
+        per scenario]}`` with ``y ~ c + G w`` (exact at ``w``), the form the cutting-plane QP of
+        the position part takes (:func:`~cdmp.fitting.constrained.qp.solve_position_qp`)."""
+        nb = self.bounded.size
+        out = {nm: [] for nm in self.names}
+        for ar in self.ars:
+            S = self._states(ar, w)
+            K = ar.K
+            y, Jy, Jw = self.fo_jac.map(K)(S[self.s_o], S[self.s_rest], ar.U, w, ar.P[self.p_rest])
+            y = np.asarray(y).T                                                  # (K, nb)
+            Jy = np.asarray(Jy).reshape(nb, K, self.n_o).transpose(1, 0, 2)      # (K, nb, 6)
+            G = Jy @ ar.Ao
+            if self.uses_w:
+                G += np.asarray(Jw).reshape(nb, K, self.n).transpose(1, 0, 2)
+            c = y - G @ w
+            for nm in self.names:
+                r = slice(*self.bounded.span(nm))
+                out[nm].append((np.ascontiguousarray(c[:, r]), np.ascontiguousarray(G[:, r])))
+        return out
+
+    def peak_ratio(self, w: np.ndarray, bounds: dict) -> float:
+        """The largest grid value over its bound, of every limit and scenario, at ``w``."""
+        return max(float(v[nm].max()) / bounds[nm] for v in self.values(w) for nm in self.names)
+
+    def scp(self, w_start: np.ndarray, bounds: dict, tol: float, max_iter: int = 25) -> tuple[np.ndarray, dict]:
+        """Sequential convex programming on every grid sample: linearise the bounded outputs
+        at ``w`` (:meth:`linearised`), solve the convex cutting-plane QP of the quadratic
+        objective :attr:`quad` with them (:func:`~cdmp.fitting.constrained.qp.solve_position_qp`),
+        repeat from its solution until no sample exceeds its bound by more than ``tol``
+        relative and the objective changed by less than 1e-9 relative (or the step by less than
+        1e-7: near degenerate optima the cut QP's solution wanders along flat directions).
+
+        Returns ``(w, info)`` (``info["success"]``: converged). Raises
+        :class:`~cdmp.fitting.constrained.qp.QPInfeasible` when a linearised QP is infeasible.
+        """
+        H, q, c = self.quad
+        J = lambda v: float(v @ H @ v + 2 * q @ v + c)
+        w = np.asarray(w_start, float).copy()
+        qp_rounds = 0
+        ratio, j_old = self.peak_ratio(w, bounds), J(w)
+        for it in range(max_iter):
+            w_new, inf = solve_position_qp(H, q, self.linearised(w), bounds, w, self.norm, tol)
+            qp_rounds += int(inf["rounds"])
+            step = float(np.linalg.norm(w_new - w)) / max(float(np.linalg.norm(w_new)), 1e-300)
+            w, j_new = w_new, J(w_new)
+            ratio = self.peak_ratio(w, bounds)
+            flat = abs(j_new - j_old) <= 1e-9 * max(abs(j_new), 1e-12)
+            j_old = j_new
+            if ratio <= 1 + tol and (step < 1e-7 or flat):
+                return w, {"success": True, "status": "Solve_Succeeded", "iterations": it + 1, "qp_rounds": qp_rounds,
+                           "peak_ratio": ratio}
+        return w, {"success": False, "status": "not_converged", "iterations": max_iter, "qp_rounds": qp_rounds,
+                   "peak_ratio": ratio}
 
     def screen(self, w: np.ndarray, bounds: dict, frac: float) -> tuple[list, list]:
         """Per scenario the samples where a bounded quantity exceeds ``frac`` times its bound,

@@ -14,12 +14,19 @@ import casadi as ca
 
 from ...choices import NLP_SOLVERS
 from ...demonstration import Demonstration
-from ...errors import InvalidParameterError, SolverError
+from ...errors import InfeasibleLimitsError, InvalidParameterError, SolverError
 from ...limits import Envelope, Limits
 from ...model.primitive import CompositeDMP
 from ...validate import choice, number
 from ..targets import forcing_targets
-from .objective import demo_at, forcing_objective, orientation_objective, position_trajectory_term, quad_forcing
+from .objective import (
+    demo_at,
+    forcing_objective,
+    orientation_objective,
+    orientation_quadratic,
+    position_trajectory_term,
+    quad_forcing,
+)
 from .orientation import OrientationNLP
 from .qp import PositionQP, position_blocks
 from .rollout import AffineRollout, affine_rollout
@@ -33,7 +40,8 @@ __all__ = ["SOLVERS", "OPTIONS", "MAX_GRID_DT", "Options", "Problem", "check_opt
 SOLVERS = NLP_SOLVERS
 #: The keyword options of ``fit_constrained`` (``cdmp.fit(..., nlp_options=...)``).
 OPTIONS = ("dt", "horizon", "trajectory_weight", "ridge", "norm", "solver", "verify_dt", "tol",
-           "max_refinements", "max_iter", "ipopt_options", "margins")
+           "max_refinements", "max_iter", "ipopt_options", "margins", "verify_samples", "verify_evals", "seed",
+           "exchange_rounds")
 #: s, the coarsest constraint grid accepted.
 MAX_GRID_DT = 0.05
 
@@ -56,6 +64,10 @@ class Options:
     max_iter: int
     ipopt_options: dict | None
     margins: dict | None
+    verify_samples: int = 32
+    verify_evals: int = 120
+    seed: int = 0
+    exchange_rounds: int = 4
 
 
 @dataclass
@@ -80,6 +92,28 @@ class Problem:
     targets: tuple
     position: PositionQP
     orientation: OrientationNLP | None
+    n_initial: int = 0
+
+    def add_scenarios(self, new: list[dict]) -> None:
+        """Constrain the scenarios ``new`` too (found violated by the envelope probe): their
+        affine rollouts join the position blocks and the orientation NLP; a larger grid margin
+        tightens the imposed bound by the difference."""
+        opts = self.opts
+        ars = [affine_rollout(self.model, s, opts.dt, opts.horizon) for s in new]
+        peaks_ls, margins = _warm_start_peaks(self.model, ars, self.names, opts)
+        for k, m in margins.items():
+            if m > self.margins[k]:
+                self.bounds[k] -= m - self.margins[k]
+                self.margins[k] = m
+        self.scenarios += new
+        self.ars += ars
+        self.peaks_ls += peaks_ls
+        for k in self.position.names:
+            self.position.blocks[k] += position_blocks(ars, k)
+        if self.orientation is not None:
+            o = self.orientation
+            self.orientation = OrientationNLP(self.model, self.ars, o.names, o.w, o.J, o.norm)
+            self.orientation.quad = o.quad
 
     @property
     def time_scales(self) -> list[float]:
@@ -96,7 +130,8 @@ def check_options(model: CompositeDMP, demo: Demonstration, limits: Limits | dic
                   envelope: Envelope | None, unknown: dict, *, dt: float, horizon: float,
                   trajectory_weight: float, ridge: float | None, norm: str, solver: str, verify_dt: float | None,
                   tol: float, max_refinements: int, max_iter: int, ipopt_options: dict | None,
-                  margins: dict | None) -> tuple[dict, float, Options]:
+                  margins: dict | None, verify_samples: int = 32, verify_evals: int = 120, seed: int = 0,
+                  exchange_rounds: int = 4) -> tuple[dict, float, Options]:
     """The limits (name -> bound), the time scale and the :class:`Options`, validated.
 
     Raises
@@ -131,8 +166,26 @@ def check_options(model: CompositeDMP, demo: Demonstration, limits: Limits | dic
                    factor=factor, tol=number(tol, "tol", positive=True),
                    max_refinements=number(max_refinements, "max_refinements", integer=True, nonneg=True),
                    max_iter=number(max_iter, "max_iter", integer=True, positive=True),
-                   ipopt_options=ipopt_options, margins=_check_margins(margins, lim))
+                   ipopt_options=ipopt_options, margins=_check_margins(margins, lim),
+                   verify_samples=number(verify_samples, "verify_samples", integer=True, nonneg=True),
+                   verify_evals=number(verify_evals, "verify_evals", integer=True, nonneg=True),
+                   seed=number(seed, "seed", integer=True, nonneg=True),
+                   exchange_rounds=number(exchange_rounds, "exchange_rounds", integer=True, nonneg=True))
+    if envelope is not None:
+        _check_goal_speed(envelope, lim)
     return lim, time_scale, opts
+
+
+def _check_goal_speed(env: Envelope, lim: dict) -> None:
+    """A DMP that follows a moving goal moves with it (``p' = g' - z_p / tau``, and ``z_p -> 0``
+    while the goal keeps moving): no weights keep ``|p'|`` below the goal's speed."""
+    v = lim.get("linear_velocity")
+    if v is not None and env.goal_speed >= v:
+        raise InfeasibleLimitsError(
+            f"linear_velocity = {v:g} m/s cannot be met for goals moving at up to goal_speed = "
+            f"{env.goal_speed:g} m/s: a DMP following a moving goal moves with it (its velocity tends to the "
+            f"goal's). Raise linear_velocity above {env.goal_speed:g} m/s or lower the envelope's goal_speed",
+            smallest_feasible={"linear_velocity": env.goal_speed})
 
 
 def _check_limits(model, limits) -> dict:
@@ -173,7 +226,7 @@ def build_problem(model: CompositeDMP, demo: Demonstration, lim: dict, time_scal
     if not (aff["phase_tau_free"] and aff["state_affine"] and aff["decoupled"] and aff["init_free"]):
         raise SolverError(f"the model's step is not affine in the weights ({aff}); constrained fitting "
                           "needs phase and tau independent of the weights", status="structure")
-    scen = scenarios(model, time_scale, envelope)
+    scen = scenarios(model, time_scale, envelope, opts.horizon)
     t0 = time.perf_counter()
     ars = [affine_rollout(model, s, opts.dt, opts.horizon) for s in scen]
     t_build = time.perf_counter() - t0
@@ -194,8 +247,9 @@ def build_problem(model: CompositeDMP, demo: Demonstration, lim: dict, time_scal
         w = ca.MX.sym("w_o", ars[0].weights.length("w_o"))
         onlp = OrientationNLP(model, ars, ori_names, w, orientation_objective(objs["orientation"], w, ars[0], eod,
                                                                               opts.mu), opts.norm)
+        onlp.quad = orientation_quadratic(objs["orientation"], ars[0], eod, opts.mu)
     return Problem(model, demo, lim, time_scale, envelope, opts, dict(aff), scen, ars, t_build, names, margins,
-                   bounds, peaks_ls, targets, position, onlp)
+                   bounds, peaks_ls, targets, position, onlp, len(scen))
 
 
 def _warm_start_peaks(model, ars, names, opts):

@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike
 
 from ...model.layout import Layout, Structure
 from ...model.primitive import CHUNK, CompositeDMP
-from .scenarios import scenario_inputs
+from .scenarios import goal_motion, on_grid, rollout_duration, scenario_inputs
 from .structure import (
     ORIENTATION_STATE,
     POSITION_OUTPUTS,
@@ -27,7 +27,7 @@ from .structure import (
     weight_layout,
 )
 
-__all__ = ["AffineRollout", "affine_rollout"]
+__all__ = ["AffineRollout", "affine_rollout", "task_duration"]
 
 
 @dataclass
@@ -84,13 +84,15 @@ class AffineRollout:
 
 
 def affine_rollout(model: CompositeDMP, scen: dict, dt: float, horizon: float) -> AffineRollout:
-    """Grid rollout of ``scen`` over ``horizon * tau`` seconds as an affine map of the weights.
+    """Grid rollout of ``scen`` over ``horizon * tau`` seconds (plus the goal's motion time) as an
+    affine map of the weights.
 
     Uses the symbolic step: the states at ``W0`` from the compiled rollout, the step
     Jacobians from one mapped CasADi call per chunk, the sensitivities by
     ``A_{k+1} = M_k A_k + B_k``.
     """
     st = model.structure
+    scen = on_grid(model, scen, dt)
     P, s0, t, U = _grid_task(model, scen, dt, horizon)
     Y, _, S = model.roll(s0, U, dt, P, states=True)
     M, B, C, D = _jacobians_along(st, S, U, dt, P)
@@ -100,21 +102,31 @@ def affine_rollout(model: CompositeDMP, scen: dict, dt: float, horizon: float) -
     return AffineRollout(dict(scen), t, float(dt), U, P, w0, S, Y, Gp, Ao, st)
 
 
-def _grid_task(model, scen, dt, horizon):
-    """Parameters, initial state, grid times and goal inputs of the scenario's grid rollout."""
+def task_duration(model: CompositeDMP, scen: dict, horizon: float) -> float:
+    """s the scenario ``scen`` is constrained and verified over (:func:`rollout_duration` with
+    the scenario's initial ``tau``)."""
+    return _grid_task(model, scen, 1.0, horizon, grid=False)
+
+
+def _grid_task(model, scen, dt, horizon, grid=True):
+    """Parameters, initial state, grid times and goal inputs of the scenario's grid rollout
+    (``horizon * tau_0`` plus the goal's motion time, :func:`rollout_duration`)."""
     st = model.structure
     ori = st.orientation
     p0, g, q0, qg, k = scenario_inputs(model, scen)
+    gd, T = goal_motion(model, scen)
     P = model.param_vector(p0, q0, k)
     pose0 = st.pose.pack(position=p0, orientation=q0) if ori else st.pose.pack(position=p0)
     twist0 = np.zeros(st.twist.size)
     z3 = np.zeros(3)
-    U1 = model.goal_sequence(np.zeros(1), g, qg, z3, z3 if ori else None, None, dt)
+    U1 = model.goal_sequence(np.zeros(1), g, qg, gd, z3 if ori else None, T, dt)
     (s0,) = model.compiled("init_state")(pose0, twist0, U1[:, 0], P)
     tau0 = float(np.ravel(s0)[st.state.index("tau")])
-    K = int(math.ceil(horizon * tau0 / dt)) + 1
+    if not grid:
+        return rollout_duration(model, scen, tau0, horizon)
+    K = int(math.ceil(rollout_duration(model, scen, tau0, horizon) / dt - 1e-9)) + 1
     t = np.arange(K) * dt
-    U = model.goal_sequence(t, g, qg, z3, z3 if ori else None, None, dt)
+    U = model.goal_sequence(t, g, qg, gd, z3 if ori else None, T, dt)
     return P, s0, t, U
 
 

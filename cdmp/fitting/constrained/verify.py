@@ -10,6 +10,7 @@ times 2 (for the change of weights); :func:`dense_peaks` is the check that decid
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -18,10 +19,11 @@ from ...errors import InvalidParameterError
 from ...model.primitive import CompositeDMP
 from ...model.trajectory import Trajectory
 from ...validate import choice, vector
-from .rollout import AffineRollout
-from .scenarios import LIMIT_OUTPUTS, NORMS, rollout_kwargs
+from .rollout import AffineRollout, task_duration
+from .scenarios import LIMIT_OUTPUTS, NORMS, EnvelopeCube, on_grid, rollout_kwargs
 
-__all__ = ["VERIFY_RTOL", "with_weights", "dense_peaks", "grid_margins"]
+__all__ = ["VERIFY_RTOL", "with_weights", "dense_peaks", "grid_margins", "Probe", "probe_envelope",
+           "PROBE_STEP", "PROBE_STEP_MIN", "PROBE_STARTS", "PROBE_RECHECK"]
 
 #: Relative tolerance of the dense verification (a peak above ``bound * (1 + VERIFY_RTOL)`` fails).
 VERIFY_RTOL = 1e-9
@@ -68,6 +70,14 @@ def dense_peaks(model: CompositeDMP, scen: dict, duration: float, dt: float, nam
     return out, tr
 
 
+def _stop(ar: AffineRollout) -> float | None:
+    """When the goal of the rollout's scenario stops (None: a still goal)."""
+    gd = ar.scenario.get("goal_velocity")
+    if gd is None or not np.any(gd):
+        return None
+    return float(ar.scenario["goal_motion_duration"])
+
+
 def grid_margins(ar: AffineRollout, tr: Trajectory, names: Sequence[str], factor: int = 10) -> dict:
     """Grid-to-continuous margin per limit: ``2 (h²/8 max|y''| + eps_rk4)``.
 
@@ -90,8 +100,95 @@ def grid_margins(ar: AffineRollout, tr: Trajectory, names: Sequence[str], factor
         y = getattr(tr, key)
         dtv = tr.t[1] - tr.t[0]
         ypp = np.gradient(np.gradient(y, dtv, axis=0), dtv, axis=0)
+        T = _stop(ar)
+        if T is not None:           # the velocity jumps where the goal stops: not a curvature
+            ypp[np.abs(tr.t - T) <= 3 * dtv] = 0.0
         yg = ar.Y0[O[key]].T
         m = min(yg.shape[0], (y.shape[0] - 1) // factor + 1)
         eps = np.linalg.norm(yg[:m] - y[::factor][:m], axis=1).max()
         out[name] = 2.0 * (h * h / 8.0 * float(np.linalg.norm(ypp, axis=1).max()) + float(eps))
     return out
+
+
+#: Initial and smallest step of the compass search of :func:`probe_envelope` (unit-cube units).
+PROBE_STEP = 0.25
+PROBE_STEP_MIN = 1.0 / 64
+#: Compass searches started from the worst sampled points, and the worst distinct points found
+#: that are rolled out again at ``verify_dt`` (only those decide).
+PROBE_STARTS = 3
+PROBE_RECHECK = 6
+
+
+@dataclass
+class Probe:
+    """What :func:`probe_envelope` found: the rechecked scenarios with their dense peaks, worst
+    first (``ratio``: the largest peak / limit), and the rollouts it spent."""
+
+    scenarios: list
+    peaks: list
+    ratios: list
+    n_sampled: int
+    n_searched: int
+    n_dense: int
+
+    @property
+    def worst(self) -> float:
+        return self.ratios[0] if self.ratios else 0.0
+
+
+def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: float, coarse_dt: float,
+                   dense_dt: float, samples: int, evals: int, seed: int = 0) -> Probe:
+    """Look for the worst task of the whole envelope for the weights of ``model``.
+
+    Seeded points of :class:`~cdmp.fitting.constrained.scenarios.EnvelopeCube` (its corners,
+    then uniform points, half of them with the goal velocity and rotation on their spheres)
+    rolled out at ``coarse_dt``; a compass search from the :data:`PROBE_STARTS` worst spends
+    ``evals`` more; the :data:`PROBE_RECHECK` worst distinct points are rolled out at
+    ``dense_dt``, and only those decide.
+    """
+    cube = EnvelopeCube(model, env, horizon)
+    if cube.k == 0 or samples <= 0:
+        return Probe([], [], [], 0, 0, 0)
+    names = list(lim)
+
+    def ratio_at(u, dt):
+        sc = on_grid(model, cube.scenario(u), coarse_dt)
+        pk, _ = dense_peaks(model, sc, task_duration(model, sc, horizon), dt, names, norm)
+        return max(pk[k] / lim[k] for k in names), sc, pk
+
+    rng = np.random.default_rng(seed)
+    X = cube.random(rng, samples)
+    F = [ratio_at(u, coarse_dt)[0] for u in X]
+    pts, vals = list(X), list(F)
+    starts = [int(i) for i in np.argsort(F)[::-1][:PROBE_STARTS]]
+    n_search = 0
+    for i in starts:
+        x, fx, h = X[i].copy(), F[i], PROBE_STEP
+        while h >= PROBE_STEP_MIN and n_search < evals:
+            best = None
+            for d in range(cube.k):
+                for sgn in (1.0, -1.0):
+                    c = x.copy()
+                    c[d] = min(1.0, max(0.0, c[d] + sgn * h))
+                    if c[d] == x[d] or n_search >= evals:
+                        continue
+                    fc = ratio_at(c, coarse_dt)[0]
+                    n_search += 1
+                    pts.append(c)
+                    vals.append(fc)
+                    if fc > fx * (1 + 1e-12) and (best is None or fc > best[1]):
+                        best = (c, fc)
+            if best is None:
+                h /= 2
+            else:
+                x, fx = best
+    chosen: list[np.ndarray] = []
+    for j in np.argsort(vals)[::-1]:
+        if all(np.linalg.norm(pts[j] - c) > 1e-9 for c in chosen):
+            chosen.append(pts[j])
+        if len(chosen) >= PROBE_RECHECK:
+            break
+    dense = sorted((ratio_at(c, dense_dt) for c in chosen), key=lambda r: -r[0])
+    for n, (_, sc, _) in enumerate(dense):
+        sc["name"] = f"probe{n}"
+    return Probe([d[1] for d in dense], [d[2] for d in dense], [d[0] for d in dense], len(X), n_search, len(dense))
