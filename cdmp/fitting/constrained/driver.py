@@ -27,7 +27,7 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
                     norm: str = "euclidean", solver: str = "auto", verify_dt: float | None = None,
                     tol: float = 1e-9, max_refinements: int = 4, max_iter: int = 500,
                     ipopt_options: dict | None = None, margins: dict | None = None, verify_samples: int = 32,
-                    verify_evals: int = 120, seed: int = 0, exchange_rounds: int = 4,
+                    verify_evals: int = 120, seed: int = 0, exchange_rounds: int = 6,
                     **unknown: object) -> CompositeDMP:
     """Constrained weights for a model fitted by lstsq (``cdmp.fit(..., method="nlp")``).
 
@@ -88,42 +88,85 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
 
 
 def _solve_exchanged(prob: Problem):
-    """Solve and verify; then check the whole envelope (:func:`probe_envelope`) and constrain
-    the tasks over a limit too, until none is found (at most ``exchange_rounds`` times).
+    """Solve; check the whole envelope (:func:`probe_envelope`) and constrain the tasks found
+    over a limit too, re-solving until none is found (at most ``exchange_rounds`` times); then
+    verify every constraint scenario densely (:func:`_solve_verified`) and check the envelope
+    once more with three times the budget.
 
     Returns what :func:`_solve_verified` does plus the record of the envelope checks.
     """
     opts, lim = prob.opts, prob.limits
-    w_start = None
+    if prob.envelope is None:
+        return (*_solve_verified(prob), None)
+    w = None
     t_solve, rounds = 0.0, []
-    for rnd in range(opts.exchange_rounds + 1):
-        new, peaks, refinements, info_solver, ts = _solve_verified(prob, w_start)
+    final = False
+    for rnd in range(opts.exchange_rounds + 2):
+        if final:
+            new, peaks, refinements, info_solver, ts = _solve_verified(prob, w)
+        else:
+            new, info_solver, ts = _solve_once(prob, w)
         t_solve += ts
-        if prob.envelope is None:
-            return new, peaks, refinements, info_solver, t_solve, None
         tp = time.perf_counter()
+        effort = 3 if final else 1
         pr = probe_envelope(new, prob.envelope, lim, opts.norm, opts.horizon, opts.dt, opts.verify_dt,
-                            opts.verify_samples, opts.verify_evals, opts.seed + rnd)
+                            effort * opts.verify_samples, effort * opts.verify_evals, opts.seed + rnd)
         bad = [(r, sc) for r, sc in zip(pr.ratios, pr.scenarios) if r > 1 + VERIFY_RTOL]
         rounds.append({"worst_ratio": pr.worst, "violating": len(bad), "sampled": pr.n_sampled,
-                       "searched": pr.n_searched, "rechecked": pr.n_dense,
+                       "searched": pr.n_searched, "rechecked": pr.n_dense, "final": final,
                        "seconds": time.perf_counter() - tp})
+        w = (new.weights_position.ravel().copy(),
+             new.weights_orientation.ravel().copy() if new.has_orientation else None)
         if not bad:
-            return new, peaks, refinements, info_solver, t_solve, {
-                "rounds": rounds, "added_scenarios": len(prob.scenarios) - prob.n_initial,
-                "worst_ratio": pr.worst, "worst_scenario": pr.scenarios[0] if pr.scenarios else None}
-        if rnd == opts.exchange_rounds:
+            if final:
+                return new, peaks, refinements, info_solver, t_solve, {
+                    "rounds": rounds, "added_scenarios": len(prob.scenarios) - prob.n_initial,
+                    "worst_ratio": pr.worst, "worst_scenario": pr.scenarios[0] if pr.scenarios else None}
+            final = True
+            continue
+        if rnd >= opts.exchange_rounds:
             r, sc = bad[0]
             raise SolverError(
                 f"the constrained weights exceed a limit by {100 * (r - 1):.3g} % on a task inside the envelope "
                 f"after {opts.exchange_rounds} rounds of adding such tasks to the constraints ({describe(sc)}); "
                 "raise exchange_rounds, use a finer dt, or narrow the envelope", status="envelope_check_failed")
-        for i, (_, sc) in enumerate(bad[:3]):
+        for i, (_, sc) in enumerate(bad[:4]):
             sc["name"] = f"probe{rnd}.{i}"
-        prob.add_scenarios([sc for _, sc in bad[:3]])
-        w_start = (new.weights_position.ravel().copy(),
-                   new.weights_orientation.ravel().copy() if new.has_orientation else None)
+        prob.add_scenarios([sc for _, sc in bad[:4]])
+        _tighten(prob, pr)
+        final = False
     raise AssertionError("unreachable")
+
+
+#: An envelope check that finds a limit exceeded by less than this (relative) also tightens
+#: its imposed bound by 1.5 times the excess (the exchange's slow tail: the tasks next to the
+#: ones added are over by a little).
+SMALL_EXCESS = 0.02
+
+
+def _tighten(prob: Problem, pr) -> None:
+    """Tighten the imposed bounds of the limits the check found exceeded by a little."""
+    for k, b in prob.limits.items():
+        v = max(p.get(k, 0.0) for p in pr.peaks)
+        if b * (1 + VERIFY_RTOL) < v < b * (1 + SMALL_EXCESS):
+            prob.bounds[k] -= 1.5 * (v - b)
+
+
+def _solve_once(prob: Problem, w_start: tuple | None):
+    """Both parts solved once on the grid (no dense verification): ``(model, info, seconds)``."""
+    model, opts = prob.model, prob.opts
+    N = model.params.n_basis
+    w_p = model.weights_position.ravel().copy() if w_start is None else w_start[0]
+    w_o = (model.weights_orientation.ravel().copy() if model.has_orientation else None) if w_start is None \
+        else w_start[1]
+    info = {}
+    ts = time.perf_counter()
+    if prob.position.names or opts.mu > 0:
+        w_p, info["position"] = _solve_position(prob, w_p)
+    if prob.orientation is not None:
+        w_o, info["orientation"] = _solve_orientation(prob, w_o)
+    new = with_weights(model, w_p.reshape(3, N), None if w_o is None else w_o.reshape(3, N))
+    return new, info, time.perf_counter() - ts
 
 
 def _solve_verified(prob: Problem, w_start: tuple | None = None):

@@ -33,6 +33,8 @@ def smallest_peak(prob: Problem, part: str, name: str, w_start: np.ndarray) -> t
         ex = position_exprs(w, {name: prob.position.blocks[name]})[name]
         return min_peak(w, w_start, prob.position.objective(w), ex, lim[name], peak0, norm)
     onlp = prob.orientation
+    if prob.opts.solver != "ipopt":
+        return onlp.scp_min_peak(name, w_start, lim[name])
     b1 = {k: lim[k] for k in onlp.names}
     wb, sc, st, _, _ = onlp.run(w_start, b1, 1e-6, max_iter=300, peak_of=name)
     return (math.sqrt(max(sc, 0.0)) if norm == "euclidean" else sc) * lim[name], dict(st, weights=wb)

@@ -13,9 +13,10 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
+from ...model.compiled import compile_function
 from ...model.layout import Layout
-from ...model.primitive import CompositeDMP
-from .ipopt import ipopt
+from ...model.primitive import CHUNK, CompositeDMP
+from .ipopt import ipopt, min_peak, position_exprs
 from .qp import solve_position_qp
 from .rollout import AffineRollout
 from .scenarios import LIMIT_OUTPUTS
@@ -86,8 +87,10 @@ class OrientationNLP:
         self.uses_w = bool(ca.depends_on(yo, wv))
         # bounded orientation outputs from (y6, s8, u, w_o, P without w_o): small Hessian blocks
         self.fo = ca.Function("cdmp_ori_out", [yo_s, rest_s, u, wv, Pr], [yo])
-        self.fo_jac = ca.Function("cdmp_ori_out_jac", [yo_s, rest_s, u, wv, Pr],
-                                  [yo, ca.jacobian(yo, yo_s), ca.jacobian(yo, wv)])
+        jac = ca.Function("cdmp_ori_out_jac", [yo_s, rest_s, u, wv, Pr],
+                          [yo, ca.densify(ca.jacobian(yo, yo_s)), ca.densify(ca.jacobian(yo, wv))])
+        #: the bounded outputs and their Jacobians at :data:`CHUNK` samples per call, compiled
+        self.fo_jac = compile_function(jac.map("cdmp_ori_out_jac_map", "serial", CHUNK, [3, 4], []))
 
     def _P(self, ar: AffineRollout, w) -> np.ndarray:
         P = ar.P.copy()
@@ -100,15 +103,33 @@ class OrientationNLP:
         S[self.s_o] += (ar.Ao @ (w - ar.w0[ar.weights["w_o"]])).T
         return S
 
+    def _outputs(self, ar: AffineRollout, w: np.ndarray, jac: bool):
+        """The bounded outputs (K, nb) at the grid samples of ``ar`` at ``w``, and (``jac``)
+        their Jacobians (K, nb, 6) and (K, nb, 3N) in the lifted states and ``w``."""
+        S = self._states(ar, w)
+        K, nb, n, CH = ar.K, self.bounded.size, self.n, CHUNK
+        y, Jy, Jw = np.empty((K, nb)), np.empty((K, nb, self.n_o)), np.empty((K, nb, n))
+        Pr = np.ascontiguousarray(ar.P[self.p_rest])
+        for a in range(0, K, CH):
+            m = min(CH, K - a)
+            cols = np.minimum(np.arange(a, a + CH), K - 1)          # the last chunk padded
+            yo, jy, jw = self.fo_jac(*(np.asfortranarray(A[:, cols]) for A in (S[self.s_o], S[self.s_rest], ar.U)),
+                                     w, Pr)
+            y[a:a + m] = np.asarray(yo).T[:m]
+            if jac:
+                Jy[a:a + m] = np.asarray(jy).reshape(nb, CH, self.n_o).transpose(1, 0, 2)[:m]
+                Jw[a:a + m] = np.asarray(jw).reshape(nb, CH, n).transpose(1, 0, 2)[:m]
+        return y, Jy, Jw
+
     def values(self, w: np.ndarray) -> list[dict]:
         """Per scenario: {limit name: (K,) norms (or per-axis max abs)} at weights ``w`` (3N,)."""
         out = []
         for ar in self.ars:
-            Y = np.asarray(self.output.map(ar.K)(self._states(ar, w), ar.U, self._P(ar, w)))
+            y, _, _ = self._outputs(ar, w, False)
             d = {}
             for nm in self.names:
-                y = Y[self.O[LIMIT_OUTPUTS[nm]]]
-                d[nm] = np.linalg.norm(y, axis=0) if self.norm == "euclidean" else np.abs(y).max(axis=0)
+                v = y[:, slice(*self.bounded.span(nm))]
+                d[nm] = np.linalg.norm(v, axis=1) if self.norm == "euclidean" else np.abs(v).max(axis=1)
             out.append(d)
         return out
 
@@ -116,17 +137,12 @@ class OrientationNLP:
         """The bounded outputs linearised at ``w``: ``{limit name: [(c (K, 3), G (K, 3, 3N))
         per scenario]}`` with ``y ~ c + G w`` (exact at ``w``), the form the cutting-plane QP of
         the position part takes (:func:`~cdmp.fitting.constrained.qp.solve_position_qp`)."""
-        nb = self.bounded.size
         out = {nm: [] for nm in self.names}
         for ar in self.ars:
-            S = self._states(ar, w)
-            K = ar.K
-            y, Jy, Jw = self.fo_jac.map(K)(S[self.s_o], S[self.s_rest], ar.U, w, ar.P[self.p_rest])
-            y = np.asarray(y).T                                                  # (K, nb)
-            Jy = np.asarray(Jy).reshape(nb, K, self.n_o).transpose(1, 0, 2)      # (K, nb, 6)
+            y, Jy, Jw = self._outputs(ar, w, True)
             G = Jy @ ar.Ao
             if self.uses_w:
-                G += np.asarray(Jw).reshape(nb, K, self.n).transpose(1, 0, 2)
+                G += Jw
             c = y - G @ w
             for nm in self.names:
                 r = slice(*self.bounded.span(nm))
@@ -166,6 +182,33 @@ class OrientationNLP:
                            "peak_ratio": ratio}
         return w, {"success": False, "status": "not_converged", "iterations": max_iter, "qp_rounds": qp_rounds,
                    "peak_ratio": ratio}
+
+    def scp_min_peak(self, name: str, w_start: np.ndarray, b_ref: float, max_iter: int = 8
+                     ) -> tuple[float, dict]:
+        """The smallest grid peak of limit ``name`` found by sequential convex programming:
+        minimise the peak of the outputs linearised at ``w`` (:func:`~cdmp.fitting.constrained.ipopt.min_peak`,
+        convex), re-linearise at the result, keep the weights whose true peak is smallest; stop
+        when it improves by less than 1e-4 relative. Returns ``(peak, stats)`` with
+        ``stats["weights"]`` and ``stats["success"]``."""
+        def true_peak(w):
+            return max(float(v[name].max()) for v in self.values(w))
+        w = np.asarray(w_start, float).copy()
+        best_pk, best_w = true_peak(w), w.copy()
+        status = "Solve_Succeeded"
+        for _ in range(max_iter):
+            ex = position_exprs(self.w, {name: self.linearised(w)[name]})[name]
+            _, st = min_peak(self.w, w, self.J, ex, b_ref, true_peak(w), self.norm)
+            if not st["success"]:
+                status = st["return_status"]
+                break
+            w = np.asarray(st["weights"], float)
+            pk = true_peak(w)
+            if pk >= best_pk * (1 - 1e-4):     # no longer improving
+                if pk < best_pk:
+                    best_pk, best_w = pk, w.copy()
+                break
+            best_pk, best_w = pk, w.copy()
+        return best_pk, {"success": True, "return_status": status, "weights": best_w}
 
     def screen(self, w: np.ndarray, bounds: dict, frac: float) -> tuple[list, list]:
         """Per scenario the samples where a bounded quantity exceeds ``frac`` times its bound,

@@ -24,8 +24,6 @@ optionally ``goal_orientation`` (4,) wxyz, ``goal_velocity`` (3,) m/s,
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 
 from ... import quaternion as Q
@@ -277,21 +275,29 @@ class EnvelopeCube:
         return sc
 
     def random(self, rng: np.random.Generator, n: int) -> list[np.ndarray]:
-        """``n`` seeded points: uniform in the cube, half of them with the goal velocity and
-        rotation on their spheres (where the peaks usually are), and the cube's corners first
-        (at most 16)."""
-        out = [np.array(c, float) for c in itertools.islice(itertools.product((0.0, 1.0), repeat=self.k), 16)]
-        out = out[:max(0, min(len(out), n // 2))]
-        while len(out) < n:
+        """``n`` seeded points where the peaks usually are, and inside: the first half at
+        random corners of the boxes and time scales, with the goal velocity and rotation on
+        their spheres and the goal moving ``kappa tau_d`` or throughout; the second half
+        uniform in the cube, every other one with the velocity and rotation on their spheres."""
+        if self.k == 0:
+            return []
+        kinds = np.array([kd for kd, _ in self.dims])
+        ball = {kd: np.nonzero(kinds == kd)[0] for kd in ("r", "v")}
+        out = []
+        for i in range(n):
+            corner = i < n // 2
             u = rng.random(self.k)
-            if len(out) % 2 == 0:
-                for kind in ("r", "v"):
-                    j = [d for d, (kd, _) in enumerate(self.dims) if kd == kind]
-                    if j:
-                        c = 2 * u[j] - 1
-                        u[j] = 0.5 * (c / max(np.linalg.norm(c), 1e-12) + 1)
+            if corner:
+                box = np.isin(kinds, ("p", "g", "k"))
+                u[box] = rng.random(int(box.sum())) < 0.5
+                u[kinds == "t"] = 1.0 if rng.random() < 0.5 else 1.0 / self.horizon
+            if corner or i % 2 == 0:
+                for j in ball.values():
+                    if j.size:
+                        c = rng.normal(size=3)
+                        u[j] = 0.5 * (c / np.linalg.norm(c) + 1)
             out.append(u)
-        return out[:n] if self.k else []
+        return out
 
 
 def _into_ball(v: np.ndarray) -> np.ndarray:
