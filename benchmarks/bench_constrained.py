@@ -10,11 +10,18 @@ Paths:
 - ``NLP-ori``  composite problem with omega_max = 80 % of the lstsq peak as well: QP for the
                position part + IPOPT for the orientation part.
 
-Columns: ``solve`` = solver time only (QP rounds / IPOPT incl. screening rounds), ``total`` =
+The first table fixes the scenario set (``verify_samples=0``: no envelope check, so QP and IPOPT
+solve the same problem). Columns: ``solve`` = solver time only (QP rounds / IPOPT incl. screening rounds), ``total`` =
 the whole fit_constrained call (affine rollouts, dense verification at dt/10, RMSE), medians of
 ``REPEAT`` runs after one warm-up run (which also compiles the step Jacobians once per structure).
 
-Run from the repository root:  python benchmarks/bench_constrained.py
+Second table (issue #14): envelopes with moving and rotating goals, composite fits (v and/or
+omega limits at 90-93 % of the lstsq peak, N = 10): fit time, exchange rounds and scenarios the
+envelope check added, the dense check of the result (40 seeded goal directions / rotations at
+dt = 1 ms: peak / limit), what ``cdmp.certify`` says of the result (and of the lstsq weights),
+the RMSE cost of the limit; and the time to report an infeasible angular limit.
+
+Run from the repository root:  python benchmarks/bench_constrained.py [--envelope-only]
 """
 
 import os
@@ -38,7 +45,10 @@ KAPPA, V_MAX, REPEAT = 0.5, 0.25, 3
 
 
 def run(model, demo, limits, envelope, solver):
-    m = C.fit_constrained(model, demo, limits, time_scale=KAPPA, envelope=envelope, solver=solver)
+    # verify_samples=0: the QP-vs-IPOPT comparison on the same fixed scenario set (the vertices);
+    # the envelope check would add tasks round by round (second table)
+    m = C.fit_constrained(model, demo, limits, time_scale=KAPPA, envelope=envelope, solver=solver,
+                          verify_samples=0)
     return m
 
 
@@ -53,7 +63,94 @@ def iters(fi):
     return "; ".join(out)
 
 
+def _dense_check(model, env, lim, rng, n=40):
+    """Largest peak / limit over ``n`` seeded tasks on the spheres of the goal velocity and rotation."""
+    from cdmp import quaternion as Q
+    worst = 0.0
+    for _ in range(n):
+        d = rng.normal(size=3)
+        d /= np.linalg.norm(d)
+        kw = dict(time_scale=env.time_scale[0], dt=1e-3)
+        if env.goal_speed > 0:
+            T = rng.uniform(0.2, 1.5) * env.time_scale[0] * model.tau_d
+            kw.update(goal_velocity=env.goal_speed * d, goal_motion_duration=T,
+                      duration=1.5 * env.time_scale[0] * model.tau_d + T)
+        if env.goal_rotation > 0:
+            r = rng.normal(size=3)
+            kw["goal_orientation"] = Q.multiply(Q.from_rotation_vector(env.goal_rotation * r / np.linalg.norm(r)),
+                                                model.goal_orientation)
+        if env.goal_box is not None:
+            lo, hi = env.goal_box
+            kw["goal_position"] = lo + (hi - lo) * (rng.random(3) < 0.5)
+        tr = model.rollout(**kw)
+        pk = {"linear_velocity": tr.speed.max(), "angular_velocity": tr.angular_speed.max(),
+              "linear_acceleration": np.linalg.norm(tr.acceleration, axis=1).max()}
+        worst = max(worst, max(pk[k] / b for k, b in lim.items()))
+    return worst
+
+
+def envelope_rows():
+    demo = cdmp.Demonstration.from_robotasks(DATA, index=0)
+    lc = cdmp.fit(demo, n_basis=10)
+    tr = lc.rollout(time_scale=KAPPA)
+    v, w = tr.speed.max(), tr.angular_speed.max()
+    g = lc.goal_position
+    cases = [
+        ("goal speed 0.05", cdmp.Envelope(goal_speed=0.05, time_scale=KAPPA), cdmp.Limits(linear_velocity=0.93 * v)),
+        ("goal rotation 0.3", cdmp.Envelope(goal_rotation=0.3, time_scale=KAPPA),
+         cdmp.Limits(angular_velocity=0.9 * w)),
+        ("8 vert 2cm + speed", cdmp.Envelope(goal_box=(g - 0.02, g + 0.02), time_scale=KAPPA, goal_speed=0.05),
+         cdmp.Limits(linear_velocity=0.93 * v, angular_velocity=0.9 * w)),
+        ("8 vert 10cm + speed", cdmp.Envelope(goal_box=(g - 0.1, g + 0.1), time_scale=KAPPA, goal_speed=0.05),
+         cdmp.Limits(linear_velocity=0.93 * v, angular_velocity=0.9 * w)),
+        ("box+k+speed+rot", cdmp.Envelope(goal_box=(g - 0.02, g + 0.02), goal_rotation=0.2, time_scale=(KAPPA, 0.7),
+                                          goal_speed=0.03),
+         cdmp.Limits(linear_velocity=0.9 * v, angular_velocity=0.9 * w)),
+    ]
+    cdmp.fit(demo, n_basis=10, method="nlp", time_scale=KAPPA, limits=cases[0][2], envelope=cases[0][1])  # warm-up
+    rows = []
+    for name, env, lim in cases:
+        t0 = time.perf_counter()
+        m = cdmp.fit(demo, n_basis=10, method="nlp", time_scale=KAPPA, limits=lim, envelope=env)
+        t_fit = time.perf_counter() - t0
+        fi = m.fit_info
+        ec = fi["envelope_check"]
+        dense = _dense_check(m, env, lim, np.random.default_rng(0))
+        dense_ls = _dense_check(lc, env, lim, np.random.default_rng(0))
+        t0 = time.perf_counter()
+        cert = cdmp.certify(m, lim, env)
+        t_cert = time.perf_counter() - t0
+        cert_ls = cdmp.certify(lc, lim, env)
+        ro = fi["rmse_orientation"]
+        rows.append((name, t_fit, len(ec["rounds"]), ec["added_scenarios"], fi["n_scenarios"], dense, dense_ls,
+                     "holds" if cert.holds else "FAILS", t_cert, "holds" if cert_ls.holds else "fails",
+                     fi["rmse_position"] * 1e3, fi["rmse_position_lstsq"] * 1e3,
+                     None if ro is None else ro * 1e3, None if ro is None else fi["rmse_orientation_lstsq"] * 1e3))
+    lim = cdmp.Limits(angular_velocity=0.1 * w)
+    t0 = time.perf_counter()
+    try:
+        cdmp.fit(demo, n_basis=10, method="nlp", time_scale=KAPPA, limits=lim)
+        infeasible = "no error (defect)"
+    except cdmp.InfeasibleLimitsError as e:
+        infeasible = (f"InfeasibleLimitsError, smallest {e.smallest_feasible['angular_velocity']:.4f} rad/s, "
+                      f"time_scale >= {e.feasible_time_scale:.3f}")
+    t_inf = time.perf_counter() - t0
+    print(f"\npouring demo 0, N = 10, time_scale {KAPPA}; v = 90-93 % and omega = 90 % of the lstsq peaks "
+          f"({v:.4f} m/s, {w:.4f} rad/s)")
+    hdr = (f"{'envelope':<20}{'fit s':>7}{'rounds':>7}{'added':>6}{'scen':>5}{'dense/lim':>10}{'lstsq':>7}"
+           f"{'certify':>8}{'s':>6}{'lstsq':>7}{'rmse mm':>8}{'lstsq':>7}{'mrad':>7}{'lstsq':>7}")
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows:
+        ro = "" if r[12] is None else f"{r[12]:7.2f}{r[13]:7.2f}"
+        print(f"{r[0]:<20}{r[1]:7.2f}{r[2]:7d}{r[3]:6d}{r[4]:5d}{r[5]:10.5f}{r[6]:7.3f}{r[7]:>8}{r[8]:6.2f}{r[9]:>7}"
+              f"{r[10]:8.2f}{r[11]:7.2f}{ro}")
+    print(f"infeasible omega (10 % of the lstsq peak): {t_inf:.2f} s to {infeasible}")
+
+
 def main():
+    if "--envelope-only" in sys.argv:
+        return envelope_rows()
     demo = cdmp.Demonstration.from_robotasks(DATA, index=0)
     demo_p = cdmp.Demonstration(demo.t, demo.position)
     rows = []
@@ -103,6 +200,7 @@ def main():
         print(f"{r['path']:<14}{r['N']:>3} {r['env']:<11}{r['scen']:>5}{r['solve']:>9.3f}{r['build']:>9.3f}"
               f"{r['total']:>9.3f}{r['v']:>9.4f}{w:>8}{r['rmse']:>9.2f}{r['rmse_ls']:>7.2f}{r['ref']:>4}  "
               f"{r['iters']}")
+    envelope_rows()
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
                     norm: str = "euclidean", solver: str = "auto", verify_dt: float | None = None,
                     tol: float = 1e-9, max_refinements: int = 4, max_iter: int = 500,
                     ipopt_options: dict | None = None, margins: dict | None = None, verify_samples: int = 32,
-                    verify_evals: int = 120, seed: int = 0, exchange_rounds: int = 6,
+                    verify_evals: int = 120, seed: int = 0, exchange_rounds: int = 10,
                     **unknown: object) -> CompositeDMP:
     """Constrained weights for a model fitted by lstsq (``cdmp.fit(..., method="nlp")``).
 
@@ -57,7 +57,8 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
         weights that violate a limit are never returned.
     verify_samples, verify_evals : with an envelope, the seeded points of the whole envelope
         the result is checked on, and the rollouts of the compass search from the worst of them
-        (:func:`~cdmp.fitting.constrained.verify.probe_envelope`)
+        (:func:`~cdmp.fitting.constrained.verify.probe_envelope`); ``verify_samples=0`` switches
+        the check off (only the vertices, samples and derived scenarios are constrained)
     seed : seed of that check
     exchange_rounds : how often a task the check finds over a limit joins the constraint
         scenarios and the problem is solved again; then :class:`~cdmp.SolverError` names it
@@ -130,9 +131,9 @@ def _solve_exchanged(prob: Problem):
                 f"the constrained weights exceed a limit by {100 * (r - 1):.3g} % on a task inside the envelope "
                 f"after {opts.exchange_rounds} rounds of adding such tasks to the constraints ({describe(sc)}); "
                 "raise exchange_rounds, use a finer dt, or narrow the envelope", status="envelope_check_failed")
-        for i, (_, sc) in enumerate(bad[:4]):
+        for i, (_, sc) in enumerate(bad[:6]):
             sc["name"] = f"probe{rnd}.{i}"
-        prob.add_scenarios([sc for _, sc in bad[:4]])
+        prob.add_scenarios([sc for _, sc in bad[:6]])
         _tighten(prob, pr)
         final = False
     raise AssertionError("unreachable")

@@ -67,7 +67,7 @@ class Options:
     verify_samples: int = 32
     verify_evals: int = 120
     seed: int = 0
-    exchange_rounds: int = 6
+    exchange_rounds: int = 10
 
 
 @dataclass
@@ -131,7 +131,7 @@ def check_options(model: CompositeDMP, demo: Demonstration, limits: Limits | dic
                   trajectory_weight: float, ridge: float | None, norm: str, solver: str, verify_dt: float | None,
                   tol: float, max_refinements: int, max_iter: int, ipopt_options: dict | None,
                   margins: dict | None, verify_samples: int = 32, verify_evals: int = 120, seed: int = 0,
-                  exchange_rounds: int = 6) -> tuple[dict, float, Options]:
+                  exchange_rounds: int = 10) -> tuple[dict, float, Options]:
     """The limits (name -> bound), the time scale and the :class:`Options`, validated.
 
     Raises

@@ -8,10 +8,11 @@ the scenarios derived for the envelope's parts that have no vertices (:func:`der
   ``p' = g' - z_p / tau``, so the goal's velocity adds to the DMP's) along the directions that
   matter, the warm start's peak-velocity and peak-acceleration directions and the
   displacement, each way, for a goal that moves ``kappa tau_d`` (as :func:`cdmp.certify` assumes)
-  and one that moves throughout (``horizon kappa tau_d``);
+  and one that moves throughout (``horizon kappa tau_d``); and at every vertex of the boxes,
+  along that vertex's peak-velocity direction;
 - ``goal_rotation``: goal orientations on the boundary of the cone, rotated by
   ``goal_rotation`` about the peak-angular-velocity axis, the orientation displacement's axis
-  and their cross product, each way.
+  and their cross product, each way; and at every vertex, about its peak-angular-velocity axis.
 
 What these miss, the dense verification finds: :class:`EnvelopeCube` maps the whole envelope
 (boxes, time scales, the cone, the ball of goal velocities and the goal's motion time) to a
@@ -50,6 +51,8 @@ UNITS = LIMIT_UNITS
 ORDER = {"linear_velocity": 1, "angular_velocity": 1, "linear_acceleration": 2, "angular_acceleration": 2}
 #: Two derived directions closer than this (cosine) are one.
 SAME_DIRECTION = 0.995
+#: Vertices that get their own derived moving / rotated-goal scenarios.
+MAX_VERTEX_DERIVED = 16
 
 
 def scenarios(model: CompositeDMP, time_scale: float = 1.0, envelope: Envelope | None = None,
@@ -140,6 +143,22 @@ def derived(model: CompositeDMP, envelope: Envelope, horizon: float = 1.5) -> li
         cands = [w, axis, None if _unit(w) is None or _unit(axis) is None else np.cross(w, axis)]
         for i, u in enumerate(_directions(cands + [np.eye(3)[0]])):
             out.append({**base, "goal_orientation": cube.rotated(u * cube.rotation), "name": f"goal_rotation{i}"})
+    # at every vertex of the boxes (at most MAX_VERTEX_DERIVED): the goal moving along, and the
+    # goal rotated about, that vertex's own peak direction
+    verts = envelope.vertices(model.start_position, model.goal_position)
+    if len(verts) > 1:
+        for i, v in enumerate(verts[:MAX_VERTEX_DERIVED]):
+            sc = {**base, **v}
+            tv = model.rollout(dt=0.01, duration=horizon * v["time_scale"] * model.tau_d,
+                               **rollout_kwargs(model, {**sc, "name": "derived"}))
+            if cube.speed > 0 and _unit(_peak_direction(tv.velocity)) is not None:
+                out.append({**sc, "goal_velocity": cube.speed * _unit(_peak_direction(tv.velocity)),
+                            "goal_motion_duration": horizon * v["time_scale"] * model.tau_d,
+                            "name": f"vertex{i}_goal_speed"})
+            if cube.rotation > 0 and _unit(_peak_direction(tv.angular_velocity)) is not None:
+                out.append({**sc, "goal_orientation": cube.rotated(_unit(_peak_direction(tv.angular_velocity))
+                                                                   * cube.rotation),
+                            "name": f"vertex{i}_goal_rotation"})
     return out
 
 
