@@ -8,7 +8,8 @@ Paths:
 - ``QP``       position-only problem, OSQP cutting planes (solver="auto"),
 - ``NLP-pos``  the same problem by IPOPT (solver="ipopt"): the baseline of the QP, same process,
 - ``NLP-ori``  composite problem with omega_max = 80 % of the lstsq peak as well: QP for the
-               position part + IPOPT for the orientation part.
+               position part + sequential convex programming (the same cut QP) for the
+               orientation part.
 
 The first table fixes the scenario set (``verify_samples=0``: no envelope check, so QP and IPOPT
 solve the same problem). Columns: ``solve`` = solver time only (QP rounds / IPOPT incl. screening rounds), ``total`` =
@@ -55,7 +56,9 @@ def run(model, demo, limits, envelope, solver):
 def iters(fi):
     out = []
     for part, d in fi["solver"].items():
-        if "rounds" in d:
+        if "qp_rounds" in d:
+            out.append(f"{part[:3]} {d['seconds']:.3f} s: scp {d['iterations']} it, {d['qp_rounds']} cut rounds")
+        elif "rounds" in d:
             out.append(f"{part[:3]} {d['seconds']:.3f} s: osqp {d['iterations']} it, {d['osqp_solves']} solves, "
                        f"{d['rounds']} rounds, {d['cuts']} cuts")
         else:
