@@ -325,6 +325,36 @@ def test_unwritable_output_exits_1(tmp_path, capsys):
 def test_check_command(capsys):
     code, out, err = main(capsys, "check", PROBLEMS / "robotasks_pouring_safe.toml")
     assert code == 0 and "ok" in out and "1000 samples" in out
+    assert "extents" in out and "peak speed" in out and "quaternions read as w, x, y, z" in out
+    assert "warning" not in err
+
+
+@pytest.mark.parametrize("file", sorted(PROBLEMS.glob("*.toml")), ids=lambda p: p.stem)
+def test_check_warns_on_no_shipped_problem(capsys, file):
+    code, out, err = main(capsys, "check", file, "--strict")
+    assert code == 0 and "warning" not in err, err
+
+
+def test_check_warns_on_millimetres_and_milli_unit_limits(capsys):
+    pouring = PROBLEMS / "robotasks_pouring_safe.toml"
+    # the file is in cm; a scale of 10 reads it as if in mm (positions 1000x too large)
+    code, out, err = main(capsys, "check", pouring, "--set", "demo.position_scale=10")
+    assert code == 0 and "read, with 1 warning(s)" in out
+    assert "spans 554.1 m" in err and "position_scale = 0.001" in err
+    code, _, err = main(capsys, "check", pouring, "--set", "limits.linear_velocity=250")
+    assert code == 0 and "limits.linear_velocity = 250 m/s" in err and "Divide by 1000" in err
+    code, _, err = main(capsys, "check", pouring, "--set", "limits.linear_velocity=250", "--strict")
+    assert code == 1 and "unit warning" in err
+    code, out, _ = main(capsys, "--json", "check", pouring, "--set", "limits.angular_velocity=2500")
+    js = json.loads(out)
+    assert code == 0 and len(js["warnings"]) == 1 and "angular_velocity" in js["warnings"][0]
+    assert js["demo"]["peak_speed"] == pytest.approx(0.1943, abs=1e-4)
+
+
+def test_solve_warns_on_implausible_units(tmp_path, capsys):
+    code, _, err = main(capsys, "solve", "--out", tmp_path, "--no-plots",
+                        "--set", "limits.linear_velocity=250")
+    assert code == 0 and "cdmp: warning: limits.linear_velocity = 250 m/s" in err
 
 
 def test_problem_and_builtin_together_is_usage_error(capsys):

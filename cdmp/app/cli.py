@@ -28,7 +28,7 @@ import warnings
 from collections.abc import Sequence
 
 from .. import __version__
-from ..errors import CdmpError, ProblemError, one_line
+from ..errors import CdmpError, CdmpWarning, ProblemError, one_line
 from ..io import atomic_write_json, check_output_file, jsonable
 from ..model.primitive import MODEL_MARKER, CompositeDMP
 from ..model.trajectory import TRAJECTORY_MARKER, Trajectory
@@ -47,6 +47,7 @@ from .problem import (
     read_problem_data,
 )
 from .report import solve
+from .sanity import demo_summary, summary_lines, unit_warnings
 from .schema import ORIENTATION_TASK_FIELDS
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_INPUT", "EXIT_USAGE", "EXIT_INTERNAL"]
@@ -270,12 +271,17 @@ def cmd_check(args: argparse.Namespace, out: _Out) -> None:
         if bad:
             raise problem.error(f"task.{bad[0]}", "given, but the demonstration has no orientation; "
                                 "remove it or use a demonstration with orientation")
-    problem.make_limits()
+    limits = problem.make_limits()
     problem.make_envelope()
-    out.result({"problem": problem.to_dict(), "demo": {"n_samples": demo.n_samples,
-                                                       "duration": demo.duration,
-                                                       "has_orientation": demo.has_orientation}},
-               [f"{problem.source}: ok ({demo!r})"])
+    summary = demo_summary(demo)
+    warns = unit_warnings(demo, limits)
+    out.result({"problem": problem.to_dict(), "demo": summary, "warnings": warns},
+               [f"{problem.source}: {'ok' if not warns else f'read, with {len(warns)} warning(s)'} ({demo!r})",
+                *summary_lines(summary)])
+    for w in warns:
+        warnings.warn(w, CdmpWarning, stacklevel=2)
+    if warns and getattr(args, "strict", False):
+        raise _Failed(f"{len(warns)} unit warning(s): {warns[0]}")
 
 
 def _batch_template(args) -> tuple[dict, str | None, str]:
@@ -424,8 +430,10 @@ def _add_commands(sub, common: argparse.ArgumentParser) -> None:
     sp.add_argument("--resume", action="store_true", help="skip the jobs already in DIR/results.jsonl")
     sp.add_argument("--figures", action="store_true", help="also write each job's figures into DIR/jobs/ID")
 
-    sp = add("check", "validate a problem file and its demonstration without solving", cmd_check)
+    sp = add("check", "validate a problem file and its demonstration without solving; print what was "
+             "read and warn on implausible units", cmd_check)
     _problem_args(sp)
+    sp.add_argument("--strict", action="store_true", help="exit 1 when a unit warning is printed")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -31,9 +31,11 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from collections.abc import Callable
 
 from .. import __version__
+from ..errors import CdmpWarning
 from ..io import atomic_write_json, check_output_dir, jsonable, staged_dir
 from ..model.primitive import CompositeDMP
 from ..model.trajectory import Trajectory
@@ -56,6 +58,7 @@ from .plan_stage import PlannerFunction, plan_stage, planner_planner, rollout_pl
 from .plot import plot_execution, save_report_figures
 from .problem import Problem, no_progress
 from .robot_stage import load_robot, robot_stage
+from .sanity import unit_warnings
 
 __all__ = ["solve", "write_report", "fit_stage", "plan_stage", "certify_stage", "robot_stage", "load_robot",
            "rollout_planner", "planner_planner", "nominal_rollout_check", "library_certifier",
@@ -111,6 +114,8 @@ def solve(problem: Problem, out_dir: str | os.PathLike | None = None, *, plots: 
     demo = problem.load_demonstration()
     limits = problem.make_limits()
     envelope = problem.make_envelope()
+    for w in unit_warnings(demo, limits):
+        warnings.warn(w, CdmpWarning, stacklevel=2)
     robot = None
     if problem.robot is not None:
         robot, demo = load_robot(problem, demo)
