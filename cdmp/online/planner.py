@@ -196,7 +196,7 @@ class Planner:
         # the executed pose now, and the executed twist of the step before (the sync's twist)
         self._pose, self._pose_next = z(npose), z(npose)
         self._meas = z(npose)
-        self._prev, self._dprev = z(ntw), z(ntw)
+        self._prev, self._dprev, self._acc = z(ntw), z(ntw), z(ntw)
         self._c = z(POST_CONSTANTS.size)
         # the executed twist: the post function writes v and w (3 each, w zero without orientation)
         # into views of one buffer laid out as the twist, so that it is copied in one go
@@ -212,7 +212,7 @@ class Planner:
                               [self._u, self._u_ext_next, self._u_chk_next, self._intake_info])
         self._call_post = b(self._f_post, [self._y, self._u, self._meas, self._pose, self._prev, self._dprev,
                                            self._s_next, self._u_ext_next, self._c],
-                            [self._ve, self._we, self._info, self._pose_next])
+                            [self._ve, self._we, self._info, self._pose_next, self._acc])
 
     # ------------------------------------------------------------------ reset
     def reset(self, position: ArrayLike, orientation: ArrayLike | None = None, velocity: ArrayLike | None = None,
@@ -430,12 +430,11 @@ class Planner:
         _, sig_ps, lag, alag, terr, active, feasible, _ = info
         active = active != 0.0
         slowed = sigma > sig_ps * (1.0 + 1e-12)
-        pose, vw, prev, dt = self._pose, self._vw.copy(), self._prev, self.dt
-        ve = vw[self._t_lin]
-        acc = (ve - prev[self._t_lin]) / dt
+        pose, vw, dt = self._pose, self._vw.copy(), self.dt
+        ac = self._acc.copy()                     # (twist - prev) / dt, from the post function
+        ve, acc = vw[self._t_lin], ac[self._t_lin]
         if self.orientation:
-            we = vw[self._t_ang]
-            aacc = (we - prev[self._t_ang]) / dt
+            we, aacc = vw[self._t_ang], ac[self._t_ang]
             q = pose[self._p_ori].copy()
         else:
             we = aacc = q = None

@@ -281,7 +281,8 @@ def post_function(st: Structure, jerk: bool = False, temporal: bool = False) -> 
     that, when nothing is filtered, the executed pose after the step is the DMP's to rounding.
 
     Outputs: the executed twist ``v``, ``w`` (3 each; ``w`` zero without orientation),
-    ``info`` (:data:`POST_INFO`) and the executed pose after the step (``st.pose``).
+    ``info`` (:data:`POST_INFO`), the executed pose after the step (``st.pose``) and the
+    reported acceleration ``(twist - prev) / dt`` (``st.twist``).
     """
     O, G, C, T, Pz = st.output, st.goal, POST_CONSTANTS, st.twist, st.pose
     y, u = ca.SX.sym("y", O.size), ca.SX.sym("u", G.size)
@@ -342,9 +343,11 @@ def post_function(st: Structure, jerk: bool = False, temporal: bool = False) -> 
     finite = ca.fabs(ca.sum1(ca.vertcat(*outs)) + lag + alag + sig_new + ca.sum1(s_next)) < 1e300
     info = {"sigma_new": sig_new, "sigma_ps": sig_ps, "lag": lag, "angular_lag": alag,
             "tracking_error": ca.sqrt(d2), "active": active, "feasible": feasible, "finite": finite}
+    # the reported acceleration, the backward difference of the executed twist
+    acc = ca.vertcat(*[(o - prev[T[n]]) / dt for o, n in zip(outs, ("linear", "angular")) if n in T])
     return ca.Function("cdmp_plan_post" + _suffix(st) + ("_j" if jerk else "") + ("_t" if temporal else ""),
                        [y, u, meas, pose, prev, dprev, s_next, u_next, c],
-                       outs + [ca.vertcat(*(info[n] for n in POST_INFO)), _advanced(st, X, outs, dt)])
+                       outs + [ca.vertcat(*(info[n] for n in POST_INFO)), _advanced(st, X, outs, dt), acc])
 
 
 def _advanced(st: Structure, X: dict, outs: list, dt):
