@@ -91,7 +91,8 @@ def final_errors(refs, G, QG):
 # --------------------------------------------------------------------------- item 1
 def test_randomised_stress_bounds_and_convergence(models):
     """300 seeded trials: random start/goal (±10 cm, ±30°), moving and rotating goal (up to
-    0.5 v_max, 0.5 w_max for up to 2 s), time scale 0.3-2; filter="qp"."""
+    0.5 v_max, 0.5 w_max for up to 2 s), time scale 0.3-2; filter="qp". Bounds on the twists
+    and on the poses' differences, the executed-reference contract, convergence."""
     rng = np.random.default_rng(12345)
     dt = 0.005
     limits = cdmp.Limits(linear_velocity=V_MAX, angular_velocity=W_MAX)
@@ -118,6 +119,13 @@ def test_randomised_stress_bounds_and_convergence(models):
         dp = np.linalg.norm(np.diff(P, axis=0), axis=1).max()
         dq = Q.angle_between(QR[1:], QR[:-1]).max()
         assert dp <= V_MAX * dt * (1 + REL) and dq <= W_MAX * dt * (1 + 1e-6), (i, dp, dq)
+        # the executed-reference contract (issue #13): the poses are the integrated twists
+        V, W = arrays(refs, "velocity"), arrays(refs, "angular_velocity")
+        gap = np.linalg.norm(P[1:] - (P[:-1] + dt * V[:-1]), axis=1).max()
+        assert gap <= 1e-12 * V_MAX * dt, (i, gap)
+        QI = Q.multiply(Q.exp(dt * W[:-1] / 2), QR[:-1])
+        assert Q.angle_between(QR[1:], QI).max() <= 1e-9 * W_MAX * dt, i
+        assert (np.sum(QR[1:] * QR[:-1], axis=1) >= 0).all(), i       # one hemisphere
         assert sp <= V_MAX * (1 + REL), (i, name, kappa, sp)
         assert wsp <= W_MAX * (1 + REL), (i, name, kappa, wsp)
         assert ep <= POS_TOL and eo <= ORI_TOL, (i, name, kappa, ep, eo)
