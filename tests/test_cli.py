@@ -109,6 +109,11 @@ def test_every_problem_file_solves(tmp_path, capsys, file):
     if bound is not None:
         assert plan["violations"]["linear_velocity"] == int(np.sum(tr.speed > bound * (1 + 1e-9)))
     assert plan["limit_violations"] == 0 and report["certificate"]["holds"]
+    if report["fit"]["method"] == "nlp":       # the constrained fit's bounds bind (issue #20)
+        fit = report["fit"]
+        assert fit["solver"]["position"]["status"] != "no active bound"
+        for k in ("linear_velocity", "angular_velocity"):
+            assert fit["peak_nominal_lstsq"][k] > report["problem"]["limits"][k] >= fit["peak_envelope"][k]
     if "robot" in report:                      # issue 6: the execution on the arm, in report.json
         rob = report["robot"]
         for k in ("name", "joint_velocity_violations", "joint_position_violations",
