@@ -192,7 +192,8 @@ def _solve_verified(prob: Problem, w_start: tuple | None = None):
             w_o, info_solver["orientation"] = _solve_orientation(prob, w_o)
         t_solve += time.perf_counter() - ts
         new = with_weights(model, w_p.reshape(3, N), None if w_o is None else w_o.reshape(3, N))
-        peaks = [dense_peaks(new, ar.scenario, ar.t[-1], opts.verify_dt, names, opts.norm)[0] for ar in prob.ars]
+        peaks = [dense_peaks(new, ar.scenario, ar.t[-1], opts.verify_dt, names, opts.norm, bounded=True)[0]
+                 for ar in prob.ars]
         worst = {k: max(p[k] for p in peaks) for k in names}
         bad = {k: v for k, v in worst.items() if v > lim[k] * (1 + VERIFY_RTOL)}
         if not bad:

@@ -20,7 +20,7 @@ from ...model.primitive import CompositeDMP
 from ...model.trajectory import Trajectory
 from ...validate import choice, vector
 from .rollout import AffineRollout, task_duration
-from .scenarios import LIMIT_OUTPUTS, NORMS, EnvelopeCube, on_grid, rollout_kwargs
+from .scenarios import LIMIT_OUTPUTS, NORMS, EnvelopeCube, goal_motion, on_grid, rollout_kwargs
 
 __all__ = ["VERIFY_RTOL", "with_weights", "dense_peaks", "grid_margins", "Probe", "probe_envelope",
            "PROBE_STEP", "PROBE_STEP_MIN", "PROBE_STARTS", "PROBE_RECHECK"]
@@ -44,8 +44,14 @@ def with_weights(model: CompositeDMP, weights_position: ArrayLike, weights_orien
                         model.goal_orientation, model.mask_position, model.mask_orientation, fit_info or {})
 
 
+#: The derivative of each limit's quantity on a trajectory (the second derivative of a velocity
+#: is the finite difference of this one).
+DERIVATIVE = {"linear_velocity": "acceleration", "angular_velocity": "angular_acceleration",
+              "linear_acceleration": "acceleration", "angular_acceleration": "angular_acceleration"}
+
+
 def dense_peaks(model: CompositeDMP, scen: dict, duration: float, dt: float, names: Sequence[str] | None = None,
-                norm: str = "euclidean") -> tuple[dict, Trajectory]:
+                norm: str = "euclidean", bounded: bool = False) -> tuple[dict, Trajectory]:
     """Peaks of the bounded quantities on a rollout of ``scen`` at spacing ``dt``.
 
     Parameters
@@ -54,6 +60,11 @@ def dense_peaks(model: CompositeDMP, scen: dict, duration: float, dt: float, nam
     duration, dt : s
     names : limit names (default every name of :data:`LIMIT_OUTPUTS` the model has)
     norm : ``"euclidean"`` (peak of ``|y|``) or ``"box"`` (peak of ``max_i |y_i|``)
+    bounded : also bound the quantity *between* the samples, as :func:`cdmp.certify` does at
+        this ``dt`` (Euclidean norm): velocities ``max(|v_k|, |v_k+1|) + min(dt/2 (A + dt/2 J),
+        dt²/8 J)`` with ``A``, ``J`` the larger of ``|a|`` and ``|a'|`` at the two ends,
+        accelerations ``max(|a_k|, |a_k+1|) + dt/2 J``; ``a'`` by finite differences (the
+        larger of the two adjacent ones)
 
     Returns
     -------
@@ -62,11 +73,37 @@ def dense_peaks(model: CompositeDMP, scen: dict, duration: float, dt: float, nam
     choice(norm, NORMS, "norm")
     names = [choice(k, tuple(LIMIT_OUTPUTS), "limit name") for k in (names or LIMIT_OUTPUTS)]
     tr = model.rollout(duration=duration, dt=dt, **rollout_kwargs(model, scen))
+    _, T = goal_motion(model, scen)
     out = {}
     for name in names:
         v = getattr(tr, LIMIT_OUTPUTS[name])
-        if v is not None:
-            out[name] = float(np.linalg.norm(v, axis=1).max() if norm == "euclidean" else np.abs(v).max())
+        if v is None:
+            continue
+        if norm != "euclidean":
+            out[name] = float(np.abs(v).max())
+            continue
+        n = np.linalg.norm(v, axis=1)
+        if not bounded or n.size < 3:
+            out[name] = float(n.max())
+            continue
+        a = getattr(tr, DERIVATIVE[name])
+        fd = np.linalg.norm(np.diff(a, axis=0), axis=1) / dt             # |a'| between samples
+        if T is not None:          # the goal's stop is a jump (of tau'), not a jerk: its neighbours'
+            i0 = int(round(T / dt))
+            lo, hi = max(0, i0 - 2), min(fd.size, i0 + 2)
+            near = np.concatenate([fd[max(0, lo - 3):lo], fd[hi:hi + 3]])
+            if near.size:
+                fd[lo:hi] = near.max()
+        jk = np.maximum(np.concatenate([[fd[0]], fd]), np.concatenate([fd, [fd[-1]]]))   # at the samples
+        J = np.maximum(jk[1:], jk[:-1])
+        y = np.maximum(n[1:], n[:-1])
+        if name in ("linear_velocity", "angular_velocity"):
+            na = np.linalg.norm(a, axis=1)
+            A = np.maximum(na[1:], na[:-1])
+            ex = np.minimum(0.5 * dt * (A + 0.5 * dt * J), 0.125 * dt * dt * J)
+        else:
+            ex = 0.5 * dt * J
+        out[name] = float((y + ex).max())
     return out, tr
 
 
@@ -153,7 +190,7 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
 
     def ratio_at(u, dt):
         sc = on_grid(model, cube.scenario(u), coarse_dt)
-        pk, _ = dense_peaks(model, sc, task_duration(model, sc, horizon), dt, names, norm)
+        pk, _ = dense_peaks(model, sc, task_duration(model, sc, horizon), dt, names, norm, bounded=dt == dense_dt)
         return max(pk[k] / lim[k] for k in names), sc, pk
 
     rng = np.random.default_rng(seed)
