@@ -319,6 +319,58 @@ class EnvelopeCube:
         return out
 
 
+    def aligned(self, model: CompositeDMP, cap: int = 8) -> list[np.ndarray]:
+        """Points where ``model``'s peaks are likely: at box corners (at most ``cap``, smallest
+        time scale), the goal moving throughout along that corner's still-goal peak-velocity
+        direction and rotated about its peak-angular-velocity axis (``p' = g' - z_p / tau``:
+        the goal's velocity adds to the DMP's), along the diagonals that grow or shrink every
+        axis of the displacement (the diagonal spatial scaling) and toward the start, each
+        combined with the goal rotated about the peak axis, toward and away from the start
+        orientation (tau follows ``|W e|``, position and rotation together)."""
+        if self.k == 0 or (self.speed == 0 and self.rotation == 0):
+            return []
+        kinds = [kd for kd, _ in self.dims]
+        box = [j for j, kd in enumerate(kinds) if kd in ("p", "g")]
+        out = []
+        for n in range(min(cap, 2 ** len(box))):
+            u = np.full(self.k, 0.5)
+            for b, j in enumerate(box):
+                u[j] = float((n >> b) & 1)
+            for j, kd in enumerate(kinds):
+                if kd in ("k", "t"):
+                    u[j] = 0.0 if kd == "k" else 1.0
+            still = dict(self.scenario(u))
+            still.pop("goal_velocity", None)
+            if self.rotation > 0:
+                still["goal_orientation"] = np.asarray(model.goal_orientation, float)
+            tr = model.rollout(dt=0.01, duration=self.horizon * still["time_scale"] * model.tau_d,
+                               **rollout_kwargs(model, still))
+            jv = [i for i, k2 in enumerate(kinds) if k2 == "v"]
+            jr = [i for i, k2 in enumerate(kinds) if k2 == "r"]
+            dv = _unit(_peak_direction(tr.velocity))
+            dr = None if tr.angular_velocity is None else _unit(_peak_direction(tr.angular_velocity))
+            # and the diagonals that grow (or shrink) every axis of the displacement (with the
+            # diagonal spatial scaling S_ii = d_i / d_demo_i each axis' forcing term scales), the
+            # goal moving toward the start (a smaller |W e|: a smaller tau, a faster motion), the
+            # goal rotated toward or away from the start orientation (the same through tau)
+            d = still["goal_position"] - still["start_position"]
+            cv = [dv, _unit(np.sign(d)), _unit(-np.sign(d)), _unit(-d)]
+            cr = [None]
+            if self.rotation > 0:
+                axis = _unit(Q.to_rotation_vector(Q.multiply(still["goal_orientation"],
+                                                              Q.conjugate(model.start_orientation))))
+                cr = [dr] + ([] if axis is None else [-axis, axis])
+            for cand_v in (cv if jv else [None]):
+                for cand_r in cr:
+                    c = u.copy()
+                    if jv and cand_v is not None:
+                        c[jv] = 0.5 * (cand_v + 1)
+                    if jr and cand_r is not None:
+                        c[jr] = 0.5 * (cand_r + 1)
+                    out.append(c)
+        return out
+
+
 def _into_ball(v: np.ndarray) -> np.ndarray:
     """``v`` projected onto the unit ball."""
     nv = float(np.linalg.norm(v))

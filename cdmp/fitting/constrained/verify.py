@@ -152,7 +152,7 @@ PROBE_STEP = 0.25
 PROBE_STEP_MIN = 1.0 / 64
 #: Compass searches started from the worst sampled points, and the worst distinct points found
 #: that are rolled out again at ``verify_dt`` (only those decide).
-PROBE_STARTS = 3
+PROBE_STARTS = 4
 PROBE_RECHECK = 6
 
 
@@ -177,8 +177,10 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
                    dense_dt: float, samples: int, evals: int, seed: int = 0) -> Probe:
     """Look for the worst task of the whole envelope for the weights of ``model``.
 
-    Seeded points of :class:`~cdmp.fitting.constrained.scenarios.EnvelopeCube` (its corners,
-    then uniform points, half of them with the goal velocity and rotation on their spheres)
+    Points of :class:`~cdmp.fitting.constrained.scenarios.EnvelopeCube`: the box corners with
+    the goal moving along, and rotated about, the weights' own peak directions
+    (:meth:`~cdmp.fitting.constrained.scenarios.EnvelopeCube.aligned`), then ``samples`` seeded
+    ones (half at random box corners on the spheres, half uniform)
     rolled out at ``coarse_dt``; a compass search from the :data:`PROBE_STARTS` worst spends
     ``evals`` more; the :data:`PROBE_RECHECK` worst distinct points are rolled out at
     ``dense_dt``, and only those decide.
@@ -194,7 +196,7 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
         return max(pk[k] / lim[k] for k in names), sc, pk
 
     rng = np.random.default_rng(seed)
-    X = cube.random(rng, samples)
+    X = cube.aligned(model) + cube.random(rng, samples)
     F = [ratio_at(u, coarse_dt)[0] for u in X]
     pts, vals = list(X), list(F)
     starts = [int(i) for i in np.argsort(F)[::-1][:PROBE_STARTS]]
