@@ -18,7 +18,14 @@ from ..model.primitive import CompositeDMP
 from ..validate import UNIT_TOL, number, unit_quaternion, vector
 
 __all__ = ["Nominal", "nominal_task", "EnvelopeSpace", "extra_scenario", "box_or_point", "distance_to_box",
-           "scenario_key", "scenario_json", "NOMINAL_KEYS"]
+           "scenario_key", "scenario_json", "NOMINAL_KEYS", "BALL_DIRECTIONS", "BALL_KINDS"]
+
+#: Unit directions put on the surface of a ball of the envelope (goal rotation, goal velocity):
+#: the 6 axis directions and the 8 cube corners mapped onto the sphere.
+BALL_DIRECTIONS = tuple([s * np.eye(3)[i] for i in range(3) for s in (1.0, -1.0)]
+                        + [np.array(c, float) / np.sqrt(3.0) for c in itertools.product((1, -1), repeat=3)])
+#: The ball-valued coordinates of :class:`EnvelopeSpace`: goal rotation and goal velocity.
+BALL_KINDS = ("r", "v")
 
 #: Keys of the ``nominal`` task of :func:`cdmp.certify`, with their lengths.
 NOMINAL_KEYS = {"start_position": 3, "goal_position": 3, "start_orientation": 4, "goal_orientation": 4}
@@ -197,6 +204,63 @@ class EnvelopeSpace:
             if len(out) >= cap:
                 break
         return out
+
+    # ---- the balls of goal rotations and goal velocities ------------------------------------
+    def ball(self, kind: str) -> list[int]:
+        """The 3 coordinates of ball ``kind`` (``"r"`` or ``"v"``; empty when the envelope has none)."""
+        return [j for j, (kd, _) in enumerate(self.dims) if kd == kind]
+
+    def radius(self, kind: str) -> float:
+        """The radius of ball ``kind``: ``goal_rotation`` (rad) or ``goal_speed`` (m/s)."""
+        return self.env.goal_rotation if kind == "r" else self.env.goal_speed
+
+    def canonical(self, u: np.ndarray) -> np.ndarray:
+        """The unit coordinates of the same scenario whose ball parts lie inside their balls.
+
+        :meth:`scenario` projects each ball part onto its ball, so every cube point outside it
+        stands for a point of the sphere; the canonical point is that point of the sphere (a
+        compass step from it moves along the surface, or inward). ``u`` is clipped to the cube.
+        """
+        u = np.clip(np.asarray(u, float), 0.0, 1.0)
+        for kind in BALL_KINDS:
+            idx = self.ball(kind)
+            if idx:
+                c = 2.0 * u[idx] - 1.0
+                n = float(np.linalg.norm(c))
+                if n > 1.0:
+                    u[idx] = 0.5 * (c / n + 1.0)
+        return u
+
+    def on_ball(self, u: np.ndarray, kind: str, direction: np.ndarray, fraction: float = 1.0) -> np.ndarray:
+        """``u`` with ball ``kind`` at ``fraction`` of its radius along ``direction`` (a copy)."""
+        u = np.array(u, float)
+        d = np.asarray(direction, float)
+        u[self.ball(kind)] = 0.5 * (fraction * d / np.linalg.norm(d) + 1.0)
+        return u
+
+    def on_surface(self, u: np.ndarray, kind: str) -> np.ndarray | None:
+        """``u`` with ball ``kind`` pushed radially onto its sphere (None: already there, or at the centre)."""
+        c = 2.0 * np.asarray(u, float)[self.ball(kind)] - 1.0
+        n = float(np.linalg.norm(c))
+        if n < 1e-12 or n >= 1.0 - 1e-12:
+            return None
+        return self.on_ball(u, kind, c)
+
+    def boundary_points(self, directions: dict[str, list[np.ndarray]] | None = None) -> list[np.ndarray]:
+        """Neutral points with one ball on its sphere: along :data:`BALL_DIRECTIONS` and along
+        ``directions[kind]`` (extra unit directions per ball; zero vectors are skipped)."""
+        out = []
+        for kind in BALL_KINDS:
+            if not self.ball(kind):
+                continue
+            extra = [d for d in (directions or {}).get(kind, []) if np.linalg.norm(d) > 1e-12]
+            for d in list(BALL_DIRECTIONS) + extra:
+                out.append(self.on_ball(self.neutral(), kind, d))
+        return out
+
+    def key(self, u: np.ndarray) -> tuple:
+        """A hashable key of the scenario at ``u`` (its canonical coordinates, rounded)."""
+        return tuple(np.round(self.canonical(u), 12))
 
 
 def _into_ball(v: np.ndarray, radius: float) -> np.ndarray:

@@ -1,12 +1,33 @@
-"""The searched and sampled parts of a certificate: seeded sampling, then a batched compass search.
+"""The searched and sampled parts of a certificate: seeded sampling, structured starts, a best-first
+compass search per limit, then the re-check at ``dt``.
 
-The envelope is the unit cube of :class:`~cdmp.verification.scenarios.EnvelopeSpace`. Sampling
-rolls out its neutral point, the corners of its position axes, ``samples`` seeded uniform points
-and the envelope's extra samples. The compass (pattern) search starts from the
-``search_starts`` worst distinct samples per limit and spends ``search_evals`` rollouts: every
-``2k`` neighbour of every active start in one batch, steps ``0.25 -> 1/256``. When it ran at a
-``search_dt`` coarser than ``dt``, the worst distinct scenarios are re-rolled at ``dt`` and only
-those decide. The verdict is never ``"proved"``.
+The envelope is the unit cube of :class:`~cdmp.verification.scenarios.EnvelopeSpace`.
+
+Sampling (shared by the limits decided here) rolls out the neutral point (box centres,
+``kappa_min``, no rotation, still goal), the corners of the position axes, ``samples`` seeded
+uniform points and the envelope's extra samples. ``method="sampling"`` stops there.
+
+The search adds, once for all its limits, *structured starts* on the spheres of the goal-rotation
+and goal-velocity balls (peaks of a ball are usually on its boundary): the 6 axis directions, the
+8 cube corners mapped onto the sphere, and the directions that matter for the neutral task's own
+still-goal rollout: for the goal velocity ``+-`` the direction of the peak velocity and of the peak
+acceleration; for the goal rotation ``+-`` the angular-velocity and angular-acceleration
+directions at their peaks and ``+-`` the rotation from the start to the goal orientation.
+
+Then, per limit, a compass (pattern) search spends ``search_evals`` rollouts, *best-first*:
+each round polls the best not yet converged start (the ``search_starts`` highest bounds of
+everything rolled out so far, at least a step apart; a converged start is replaced by the next
+one): its ``2k`` compass neighbours at step ``h`` (``0.25 -> 1/256`` of the cube), the repeat of
+its last successful move, the combined move along every improving axis, its balls pushed radially
+onto their spheres and ``kappa`` at ``kappa_min``; the batch is filled up to whole compiled
+batches with seeded random directions of the same step. The best poll point replaces the start
+if it is higher, else ``h`` halves. Ball coordinates are kept inside their balls (canonical
+points), so a step off the sphere lands on it: the compass also moves along the ball surface.
+Every rollout serves every limit: the peaks are taken over all of them.
+
+When sampling and search ran at a ``search_dt`` coarser than ``dt``, the ``recheck`` highest
+distinct bounds and the 2 highest samples per limit are re-rolled at ``dt`` and only the
+rollouts at ``dt`` decide. The verdict is never ``"proved"``.
 """
 
 from __future__ import annotations
@@ -16,128 +37,262 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import quaternion as Q
 from .context import Context, Findings
-from .rollouts import Roller
+from .rollouts import BATCH, Roller
 from .scenarios import EnvelopeSpace, extra_scenario, scenario_json, scenario_key
 from .statements import search_statement
 
-__all__ = ["search_part", "compass_search", "SearchRecord", "SEARCH_STEP", "SEARCH_STEP_MIN", "COARSE_DT"]
+__all__ = ["search_part", "compass_search", "structure_directions", "SearchRecord", "SEARCH_STEP",
+           "SEARCH_STEP_MIN", "COARSE_DT", "RECHECK_SAMPLED"]
 
 #: Initial and smallest step of the compass search, in unit-cube coordinates.
 SEARCH_STEP = 0.25
 SEARCH_STEP_MIN = 1.0 / 256
 #: s, the smallest default ``search_dt`` (``max(dt, COARSE_DT)``).
 COARSE_DT = 0.005
+#: Per limit, the highest samples re-rolled at ``dt`` besides the ``recheck`` highest bounds.
+RECHECK_SAMPLED = 2
 
 
 @dataclass
 class SearchRecord:
-    """Every rollout of one limit so far: sampled peaks, bounds, their times and scenarios."""
+    """Every rollout of one part at one dt, all limit columns, looked up by scenario.
 
-    sampled: list = field(default_factory=list)
-    bound: list = field(default_factory=list)
-    when: list = field(default_factory=list)
+    Attributes
+    ----------
+    U : unit-cube point of each rollout (None: an extra sample of the envelope)
+    scenarios : the scenario of each rollout
+    S, B, W : per rollout the sampled peak, the bounded peak and its time, (L,) each
+    """
+
+    U: list = field(default_factory=list)
     scenarios: list = field(default_factory=list)
+    S: list = field(default_factory=list)
+    B: list = field(default_factory=list)
+    W: list = field(default_factory=list)
+    index: dict = field(default_factory=dict)
 
-    def add(self, smp: np.ndarray, bnd: np.ndarray, when: np.ndarray, scenarios: list[dict]) -> None:
-        self.sampled.append(smp)
-        self.bound.append(bnd)
-        self.when.append(when)
-        self.scenarios += scenarios
+    def __len__(self) -> int:
+        return len(self.scenarios)
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return np.concatenate(self.sampled), np.concatenate(self.bound), np.concatenate(self.when)
+    @staticmethod
+    def key(sc: dict) -> tuple:
+        return tuple(np.round(scenario_key(sc), 12))
+
+    def run(self, roller: Roller, scenarios: list[dict], U: list | None = None) -> tuple[list[int], int]:
+        """Roll out the scenarios not rolled out yet; returns the record index of each and the
+        number of new rollouts."""
+        U = [None] * len(scenarios) if U is None else U
+        new, idx = [], []
+        pending = {}
+        for sc, u in zip(scenarios, U):
+            k = self.key(sc)
+            if k in self.index:
+                idx.append(self.index[k])
+            elif k in pending:
+                idx.append(pending[k])
+            else:
+                pending[k] = len(self.scenarios) + len(new)
+                idx.append(pending[k])
+                new.append((k, sc, u))
+        if new:
+            S, B, W = roller.run([sc for _, sc, _ in new])
+            for q, (k, sc, u) in enumerate(new):
+                self.index[k] = len(self.scenarios)
+                self.scenarios.append(sc)
+                self.U.append(None if u is None else np.asarray(u, float))
+                self.S.append(S[q])
+                self.B.append(B[q])
+                self.W.append(W[q])
+        return idx, len(new)
+
+    def column(self, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sampled peaks, bounded peaks and their times of limit column ``j``, one per rollout."""
+        return (np.array([s[j] for s in self.S]), np.array([b[j] for b in self.B]),
+                np.array([w[j] for w in self.W]))
 
 
-def _initial_points(ctx: Context, space: EnvelopeSpace) -> tuple[list, list[dict]]:
-    """Unit-cube points (None for extra samples) and their scenarios, in rollout order."""
+# ---------------------------------------------------------------------------- the starts
+def _initial_points(ctx: Context, space: EnvelopeSpace) -> tuple[list, list[dict], dict]:
+    """Sampling: unit-cube points (None for extra samples), their scenarios and their counts."""
     o = ctx.opts
     rng = np.random.default_rng(o.seed)
-    U = [space.neutral()]
-    if space.k > 0:         # (a nominal envelope is one task)
-        U += space.corner_points() + [rng.random(space.k) for _ in range(o.samples)]
+    corners = space.corner_points() if space.k > 0 else []
+    uniform = [rng.random(space.k) for _ in range(o.samples)] if space.k > 0 else []
+    U = [space.neutral()] + corners + uniform
     scen = [space.scenario(u) for u in U]
     for extra in ctx.env.samples:
         scen.append(extra_scenario(ctx.model, extra, ctx.k0, ctx.nom))
         U.append(None)
-    return U, scen
+    counts = {"corners": len(corners), "uniform": len(uniform), "extra": len(ctx.env.samples)}
+    return U, scen, counts
 
 
-def _starts(U: list, bnd: np.ndarray, n: int) -> list[int]:
-    """Indices of the ``n`` worst distinct cube points (extra samples are not searched from)."""
-    starts = []
-    for i in [i for i in np.argsort(-bnd) if U[i] is not None]:
-        if all(np.linalg.norm(U[i] - U[s]) > 1e-9 for s in starts):
-            starts.append(i)
-        if len(starts) >= n:
+def structure_directions(ctx: Context, space: EnvelopeSpace, dt: float) -> dict[str, list[np.ndarray]]:
+    """Unit directions of the balls that matter for the neutral task's still-goal rollout (see
+    the module docstring); computed from one :meth:`CompositeDMP.rollout` at ``dt``."""
+    sc = space.scenario(space.neutral())
+    m = ctx.model
+    ori = m.has_orientation
+    kw = dict(goal_orientation=sc["goal_orientation"], start_orientation=ctx.nom.start_orientation) if ori else {}
+    tr = m.rollout(start_position=sc["start_position"], goal_position=sc["goal_position"],
+                   time_scale=sc["time_scale"], dt=dt, duration=ctx.opts.horizon * sc["time_scale"] * m.tau_d, **kw)
+
+    def at_peak(x: np.ndarray) -> list[np.ndarray]:
+        n = np.linalg.norm(x, axis=1)
+        d = x[int(np.argmax(n))]
+        return [d, -d]
+    out = {"v": at_peak(tr.velocity) + at_peak(tr.acceleration)}
+    if ori:
+        e = Q.log_error(sc["goal_orientation"], ctx.nom.start_orientation)
+        out["r"] = at_peak(tr.angular_velocity) + at_peak(tr.angular_acceleration) + [e, -e]
+    return out
+
+
+def _distinct_best(rec: SearchRecord, j: int, taken: list[np.ndarray], space: EnvelopeSpace) -> int | None:
+    """The record index of the highest bound of column ``j`` at least a step (max-norm) from every
+    ``taken`` point (None: there is none)."""
+    idx = [i for i, u in enumerate(rec.U) if u is not None and np.isfinite(rec.B[i][j])]
+    if not idx:
+        return None
+    X = np.array([space.canonical(rec.U[i]) for i in idx])
+    ok = np.ones(len(idx), bool)
+    if taken:
+        ok = np.abs(X[:, None, :] - np.array(taken)[None, :, :]).max(axis=2).min(axis=1) >= SEARCH_STEP - 1e-12
+    if not ok.any():
+        return None
+    B = np.array([rec.B[i][j] for i in idx])
+    return idx[int(np.argmax(np.where(ok, B, -np.inf)))]
+
+
+# ---------------------------------------------------------------------------- the compass search
+@dataclass
+class _Start:
+    x: np.ndarray
+    f: float
+    h: float = SEARCH_STEP
+    last: np.ndarray | None = None
+    signs: np.ndarray | None = None
+
+
+def _poll(space: EnvelopeSpace, s: _Start, rng: np.random.Generator, is_new) -> list[np.ndarray]:
+    """The poll points of start ``s`` (canonical, distinct, other than ``s.x``; ``is_new(point)``:
+    not rolled out yet); see the module docstring."""
+    k, x, h = space.k, s.x, s.h
+    cand = []
+    for d in range(k):
+        for sgn in (1.0, -1.0):
+            c = x.copy()
+            c[d] += sgn * h
+            cand.append(c)
+    if s.last is not None:
+        cand.append(x + s.last)
+    if s.signs is not None and np.count_nonzero(s.signs) > 1:
+        cand.append(x + h * s.signs)
+    for kind in ("r", "v"):
+        if space.ball(kind):
+            c = space.on_surface(x, kind)
+            if c is not None:
+                cand.append(c)
+    for j, (kind, _) in enumerate(space.dims):
+        if kind == "k" and x[j] > 0:
+            c = x.copy()
+            c[j] = 0.0
+            cand.append(c)
+    out, seen, n_new = [], {space.key(x)}, 0
+    for c in cand:
+        c = space.canonical(c)
+        kc = space.key(c)
+        if kc not in seen:
+            seen.add(kc)
+            out.append(c)
+            n_new += bool(is_new(c))
+    for _ in range(4 * BATCH):          # fill the last compiled batch with random directions
+        if n_new % BATCH == 0:
             break
-    return starts
+        z = rng.normal(size=k)
+        c = space.canonical(x + h * z / np.max(np.abs(z)))
+        kc = space.key(c)
+        if kc not in seen and is_new(c):
+            seen.add(kc)
+            out.append(c)
+            n_new += 1
+    return out
 
 
-def _neighbours(X: list, h: list, active: list[int], k: int) -> tuple[list, list[int]]:
-    """The compass neighbours (clipped to the cube, moved ones only) of the active points."""
-    cand, owner = [], []
-    for a in active:
-        for d in range(k):
-            for sgn in (1.0, -1.0):
-                c = X[a].copy()
-                c[d] = min(1.0, max(0.0, c[d] + sgn * h[a]))
-                if abs(c[d] - X[a][d]) > 0:
-                    cand.append(c)
-                    owner.append(a)
-    return cand, owner
+def compass_search(space: EnvelopeSpace, roller: Roller, rec: SearchRecord, j: int, budget: int, n_starts: int,
+                   rng: np.random.Generator) -> tuple[int, int]:
+    """Maximise the bound of limit column ``j``, best-first from the ``n_starts`` highest distinct
+    points of ``rec``; every rollout goes to ``rec``.
 
-
-def compass_search(space: EnvelopeSpace, roller: Roller, j: int, X: list, fX: list, budget: int,
-                   found: SearchRecord) -> int:
-    """Maximise the bound of limit column ``j`` from the points ``X`` (values ``fX``).
-
-    Every rollout is recorded in ``found``; returns the number of rollouts spent (the last batch
-    may overrun ``budget``).
+    Returns
+    -------
+    (rollouts spent, starts used) : the last batch may overrun ``budget``.
     """
-    h = [SEARCH_STEP] * len(X)
-    n_eval = 0
-    while n_eval < budget:
-        active = [a for a in range(len(X)) if h[a] >= SEARCH_STEP_MIN]
+    starts: list[_Start] = []
+
+    def add_start() -> bool:
+        i = _distinct_best(rec, j, [s.x for s in starts], space)
+        if i is None:
+            return False
+        starts.append(_Start(x=space.canonical(rec.U[i]), f=float(rec.B[i][j])))
+        return True
+
+    for _ in range(n_starts):
+        if not add_start():
+            break
+    # a start earns its place with one full compass poll: at most this many starts in all
+    max_starts = n_starts + budget // max(1, 2 * space.k)
+    spent = 0
+    while spent < budget and starts:
+        active = [s for s in starts if s.h >= SEARCH_STEP_MIN]
         if not active:
-            break
-        cand, owner = _neighbours(X, h, active, space.k)
+            if len(starts) >= max_starts or not add_start():
+                break
+            continue
+        s = max(active, key=lambda a: a.f)
+        cand = _poll(space, s, rng, lambda c: rec.key(space.scenario(c)) not in rec.index)
         if not cand:
-            break
-        csc = [space.scenario(c) for c in cand]
-        cs, cb, cw = roller.run(csc)
-        n_eval += len(cand)
-        found.add(cs[:, j], cb[:, j], cw[:, j], csc)
-        for a in active:
-            mine = [q for q in range(len(cand)) if owner[q] == a]
-            if not mine:
-                h[a] /= 2
-                continue
-            best = max(mine, key=lambda q: cb[q, j])
-            if cb[best, j] > fX[a] * (1 + 1e-9):
-                X[a], fX[a] = cand[best], cb[best, j]
-            else:
-                h[a] /= 2
-    return n_eval
+            s.h /= 2
+            continue
+        idx, n_new = rec.run(roller, [space.scenario(c) for c in cand], cand)
+        spent += n_new
+        vals = np.array([rec.B[i][j] for i in idx])
+        _update(space, s, cand, vals)
+    return spent, len(starts)
 
 
-def _recheck(found: SearchRecord, fine: Roller, j: int,
-             recheck: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list]:
-    """Re-roll at the certified dt the worst distinct bounds and the 2 worst samples."""
-    S_, B_, _ = found.arrays()
-    sc = found.scenarios
-    pick = []
-    for q in np.argsort(-B_):
-        if len(pick) >= max(1, recheck):
-            break
-        if all(not np.allclose(scenario_key(sc[q]), scenario_key(sc[r])) for r in pick):
-            pick.append(int(q))
-    for q in np.argsort(-S_)[:2]:
-        if int(q) not in pick:
-            pick.append(int(q))
-    chosen = [sc[q] for q in pick]
-    fs, fb, fw = fine.run(chosen)
-    return fs[:, j], fb[:, j], fw[:, j], chosen
+def _update(space: EnvelopeSpace, s: _Start, cand: list[np.ndarray], vals: np.ndarray) -> None:
+    """Move ``s`` to its best poll point if higher (remembering the move and the improving axes),
+    else halve its step."""
+    signs = np.zeros(space.k)
+    for d in range(space.k):
+        for sgn in (1.0, -1.0):
+            for c, v in zip(cand, vals):
+                delta = c - s.x
+                if abs(delta[d] - sgn * s.h) < 1e-12 and np.count_nonzero(np.abs(delta) > 1e-12) == 1 \
+                        and v > s.f * (1 + 1e-9):
+                    signs[d] = sgn if signs[d] == 0 else signs[d]
+    b = int(np.argmax(vals))
+    if vals[b] > s.f * (1 + 1e-9):
+        move = cand[b] - s.x
+        s.last = 2 * move if s.last is not None and np.allclose(move, s.last) else move
+        s.x, s.f, s.signs = cand[b], float(vals[b]), signs
+    else:
+        s.h /= 2
+        s.last, s.signs = None, None
+
+
+# ---------------------------------------------------------------------------- the part
+def _recheck(rec: SearchRecord, fine_rec: SearchRecord, fine: Roller, j: int, recheck: int) -> int:
+    """Re-roll at the certified dt the ``recheck`` highest distinct bounds and the highest samples
+    of column ``j``; returns the number of new rollouts at dt."""
+    S, B, _ = rec.column(j)
+    pick = [int(q) for q in np.argsort(-B, kind="stable")[:max(1, recheck)]]
+    pick += [int(q) for q in np.argsort(-S, kind="stable")[:RECHECK_SAMPLED] if int(q) not in pick]
+    _, n_new = fine_rec.run(fine, [rec.scenarios[q] for q in pick])
+    return n_new
 
 
 def search_part(ctx: Context, names: list[str], found: Findings) -> None:
@@ -145,40 +300,46 @@ def search_part(ctx: Context, names: list[str], found: Findings) -> None:
     o = ctx.opts
     space = EnvelopeSpace(ctx.model, ctx.env, ctx.nom)
     t0 = time.perf_counter()
-    U, scen = _initial_points(ctx, space)
     search_dt = max(o.dt, COARSE_DT) if o.search_dt is None else o.search_dt
     coarse = float(search_dt) != o.dt
     roller = ctx.roller(names, float(search_dt) if coarse else None)
-    fine = ctx.roller(names) if coarse else None
-    smp, bnd, when = roller.run(scen)
+    rec = SearchRecord()
+    U, scen, counts = _initial_points(ctx, space)
+    _, n_sampling = rec.run(roller, scen, U)
     found.seconds["sampling"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     do_search = o.method != "sampling" and space.k > 0 and o.search_evals > 0 and o.search_starts > 0
+    n_boundary = 0
+    if do_search:
+        pts = space.boundary_points(structure_directions(ctx, space, float(search_dt)))
+        _, n_boundary = rec.run(roller, [space.scenario(u) for u in pts], pts)
+    rng = np.random.default_rng(o.seed)
+    spent = {}
     for j, nm in enumerate(names):
-        mine = SearchRecord()
-        mine.add(smp[:, j], bnd[:, j], when[:, j], list(scen))
-        found.details.setdefault(nm, {}).update(n_samples=len(scen), search_dt=float(search_dt))
-        n_eval, n_starts = 0, 0
-        if do_search:
-            starts = _starts(U, bnd[:, j], o.search_starts)
-            n_starts = len(starts)
-            n_eval = compass_search(space, roller, j, [U[i].copy() for i in starts],
-                                    [bnd[i, j] for i in starts], o.search_evals, mine)
-        found.details[nm]["n_search_evals"] = n_eval
-        S_, B_, W_ = mine.arrays()
-        decisive = mine.scenarios
-        if coarse:      # re-roll the worst distinct scenarios at dt: only these decide
-            S_, B_, W_, decisive = _recheck(mine, fine, j, o.recheck)
-            found.details[nm]["rechecked_at_dt"] = len(decisive)
-        txt = search_statement(ctx, nm, len(scen), n_eval if do_search else None, n_starts,
-                               (float(search_dt), len(decisive)) if coarse else None)
+        spent[nm] = (compass_search(space, roller, rec, j, o.search_evals, o.search_starts, rng)
+                     if do_search else (0, 0))
+    fine = ctx.roller(names) if coarse else None
+    fine_rec = SearchRecord() if coarse else rec
+    rechecked = {nm: (_recheck(rec, fine_rec, fine, j, o.recheck) if coarse else 0) for j, nm in enumerate(names)}
+    for j, nm in enumerate(names):
+        budget = {"sampling": n_sampling, "boundary": n_boundary, "search": spent[nm][0],
+                  "recheck": rechecked[nm], "shared_by": len(names), "considered": len(rec),
+                  "decided_by": len(fine_rec)}
+        found.details.setdefault(nm, {}).update(
+            n_samples=n_sampling, search_dt=float(search_dt), n_search_evals=spent[nm][0],
+            n_search_starts=spent[nm][1], sampling=dict(counts, neutral=1), budget=budget)
+        if coarse:
+            found.details[nm]["rechecked_at_dt"] = rechecked[nm]
+        S, B, W = fine_rec.column(j)
+        verdict = _decide(ctx, nm, "search" if do_search else "sampling", S, B, W, fine_rec.scenarios, found)
+        txt = search_statement(ctx, nm, found.details[nm], do_search, float(search_dt) if coarse else None,
+                               verdict, found.peak[nm], found.sampled_peak[nm])
         found.statements[nm] = (found.statements.get(nm, "") + " " + txt).strip()
-        _decide(ctx, nm, "search" if do_search else "sampling", S_, B_, W_, decisive, found)
     found.seconds["search"] = time.perf_counter() - t0
 
 
 def _decide(ctx: Context, nm: str, method: str, S_: np.ndarray, B_: np.ndarray, W_: np.ndarray,
-            scenarios: list[dict], found: Findings) -> None:
+            scenarios: list[dict], found: Findings) -> str:
     """The searched verdict of ``nm``: ``violated`` at a sample, else by the bounded peak."""
     lim = ctx.lims[nm]
     i = int(np.argmax(B_))
@@ -190,3 +351,4 @@ def _decide(ctx: Context, nm: str, method: str, S_: np.ndarray, B_: np.ndarray, 
         verdict = "no violation found" if pk <= lim else "not proved"
     found.decide(nm, method, verdict, pk, spk)
     found.worst[nm] = {"scenario": scenario_json(scenarios[i]), "time": float(W_[i])}
+    return verdict

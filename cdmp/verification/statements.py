@@ -28,17 +28,21 @@ _FEASIBLE = ("Feasibility: with velocity-only limits the zero twist satisfies ev
              "balls, and the set of twists from which braking the acceleration at the jerk bound ends "
              "inside B(0, v_max) is invariant under it, so the feasible set is never empty, by induction "
              "from a start at rest.")
-_BETWEEN_SAMPLES = ("Between samples: max(|y_k|, |y_k+1|) + min(dt/2 x bound of |y'|, dt^2/8 x bound "
-                    "of |y''|) on the interval (velocity; dt/2 x bound of |y'| for accelerations); "
-                    "proof for the RK4-discretised system.")
+_BETWEEN_SAMPLES = ("Between samples: max(|y_k|, |y_k+1|) + min(dt/2 (A + dt/2 J), dt^2/8 J) on the interval, "
+                    "A and J the larger end values of |y'| and |y''| (velocity; + dt/2 J for accelerations), "
+                    "neglecting O(dt^3) (velocity) / O(dt^2) (acceleration); proof for the RK4-discretised "
+                    "system.")
 
 
 def filter_statement(name: str, filt: str) -> str:
     """Why the planner's filter (``"qp"`` or ``"temporal"``) enforces limit ``name``."""
     head = _TEMPORAL_HEAD if filt == "temporal" else _QP_HEAD
     feas = _FEASIBLE
-    if not name.endswith("velocity"):
+    if name.endswith("acceleration"):
         feas += " This limit holds for the backward difference (v_k - v_(k-1))/dt of the executed twists."
+    elif name.endswith("jerk"):
+        feas += (" This limit holds for the second backward difference (v_k - 2 v_(k-1) + v_(k-2))/dt^2 "
+                 "of the executed twists.")
     return head + feas
 
 
@@ -69,34 +73,54 @@ def exact_statement(ctx: Context, name: str, n_vertex: int, tau_lb: float) -> st
 
 
 def search_reasons(ctx: Context, name: str) -> list[str]:
-    """Why limit ``name`` is searched rather than proved."""
-    why = []
-    if name.startswith("angular"):
-        why.append("orientation is not linear (exp map)")
-    if not ctx.linear_ok:
-        why.append(f"spatial_scaling={ctx.model.params.spatial_scaling!r} is not linear in the goal")
-    if not ctx.static_goal:
-        why.append("moving goal")
-    if ctx.adaptive and not ctx.static_goal:
-        why.append("adaptive tau")
-    if ctx.opts.method in ("search", "sampling"):
-        why.append(f"method={ctx.opts.method!r} requested")
-    return why
-
-
-def search_statement(ctx: Context, name: str, n_samples: int, n_eval: int | None, n_starts: int,
-                     rechecked: tuple[float, int] | None) -> str:
-    """What the search (``n_eval`` not None) or the sampling of limit ``name`` did; "not a proof".
-
-    ``rechecked``: ``(search_dt, n)`` when the search ran coarser than ``dt`` and its ``n`` worst
-    scenarios were re-rolled at ``dt``.
-    """
+    """Why limit ``name`` is searched rather than proved (as :func:`cdmp.certify` decides it)."""
     o = ctx.opts
-    searched = n_eval is not None
-    txt = f"{'Search' if searched else 'Sampling'}: {n_samples} seeded scenarios (seed {o.seed})"
+    if o.method in ("search", "sampling"):
+        return [f"method={o.method!r} requested"]
+    if name.startswith("angular"):
+        return ["orientation is not linear (exp map)"]
+    if not ctx.linear_ok:
+        return [f"spatial_scaling={ctx.model.params.spatial_scaling!r} is not linear in the goal"]
+    k0, k1 = ctx.env.time_scale
+    if not ctx.static_goal and (ctx.adaptive or k1 > k0):
+        return ["moving goal with " + ("adaptive tau" if ctx.adaptive else "a time-scale range")]
+    return ["the exact part's conservative bound exceeds the limit"]
+
+
+def _verdict_sentence(verdict: str, name: str, lim: float, peak: float, sampled: float) -> str:
+    if verdict == "violated":
+        return (f"Violated: the scenario in worst_case reaches {sampled:.6g} > {lim:g} at a sample "
+                "(a counterexample).")
+    if verdict == "not proved":
+        return (f"Not proved: every sample stays below {lim:g} but the inter-sample bound reaches "
+                f"{peak:.6g}; certify at a smaller dt.")
+    return f"Not a proof: no violation found (largest bound {peak:.6g} <= {lim:g})."
+
+
+def search_statement(ctx: Context, name: str, details: dict, searched: bool, coarse_dt: float | None,
+                     verdict: str, peak: float, sampled: float) -> str:
+    """What the search (``searched``) or the sampling of limit ``name`` did, with its rollout
+    budget (``details``: :func:`cdmp.verification.search.search_part`'s ``details[name]``), and
+    its verdict; a search or sampling is never a proof.
+
+    ``coarse_dt``: the ``search_dt`` when it is coarser than ``dt`` (the decisive rollouts are
+    then the re-rolls at ``dt``).
+    """
+    o, b, smp = ctx.opts, details["budget"], details["sampling"]
+    extra = f", {smp['extra']} explicit" if smp["extra"] else ""
+    txt = (f"{'Search' if searched else 'Sampling'}: {b['sampling']} sampled rollouts (seed {o.seed}; the "
+           f"neutral task, {smp['corners']} box corners, {smp['uniform']} uniform{extra}; distinct only)")
     if searched:
-        txt += f" and {n_eval} compass-search rollouts from the {n_starts} worst"
-    if rechecked is not None:
-        txt += f" at dt={rechecked[0]:g} s, the {rechecked[1]} worst re-rolled at dt={o.dt:g} s"
-    return (txt + f" ({'; '.join(search_reasons(ctx, name)) or 'not linear'}); inter-sample bound as for the "
-            "exact part. Not a proof: 'no violation found'.")
+        txt += (f", {b['boundary']} structured starts on the goal-rotation/goal-velocity spheres, and "
+                f"{b['search']} best-first compass-search rollouts for this limit from "
+                f"{details['n_search_starts']} start(s)")
+    if b["shared_by"] > 1:
+        txt += f"; all rollouts serve the {b['shared_by']} limits decided together"
+    if coarse_dt is not None:
+        txt += (f"; {b['considered']} rollouts at dt={coarse_dt:g} s, then {b['recheck']} more of this "
+                f"limit's highest re-rolled at dt={o.dt:g} s, and only the {b['decided_by']} rollouts at "
+                f"dt={o.dt:g} s decide")
+    else:
+        txt += f"; the peak is the largest over all {b['decided_by']} rollouts at dt={o.dt:g} s"
+    return (txt + f" (why not exact: {'; '.join(search_reasons(ctx, name))}); inter-sample bound as for the "
+            f"exact part. " + _verdict_sentence(verdict, name, ctx.lims[name], peak, sampled))
