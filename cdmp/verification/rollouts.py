@@ -155,9 +155,12 @@ class Roller:
         sampled = np.full((n, nL), -np.inf)
         bound = np.full((n, nL), -np.inf)
         when = np.zeros((n, nL))
+        preps = [self.prepare(sc) for sc in scenarios]
+        # batch scenarios of similar length together: a batch runs as long as its longest one
+        order = sorted(range(n), key=lambda i: -preps[i].n)
         for b0 in range(0, n, BATCH):
-            idx = list(range(b0, min(b0 + BATCH, n)))
-            self._run_batch([self.prepare(scenarios[i]) for i in idx], idx, sampled, bound, when)
+            idx = order[b0:b0 + BATCH]
+            self._run_batch([preps[i] for i in idx], idx, sampled, bound, when)
             self.count += len(idx)
         return sampled, bound, when
 
@@ -175,8 +178,10 @@ class Roller:
             if not p.moving:
                 U3[:, :, m] = p.U0[:, None]
         prev = None
+        goals = self._moving_goal_inputs(preps, int(math.ceil(nsteps.max() / K)) * K)
         for a in range(0, int(nsteps.max()), K):
-            self._moving_goal_inputs(preps, U3, a)
+            for m, U in goals.items():
+                U3[:, :, m] = U[:, a:a + K]
             Sout, Qc = self._call(self.fn, S, U3.reshape(st.n_goal, K * M), dt, Pb)
             S = np.asfortranarray(Sout[:, (K - 1) * M:])
             X = np.asarray(Qc).reshape(-1, K, M)
@@ -196,13 +201,17 @@ class Roller:
                         bound[i, j] = bmax[m]
                         when[i, j] = tk[m]
 
-    def _moving_goal_inputs(self, preps, U3: np.ndarray, a: int) -> None:
-        """Goal inputs of steps ``a .. a + CHUNK - 1`` for the scenarios whose goal moves."""
-        t = (a + np.arange(CHUNK)) * self.dt
+    def _moving_goal_inputs(self, preps, n: int) -> dict[int, np.ndarray]:
+        """Goal inputs ``(n_goal, n)`` of steps ``0 .. n - 1`` of each batch column whose goal moves."""
+        t = np.arange(n) * self.dt
+        out, done = {}, {}
         for m, p in enumerate(preps):
             if p.moving:
-                U3[:, :, m] = self.model.goal_sequence(t, p.g, p.qg, p.gd, np.zeros(3) if p.qg is not None else None,
-                                                       p.tmove, self.dt)
+                if id(p) not in done:
+                    done[id(p)] = self.model.goal_sequence(t, p.g, p.qg, p.gd, np.zeros(3) if p.qg is not None
+                                                           else None, p.tmove, self.dt)
+                out[m] = done[id(p)]
+        return out
 
     @staticmethod
     def _call(fn, *args):
