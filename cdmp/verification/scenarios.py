@@ -246,17 +246,20 @@ class EnvelopeSpace:
             return None
         return self.on_ball(u, kind, c)
 
-    def boundary_points(self, directions: dict[str, list[np.ndarray]] | None = None) -> list[np.ndarray]:
+    def boundary_points(self, directions: dict[str, list[np.ndarray]] | None = None
+                        ) -> tuple[list[np.ndarray], list[str]]:
         """Neutral points with one ball on its sphere: along :data:`BALL_DIRECTIONS` and along
-        ``directions[kind]`` (extra unit directions per ball; zero vectors are skipped)."""
-        out = []
+        ``directions[kind]`` (extra directions per ball; zero vectors are skipped), and the
+        ball (``"r"`` or ``"v"``) each point is on."""
+        out, kinds = [], []
         for kind in BALL_KINDS:
             if not self.ball(kind):
                 continue
             extra = [d for d in (directions or {}).get(kind, []) if np.linalg.norm(d) > 1e-12]
             for d in list(BALL_DIRECTIONS) + extra:
                 out.append(self.on_ball(self.neutral(), kind, d))
-        return out
+                kinds.append(kind)
+        return out, kinds
 
     def key(self, u: np.ndarray) -> tuple:
         """A hashable key of the scenario at ``u`` (its canonical coordinates, rounded)."""

@@ -112,8 +112,9 @@ def search_statement(ctx: Context, name: str, details: dict, searched: bool, coa
            f"neutral task, {smp['corners']} box corners, {smp['uniform']} uniform{extra}; distinct only)")
     if searched:
         txt += (f", {b['boundary']} structured starts on the goal-rotation/goal-velocity spheres, and "
-                f"{b['search']} best-first compass-search rollouts for this limit from "
-                f"{details['n_search_starts']} start(s)")
+                f"{b['search']} search rollouts for this limit (block combinations of the best corners "
+                f"and sphere points, then a best-first compass search from {details['n_search_starts']} "
+                f"start(s))")
     if b["shared_by"] > 1:
         txt += f"; all rollouts serve the {b['shared_by']} limits decided together"
     if coarse_dt is not None:
