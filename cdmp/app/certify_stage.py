@@ -88,7 +88,8 @@ def certificate_section(cert: Any) -> dict:
 
 def task_envelope(problem: Problem | None, envelope: Envelope | None) -> tuple[Envelope, dict]:
     """The envelope to certify (covering the task's time scale and moving goal) and the keyword
-    arguments of :func:`cdmp.certify` for the task (``dt``, ``nominal``, ``goal_motion_duration``)."""
+    arguments of :func:`cdmp.certify` for the task (``dt``, ``nominal``, ``goal_motion_duration``,
+    and the ``[certify]`` options of the problem: ``effort`` when given)."""
     t = problem.task if problem is not None else {}
     nominal = {k: t[k] for k in ("start_position", "goal_position", "start_orientation",
                                  "goal_orientation") if t.get(k) is not None}
@@ -98,6 +99,8 @@ def task_envelope(problem: Problem | None, envelope: Envelope | None) -> tuple[E
         env = Envelope(start_box=env.start_box, goal_box=env.goal_box, goal_rotation=env.goal_rotation,
                        time_scale=env.time_scale, goal_speed=speed, samples=env.samples)
     kw = dict(dt=t.get("dt", 0.001), nominal=nominal, goal_motion_duration=t.get("goal_motion_duration"))
+    if problem is not None:
+        kw.update(problem.certify_options())
     return env, kw
 
 

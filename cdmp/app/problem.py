@@ -2,9 +2,10 @@
 
 A problem names where the demonstration comes from (``[demo]``), the DMP parameters (``[dmp]``),
 the fitting method (``[fit]``), the safety limits (``[limits]``), the task (``[task]``: start, goal,
-moving goal, time scale, duration, dt), an optional task envelope (``[envelope]``) and optionally a
-robot (``[robot]``). Every field is documented in ``problems/README.md``; the validators are
-:data:`cdmp.app.schema.SCHEMA`.
+moving goal, time scale, duration, dt), an optional task envelope (``[envelope]``), options of the
+certificate (``[certify]``: ``effort``, see :func:`cdmp.certify`) and optionally a robot
+(``[robot]``). Every field is documented in ``problems/README.md`` (``[certify]``: in
+``docs/cli.md``); the validators are :data:`cdmp.app.schema.SCHEMA`.
 
 :func:`load_problem` parses a file with :mod:`tomllib`; :func:`problem_from_dict` validates a dict of
 the same layout (the built-in problems of :mod:`cdmp.app.builtin` are such dicts). Validation is strict:
@@ -73,7 +74,7 @@ class Problem:
     name : str
     source : str, the file it came from (or ``builtin:NAME``)
     base_dir : str, folder that relative paths are resolved against
-    demo, dmp, fit, limits, task, envelope, robot : dict
+    demo, dmp, fit, limits, task, envelope, certify, robot : dict
         The sections as validated; absent keys are absent (defaults are applied where used).
     """
 
@@ -88,6 +89,7 @@ class Problem:
     envelope: dict | None = None
     robot: dict | None = None
     description: str = ""
+    certify: dict = field(default_factory=dict)
 
     # ------------------------------------------------------------------ errors
     def error(self, field_name: str, message: str) -> ProblemError:
@@ -144,6 +146,10 @@ class Problem:
             return None
         return Envelope(**self.envelope)
 
+    def certify_options(self) -> dict:
+        """Keyword arguments of :func:`cdmp.certify` from ``[certify]`` (``effort``; none when absent)."""
+        return dict(self.certify)
+
     def rollout_kwargs(self, model: CompositeDMP) -> dict:
         """Keyword arguments of :meth:`cdmp.CompositeDMP.rollout` from ``[task]``.
 
@@ -185,6 +191,8 @@ class Problem:
             v = getattr(self, k)
             if v is not None:
                 out[k] = plain(v)
+        if self.certify:
+            out["certify"] = plain(self.certify)
         return out
 
 
@@ -332,7 +340,8 @@ def problem_from_dict(data: dict, source: str = "<problem>", base_dir: str | Non
     name = top.get("name") or (os.path.splitext(os.path.basename(source))[0] if source else "problem")
     return Problem(name=name, source=source, base_dir=base_dir, demo=demo, dmp=out.get("dmp", {}),
                    fit=out.get("fit", {}), limits=out.get("limits", {}), task=task,
-                   envelope=out.get("envelope"), robot=robot, description=top.get("description", ""))
+                   envelope=out.get("envelope"), robot=robot, description=top.get("description", ""),
+                   certify=out.get("certify", {}))
 
 
 # =========================================================================== reading

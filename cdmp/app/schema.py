@@ -32,6 +32,7 @@ from ..choices import (
 from ..errors import ProblemError
 from ..model.params import MAX_BASIS
 from ..validate import choice, number, unit_quaternion, vector
+from ..verification.context import MAX_EFFORT
 
 __all__ = ["SCHEMA", "FieldError", "Validator", "num", "integer", "boolean", "string", "one_of", "vec3",
            "quaternion", "box", "time_scale_range", "ORIENTATION_TASK_FIELDS", "MAX_STEPS",
@@ -154,6 +155,7 @@ SCHEMA: dict[str, dict[str, Validator]] = {
              "dt": num(positive=True, hi=1.0, unit="s"), "filter": one_of(FILTERS)},
     "envelope": {"goal_box": box, "start_box": box, "goal_rotation": num(nonneg=True, hi=math.pi),
                  "time_scale": time_scale_range, "goal_speed": num(nonneg=True, unit="m/s")},
+    "certify": {"effort": num(positive=True, hi=MAX_EFFORT)},
     "robot": {"name": robot_name, "urdf": string, "frame": string, "place": one_of(ROBOT_PLACEMENTS),
               "tool_orientation": one_of(TOOL_ORIENTATIONS)},
 }

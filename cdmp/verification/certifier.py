@@ -32,7 +32,7 @@ def certify(model: CompositeDMP, limits: Limits, envelope: Envelope | None = Non
             *, search_starts: int = 3, search_evals: int = 120, search_dt: float | None = None,
             recheck: int = 8, horizon: float = 1.5,
             goal_motion_duration: float | None = None, vertex_mode: str = "displacement",
-            nominal: dict | None = None) -> Certificate:
+            nominal: dict | None = None, effort: float = 1.0) -> Certificate:
     """Certify that the model's generated motion stays within ``limits`` over ``envelope``.
 
     Parameters
@@ -48,13 +48,15 @@ def certify(model: CompositeDMP, limits: Limits, envelope: Envelope | None = Non
         filter enforces all four bounds on the executed twist: verdict ``"by construction"``, the
         statements give the feasibility argument; nothing is rolled out, margin 0 and peak = limit
         are the guaranteed values)
-    samples : seeded random scenarios for the sampled/searched parts
+    samples : seeded uniform random scenarios of the sampled/searched parts (shared by their limits)
     seed : seed of ``numpy.random.default_rng``
-    search_starts : local searches started from the worst samples, per limit
-    search_evals : rollouts per limit spent by the search
+    search_starts : per limit, the starts the best-first compass search keeps (the highest
+        distinct scenarios so far; a converged start is replaced by the next)
+    search_evals : rollouts per limit spent by the compass search (besides the shared samples and
+        the structured starts on the goal-rotation/goal-velocity spheres)
     search_dt : s, RK4 step of the sampling and the search (default ``max(dt, 0.005)``); when
-        coarser than ``dt``, the ``recheck`` worst scenarios found per limit are rolled out again
-        at ``dt`` and only those decide the verdict and the peak
+        coarser than ``dt``, the ``recheck`` highest bounds (and the 2 highest samples) per limit
+        are rolled out again at ``dt`` and only the rollouts at ``dt`` decide the verdict and the peak
     recheck : scenarios per limit re-rolled at ``dt`` after a coarse search (>= 1)
     horizon : each scenario is rolled out over ``[0, horizon * tau]`` (+ the goal's motion)
     goal_motion_duration : s the goal moves (envelopes with ``goal_speed``); default ``kappa tau_d``
@@ -63,6 +65,11 @@ def certify(model: CompositeDMP, limits: Limits, envelope: Envelope | None = Non
     nominal : the nominal task: ``start_position``, ``goal_position`` (used where a box is None),
         ``start_orientation`` and ``goal_orientation`` (centre of the goal-rotation cone); missing
         keys: the demonstration's
+    effort : > 0 (at most 1000), scales the budget of the sampled and searched parts:
+        ``samples``, ``search_evals``, ``search_starts`` and ``recheck`` each become
+        ``ceil(value * effort)`` (``recheck`` at least 1). The certificate's assumptions state
+        ``effort`` and the scaled values; ``assumptions["details"][limit]["budget"]`` the rollouts
+        each limit used.
 
     Returns
     -------
@@ -78,7 +85,7 @@ def certify(model: CompositeDMP, limits: Limits, envelope: Envelope | None = Non
     opts = Options.checked(method=method, dt=dt, filter=filter, samples=samples, seed=seed,
                            search_starts=search_starts, search_evals=search_evals, search_dt=search_dt,
                            recheck=recheck, horizon=horizon, goal_motion_duration=goal_motion_duration,
-                           vertex_mode=vertex_mode)
+                           vertex_mode=vertex_mode, effort=effort)
     ctx = Context.of(model, limits, envelope, nominal, opts)
     found = Findings()
     todo = _not_rolled_out(ctx, found)
@@ -121,6 +128,8 @@ def _certificate(ctx: Context, found: Findings, tau_lb: float | None, t_start: f
         "dt": o.dt, "integrator": "RK4", "envelope": ctx.env.to_dict(), "horizon_tau": o.horizon,
         "goal_motion_duration": o.goal_motion_duration, "filter": o.filter, "method_requested": o.method,
         "vertex_mode": o.vertex_mode, "seed": o.seed, "nominal": ctx.nom.to_dict(), "samples": o.samples,
+        "effort": o.effort, "search_budget": {"samples": o.samples, "search_evals": o.search_evals,
+                                              "search_starts": o.search_starts, "recheck": o.recheck},
         "tau_lower_bound": tau_lb, "tau_adaptation": ctx.model.params.tau_adaptation,
         "spatial_scaling": ctx.model.params.spatial_scaling,
         "start": "at rest", "inter_sample_bound": INTER_SAMPLE_BOUND, "details": found.details,

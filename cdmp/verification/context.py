@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,10 +16,13 @@ from .certificate import FILTER_ONLY_LIMITS, LIMIT_NAMES
 from .rollouts import Roller
 from .scenarios import Nominal, nominal_task
 
-__all__ = ["Options", "Findings", "Context", "VERTEX_MODES", "DEFAULT_DT"]
+__all__ = ["Options", "Findings", "Context", "VERTEX_MODES", "DEFAULT_DT", "MAX_EFFORT", "checked_effort",
+           "scaled_budget"]
 
 #: s, the RK4 step certified by default (the planner's).
 DEFAULT_DT = 0.001
+#: The largest ``effort`` of :func:`cdmp.certify` (1000 times the default budget).
+MAX_EFFORT = 1000.0
 
 
 @dataclass(frozen=True)
@@ -37,12 +41,17 @@ class Options:
     horizon: float = 1.5
     goal_motion_duration: float | None = None
     vertex_mode: str = "displacement"
+    effort: float = 1.0
 
     @classmethod
     def checked(cls, *, method: str, dt: float | None, filter: str | None, samples: int, seed: object,
                 search_starts: int, search_evals: int, search_dt: float | None, recheck: int, horizon: float,
-                goal_motion_duration: float | None, vertex_mode: str) -> Options:
-        """Validated options (:class:`~cdmp.InvalidParameterError` naming the argument)."""
+                goal_motion_duration: float | None, vertex_mode: str, effort: float = 1.0) -> Options:
+        """Validated options (:class:`~cdmp.InvalidParameterError` naming the argument).
+
+        ``samples``, ``search_evals``, ``search_starts`` and ``recheck`` are stored scaled by
+        ``effort`` (:func:`scaled_budget`): the budget that runs.
+        """
         if filter is not None and choice(filter, FILTERS, "filter (None, 'none', 'qp' or 'temporal')") == "none":
             filter = None
         try:
@@ -52,15 +61,38 @@ class Options:
         count = lambda v, name, lo=0: number(v, name, integer=True, lo=lo)
         if goal_motion_duration is not None:      # checked, kept as given (it is stated as given)
             number(goal_motion_duration, "goal_motion_duration", nonneg=True, unit="s")
+        effort = checked_effort(effort)
+        budget = scaled_budget(effort, samples=count(samples, "samples"),
+                               search_evals=count(search_evals, "search_evals"),
+                               search_starts=count(search_starts, "search_starts"),
+                               recheck=count(recheck, "recheck", 1))
         return cls(
             method=choice(method, CERTIFY_METHODS, "method"),
             dt=DEFAULT_DT if dt is None else number(dt, "dt", positive=True, unit="s"),
-            filter=filter, samples=count(samples, "samples"), seed=seed,
-            search_starts=count(search_starts, "search_starts"), search_evals=count(search_evals, "search_evals"),
+            filter=filter, seed=seed, **budget,
             search_dt=None if search_dt is None else number(search_dt, "search_dt", positive=True, unit="s"),
-            recheck=count(recheck, "recheck", 1), horizon=number(horizon, "horizon", positive=True),
+            horizon=number(horizon, "horizon", positive=True),
             goal_motion_duration=goal_motion_duration,
-            vertex_mode=choice(vertex_mode, VERTEX_MODES, "vertex_mode"))
+            vertex_mode=choice(vertex_mode, VERTEX_MODES, "vertex_mode"), effort=effort)
+
+
+def checked_effort(effort: object) -> float:
+    """``effort`` as a float in ``(0, MAX_EFFORT]`` (:class:`~cdmp.InvalidParameterError` saying the fix)."""
+    fix = (f"give effort as a number in (0, {MAX_EFFORT:g}]: 1.0 is the default budget, 2.0 doubles the "
+           "samples and search rollouts, 0.5 halves them")
+    try:
+        x = number(effort, "effort", positive=True, hi=MAX_EFFORT)
+    except InvalidParameterError as e:
+        raise InvalidParameterError(f"{e}; {fix}") from None
+    return x
+
+
+def scaled_budget(effort: float, **counts: int) -> dict:
+    """Each count times ``effort``, rounded up (``ceil``); ``recheck`` stays at least 1."""
+    out = {k: int(math.ceil(v * effort - 1e-9)) for k, v in counts.items()}
+    if "recheck" in out:
+        out["recheck"] = max(1, out["recheck"])
+    return out
 
 
 @dataclass
