@@ -8,10 +8,14 @@ Prints tables:
 2. the searched parts (orientation, moving goal): sampling and search times;
 3. item 2 in full: the certified exact peak at dt against CDMP_BENCH_SCENARIOS (default 10 000)
    seeded random scenarios from inside the envelope, rolled out independently with
-   ``CompositeDMP.rollout`` at dt/10.
+   ``CompositeDMP.rollout`` at dt/10;
+4. issue 14: the default search against seeded uniform sampling (``method="sampling"``) at equal
+   rollout budget (``samples`` chosen so that both certificates roll out as many scenarios), at the
+   default dt = 1 ms, on several envelopes: peak found and seconds.
 
 Run from the repository root: ``python benchmarks/bench_certify.py``.
-Environment: CDMP_BENCH_SCENARIOS (int, default 10000), CDMP_BENCH_SKIP_ITEM2=1 to skip table 3.
+Environment: CDMP_BENCH_SCENARIOS (int, default 10000), CDMP_BENCH_SKIP_ITEM2=1 to skip table 3,
+CDMP_BENCH_ONLY=4 (comma-separated table numbers) to run only some tables.
 """
 
 import os
@@ -119,14 +123,75 @@ def table3(demo, n):
     return above
 
 
+def equal_budget_sampling(m, lim, env, c, **kw):
+    """``method="sampling"`` rolling out as many scenarios as certificate ``c`` (the sampling's own
+    re-checks at dt are part of its count: ``samples`` is adjusted until the counts agree)."""
+    name = next(k for k in c.method if c.method[k] == "search")
+    d = c.assumptions["details"][name]
+    samples = c.n_scenarios - (d["budget"]["sampling"] - d["sampling"]["uniform"])
+    for _ in range(6):
+        t0 = time.perf_counter()
+        s = certify(m, lim, env, method="sampling", samples=max(0, samples), **kw)
+        ts = time.perf_counter() - t0
+        if s.n_scenarios == c.n_scenarios:
+            break
+        samples += c.n_scenarios - s.n_scenarios
+    return s, ts
+
+
+def table4(demo):
+    print("\n## 4. default search vs seeded uniform sampling at equal rollout budget (dt = 1 ms, seed 0)\n")
+    from cdmp.app import builtin
+    box = lambda c, d: (np.asarray(c) - d, np.asarray(c) + d)
+    f7 = cdmp.fit(builtin.demonstration("paper_fig7"), n_basis=20)
+    f6 = cdmp.fit(builtin.demonstration("paper_fig6"), n_basis=20)
+    bot = cdmp.fit(demo, n_basis=30, tau_adaptation=False)
+    pour = cdmp.fit(cdmp.Demonstration.from_robotasks(str(data_dir() / "robotasks9" / "pouring.npy"), index=0),
+                    n_basis=30)
+    L = cdmp.Limits
+    cases = [
+        ("default problem (fig7 N=20): goal box, kappa 1-1.5, goal speed 0.04", f7,
+         L(linear_velocity=0.25, angular_velocity=1.0, linear_acceleration=1.0, angular_acceleration=5.0),
+         cdmp.Envelope(goal_box=([0.53, 0.10, 0.33], [0.57, 0.14, 0.37]), time_scale=(1.0, 1.5), goal_speed=0.04)),
+        ("fig7: goal box +-2 cm, goal rotation 0.4, kappa 1-1.5", f7, L(angular_velocity=2.0),
+         cdmp.Envelope(goal_box=box(f7.goal_position, 0.02), goal_rotation=0.4, time_scale=(1.0, 1.5))),
+        ("fig6: goal rotation 1.0, goal speed 0.05", f6, L(linear_velocity=0.25, angular_velocity=5.0),
+         cdmp.Envelope(goal_rotation=1.0, goal_speed=0.05)),
+        ("bottle2shelf N=30: start box +-2 cm, goal rotation 0.6, kappa 1-1.3", bot, L(angular_velocity=1.0),
+         cdmp.Envelope(start_box=box(bot.start_position, 0.02), goal_rotation=0.6, time_scale=(1.0, 1.3))),
+        ("pouring N=30: goal box +-5 cm, rotation 0.6, speed 0.08, kappa 1-2", pour,
+         L(linear_velocity=0.25, angular_velocity=1.0),
+         cdmp.Envelope(goal_box=box(pour.goal_position, 0.05), goal_rotation=0.6, goal_speed=0.08,
+                       time_scale=(1.0, 2.0))),
+    ]
+    print(f"{'envelope':68s} {'limit':20s} {'rollouts':>8s} {'search peak':>11s} {'s':>6s} "
+          f"{'sampling peak':>13s} {'s':>6s} {'search - sampling':>17s}")
+    for name, m, lim, env in cases:
+        certify(m, lim, env, dt=0.01, samples=1, search_evals=1)     # warm-up: compile / load the code
+        t0 = time.perf_counter()
+        c = certify(m, lim, env)
+        tc = time.perf_counter() - t0
+        s, ts = equal_budget_sampling(m, lim, env, c)
+        for i, k in enumerate(k for k in c.method if c.method[k] == "search"):
+            first = i == 0
+            print(f"{name if first else '':68s} {k:20s} {c.n_scenarios:8d} {c.peak[k]:11.6f} "
+                  f"{f'{tc:6.2f}' if first else '':>6s} {s.peak[k]:13.6f} {f'{ts:6.2f}' if first else '':>6s} "
+                  f"{100 * (c.peak[k] / s.peak[k] - 1):+16.2f}%")
+
+
 if __name__ == "__main__":
     demo = cdmp.Demonstration.from_robotasks(BOTTLE, index=0)
     backend = cdmp.fit(demo, n_basis=30).compiled("step").backend
     print(f"cdmp.certify benchmark; bottle2shelf demo 0 ({demo.duration:g} s); {backend} CasADi code; "
           f"{os.cpu_count()} cores")
-    table1(demo)
-    table2(demo)
-    if not os.environ.get("CDMP_BENCH_SKIP_ITEM2"):
+    only = set(os.environ.get("CDMP_BENCH_ONLY", "1,2,3,4").split(","))
+    if "1" in only:
+        table1(demo)
+    if "2" in only:
+        table2(demo)
+    if "4" in only:
+        table4(demo)
+    if "3" in only and not os.environ.get("CDMP_BENCH_SKIP_ITEM2"):
         n = int(os.environ.get("CDMP_BENCH_SCENARIOS", "10000"))
         bad = table3(demo, n)
         if bad:

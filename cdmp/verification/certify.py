@@ -18,9 +18,11 @@ task, envelope cube), :mod:`~cdmp.verification.exact`, :mod:`~cdmp.verification.
     ``"proved"`` is a proof for the RK4-discretised system, plus the stated inter-sample bound.
 ``search``
     Parts that are not linear (orientation through ``exp``, adaptive ``tau`` with a moving goal,
-    the ``rotation`` spatial scaling) get seeded sampling of the envelope followed by a batched
-    compass (pattern) search from the worst samples. Its verdict is ``"no violation found"``,
-    never ``"proved"``.
+    the ``rotation`` spatial scaling) get seeded sampling of the envelope, structured starts on
+    the spheres of the goal-rotation and goal-velocity balls, and per limit a best-first batched
+    compass (pattern) search (:mod:`~cdmp.verification.search`); ``effort`` scales its budget,
+    which the certificate reports per limit. Its verdict is ``"no violation found"``, never
+    ``"proved"``.
 ``sampling``
     Sampling only (``method="sampling"``).
 ``filter``
