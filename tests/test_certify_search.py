@@ -312,6 +312,8 @@ def test_search_reasons_name_why_a_limit_is_not_exact(fig7, fig7_fixed, bottle15
                     samples=4, search_evals=8)
     assert tight.method["linear_velocity"] == "search"
     assert why(tight, "linear_velocity") == "the exact part's conservative bound exceeds the limit"
+    b = tight.assumptions["details"]["linear_velocity"]["budget"]      # the vertices, then the search
+    assert b["exact"] + b["sampling"] + b["boundary"] + b["search"] + b["recheck"] == tight.n_scenarios
     assert "Exact-vertex" in tight.statements["linear_velocity"]
     c = certify(bottle15, cdmp.Limits(linear_velocity=1.0), env, dt=DT, method="search", samples=4, search_evals=8)
     assert why(c, "linear_velocity") == "method='search' requested"
@@ -325,6 +327,7 @@ def test_exact_statement_numbers_match_the_details(bottle15):
         n, dt, tau = _numbers(r"(\d+) vertex scenario\(s\) rolled out at dt=([0-9.e+-]+) s with tau=([0-9.e+-]+) s",
                               txt)
         assert (n, dt) == (d["n_vertices"], DT) and tau == pytest.approx(d["tau_lb"], rel=1e-5)
+        assert d["budget"] == {"exact": n} and n == c.n_scenarios
         assert f"kappa >= {env.time_scale[0]:g}" in txt
         assert "dt^2/8 J" in txt and "RK4-discretised" in txt
 

@@ -131,7 +131,8 @@ def exact_vertex_part(ctx: Context, names: list[str], found: Findings) -> tuple[
     left = []
     for j, nm in enumerate(names):
         found.details[nm] = {"exact_bound": float(bnd[:, j].max()), "exact_sampled": float(smp[:, j].max()),
-                             "tau_lb": tau_lb, "n_vertices": n_vertex, "n_extra_samples": len(uniq) - n_vertex}
+                             "tau_lb": tau_lb, "n_vertices": n_vertex, "n_extra_samples": len(uniq) - n_vertex,
+                             "budget": {"exact": len(uniq)}}
         if not _decide(ctx, nm, uniq, smp[:, j], bnd[:, j], when[:, j],
                        exact_statement(ctx, nm, n_vertex, tau_lb), found):
             left.append(nm)

@@ -394,9 +394,10 @@ def search_part(ctx: Context, names: list[str], found: Findings) -> None:
         budget = {"sampling": n_sampling, "boundary": n_boundary, "search": spent[nm][0],
                   "recheck": rechecked[nm], "shared_by": len(names), "considered": len(rec),
                   "decided_by": len(fine_rec)}
-        found.details.setdefault(nm, {}).update(
-            n_samples=n_sampling, search_dt=float(search_dt), n_search_evals=spent[nm][0],
-            n_search_starts=spent[nm][1], sampling=dict(counts, neutral=1), budget=budget)
+        det = found.details.setdefault(nm, {})
+        det.update(n_samples=n_sampling, search_dt=float(search_dt), n_search_evals=spent[nm][0],
+                   n_search_starts=spent[nm][1], sampling=dict(counts, neutral=1))
+        det.setdefault("budget", {}).update(budget)     # after the exact part's {"exact": n}, if it ran
         if coarse:
             found.details[nm]["rechecked_at_dt"] = rechecked[nm]
         S, B, W = fine_rec.column(j)
