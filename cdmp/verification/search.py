@@ -379,7 +379,7 @@ def search_part(ctx: Context, names: list[str], found: Findings) -> None:
     t0 = time.perf_counter()
     do_search = o.method != "sampling" and space.k > 0 and o.search_evals > 0 and o.search_starts > 0
     n_boundary = 0
-    if do_search:
+    if do_search and any(space.ball(kind) for kind in BALL_KINDS):
         pts, kinds = space.boundary_points(structure_directions(ctx, space, float(search_dt)))
         _, n_boundary = rec.run(roller, [space.scenario(u) for u in pts], pts, [f"ball-{kd}" for kd in kinds])
     rng = np.random.default_rng(o.seed)
