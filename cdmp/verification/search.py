@@ -360,7 +360,7 @@ def _recheck(rec: SearchRecord, fine_rec: SearchRecord, fine: Roller, j: int, re
     S, B, _ = rec.column(j)
     pick = [int(q) for q in np.argsort(-B, kind="stable")[:max(1, recheck)]]
     pick += [int(q) for q in np.argsort(-S, kind="stable")[:RECHECK_SAMPLED] if int(q) not in pick]
-    _, n_new = fine_rec.run(fine, [rec.scenarios[q] for q in pick])
+    _, n_new = fine_rec.run(fine, [rec.scenarios[q] for q in pick], [rec.U[q] for q in pick], "recheck")
     return n_new
 
 
