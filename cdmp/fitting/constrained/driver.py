@@ -176,22 +176,14 @@ def _solve_verified(prob: Problem, w_start: tuple | None = None):
 
     Returns ``(model, dense peaks per scenario, refinements, solver info, solve seconds)``.
     """
-    model, opts, names, lim = prob.model, prob.opts, prob.names, prob.limits
-    N = model.params.n_basis
-    w_p = model.weights_position.ravel().copy()
-    w_o = model.weights_orientation.ravel().copy() if model.has_orientation else None
-    if w_start is not None:
-        w_p, w_o = w_start
-    info_solver = {}
+    opts, names, lim = prob.opts, prob.names, prob.limits
+    w = w_start
     t_solve = 0.0
     for refinements in range(opts.max_refinements + 1):
-        ts = time.perf_counter()
-        if prob.position.names or opts.mu > 0:
-            w_p, info_solver["position"] = _solve_position(prob, w_p)
-        if prob.orientation is not None:
-            w_o, info_solver["orientation"] = _solve_orientation(prob, w_o)
-        t_solve += time.perf_counter() - ts
-        new = with_weights(model, w_p.reshape(3, N), None if w_o is None else w_o.reshape(3, N))
+        new, info_solver, ts = _solve_once(prob, w)
+        t_solve += ts
+        w = (new.weights_position.ravel().copy(),
+             new.weights_orientation.ravel().copy() if new.has_orientation else None)
         peaks = [dense_peaks(new, ar.scenario, ar.t[-1], opts.verify_dt, names, opts.norm, bounded=True)[0]
                  for ar in prob.ars]
         worst = {k: max(p[k] for p in peaks) for k in names}

@@ -193,11 +193,12 @@ class OrientationNLP:
         def true_peak(w):
             return max(float(v[name].max()) for v in self.values(w))
         w = np.asarray(w_start, float).copy()
-        best_pk, best_w = true_peak(w), w.copy()
+        pk = true_peak(w)
+        best_pk, best_w = pk, w.copy()
         status = "Solve_Succeeded"
         for _ in range(max_iter):
             ex = position_exprs(self.w, {name: self.linearised(w)[name]})[name]
-            _, st = min_peak(self.w, w, self.J, ex, b_ref, true_peak(w), self.norm)
+            _, st = min_peak(self.w, w, self.J, ex, b_ref, pk, self.norm)
             if not st["success"]:
                 status = st["return_status"]
                 break

@@ -106,14 +106,10 @@ class Problem:
                 self.bounds[k] -= m - self.margins[k]
                 self.margins[k] = m
         self.scenarios += new
-        self.ars += ars
+        self.ars += ars             # (in place: the orientation NLP holds this same list)
         self.peaks_ls += peaks_ls
         for k in self.position.names:
             self.position.blocks[k] += position_blocks(ars, k)
-        if self.orientation is not None:
-            o = self.orientation
-            self.orientation = OrientationNLP(self.model, self.ars, o.names, o.w, o.J, o.norm)
-            self.orientation.quad = o.quad
 
     @property
     def time_scales(self) -> list[float]:

@@ -105,28 +105,31 @@ def affine_rollout(model: CompositeDMP, scen: dict, dt: float, horizon: float) -
 def task_duration(model: CompositeDMP, scen: dict, horizon: float) -> float:
     """s the scenario ``scen`` is constrained and verified over (:func:`rollout_duration` with
     the scenario's initial ``tau``)."""
-    return _grid_task(model, scen, 1.0, horizon, grid=False)
+    return rollout_duration(model, scen, _initial(model, scen, 1.0)[2], horizon)
 
 
-def _grid_task(model, scen, dt, horizon, grid=True):
-    """Parameters, initial state, grid times and goal inputs of the scenario's grid rollout
-    (``horizon * tau_0`` plus the goal's motion time, :func:`rollout_duration`)."""
+def _initial(model, scen, dt):
+    """Parameters, initial state (at rest) and initial tau of the scenario's task."""
     st = model.structure
     ori = st.orientation
     p0, g, q0, qg, k = scenario_inputs(model, scen)
     gd, T = goal_motion(model, scen)
     P = model.param_vector(p0, q0, k)
     pose0 = st.pose.pack(position=p0, orientation=q0) if ori else st.pose.pack(position=p0)
-    twist0 = np.zeros(st.twist.size)
-    z3 = np.zeros(3)
-    U1 = model.goal_sequence(np.zeros(1), g, qg, gd, z3 if ori else None, T, dt)
-    (s0,) = model.compiled("init_state")(pose0, twist0, U1[:, 0], P)
-    tau0 = float(np.ravel(s0)[st.state.index("tau")])
-    if not grid:
-        return rollout_duration(model, scen, tau0, horizon)
+    U1 = model.goal_sequence(np.zeros(1), g, qg, gd, np.zeros(3) if ori else None, T, dt)
+    (s0,) = model.compiled("init_state")(pose0, np.zeros(st.twist.size), U1[:, 0], P)
+    return P, s0, float(np.ravel(s0)[st.state.index("tau")])
+
+
+def _grid_task(model, scen, dt, horizon):
+    """Parameters, initial state, grid times and goal inputs of the scenario's grid rollout
+    (``horizon * tau_0`` plus the goal's motion time, :func:`rollout_duration`)."""
+    P, s0, tau0 = _initial(model, scen, dt)
+    _, g, _, qg, _ = scenario_inputs(model, scen)
+    gd, T = goal_motion(model, scen)
     K = int(math.ceil(rollout_duration(model, scen, tau0, horizon) / dt - 1e-9)) + 1
     t = np.arange(K) * dt
-    U = model.goal_sequence(t, g, qg, gd, z3 if ori else None, T, dt)
+    U = model.goal_sequence(t, g, qg, gd, np.zeros(3) if model.structure.orientation else None, T, dt)
     return P, s0, t, U
 
 
