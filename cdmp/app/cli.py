@@ -20,9 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import re
 import sys
-import time
 import traceback
 import warnings
 from collections.abc import Sequence
@@ -35,6 +33,7 @@ from ..model.trajectory import TRAJECTORY_MARKER, Trajectory
 from . import batch
 from .builtin import DEFAULT_PROBLEM, PROBLEMS, problem_dict
 from .certify_stage import certify_stage
+from .cli_output import Output, cert_lines, fmt, plan_lines, safe_name, verdicts
 from .fit_stage import fit_stage
 from .plan_stage import plan_stage
 from .plot import save_report_figures
@@ -80,75 +79,6 @@ class _Failed(CdmpError):
     """A --strict check failed (exit 1)."""
 
 
-# =========================================================================== output helpers
-class _Out:
-    def __init__(self, args):
-        self.quiet = getattr(args, "quiet", False)
-        self.json = getattr(args, "json", False)
-        self.t0 = time.perf_counter()
-
-    def progress(self, msg):
-        if not self.quiet:
-            print(f"[{time.perf_counter() - self.t0:6.2f} s] {msg}", file=sys.stderr, flush=True)
-
-    def result(self, summary: dict, lines):
-        """The machine-readable summary (--json) or the human lines (unless --quiet)."""
-        if self.json:
-            print(json.dumps(jsonable(summary), indent=2, allow_nan=False))
-        elif not self.quiet:
-            for line in lines:
-                print(line)
-
-
-def _safe_name(name: str) -> str:
-    """A problem name usable as one file or folder name (no separators, no '..')."""
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "problem"
-
-
-def _fmt(v, unit="", scale=1.0, digits=3):
-    if v is None:
-        return "-"
-    return f"{v * scale:.{digits}g}{(' ' + unit) if unit else ''}"
-
-
-def _plan_lines(plan):
-    eo = plan.get("final_orientation_error")
-    ws = plan.get("max_angular_speed")
-    return [
-        f"  plan     {plan['method']}: final error {_fmt(plan['final_position_error'], 'mm', 1e3)}"
-        + ("" if eo is None else f" / {_fmt(eo, 'rad')}")
-        + (" (goal reached)" if plan.get("goal_reached") else " (goal NOT reached)"),
-        f"           max |v| {_fmt(plan['max_linear_speed'], 'm/s')}"
-        + ("" if ws is None else f", max |w| {_fmt(ws, 'rad/s')}")
-        + f", {plan['limit_violations']} limit violation(s)",
-    ]
-
-
-def _verdicts(cert):
-    """``name: verdict (margin m)`` per limit, from a certificate section."""
-    method = cert.get("method")
-    verdict = cert.get("verdict") or {}
-    margin = cert.get("margin") or {}
-    if not isinstance(method, dict):           # a single method for every limit
-        return f"{method}: " + (", ".join(f"{k} margin {_fmt(v)}" for k, v in margin.items()) or "no limits set")
-    parts = []
-    for k, m in method.items():
-        v = verdict.get(k, "")
-        extra = "" if m == "filter" else f", margin {_fmt(margin.get(k))}"
-        parts.append(f"{k} {v} ({m}{extra})")
-    return "; ".join(parts) or "no limits set"
-
-
-def _cert_lines(cert):
-    lines = [f"  certify  {'holds' if cert['holds'] else 'DOES NOT hold'}: {_verdicts(cert)}"]
-    raw = cert.get("dmp")
-    if raw is not None:
-        lines.append(f"           unfiltered DMP over the envelope: {'holds' if raw['holds'] else 'does not hold'}"
-                     f" - {_verdicts(raw)}")
-    return lines
-
-
-# =========================================================================== loading
 def _problem(args) -> Problem:
     sets = getattr(args, "set", None) or []
     if getattr(args, "problem", None) and getattr(args, "builtin", None):
@@ -167,40 +97,40 @@ def _strict(args, plan=None, cert=None):
     if plan is not None and not plan["goal_reached"]:
         why.append("the plan does not reach the goal (1 mm / 1e-3 rad)")
     if cert is not None and not cert["holds"]:
-        why.append(f"the certificate does not hold ({_verdicts(cert)})")
+        why.append(f"the certificate does not hold ({verdicts(cert)})")
     if why:
         raise _Failed("; ".join(why))
 
 
 # =========================================================================== commands
-def cmd_solve(args: argparse.Namespace, out: _Out) -> None:
+def cmd_solve(args: argparse.Namespace, out: Output) -> None:
     problem = _problem(args)
-    out_dir = args.out or os.path.join("cdmp-output", _safe_name(problem.name))
+    out_dir = args.out or os.path.join("cdmp-output", safe_name(problem.name))
     report = solve(problem, out_dir, plots=not args.no_plots, progress=out.progress,
                    save_trajectory=args.save_trajectory)
     fit, plan, cert = report["fit"], report["plan"], report["certificate"]
     lines = [f"{problem.name} ({problem.source})",
              f"  fit      {fit['method']}, N = {fit['n_basis']}: reproduction RMSE "
-             f"{_fmt(fit['rmse_position'], 'mm', 1e3)}"
-             + ("" if fit["rmse_orientation"] is None else f" / {_fmt(fit['rmse_orientation'], 'rad')}")
+             f"{fmt(fit['rmse_position'], 'mm', 1e3)}"
+             + ("" if fit["rmse_orientation"] is None else f" / {fmt(fit['rmse_orientation'], 'rad')}")
              + f" ({fit['seconds']:.2f} s)",
-             *_plan_lines(plan), *_cert_lines(cert),
+             *plan_lines(plan), *cert_lines(cert),
              f"  wrote    {os.path.join(out_dir, 'report.json')}"
              + (f" and {len(report['figures'])} figure(s)" if report["figures"] else "")]
     out.result({"report": os.path.join(out_dir, "report.json"), **report}, lines)
     _strict(args, plan, cert)
 
 
-def cmd_fit(args: argparse.Namespace, out: _Out) -> None:
+def cmd_fit(args: argparse.Namespace, out: Output) -> None:
     problem = _problem(args)
-    path = args.out or f"{_safe_name(problem.name)}.model.json"
+    path = args.out or f"{safe_name(problem.name)}.model.json"
     check_output_file(path, MODEL_MARKER, "cdmp model file")        # before any work
     demo = problem.load_demonstration()
     model, sec = fit_stage(problem, demo, out.progress)
     model.save(path)
     out.result({"model": path, "fit": sec},
-               [f"fitted {model!r}: reproduction RMSE {_fmt(sec['rmse_position'], 'mm', 1e3)}"
-                + ("" if sec["rmse_orientation"] is None else f" / {_fmt(sec['rmse_orientation'], 'rad')}"),
+               [f"fitted {model!r}: reproduction RMSE {fmt(sec['rmse_position'], 'mm', 1e3)}"
+                + ("" if sec["rmse_orientation"] is None else f" / {fmt(sec['rmse_orientation'], 'rad')}"),
                 f"wrote {path}"])
 
 
@@ -223,7 +153,7 @@ def _load_model(path) -> CompositeDMP:
     return CompositeDMP.load(path)
 
 
-def cmd_plan(args: argparse.Namespace, out: _Out) -> None:
+def cmd_plan(args: argparse.Namespace, out: Output) -> None:
     path = args.out or "trajectory.csv"
     check_output_file(path, TRAJECTORY_MARKER, "cdmp trajectory file")   # before any work
     model = _load_model(args.model)
@@ -231,11 +161,11 @@ def cmd_plan(args: argparse.Namespace, out: _Out) -> None:
     limits = problem.make_limits()
     traj, sec = plan_stage(model, problem, limits, progress=out.progress)
     traj.to_csv(path)
-    out.result({"trajectory": path, "plan": sec}, _plan_lines(sec) + [f"wrote {path}"])
+    out.result({"trajectory": path, "plan": sec}, plan_lines(sec) + [f"wrote {path}"])
     _strict(args, plan=sec)
 
 
-def cmd_certify(args: argparse.Namespace, out: _Out) -> None:
+def cmd_certify(args: argparse.Namespace, out: Output) -> None:
     model = _load_model(args.model)
     problem = _plan_problem(args, model)
     limits = problem.make_limits()
@@ -246,11 +176,11 @@ def cmd_certify(args: argparse.Namespace, out: _Out) -> None:
     cert = certify_stage(model, problem, limits, problem.make_envelope(), traj, progress=out.progress)
     path = args.out or "certificate.json"
     atomic_write_json(path, jsonable(cert))
-    out.result({"certificate_file": path, "certificate": cert}, _cert_lines(cert) + [f"wrote {path}"])
+    out.result({"certificate_file": path, "certificate": cert}, cert_lines(cert) + [f"wrote {path}"])
     _strict(args, cert=cert)
 
 
-def cmd_plot(args: argparse.Namespace, out: _Out) -> None:
+def cmd_plot(args: argparse.Namespace, out: Output) -> None:
     traj = Trajectory.from_csv(args.trajectory)
     limits, demo, title = None, None, os.path.splitext(os.path.basename(args.trajectory))[0]
     if args.problem:
@@ -263,7 +193,7 @@ def cmd_plot(args: argparse.Namespace, out: _Out) -> None:
                [f"wrote {os.path.join(out_dir, n)}" for n in names])
 
 
-def cmd_check(args: argparse.Namespace, out: _Out) -> None:
+def cmd_check(args: argparse.Namespace, out: Output) -> None:
     problem = _problem(args)
     demo = problem.load_demonstration()
     if not demo.has_orientation:
@@ -303,14 +233,14 @@ def _batch_lines(summary: dict, out_dir: str) -> list[str]:
              f"{summary['skipped']} skipped (already in results.jsonl)",
              f"  {'figure':32s} {'median':>12s} {'worst':>12s}"]
     for key, m in summary["metrics"].items():
-        lines.append(f"  {key:32s} {_fmt(m['median'], digits=4):>12s} {_fmt(m['worst'], digits=4):>12s}")
+        lines.append(f"  {key:32s} {fmt(m['median'], digits=4):>12s} {fmt(m['worst'], digits=4):>12s}")
     share = summary["certificate_holds"]
-    lines.append(f"  {'certificate.holds (share)':32s} {_fmt(share, digits=4):>12s}")
+    lines.append(f"  {'certificate.holds (share)':32s} {fmt(share, digits=4):>12s}")
     lines.append(f"  wrote    {os.path.join(out_dir, batch.RESULTS_FILE)} and {batch.SUMMARY_FILE}")
     return lines
 
 
-def cmd_batch(args: argparse.Namespace, out: _Out) -> None:
+def cmd_batch(args: argparse.Namespace, out: Output) -> None:
     template, base, src = _batch_template(args)
     sweeps = dict(batch.parse_sweep(item) for item in args.sweep or ())
     for key, values in sweeps.items():             # a bad swept key or value: exit 1 before any job
@@ -451,7 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 # =========================================================================== running
 
-def _run(args: argparse.Namespace, out: _Out) -> int:
+def _run(args: argparse.Namespace, out: Output) -> int:
     """Run the command of ``args``; map its outcome to an exit status with a one-line message."""
     debug = getattr(args, "debug", False)
 
@@ -494,7 +424,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(args, "command", None) is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
-    return _run(args, _Out(args))
+    return _run(args, Output(args))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,85 @@
+"""What the ``cdmp`` command prints: progress, the summary (human lines or ``--json``), and the
+one-line renderings of a plan and a certificate that :mod:`cdmp.app.cli` uses."""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+import time
+
+from ..io import jsonable
+
+__all__ = ["Output", "safe_name", "fmt", "plan_lines", "verdicts", "cert_lines"]
+
+
+class Output:
+    """Progress on stderr (unless ``--quiet``) and the result on stdout."""
+
+    def __init__(self, args):
+        self.quiet = getattr(args, "quiet", False)
+        self.json = getattr(args, "json", False)
+        self.t0 = time.perf_counter()
+
+    def progress(self, msg):
+        if not self.quiet:
+            print(f"[{time.perf_counter() - self.t0:6.2f} s] {msg}", file=sys.stderr, flush=True)
+
+    def result(self, summary: dict, lines):
+        """The machine-readable summary (--json) or the human lines (unless --quiet)."""
+        if self.json:
+            print(json.dumps(jsonable(summary), indent=2, allow_nan=False))
+        elif not self.quiet:
+            for line in lines:
+                print(line)
+
+
+def safe_name(name: str) -> str:
+    """A problem name usable as one file or folder name (no separators, no '..')."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "problem"
+
+
+def fmt(v, unit="", scale=1.0, digits=3):
+    if v is None:
+        return "-"
+    return f"{v * scale:.{digits}g}{(' ' + unit) if unit else ''}"
+
+
+def plan_lines(plan):
+    eo = plan.get("final_orientation_error")
+    ws = plan.get("max_angular_speed")
+    return [
+        f"  plan     {plan['method']}: final error {fmt(plan['final_position_error'], 'mm', 1e3)}"
+        + ("" if eo is None else f" / {fmt(eo, 'rad')}")
+        + (" (goal reached)" if plan.get("goal_reached") else " (goal NOT reached)"),
+        f"           max |v| {fmt(plan['max_linear_speed'], 'm/s')}"
+        + ("" if ws is None else f", max |w| {fmt(ws, 'rad/s')}")
+        + f", {plan['limit_violations']} limit violation(s)",
+    ]
+
+
+def verdicts(cert):
+    """``name: verdict (margin m)`` per limit, from a certificate section."""
+    method = cert.get("method")
+    verdict = cert.get("verdict") or {}
+    margin = cert.get("margin") or {}
+    if not isinstance(method, dict):           # a single method for every limit
+        return f"{method}: " + (", ".join(f"{k} margin {fmt(v)}" for k, v in margin.items()) or "no limits set")
+    parts = []
+    for k, m in method.items():
+        v = verdict.get(k, "")
+        extra = "" if m == "filter" else f", margin {fmt(margin.get(k))}"
+        parts.append(f"{k} {v} ({m}{extra})")
+    return "; ".join(parts) or "no limits set"
+
+
+def cert_lines(cert):
+    lines = [f"  certify  {'holds' if cert['holds'] else 'DOES NOT hold'}: {verdicts(cert)}"]
+    raw = cert.get("dmp")
+    if raw is not None:
+        lines.append(f"           unfiltered DMP over the envelope: {'holds' if raw['holds'] else 'does not hold'}"
+                     f" - {verdicts(raw)}")
+    return lines
+
+
+# =========================================================================== loading
