@@ -31,7 +31,7 @@ OUT.mkdir(parents=True, exist_ok=True)
 # --- fit and replay ------------------------------------------------------------------------
 problem = load_problem(HERE.parent / "problems" / "paper_fig4_moving_goal.toml")
 demo = problem.load_demonstration()
-model = cdmp.fit(demo, **problem.dmp_params())
+model = cdmp.fit(demo, preset="paper", **problem.dmp_params())   # the paper exactly (Table 1)
 traj = model.rollout(**problem.rollout_kwargs(model))
 t_stop = problem.task["goal_motion_duration"]
 A, B, C = demo.position[0], traj.goal_position[0], traj.goal_position[-1]

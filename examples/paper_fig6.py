@@ -29,7 +29,7 @@ OUT.mkdir(parents=True, exist_ok=True)
 # --- fit and replay at x1 and x2 -------------------------------------------------------------
 problem = load_problem(HERE.parent / "problems" / "paper_fig6_orientation_time_scaling.toml")
 demo = problem.load_demonstration()
-model = cdmp.fit(demo, **problem.dmp_params())
+model = cdmp.fit(demo, preset="paper", **problem.dmp_params())   # the paper exactly (Table 1)
 task = problem.rollout_kwargs(model)
 kappa = task["time_scale"]
 slow = model.rollout(**task)

@@ -32,7 +32,7 @@ OUT.mkdir(parents=True, exist_ok=True)
 problem = load_problem(HERE.parent / "problems" / "paper_fig7_composite_moving_goal.toml")
 demo = problem.load_demonstration()
 limits = problem.make_limits()
-model = cdmp.fit(demo, **problem.dmp_params())
+model = cdmp.fit(demo, preset="paper", **problem.dmp_params())   # the paper exactly (Table 1)
 traj = model.rollout(**problem.rollout_kwargs(model))
 t_stop = problem.task["goal_motion_duration"]
 

@@ -60,9 +60,10 @@ def _e_rmse(demo, model, tr):
 @pytest.mark.parametrize("task", ["openbox", "pouring", "bottle2shelf"])
 @pytest.mark.parametrize("N", [10, 50])
 def test_trajectory_objective_is_the_best_reproduction(task, N):
-    """objective='trajectory': its predicted error equals the rollout's (the linear response is
-    exact), it is no worse than the paper's forcing regression on every demo (in e_p, e_o
-    and in geodesic angle), and no random perturbation of the weights does better."""
+    """objective='trajectory' (without boundary conditions): its predicted error equals the
+    rollout's (the linear response is exact), it is no worse than the paper's forcing regression
+    on every demo (in e_p, e_o and in geodesic angle), and no random perturbation of the weights
+    does better."""
     rng = np.random.default_rng(N)
     for i in range(9):
         demo = cdmp.Demonstration.from_robotasks(robotasks_path(task), i)

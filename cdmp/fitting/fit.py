@@ -8,10 +8,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .. import quaternion as Q
-from ..choices import FIT_METHODS, OBJECTIVES
+from ..choices import FIT_METHODS, OBJECTIVES, PRESETS
 from ..demonstration import Demonstration
 from ..errors import InvalidParameterError
-from ..model.params import DMPParams
+from ..model.params import PRESET_VALUES, DMPParams
 from ..model.primitive import CompositeDMP
 from ..validate import choice, number
 from .targets import basis_layout, fit_gd, fit_lstsq, forcing_targets, rmse, scaling_mask
@@ -22,28 +22,38 @@ if TYPE_CHECKING:
 __all__ = ["fit"]
 
 
-def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits: Limits | dict | None = None,
-        time_scale: float = 1.0, envelope: Envelope | None = None, *, objective: str = "forcing",
-        end_weight: float = 0.0, epochs: int = 300, lr_position: float = 0.1, lr_orientation: float = 0.15,
+def fit(demo: Demonstration, n_basis: int | None = None, method: str = "lstsq", limits: Limits | dict | None = None,
+        time_scale: float = 1.0, envelope: Envelope | None = None, *, preset: str = "cdmp",
+        objective: str | None = None, end_weight: float = 0.0, boundary: bool | None = None, epochs: int = 300,
+        lr_position: float = 0.1, lr_orientation: float = 0.15,
         nlp_options: dict | None = None, **dmp_params: Any) -> CompositeDMP:
     """Fit a composite DMP to one demonstration.
 
     Parameters
     ----------
     demo : Demonstration (position-only demonstrations give a position-only model)
-    n_basis : N basis functions per degree of freedom
+    n_basis : N basis functions per degree of freedom (None: the preset's)
+    preset : ``"cdmp"`` (the default: rotation scaling, finite forcing gate, goal filter,
+        boundary conditions; chosen on held-out demonstrations, see docs/defaults.md) or
+        ``"paper"`` (exactly the paper: Table 1, diagonal scaling, the forcing-term regression,
+        no goal filter). Arguments given explicitly (``n_basis``, ``objective``, ``boundary``
+        and DMP fields) override the preset's values (:data:`cdmp.model.params.PRESET_VALUES`)
     method : ``"lstsq"`` (ridge-regularised batch regression of the forcing targets, the
         default), ``"gd"`` (the paper's RBFNN gradient descent, ``epochs`` sweeps with learning
         rates ``lr_position`` = lambda_1 and ``lr_orientation`` = lambda_2) or ``"nlp"``
         (constrained fit: ``limits`` hold at ``time_scale`` and over ``envelope``; see
         :mod:`cdmp.fitting.constrained`)
     objective : for ``lstsq``: ``"forcing"`` (the paper's eqs. 27-28: regress the forcing
-        targets, the default) or ``"trajectory"`` (the weights whose rollout, started like the
+        targets) or ``"trajectory"`` (the weights whose rollout, started like the
         demonstration, reproduces it best in the least-squares sense; exact, since that
         rollout is linear in the weights; see :mod:`cdmp.fitting.trajectory`)
     end_weight : ``objective="trajectory"``: extra weight of the final sample as a share of
         all samples (0, the default: plain least squares; 0.1-1 pulls the pose at ``tau_d``
         onto the demonstration's end at a few per cent more RMSE)
+    boundary : (None: the preset's) fit subject to boundary conditions (:mod:`cdmp.fitting.boundary`): the
+        reproduction starts from rest without an acceleration step and is at its goal, at
+        rest and without forcing, when the phase ends (t = τ_d); so is every run toward a
+        static goal, at t = τ. False: the paper's unconstrained regression
     nlp_options : dict of keyword options of :func:`cdmp.fitting.constrained.fit_constrained` for
         ``method="nlp"`` (``dt``, ``horizon``, ``trajectory_weight``, ``norm``, ``solver``, ...)
     **dmp_params : fields of :class:`DMPParams` (alpha_z, beta_z, gamma, rho, ...)
@@ -53,6 +63,7 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits: L
     CompositeDMP, with ``fit_info`` holding the method, time and forcing-term RMSE.
     """
     t0 = time.perf_counter()
+    n_basis, objective, boundary, dmp_params = _apply_preset(preset, n_basis, objective, boundary, dmp_params)
     params = _check_request(demo, n_basis, method, objective, dmp_params)
     model = _empty_model(demo, params)
     ori = demo.has_orientation
@@ -60,7 +71,7 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits: L
     Phi = model.basis_matrix(x)
     F = F_p if not ori else np.hstack([F_p, F_o])
     info = {"method": method, "objective": objective if method == "lstsq" else "forcing",
-            "n_samples": demo.n_samples}
+            "n_samples": demo.n_samples, "preset": preset}
     if method == "gd":
         epochs = number(epochs, "epochs", integer=True, positive=True)
         lr = [number(lr_position, "lr_position", positive=True)] * 3
@@ -70,11 +81,16 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits: L
     elif objective == "trajectory":
         from .trajectory import fit_trajectory_weights  # scipy.signal: loaded when used
         end_weight = number(end_weight, "end_weight", nonneg=True)
-        W_p, W_o, traj_info = fit_trajectory_weights(model, demo, params.ridge, Phi, end_weight)
+        W_p, W_o, traj_info = fit_trajectory_weights(model, demo, params.ridge, Phi, end_weight, boundary)
         W = W_p if not ori else np.vstack([W_p, W_o])
         info.update(traj_info)
+    elif boundary:
+        W = _fit_lstsq_boundary(model, demo, Phi, F, params.ridge)
     else:
         W = fit_lstsq(Phi, F, params.ridge)
+    if boundary and method == "gd":
+        W = _project_boundary(model, demo, Phi, W)
+    info["boundary"] = bool(boundary)
     model.weights_position = W[:3]
     if ori:
         model.weights_orientation = W[3:]
@@ -88,6 +104,43 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits: L
                                 **(nlp_options or {}))
     model.fit_info["seconds"] = time.perf_counter() - t0
     return model
+
+
+def _apply_preset(preset, n_basis, objective, boundary, dmp_params):
+    """``n_basis, objective, boundary, dmp_params`` with the preset's values where not given."""
+    choice(preset, PRESETS, "preset")
+    values = dict(PRESET_VALUES[preset])
+    given = {"n_basis": n_basis, "objective": objective, "boundary": boundary}
+    out = {k: (values.pop(k) if v is None else (values.pop(k), v)[1]) for k, v in given.items()}
+    if not isinstance(out["boundary"], (bool, np.bool_)):
+        raise InvalidParameterError(f"boundary must be true or false, got {out['boundary']!r}")
+    return out["n_basis"], out["objective"], bool(out["boundary"]), {**values, **dmp_params}
+
+
+def _boundary_in_weights(model, demo, Phi):
+    """The boundary conditions as ``A w_i = b_i`` on the weights (``v = S w``, S diagonal at fit
+    time)."""
+    from .boundary import boundary_rows
+    from .reproduction import reproduction
+    rep = reproduction(model, demo, Phi)
+    A, B = boundary_rows(rep, model)
+    S = [np.asarray(m) for m in model.compiled("scaling")(rep.U[:, 0], rep.P)]
+    s = np.concatenate([np.diag(S[0])] + ([np.diag(S[1])] if model.has_orientation else []))
+    return A, B / s[None, :]
+
+
+def _fit_lstsq_boundary(model, demo, Phi, F, ridge):
+    from .boundary import solve_constrained
+    H = Phi.T @ Phi
+    H = H + ridge * np.trace(H) / H.shape[0] * np.eye(H.shape[0])
+    return solve_constrained(H, Phi.T @ F, *_boundary_in_weights(model, demo, Phi))
+
+
+def _project_boundary(model, demo, Phi, W):
+    """The smallest change of ``W`` (D, N) that meets the boundary conditions."""
+    A, B = _boundary_in_weights(model, demo, Phi)
+    corr = np.linalg.lstsq(A, A @ W.T - B, rcond=None)[0]
+    return W - corr.T
 
 
 def _check_request(demo, n_basis, method, objective, dmp_params) -> DMPParams:

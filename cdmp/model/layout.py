@@ -4,7 +4,8 @@ Only this module knows where an entry sits in a vector. Every other module index
 through a :class:`Layout` (``st.state["e_p"]`` is a ``slice``, ``st.state.index("tau")``
 an ``int``), so adding an entry changes one line here and nothing else.
 
-- state ``s = [x, tau, e_p(3), z_p(3), e_o(3), z_o(3)]`` (14; position-only: 8),
+- state ``s = [x, tau, e_p(3), z_p(3), e_o(3), z_o(3)]`` (14; position-only: 8), with the goal
+  filter also ``[g_f(3), gd_f(3), gdd_f(3), qg_f(4), wg_f(3), wgd_f(3)]`` (33; position-only: 17),
 - goal input ``u = [g(3), g_dot(3), q_g(4), omega_g(3)]`` (13; position-only: 6),
 - outputs ``y = [position(3), velocity(3), acceleration(3), orientation(4),
   angular_velocity(3), angular_acceleration(3), tau, phase]`` (21; position-only: 11),
@@ -28,11 +29,16 @@ from ..errors import InvalidParameterError
 if TYPE_CHECKING:
     import casadi as ca
 
-__all__ = ["Layout", "Structure", "ParamLayout", "SCALARS"]
+__all__ = ["Layout", "Structure", "ParamLayout", "SCALARS", "GOAL_FILTER_STATE"]
+
+#: State entries of the goal filter (DMPParams.goal_filter > 0): the filtered goal position, its
+#: velocity and acceleration; the filtered goal orientation, its angular velocity and acceleration.
+GOAL_FILTER_STATE = (("g_f", 3), ("gd_f", 3), ("gdd_f", 3), ("qg_f", 4), ("wg_f", 3), ("wgd_f", 3))
+GOAL_FILTER_POSITION = ("g_f", "gd_f", "gdd_f")
 
 #: Scalar gains in the parameter vector, in order.
 SCALARS = ("alpha_z", "beta_z", "alpha_x", "gamma", "rho", "tau_d", "kappa", "tau_min_ratio", "tau_max_ratio",
-           "adapt")
+           "adapt", "x_end", "goal_filter")
 
 
 class Layout:
@@ -135,6 +141,7 @@ class Structure:
     orientation: bool
     spatial_scaling: str = "diagonal"
     basis: str = "normalized"
+    goal_filter: bool = False      # the state carries the filtered goal (DMPParams.goal_filter > 0)
 
     def __post_init__(self):
         if self.spatial_scaling not in SPATIAL_SCALINGS:
@@ -149,6 +156,8 @@ class Structure:
         items = [("x", 1), ("tau", 1), ("e_p", 3), ("z_p", 3)]
         if self.orientation:
             items += [("e_o", 3), ("z_o", 3)]
+        if self.goal_filter:
+            items += [(k, n) for k, n in GOAL_FILTER_STATE if self.orientation or k in GOAL_FILTER_POSITION]
         return Layout(items)
 
     @cached_property
@@ -191,5 +200,7 @@ class Structure:
 
     def key(self) -> str:
         s = f"{self.n_basis}-{int(self.orientation)}-{self.spatial_scaling}-{self.basis}"
+        if self.goal_filter:
+            s += "-gf"
         return hashlib.sha256(s.encode()).hexdigest()[:12]
 

@@ -1,4 +1,4 @@
-"""DMP hyper-parameters (:class:`DMPParams`, defaults: the paper's Table 1)."""
+"""DMP hyper-parameters (:class:`DMPParams`) and the presets of :func:`cdmp.fit`."""
 
 from __future__ import annotations
 
@@ -7,11 +7,11 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from ..choices import BASES, ORIENTATION_TARGETS, SPATIAL_SCALINGS
+from ..choices import BASES, GATINGS, ORIENTATION_TARGETS, SPATIAL_SCALINGS
 from ..errors import InvalidParameterError
 from ..validate import choice, number
 
-__all__ = ["DMPParams", "MAX_BASIS"]
+__all__ = ["DMPParams", "MAX_BASIS", "PRESET_VALUES", "LEGACY_DEFAULTS"]
 
 #: Largest number of basis functions per degree of freedom. It bounds the work a model can ask
 #: for (generated code grows linearly with N; N = 200 compiles in under a minute) and is far above
@@ -19,9 +19,24 @@ __all__ = ["DMPParams", "MAX_BASIS"]
 MAX_BASIS = 200
 
 
+#: What each preset of :func:`cdmp.fit` sets (``preset=``, problem files' ``[dmp] preset``): DMP
+#: fields and the fit's own options. ``"paper"`` is the paper exactly (its Table 1, diagonal
+#: scaling, the forcing-term regression, no boundary conditions, no goal filter); ``"cdmp"`` (the
+#: default) was chosen on measurements with held-out demonstrations (docs/defaults.md).
+PRESET_VALUES: dict[str, dict] = {
+    "paper": {"n_basis": 10, "spatial_scaling": "diagonal", "gating": "phase", "goal_filter": 0.0,
+              "width_factor": 1.0, "objective": "forcing", "boundary": False},
+    "cdmp": {"n_basis": 10, "spatial_scaling": "rotation", "gating": "finite", "goal_filter": 20.0,
+             "width_factor": 1.0, "objective": "trajectory", "boundary": True},
+}
+#: Values of fields that model files written before those fields existed were fitted with.
+LEGACY_DEFAULTS = {"gating": "phase", "goal_filter": 0.0}
+
+
 @dataclass(frozen=True)
 class DMPParams:
-    """DMP hyper-parameters (defaults: the paper's Table 1).
+    """DMP hyper-parameters (gains: the paper's Table 1; the rest: the ``"cdmp"`` preset of
+    :data:`PRESET_VALUES`).
 
     Parameters
     ----------
@@ -35,7 +50,15 @@ class DMPParams:
         displacement, and the demonstrated rotation vector, rotated and uniformly scaled onto
         the new ones: shapes are kept) or ``"none"``
     basis : ``"normalized"`` (``x sum w psi / sum psi``, convergent) or ``"plain"`` (eqs. 23-24)
+    gating : the normalised basis' gate: ``"phase"`` (``x``, the paper; the forcing term decays
+        with the phase and never reaches 0) or ``"finite"`` (``(x - x_e)/(1 - x_e)`` clipped at 0
+        with ``x_e = exp(-alpha_x)``: no forcing from ``t = tau`` on)
     width_factor : RBF widths ``h_i = width_factor / (c_{i+1} - c_i)^2``
+    goal_filter : gain ``a_g`` of the goal filter inside the model (0: none, the paper). The DMP
+        then moves toward ``g_f``, the goal passed through a critically damped third-order filter
+        with poles at ``-a_g / tau`` that feeds the goal's stated velocity forward (no lag behind a
+        goal moving at constant velocity): a goal that jumps, starts or stops moves ``g_f`` with a
+        continuous velocity and acceleration, so the motion has no velocity or acceleration step
     tau_adaptation : adapt tau to the goal distance (eqs. 20-22); False keeps ``tau = kappa tau_d``
     tau_min_ratio : floor of ``tau_a`` as a fraction of ``kappa tau_d`` (goal back at the start)
     tau_max_ratio : ceiling of ``tau_a`` as a multiple of ``kappa tau_d`` (a goal far away, or an
@@ -53,8 +76,10 @@ class DMPParams:
     alpha_x: float | None = None
     gamma: float = 2.0
     rho: float = 1.0
-    spatial_scaling: str = "diagonal"
+    spatial_scaling: str = "rotation"
     basis: str = "normalized"
+    gating: str = "finite"
+    goal_filter: float = 20.0
     width_factor: float = 1.0
     tau_adaptation: bool = True
     tau_min_ratio: float = 0.1
@@ -74,14 +99,23 @@ class DMPParams:
         if self.tau_max_ratio < max(self.tau_min_ratio, 1.0):
             raise InvalidParameterError(f"tau_max_ratio must be >= max(1, tau_min_ratio), got "
                                         f"{self.tau_max_ratio} (tau_min_ratio {self.tau_min_ratio})")
-        for k in ("zero_displacement_tol", "ridge"):
+        for k in ("zero_displacement_tol", "ridge", "goal_filter"):
             set_(k, number(getattr(self, k), k, nonneg=True))
         choice(self.spatial_scaling, SPATIAL_SCALINGS, "spatial_scaling")
         choice(self.basis, BASES, "basis")
+        choice(self.gating, GATINGS, "gating")
+        if self.gating == "finite" and self.basis == "plain":
+            raise InvalidParameterError("gating='finite' gates the normalized basis; the plain network "
+                                        "(basis='plain') is the paper's and has no gate: use gating='phase'")
         choice(self.orientation_target, ORIENTATION_TARGETS, "orientation_target")
         if not isinstance(self.tau_adaptation, (bool, np.bool_)):
             raise InvalidParameterError(f"tau_adaptation must be true or false, got {self.tau_adaptation!r}")
         set_("tau_adaptation", bool(self.tau_adaptation))
+
+    @property
+    def x_end(self) -> float:
+        """Phase below which the forcing term is 0 (``gating="finite"``), else 0."""
+        return math.exp(-self.alpha_x) if self.gating == "finite" else 0.0
 
     @classmethod
     def names(cls) -> list[str]:

@@ -20,7 +20,7 @@ from ..io import MiB, PathLike, atomic_write_json, jsonable, read_text
 from ..validate import UNIT_TOL, number, unit_quaternion, vector
 from .compiled import CompiledFunction, compile_function
 from .layout import Structure
-from .params import DMPParams
+from .params import LEGACY_DEFAULTS, DMPParams
 from .symbolic import SymbolicModel, build
 from .trajectory import Trajectory
 
@@ -80,7 +80,7 @@ class CompositeDMP:
     @property
     def structure(self) -> Structure:
         return Structure(self.params.n_basis, self.has_orientation, self.params.spatial_scaling,
-                         self.params.basis)
+                         self.params.basis, self.params.goal_filter > 0)
 
     @property
     def symbolic(self) -> SymbolicModel:
@@ -111,7 +111,7 @@ class CompositeDMP:
                  alpha_z=pr.alpha_z, beta_z=pr.beta_z, alpha_x=pr.alpha_x, gamma=pr.gamma, rho=pr.rho,
                  tau_d=self.tau_d, kappa=k, tau_min_ratio=pr.tau_min_ratio,
                  tau_max_ratio=pr.tau_max_ratio,
-                 adapt=1.0 if pr.tau_adaptation else 0.0,
+                 adapt=1.0 if pr.tau_adaptation else 0.0, x_end=pr.x_end, goal_filter=pr.goal_filter,
                  p0=self.start_position if start_position is None else start_position,
                  dp_d=dp, mask_p=self.mask_position)
         if self.has_orientation:
@@ -343,7 +343,7 @@ class CompositeDMP:
             unknown = set(d["params"]) - set(DMPParams.names())
             if unknown:
                 raise ModelFileError(f"{source}: unknown parameter(s) {sorted(unknown)}")
-            params = DMPParams(**d["params"])
+            params = DMPParams(**{**LEGACY_DEFAULTS, **d["params"]})
             N = params.n_basis
             ori = d["weights_orientation"] is not None
             arr = lambda k, shape: _checked(source, k, d[k], shape)  # noqa: E731

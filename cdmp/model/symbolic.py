@@ -49,8 +49,10 @@ def _norm_smooth(v, eps=1e-12):
     return ca.sqrt(ca.dot(v, v) + eps)
 
 
-def _basis_parts(x, c, h, kind):
-    """``phi = psi * scale``: RBF activations (N,) and one common factor."""
+def _basis_parts(x, c, h, kind, x_end):
+    """``phi = psi * scale``: RBF activations (N,) and one common factor. The normalised basis is
+    gated by ``(x - x_end)/(1 - x_end)`` clipped at 0 (``x_end = 0``: the phase itself, the paper;
+    ``x_end = exp(-alpha_x)``: no forcing once ``t >= tau``)."""
     a = h * (x - c) ** 2
     if kind == "plain":          # the paper's eqs. 23-24
         return ca.exp(-a), 1.0
@@ -59,11 +61,11 @@ def _basis_parts(x, c, h, kind):
     # late in the phase (x below the last centre) and the compiled code may drop terms
     # below exp(-40) relative to it (see cdmp.model.compiled) without changing the result.
     psi = ca.exp(ca.mmin(a) - a)
-    return psi, x / ca.sum1(psi)
+    return psi, ca.fmax(x - x_end, 0.0) / ((1.0 - x_end) * ca.sum1(psi))
 
 
-def _basis(x, c, h, kind):
-    psi, scale = _basis_parts(x, c, h, kind)
+def _basis(x, c, h, kind, x_end):
+    psi, scale = _basis_parts(x, c, h, kind, x_end)
     return psi * scale
 
 
@@ -96,7 +98,7 @@ class SymbolicModel:
     output: ca.Function         # (s, u, P) -> y
     step: ca.Function           # (s, u, dt, P) -> (s_next, y(s))
     init_state: ca.Function     # (pose, twist, u, P) -> s0       pose = [p, q], twist = [v, w]
-    sync_state: ca.Function     # (s, pose, twist, u, P) -> s     keeps x and tau, sets e, z
+    sync_state: ca.Function     # (s, pose, twist, u, P) -> s     keeps x, tau, goal filter; sets e, z
     tau_a: ca.Function          # (u, P) -> (tau_a, tau_a_dot)
     goal_at: ca.Function        # (u, h) -> u extrapolated h s ahead at its stated velocity
 
@@ -177,10 +179,57 @@ class _Equations:
         self.f_omega, self.f_omega_dot = _omega_functions()
 
     def unpack_s(self, s) -> dict:
-        return {_SHORT_S[k]: v for k, v in self.st.state.split(s).items()}
+        return {_SHORT_S.get(k, k): v for k, v in self.st.state.split(s).items()}
 
     def unpack_u(self, u) -> dict:
         return {_SHORT_U[k]: v for k, v in self.st.goal.split(u).items()}
+
+    def goal_input(self, u) -> dict:
+        """The goal as given (``g``, ``gd``, ``qg``, ``wg``; accelerations 0: the stated velocity
+        is constant over a step)."""
+        U = self.unpack_u(u)
+        G = {"g": U["g"], "gd": U["gd"], "gdd": ca.SX.zeros(3)}
+        if self.ori:
+            G.update(qg=U["qg"], wg=U["wg"], wgd=ca.SX.zeros(3))
+        return G
+
+    def goal_view(self, s, u) -> dict:
+        """The goal the DMP moves toward: the filtered goal of the state with the goal filter,
+        else the goal input (the paper)."""
+        if not self.st.goal_filter:
+            return self.goal_input(u)
+        S = self.unpack_s(s)
+        G = {"g": S["g_f"], "gd": S["gd_f"], "gdd": S["gdd_f"]}
+        if self.ori:
+            G.update(qg=S["qg_f"] / ca.norm_2(S["qg_f"]), wg=S["wg_f"], wgd=S["wgd_f"])
+        return G
+
+    def goal_filter_deriv(self, s, u, tau) -> dict:
+        """Time derivatives of the goal filter's states: a critically damped third-order filter
+        (poles at ``-a_g/tau``) of the goal, with its stated velocity fed forward, so a goal moving
+        at constant velocity is followed without lag and only the third derivative of ``g_f``
+        steps when the goal jumps, starts or stops. Orientation: the same in the tangent space,
+        with the error ``2 log(q_g * conj(q_f))``."""
+        S, U = self.unpack_s(s), self.unpack_u(u)
+        w = self.p["goal_filter"] / tau
+        w2, w3 = w * w, w * w * w
+        d = {"g_f": S["gd_f"], "gd_f": S["gdd_f"],
+             "gdd_f": w3 * (U["g"] - S["g_f"]) + 3 * w2 * (U["gd"] - S["gd_f"]) - 3 * w * S["gdd_f"]}
+        if self.ori:
+            qf = S["qg_f"] / ca.norm_2(S["qg_f"])
+            d["qg_f"] = 0.5 * Q.multiply(ca.vertcat(0, S["wg_f"]), S["qg_f"])
+            d["wg_f"] = S["wgd_f"]
+            d["wgd_f"] = (w3 * Q.log_error(U["qg"], qf) + 3 * w2 * (U["wg"] - S["wg_f"])
+                          - 3 * w * S["wgd_f"])
+        return d
+
+    def goal_filter_initial(self, u) -> dict:
+        """The goal filter at rest on the goal input (its stated velocity, no acceleration)."""
+        G = self.goal_input(u)
+        d = {"g_f": G["g"], "gd_f": G["gd"], "gdd_f": G["gdd"]}
+        if self.ori:
+            d.update(qg_f=G["qg"] / ca.norm_2(G["qg"]), wg_f=G["wg"], wgd_f=G["wgd"])
+        return d
 
     # ---- spatial scaling
     def S_position(self, disp, demo: bool):
@@ -203,16 +252,16 @@ class _Equations:
             return ca.diag(m * e0 + (1 - m))
         return ca.SX.eye(3) if demo else _scaling_rotation(self.p["do_d"], e0)
 
-    def goal_terms(self, u):
-        """Run-time displacements of the goal from the start: position and rotation vector."""
-        U = self.unpack_u(u)
-        dp = U["g"] - self.p["p0"]
+    def goal_terms(self, G):
+        """Run-time displacements of the goal ``G`` (a goal view) from the start: position and
+        rotation vector."""
+        dp = G["g"] - self.p["p0"]
         if not self.ori:
-            return U, dp, None
-        return U, dp, Q.log_error(U["qg"], self.p["q0"])
+            return G, dp, None
+        return G, dp, Q.log_error(G["qg"], self.p["q0"])
 
-    def scaling(self, u):
-        _, dp, do = self.goal_terms(u)
+    def scaling(self, G):
+        _, dp, do = self.goal_terms(G)
         Sp = self.S_position(dp, demo=False)
         So = self.S_orientation(do, demo=False) if self.ori else ca.SX.zeros(3, 3)
         return Sp, So
@@ -223,17 +272,19 @@ class _Equations:
         return self.S_position(p["dp_d"], demo=True), Sod
 
     # ---- temporal scaling law (paper eqs. 20-22)
-    def tau_law(self, u):
+    def tau_law(self, G):
         p, ori = self.p, self.ori
         rho, kappa, tau_d = p["rho"], p["kappa"], p["tau_d"]
-        U, dp, do = self.goal_terms(u)
+        U, dp, do = self.goal_terms(G)
         w6 = ca.vertcat(1, 1, 1, rho, rho, rho) if ori else ca.SX.ones(3)
         e = ca.vertcat(dp, do) if ori else dp
         ed = ca.vertcat(p["dp_d"], p["do_d"]) if ori else p["dp_d"]
         if ori:
-            Qe = Q.multiply(U["qg"], Q.conjugate(p["q0"]))
-            Qdot = 0.5 * Q.multiply(ca.vertcat(0, U["wg"]), Qe)
-            edot = ca.vertcat(U["gd"], ca.jtimes(do, U["qg"], Q.multiply(Qdot, p["q0"])))
+            # d/dt 2 log(q_g * conj(q_0)) along q_g' = (0, omega_g) * q_g / 2 (q_g may be an
+            # expression, the filtered goal: differentiate through a fresh symbol)
+            qs = ca.SX.sym("qs", 4)
+            dlog = ca.jtimes(Q.log_error(qs, p["q0"]), qs, 0.5 * Q.multiply(ca.vertcat(0, U["wg"]), qs))
+            edot = ca.vertcat(U["gd"], ca.substitute(dlog, qs, U["qg"]))
         else:
             edot = U["gd"]
         We, Wed = w6 * e, w6 * ed
@@ -257,36 +308,42 @@ class _Equations:
         az, bz = p["alpha_z"], p["beta_z"]
         S = self.unpack_s(s)
         x, tau = S["x"], S["tau"]
-        psi, scale = _basis_parts(x, p["centers"], p["widths"], self.st.basis)
-        Sp, So = self.scaling(u)
+        psi, scale = _basis_parts(x, p["centers"], p["widths"], self.st.basis, p["x_end"])
+        G = self.goal_view(s, u)
+        Sp, So = self.scaling(G)
         dx = -p["alpha_x"] * x / tau
         dep = S["zp"] / tau
         # W phi = (W psi) * scale: the common factor applied to 3 sums, not to N terms
         dzp = (-az * (bz * S["ep"] + S["zp"]) - Sp @ ((self.Wp @ psi) * scale)) / tau
-        ta, dta = self.tau_law(u)
+        ta, dta = self.tau_law(G)
         dtau = p["adapt"] * (-p["gamma"] * (tau - ta) + dta)
         parts = {"x": dx, "tau": dtau, "e_p": dep, "z_p": dzp}
         if self.ori:
             parts["e_o"] = S["zo"] / tau
             parts["z_o"] = (-az * (bz * S["eo"] + S["zo"]) - So @ ((self.Wo @ psi) * scale)) / tau
+        if self.st.goal_filter:
+            parts.update(self.goal_filter_deriv(s, u, tau))
         return _stack(self.st.state, parts)
 
     def outputs(self, s, u):
         SL = self.st.state
-        S, U = self.unpack_s(s), self.unpack_u(u)
+        S, U = self.unpack_s(s), self.goal_view(s, u)
         d = self.deriv(s, u)
         tau, dtau = S["tau"], d[SL.index("tau")]
         pos = U["g"] - S["ep"]
         vel = U["gd"] - S["zp"] / tau
-        acc = -d[SL["z_p"]] / tau + S["zp"] * dtau / tau**2
+        acc = U["gdd"] - d[SL["z_p"]] / tau + S["zp"] * dtau / tau**2
         parts = {"position": pos, "velocity": vel, "acceleration": acc, "tau": tau, "phase": S["x"]}
         if self.ori:
             deo = S["zo"] / tau
             ddeo = d[SL["z_o"]] / tau - S["zo"] * dtau / tau**2
-            q = Q.multiply(Q.exp(-S["eo"] / 2), U["qg"])
+            E = Q.exp(-S["eo"] / 2)
+            q = Q.multiply(E, U["qg"])
             w = self.f_omega(S["eo"], deo, U["wg"])
-            # omega_g is constant over a step, so d(omega)/dt = J [e_o'; e_o'']
+            # d(omega)/dt = J [e_o'; e_o''] at constant omega_g, plus R(E) omega_g' (goal filter)
             wd = self.f_omega_dot(S["eo"], deo, ddeo, U["wg"])
+            if self.st.goal_filter:
+                wd = wd + Q.rotate(E, U["wgd"])
             parts.update(orientation=q, angular_velocity=w, angular_acceleration=wd)
         return _stack(self.st.output, parts)
 
@@ -298,19 +355,22 @@ class _Equations:
             parts.update(orientation=Q.multiply(Q.exp(h * U["wg"] / 2), U["qg"]), angular_velocity=U["wg"])
         return _stack(self.st.goal, parts)
 
-    def state_from_kinematics(self, x, tau, pose, twist, u):
-        """The state with phase ``x`` and ``tau`` whose outputs are ``pose`` and ``twist``."""
+    def state_from_kinematics(self, keep, pose, twist, u):
+        """The state whose outputs are ``pose`` and ``twist``, with every other entry (phase, τ,
+        goal filter) taken from the state ``keep``."""
         st = self.st
-        U = self.unpack_u(u)
-        ep0 = U["g"] - pose[st.pose["position"]]
-        zp0 = tau * (U["gd"] - twist[st.twist["linear"]])
-        parts = {"x": x, "tau": tau, "e_p": ep0, "z_p": zp0}
+        G = self.goal_view(keep, u)
+        K = st.state.split(keep)
+        tau = K["tau"]
+        parts = dict(K)
+        parts["e_p"] = G["g"] - pose[st.pose["position"]]
+        parts["z_p"] = tau * (G["gd"] - twist[st.twist["linear"]])
         if self.ori:
             qn = pose[st.pose["orientation"]] / ca.norm_2(pose[st.pose["orientation"]])
-            eo0 = Q.log_error(U["qg"], qn)
+            eo0 = Q.log_error(G["qg"], qn)
             deo = ca.SX.sym("deo", 3)
-            A = ca.jacobian(self.f_omega(eo0, deo, U["wg"]), deo)     # omega is affine in e_o'
-            b = self.f_omega(eo0, ca.SX.zeros(3), U["wg"])
+            A = ca.jacobian(self.f_omega(eo0, deo, G["wg"]), deo)     # omega is affine in e_o'
+            b = self.f_omega(eo0, ca.SX.zeros(3), G["wg"])
             deo0 = ca.solve(A, twist[st.twist["angular"]] - b)
             parts.update(e_o=eo0, z_o=tau * deo0)
         return _stack(st.state, parts)
@@ -331,17 +391,21 @@ def _rk4_step(eq: _Equations, f_deriv: ca.Function, f_output: ca.Function) -> ca
 
 
 def _kinematic_state_functions(eq: _Equations) -> tuple[ca.Function, ca.Function]:
-    """``sync_state`` (keeps x and tau, sets e, z from a pose and twist) and ``init_state``
-    (x = 1 and the τ law's τ_a, or κ τ_d without adaptation)."""
+    """``sync_state`` (keeps phase, τ and the goal filter of a state, sets e, z from a pose and
+    twist) and ``init_state`` (x = 1, the τ law's τ_a or κ τ_d without adaptation, the goal
+    filter at rest on the goal)."""
     st, P, p = eq.st, eq.P, eq.p
     pose, twist = ca.SX.sym("pose", st.pose.size), ca.SX.sym("twist", st.twist.size)
-    u = ca.SX.sym("u", st.n_goal)
-    x_in, tau_in = ca.SX.sym("x_in"), ca.SX.sym("tau_in")
-    s_sync = eq.state_from_kinematics(x_in, tau_in, pose, twist, u)
-    f_sync = ca.Function("cdmp_sync_state", [ca.vertcat(x_in, tau_in), pose, twist, u, P], [s_sync])
-    ta_u, _ = eq.tau_law(u)
+    u, keep = ca.SX.sym("u", st.n_goal), ca.SX.sym("s", st.n_state)
+    f_sync = ca.Function("cdmp_sync_state", [keep, pose, twist, u, P],
+                         [eq.state_from_kinematics(keep, pose, twist, u)])
+    ta_u, _ = eq.tau_law(eq.goal_input(u))
     tau0 = p["adapt"] * ta_u + (1 - p["adapt"]) * p["kappa"] * p["tau_d"]
-    s_init = ca.substitute(s_sync, ca.vertcat(x_in, tau_in), ca.vertcat(1.0, tau0))
+    parts = {k: ca.SX.zeros(st.state.length(k)) for k in st.state}
+    parts.update(x=ca.SX(1.0), tau=tau0)
+    if st.goal_filter:
+        parts.update(eq.goal_filter_initial(u))
+    s_init = eq.state_from_kinematics(_stack(st.state, parts), pose, twist, u)
     return f_sync, ca.Function("cdmp_init_state", [pose, twist, u, P], [s_init])
 
 
@@ -351,10 +415,10 @@ def build(st: Structure) -> SymbolicModel:
     eq = _Equations(st)
     P, p = eq.P, eq.p
     s, u, xs, h = ca.SX.sym("s", st.n_state), ca.SX.sym("u", st.n_goal), ca.SX.sym("x"), ca.SX.sym("dt")
-    f_basis = ca.Function("cdmp_basis", [xs, P], [_basis(xs, p["centers"], p["widths"], st.basis)])
-    f_scaling = ca.Function("cdmp_scaling", [u, P], list(eq.scaling(u)))
+    f_basis = ca.Function("cdmp_basis", [xs, P], [_basis(xs, p["centers"], p["widths"], st.basis, p["x_end"])])
+    f_scaling = ca.Function("cdmp_scaling", [u, P], list(eq.scaling(eq.goal_input(u))))
     f_scaling_demo = ca.Function("cdmp_scaling_demo", [P], list(eq.scaling_demo()))
-    f_tau_a = ca.Function("cdmp_tau_a", [u, P], list(eq.tau_law(u)))
+    f_tau_a = ca.Function("cdmp_tau_a", [u, P], list(eq.tau_law(eq.goal_input(u))))
     f_deriv = ca.Function("cdmp_deriv", [s, u, P], [eq.deriv(s, u)])
     f_output = ca.Function("cdmp_output", [s, u, P], [eq.outputs(s, u)])
     f_goal_at = ca.Function("cdmp_goal_at", [u, h], [eq.goal_at(u, h)])

@@ -192,7 +192,7 @@ class Planner:
         self._dt = np.array([self.dt])
         self._k_in = np.array([self.dt, 1.0])          # [dt, first step]
         self._P = z(st.params.size)
-        self._xt = z(2)
+        self._keep = z(ns)              # the state whose phase, τ and goal filter a sync keeps
         # the executed pose now, and the executed twist of the step before (the sync's twist)
         self._pose, self._pose_next = z(npose), z(npose)
         self._meas = z(npose)
@@ -206,7 +206,7 @@ class Planner:
         self._vw_prev = self._vw[:ntw]            # the part that is the twist (a view, made once)
         b = lambda f, i, o: f.bind(i, o)  # noqa: E731
         self._call_step = b(self._f_step, [self._s, self._u, self._dt, self._P], [self._s_next, self._y])
-        self._call_sync = b(self._f_sync, [self._xt, self._pose, self._prev, self._u, self._P], [self._s])
+        self._call_sync = b(self._f_sync, [self._keep, self._pose, self._prev, self._u, self._P], [self._s])
         self._call_init = b(self._f_init, [self._pose, self._prev, self._u, self._P], [self._s])
         self._call_intake = b(self._f_intake, [self._u_raw, self._u_last, self._u_ext, self._u_chk, self._k_in],
                               [self._u, self._u_ext_next, self._u_chk_next, self._intake_info])
@@ -382,9 +382,9 @@ class Planner:
             self._tau_nom = self._s[self._i_tau]
             self._first = False
             return
-        xt = self._xt
-        xt[0] = (self._s_next if self._dirty else self._s)[self._i_x]
-        xt[1] = self._tau_nom * self._sigma
+        keep = self._keep
+        keep[:] = self._s_next if self._dirty else self._s
+        keep[self._i_tau] = self._tau_nom * self._sigma
         self._call_sync()
 
     def _dmp_step(self, sigma: float):

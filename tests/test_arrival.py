@@ -1,0 +1,217 @@
+"""Issue #16: on time and smooth.
+
+- Arrival: with the default preset a run toward a new static goal is at the goal when the phase
+  ends (t = tau) and stays there, on real demonstrations that start and end moving.
+- Smooth goal changes: the goal filter inside the model removes the velocity and acceleration
+  steps of a goal that stops, starts or jumps; a start from rest has no acceleration step.
+- Presets: ``preset="paper"`` is the paper exactly (and the old behaviour the issue measured).
+
+Every emitted-pose check differentiates the sampled positions (and quaternions) themselves, with
+the arm at rest before the first sample, at dt = 1 ms: what a position-controlled arm reads.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+import cdmp
+from cdmp import quaternion as Q
+from cdmp.model.params import PRESET_VALUES
+
+from conftest import robotasks_path
+
+TASKS = ("openbox", "pouring", "bottle2shelf")
+FRANKA = {"a": 13.0, "j": 6500.0, "alpha": 25.0, "jerk_w": 12500.0}
+
+
+def new_goal(demo, rng):
+    """10 cm along a random axis, 30 degrees about a random axis (issue #16)."""
+    a, r = rng.normal(size=3), rng.normal(size=3)
+    g = demo.position[-1] + 0.10 * a / np.linalg.norm(a)
+    qg = Q.multiply(Q.from_rotation_vector(np.radians(30) * r / np.linalg.norm(r)), demo.orientation[-1])
+    return g, qg
+
+
+def errors_at(tr, k, g, qg):
+    return float(np.linalg.norm(tr.position[k] - g)), float(Q.angle_between(tr.orientation[k], qg))
+
+
+def emitted_derivatives(tr, dt):
+    """Finite differences of the emitted poses with the arm at rest before the first sample:
+    linear (velocity, acceleration, jerk) and angular (velocity, acceleration, jerk)."""
+    p = np.vstack([tr.position[:1]] * 3 + [tr.position])
+    v = np.diff(p, axis=0) / dt
+    a = np.diff(v, axis=0) / dt
+    j = np.diff(a, axis=0) / dt
+    q = np.vstack([tr.orientation[:1]] * 3 + [tr.orientation])
+    w = Q.log_error(q[1:], q[:-1]) / dt                   # world-frame angular velocity per step
+    al = np.diff(w, axis=0) / dt
+    jw = np.diff(al, axis=0) / dt
+    n = lambda x: np.linalg.norm(x, axis=1)  # noqa: E731
+    return n(v), n(a), n(j), n(w), n(al), n(jw)
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return {(t, i): cdmp.Demonstration.from_robotasks(robotasks_path(t), i) for t in TASKS for i in range(9)}
+
+
+@pytest.mark.parametrize("N", [10, 50])
+def test_new_goals_are_reached_when_the_phase_ends(demos, N):
+    """Must show 1: every demo of openbox, pouring, bottle2shelf, a new goal each: <= 1 mm and
+    10 mrad at t = tau, <= 0.1 mm and 1 mrad at 1.5 tau, peak speed <= 2x the demonstration's
+    scaled by the distance ratio and tau_d/tau. The paper preset misses the 1.5 tau target on
+    the same runs (it is what the issue measured)."""
+    rng = np.random.default_rng(16 + N)
+    dt = 0.002
+    worst_paper = 0.0
+    for (task, i), demo in demos.items():
+        g, qg = new_goal(demo, rng)
+        for preset in ("cdmp", "paper") if N == 10 else ("cdmp",):
+            m = cdmp.fit(demo, n_basis=N, preset=preset)
+            tau = float(m.rollout(goal_position=g, goal_orientation=qg, duration=dt, dt=dt).tau[0])
+            tr = m.rollout(goal_position=g, goal_orientation=qg, duration=1.5 * tau + 2 * dt, dt=dt)
+            assert np.allclose(tr.tau, tau, rtol=1e-9)                      # a static goal keeps tau
+            e1 = errors_at(tr, int(round(tau / dt)), g, qg)
+            e15 = errors_at(tr, int(round(1.5 * tau / dt)), g, qg)
+            if preset == "paper":
+                worst_paper = max(worst_paper, e15[0] / 1e-4, e15[1] / 1e-3)
+                continue
+            assert e1[0] <= 1e-3 and e1[1] <= 10e-3, (task, i, e1)
+            assert e15[0] <= 1e-4 and e15[1] <= 1e-3, (task, i, e15)
+            ratio = np.linalg.norm(g - demo.position[0]) / np.linalg.norm(demo.position[-1] - demo.position[0])
+            expected = np.linalg.norm(demo.velocity, axis=1).max() * ratio * demo.duration / tau
+            assert tr.speed.max() <= 2 * expected, (task, i, tr.speed.max(), expected)
+    if N == 10:
+        assert worst_paper > 1.0       # the paper's forcing term still pushes after tau
+
+
+def test_boundary_conditions_hold_on_the_reproduction(demos):
+    """The fitted reproduction (from rest, the demonstration's goal and tau_d) has zero
+    acceleration at its first sample and is at the goal at rest from t = tau_d on, to rounding;
+    the forcing term is exactly 0 there (finite gate)."""
+    demo = demos[("pouring", 3)]
+    m = cdmp.fit(demo, n_basis=10)
+    dt = 1e-3
+    tr = m.rollout(dt=dt, duration=1.3 * demo.duration)
+    k = int(round(demo.duration / dt))
+    assert np.linalg.norm(tr.position[k:] - demo.position[-1], axis=1).max() <= 1e-9
+    assert Q.angle_between(tr.orientation[k:], demo.orientation[-1]).max() <= 1e-9
+    assert np.abs(tr.velocity[k:]).max() <= 1e-9 and np.abs(tr.angular_velocity[k:]).max() <= 1e-8
+    fp, fo = m.forcing(m.phase(tr.t[k:]))
+    assert np.abs(fp).max() <= 1e-12 and np.abs(fo).max() <= 1e-12
+    # from rest: no acceleration at t = 0 (the paper's fit starts with one)
+    assert np.linalg.norm(tr.acceleration[0]) <= 1e-9 and np.linalg.norm(tr.angular_acceleration[0]) <= 1e-8
+    paper = cdmp.fit(demo, n_basis=10, preset="paper").rollout(dt=dt, duration=dt)
+    assert np.linalg.norm(paper.acceleration[0]) > 1e-3
+
+
+def test_every_reproduction_from_rest_is_within_a_franka_jerk_limit(demos):
+    """Must show 2 (second half): no planner limit set, dt = 1 ms, at rest before the start."""
+    for (task, i), demo in demos.items():
+        tr = cdmp.fit(demo).rollout(dt=1e-3, duration=1.2 * demo.duration)
+        _, a, j, _, al, jw = emitted_derivatives(tr, 1e-3)
+        assert j.max() <= FRANKA["j"] and a.max() <= FRANKA["a"], (task, i, j.max())
+        assert jw.max() <= FRANKA["jerk_w"] and al.max() <= FRANKA["alpha"], (task, i, jw.max())
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_a_goal_that_moves_then_stops_causes_no_acceleration_spike(demos, task):
+    """Must show 2: the paper's Fig. 4 situation on a real demonstration (the goal moves at
+    5 cm/s and turns at 0.1 rad/s for 2 s, then stops): the emitted poses' acceleration stays
+    <= 2 m/s^2 and the jerk within a Franka's limits at dt = 1 ms, and the goal is reached to
+    1 mm. Without the goal filter (the paper) the stop is a velocity step: ~50 m/s^2."""
+    demo = demos[(task, 0)]
+    dt = 1e-3
+    kw = dict(goal_velocity=[0.0, 0.05, 0.0], goal_angular_velocity=[0.0, 0.0, 0.1], goal_motion_duration=2.0,
+              dt=dt)
+    g_end = demo.position[-1] + [0.0, 0.1, 0.0]
+    q_end = Q.multiply(Q.from_rotation_vector([0.0, 0.0, 0.2]), demo.orientation[-1])
+    peaks = {}
+    for preset in ("cdmp", "paper"):
+        m = cdmp.fit(demo, preset=preset)
+        tr = m.rollout(duration=2.0 + 2.5 * demo.duration, **kw)
+        _, a, j, _, al, jw = emitted_derivatives(tr, dt)
+        peaks[preset] = a.max()
+        if preset == "cdmp":
+            assert a.max() <= 2.0 and j.max() <= FRANKA["j"], (a.max(), j.max())
+            assert al.max() <= FRANKA["alpha"] and jw.max() <= FRANKA["jerk_w"], (al.max(), jw.max())
+            assert np.linalg.norm(tr.position[-1] - g_end) <= 1e-3
+            assert Q.angle_between(tr.orientation[-1], q_end) <= 1e-3
+            # the model's reported acceleration is that of its poses (the filtered goal's included)
+            k = slice(5, None)
+            fd = np.diff(tr.velocity, axis=0)[k] / dt
+            assert np.abs(fd - tr.acceleration[k][: fd.shape[0]]).max() <= 0.02 * max(a.max(), 1e-3)
+    assert peaks["paper"] > 10.0 * peaks["cdmp"]
+
+
+def test_goal_filter_is_the_analytic_third_order_filter():
+    """A goal that jumps by d at t = 0 (tau fixed): the filtered goal follows
+    d (1 - e^{-wt} (1 + wt + (wt)^2/2)), w = a_g / tau, for position and for a rotation about a
+    fixed axis; a goal moving at constant velocity is followed without lag."""
+    t = np.linspace(0.0, 3.0, 301)
+    p = np.stack([0.2 * np.sin(np.pi * t / 3), 0.1 * t, 0 * t], 1)
+    qd = Q.from_rotation_vector(np.stack([0 * t, 0 * t, 0.4 * t / 3], 1))
+    m = cdmp.fit(cdmp.Demonstration(t, p, qd), tau_adaptation=False, goal_filter=15.0)
+    st = m.structure
+    S, G = st.state, st.goal
+    dt, n = 1e-3, 2000
+    g0, q0 = m.goal_position, m.goal_orientation
+    d, ang = np.array([0.03, -0.02, 0.01]), 0.3
+    P = m.param_vector()
+    u0 = G.pack(position=g0, velocity=np.zeros(3), orientation=q0, angular_velocity=np.zeros(3))
+    (s,) = m.compiled("init_state")(np.concatenate([m.start_position, m.start_orientation]), np.zeros(6), u0, P)
+    q1 = Q.multiply(Q.from_rotation_vector([ang, 0, 0]), q0)
+    U = np.tile(G.pack(position=g0 + d, velocity=np.zeros(3), orientation=q1, angular_velocity=np.zeros(3))[:, None],
+                (1, n))
+    _, _, X = m.roll(np.asarray(s).ravel(), U, dt, P, states=True)
+    w = 15.0 / (m.tau_d)
+    tt = np.arange(n) * dt
+    shape = 1 - np.exp(-w * tt) * (1 + w * tt + (w * tt) ** 2 / 2)
+    assert np.abs(X[S["g_f"]].T - (g0 + shape[:, None] * d)).max() <= 1e-9
+    qf = X[S["qg_f"]].T
+    got = np.array([Q.log_error(qf[k] / np.linalg.norm(qf[k]), q0)[0] for k in range(0, n, 50)])
+    assert np.abs(got - ang * shape[::50]).max() <= 1e-8
+    # constant goal velocity from the start: no lag
+    tr = m.rollout(goal_velocity=[0.02, 0.0, 0.01], goal_angular_velocity=[0, 0.05, 0], dt=dt, duration=2.0)
+    U = m.goal_sequence(tr.t, g0, q0, np.array([0.02, 0.0, 0.01]), np.array([0, 0.05, 0]), None, dt)
+    Y, _, X = m.roll(np.asarray(m.compiled("init_state")(
+        np.concatenate([m.start_position, m.start_orientation]), np.zeros(6), U[:, 0], P)[0]).ravel(), U, dt, P,
+        states=True)
+    assert np.abs(X[S["g_f"]] - U[G["position"]]).max() <= 1e-12
+    assert Q.angle_between(X[S["qg_f"]].T, U[G["orientation"]].T).max() <= 1e-9
+
+
+def test_presets():
+    """preset="paper" is the paper's fit exactly; explicit arguments override a preset; a model
+    file written before the gate and the goal filter existed loads as the paper's model."""
+    t = np.linspace(0.0, 2.0, 201)
+    demo = cdmp.Demonstration(t, np.stack([0.3 * t, 0.1 * np.sin(t), 0 * t], 1))
+    paper = cdmp.fit(demo, preset="paper")
+    explicit = cdmp.fit(demo, preset="cdmp", **{k: v for k, v in PRESET_VALUES["paper"].items()})
+    assert paper.params == explicit.params
+    assert np.array_equal(paper.weights_position, explicit.weights_position)
+    assert (paper.params.spatial_scaling, paper.params.gating, paper.params.goal_filter) == ("diagonal", "phase", 0)
+    assert paper.fit_info["objective"] == "forcing" and not paper.fit_info["boundary"]
+    default = cdmp.fit(demo)
+    assert default.fit_info["preset"] == "cdmp" and default.fit_info["boundary"]
+    assert cdmp.fit(demo, preset="paper", spatial_scaling="rotation").params.spatial_scaling == "rotation"
+    d = paper.to_dict()
+    for k in ("gating", "goal_filter"):
+        del d["params"][k]
+    old = cdmp.CompositeDMP.from_dict(json.loads(json.dumps(d)))
+    assert old.params == paper.params
+
+
+@pytest.mark.parametrize("kw,match", [(dict(preset="fast"), "preset"),
+                                      (dict(n_basis=4), "n_basis >= 6"),
+                                      (dict(boundary="yes"), "boundary"),
+                                      (dict(goal_filter=-1.0), "goal_filter"),
+                                      (dict(gating="finite", basis="plain"), "gating"),
+                                      (dict(gating="soft"), "gating")])
+def test_bad_preset_arguments(kw, match):
+    t = np.linspace(0.0, 1.0, 101)
+    demo = cdmp.Demonstration(t, np.stack([t, t**2, 0 * t], 1))
+    with pytest.raises(cdmp.InvalidParameterError, match=match):
+        cdmp.fit(demo, **kw)
