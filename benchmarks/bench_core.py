@@ -238,14 +238,13 @@ class CdmpMethod:
         Y = np.empty((model.structure.n_out, n))
         s = _roll_into(model, s.ravel(), U, 0, ks, dt, P, Y)
         st = model.structure
-        O, S = st.output, st.state
+        O = st.output
         y = np.asarray(model.symbolic.output(s, U[:, ks], P)).ravel()
         pose, twist = y[O["position"]], y[O["velocity"]]
         if ori:
             pose = np.concatenate([pose, y[O["orientation"]]])
             twist = np.concatenate([twist, y[O["angular_velocity"]]])
-        xt = np.array([s[S.index("x")], s[S.index("tau")]])
-        s = np.asarray(model.symbolic.sync_state(xt, pose, twist, U2[:, ks], P)).ravel()
+        s = np.asarray(model.symbolic.sync_state(s, pose, twist, U2[:, ks], P)).ravel()
         _roll_into(model, s, U2, ks, n, dt, P, Y)
         pos = Y[O["position"]].T.copy()
         q = Y[O["orientation"]].T.copy() if ori else None

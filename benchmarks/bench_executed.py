@@ -92,7 +92,7 @@ def run_planner(model, limits, filt, n_max, hold):
 
 def run_task(task, a):
     demo = cdmp.Demonstration.from_robotasks(DATA / f"{task}.npy", index=0)
-    model = cdmp.fit(demo, n_basis=N_BASIS)
+    model = cdmp.fit(demo, n_basis=N_BASIS, preset="paper")   # the baselines re-implement the paper's DMP
     V, A, J = a.v_max, a.a_max, a.j_max
     n_max, hold = int(round(a.horizon / DT)), int(round(a.hold / DT))
     g = model.goal_position

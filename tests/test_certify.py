@@ -113,10 +113,13 @@ def test_worst_case_reproduces_with_model_rollout(bottle_position_model):
 
 
 # --------------------------------------------------------------------------- item 2
-def test_exact_bound_dominates_random_scenarios_at_finer_dt(bottle_position_model):
+@pytest.mark.parametrize("scaling", ["rotation", "diagonal"])
+def test_exact_bound_dominates_random_scenarios_at_finer_dt(bottle, scaling):
     """The certified exact peak at dt is >= the peak of every seeded random scenario from inside
-    the envelope rolled out independently (CompositeDMP.rollout) at dt/10."""
-    m = bottle_position_model
+    the envelope rolled out independently (CompositeDMP.rollout) at dt/10; for the diagonal
+    (affine in d) and the rotation scaling (s R times the reproduction: speeds s times its)."""
+    m = cdmp.fit(cdmp.Demonstration(bottle.t, bottle.position), n_basis=30, tau_adaptation=False,
+                 spatial_scaling=scaling)
     env = certify_envelope(m)
     dt = 0.01
     c = certify(m, cdmp.Limits(linear_velocity=1.0, linear_acceleration=10.0), env, dt=dt)
@@ -305,12 +308,16 @@ def test_property_no_interior_task_beats_the_vertices(bottle_models_masked, whic
         assert np.linalg.norm(tr.acceleration, axis=1).max() <= c.sampled_peak["linear_acceleration"] * (1 + 1e-12)
 
 
-def test_moving_goal_fixed_tau_conservative_vertex_bound(bottle_position_model):
+def test_moving_goal_fixed_tau_conservative_vertex_bound(bottle, bottle_position_model):
     """Fixed tau, goal moving at constant velocity: affine in (d, goal velocity); the cube around
-    the velocity ball gives a conservative vertex bound that dominates random moving-goal tasks."""
-    m = bottle_position_model
+    the velocity ball gives a conservative vertex bound that dominates random moving-goal tasks
+    (diagonal scaling; with the rotation scaling a moving goal turns R along the run: searched)."""
+    m = cdmp.fit(cdmp.Demonstration(bottle.t, bottle.position), n_basis=30, tau_adaptation=False,
+                 spatial_scaling="diagonal")
     env = certify_envelope(m, kappa=(1.0, 1.0), goal_speed=0.02)
     dt = 0.01
+    rot = certify(bottle_position_model, cdmp.Limits(linear_velocity=1.0), env, dt=dt, samples=4, search_evals=4)
+    assert bottle_position_model.params.spatial_scaling == "rotation" and rot.method["linear_velocity"] == "search"
     c = certify(m, cdmp.Limits(linear_velocity=1.0), env, dt=dt)
     assert c.method["linear_velocity"] == "exact-vertex" and c.verdict["linear_velocity"] == "proved"
     assert c.assumptions["details"]["linear_velocity"]["n_vertices"] == 64

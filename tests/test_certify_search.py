@@ -34,12 +34,12 @@ BELOW_PEAK = 0.995
 @pytest.fixture(scope="module")
 def fig7():
     """The built-in composite demonstration (3 s, moving in position and orientation), adaptive tau."""
-    return cdmp.fit(builtin.demonstration("paper_fig7"), n_basis=12)
+    return cdmp.fit(builtin.demonstration("paper_fig7"), n_basis=12, spatial_scaling="diagonal")
 
 
 @pytest.fixture(scope="module")
 def fig7_fixed():
-    return cdmp.fit(builtin.demonstration("paper_fig7"), n_basis=12, tau_adaptation=False)
+    return cdmp.fit(builtin.demonstration("paper_fig7"), n_basis=12, tau_adaptation=False, spatial_scaling="diagonal")
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +49,7 @@ def fig6():
 
 @pytest.fixture(scope="module")
 def bottle15(bottle):
-    return cdmp.fit(bottle, n_basis=15, tau_adaptation=False)
+    return cdmp.fit(bottle, n_basis=15, tau_adaptation=False, spatial_scaling="diagonal")
 
 
 def _box(c, d):
@@ -302,6 +302,9 @@ def test_search_reasons_name_why_a_limit_is_not_exact(fig7, fig7_fixed, bottle15
                 cdmp.Envelope(goal_speed=0.02, time_scale=(1.0, 1.2)), dt=0.02, samples=4, search_evals=8)
     assert why(c, "linear_velocity") == "moving goal with adaptive tau"
     assert why(c, "angular_velocity") == "orientation is not linear (exp map)"
+    rot = certify(cdmp.fit(builtin.demonstration("paper_fig7"), n_basis=12), cdmp.Limits(linear_velocity=1.0),
+                  cdmp.Envelope(goal_speed=0.02), dt=0.02, samples=4, search_evals=8)
+    assert why(rot, "linear_velocity") == "spatial_scaling='rotation' is not linear in a moving goal"
     c = certify(fig7_fixed, cdmp.Limits(linear_velocity=1.0), cdmp.Envelope(goal_speed=0.02, time_scale=(1.0, 1.2)),
                 dt=0.02, samples=4, search_evals=8)
     assert why(c, "linear_velocity") == "moving goal with a time-scale range"

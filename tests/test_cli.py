@@ -498,7 +498,7 @@ def test_solve_takes_its_stages_explicitly(tmp_path):
 
 def test_nominal_check_needs_problem_or_trajectory():
     problem = builtin_problem("paper_fig4")
-    model = cdmp.fit(problem.load_demonstration(), n_basis=5)
+    model = cdmp.fit(problem.load_demonstration(), n_basis=6)
     with pytest.raises(cdmp.InvalidParameterError, match="problem or the trajectory"):
         report.nominal_rollout_check(model, problem.make_limits())
 

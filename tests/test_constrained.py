@@ -45,12 +45,13 @@ def demo_p(demo):
 
 @pytest.fixture(scope="module")
 def lstsq(demo):
-    return cdmp.fit(demo, n_basis=N)
+    """What the constrained fit starts from: the forcing-term regression, no boundary conditions."""
+    return cdmp.fit(demo, n_basis=N, objective="forcing", boundary=False)
 
 
 @pytest.fixture(scope="module")
 def lstsq_p(demo_p):
-    return cdmp.fit(demo_p, n_basis=N)
+    return cdmp.fit(demo_p, n_basis=N, objective="forcing", boundary=False)
 
 
 @pytest.fixture(scope="module")

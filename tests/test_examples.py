@@ -47,15 +47,18 @@ def test_example_scripts_follow_the_conventions():
         assert "assert " in text.split("# --- self-check")[-1]
 
 
-def _solve(file):
+def _solve(file, preset="cdmp"):
     problem = load_problem(PROBLEMS / file)
     demo = problem.load_demonstration()
-    model = cdmp.fit(demo, **problem.dmp_params())
+    model = cdmp.fit(demo, preset=preset, **problem.dmp_params())
     return problem, demo, model
 
 
-def test_fig4_tau_rises_while_goal_moves_away_then_settles():
-    problem, demo, model = _solve("paper_fig4_moving_goal.toml")
+@pytest.mark.parametrize("preset", ["paper", "cdmp"])
+def test_fig4_tau_rises_while_goal_moves_away_then_settles(preset):
+    """With the paper's preset tau settles 0.5 s after the goal stops; with the goal filter
+    (cdmp's preset) once the filtered goal has settled too (poles at -a_g/(kappa tau_d))."""
+    problem, demo, model = _solve("paper_fig4_moving_goal.toml", preset)
     traj = model.rollout(**problem.rollout_kwargs(model))
     t_stop = problem.task["goal_motion_duration"]
     p0 = demo.position[0]
@@ -64,8 +67,9 @@ def test_fig4_tau_rises_while_goal_moves_away_then_settles():
     assert np.all(np.diff(dist[moving]) > 0)                   # B -> C is away from the start A
     tau_dot = np.gradient(traj.tau, traj.t)
     assert tau_dot[(traj.t > 0.01) & (traj.t < t_stop - 0.01)].min() > 0
-    after = traj.t > t_stop + 0.5
-    assert np.abs(tau_dot[after]).max() < 1e-6
+    settle = 0.5 + (0.0 if preset == "paper" else 25.0 * model.tau_d / model.params.goal_filter)
+    after = traj.t > t_stop + settle
+    assert after.sum() > 100 and np.abs(tau_dot[after]).max() < 1e-6
     # settles at tau_a of eq. 21 for the final goal C (kappa = 1)
     C = traj.goal_position[-1]
     tau_a = model.tau_d * np.linalg.norm(C - p0) / np.linalg.norm(model.goal_position - p0)

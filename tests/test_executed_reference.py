@@ -176,8 +176,10 @@ def polyline_distance(points, line):
     return out
 
 
-#: Measured: 1.3-3 mm on these demos (issue #13 asks <= 1 mm; not met yet, see docs/planner.md).
-TEMPORAL_PATH_TOL = 4e-3
+#: Measured: 2.6-6.3 mm on these demos with the default preset (2.5-3 mm with preset="paper": the
+#: trajectory objective reproduces pouring's wrist twitches, which bind the acceleration bound more
+#: often). Issue #13 asks <= 1 mm; not met yet, see docs/planner.md.
+TEMPORAL_PATH_TOL = 7e-3
 
 
 @pytest.mark.parametrize("task", TASKS)

@@ -60,7 +60,7 @@ def _e_rmse(demo, model, tr):
 @pytest.mark.parametrize("task", ["openbox", "pouring", "bottle2shelf"])
 @pytest.mark.parametrize("N", [10, 50])
 def test_trajectory_objective_is_the_best_reproduction(task, N):
-    """objective='trajectory' (without boundary conditions): its predicted error equals the
+    """objective='trajectory' (the paper's phase gate, no boundary conditions): its predicted error equals the
     rollout's (the linear response is exact), it is no worse than the paper's forcing regression
     on every demo (in e_p, e_o and in geodesic angle), and no random perturbation of the weights
     does better."""
@@ -69,8 +69,8 @@ def test_trajectory_objective_is_the_best_reproduction(task, N):
         demo = cdmp.Demonstration.from_robotasks(robotasks_path(task), i)
         kw = dict(dt=demo.t[1] - demo.t[0], start_velocity=demo.velocity[0],
                   start_angular_velocity=demo.angular_velocity[0])
-        mt = cdmp.fit(demo, n_basis=N, objective="trajectory")
-        mf = cdmp.fit(demo, n_basis=N)
+        mt = cdmp.fit(demo, n_basis=N, objective="trajectory", boundary=False, gating="phase")
+        mf = cdmp.fit(demo, n_basis=N, preset="paper")
         tt, tf = mt.rollout(**kw), mf.rollout(**kw)
         et, ef = _e_rmse(demo, mt, tt), _e_rmse(demo, mf, tf)
         assert np.isclose(et[0], mt.fit_info["trajectory_rmse_position"], rtol=1e-7, atol=1e-12)
@@ -112,7 +112,10 @@ def test_trajectory_fit_linear_system_is_the_models_step(orientation):
         u[G["orientation"]] = m.goal_orientation
     s_next = sym.step(s, u, h, Psym)[0]
     J = ca.Function("J", [s, w], [ca.jacobian(s_next, s), ca.jacobian(s_next, w)])
-    s0 = np.zeros(st.n_state)
+    pose0 = np.concatenate([m.start_position] + ([m.start_orientation] if orientation else []))
+    s0 = np.asarray(m.compiled("init_state")(pose0, np.zeros(st.twist.size), u, P)[0]).ravel()  # goal filter on u
+    for k in ("e_p", "z_p") + (("e_o", "z_o") if orientation else ()):
+        s0[S[k]] = 0.0
     s0[S.index("x")], s0[S.index("tau")] = 0.7, m.tau_d
     Js, Jw = (np.asarray(v) for v in J(s0, m.weights_position.ravel()))
     M, C = rk4_affine(*axis_system(m.params, m.tau_d), h)
@@ -144,8 +147,8 @@ def test_trajectory_objective_on_a_nonuniform_grid():
     p = np.stack([0.2 * np.sin(np.pi * s), 0.1 * s**2, 0.05 * np.sin(3 * s)], 1)
     q = Q.from_rotation_vector(np.stack([0.8 * s, 0.2 * np.sin(2 * s), 0 * s], 1))
     demo = cdmp.Demonstration(t, p, q)
-    mt = cdmp.fit(demo, n_basis=10, objective="trajectory")
-    mf = cdmp.fit(demo, n_basis=10)
+    mt = cdmp.fit(demo, n_basis=10, objective="trajectory", boundary=False, gating="phase")
+    mf = cdmp.fit(demo, n_basis=10, preset="paper")
     assert mt.fit_info["trajectory_samples"] == demo.n_samples
     dt = mt.fit_info["trajectory_dt"]
     tg = np.arange(demo.n_samples) * dt
@@ -164,7 +167,7 @@ def test_trajectory_end_weight_pulls_the_endpoint():
               start_angular_velocity=demo.angular_velocity[0])
     out = []
     for w in (0.0, 1.0):
-        tr = cdmp.fit(demo, n_basis=10, objective="trajectory", end_weight=w).rollout(**kw)
+        tr = cdmp.fit(demo, n_basis=10, objective="trajectory", end_weight=w, boundary=False).rollout(**kw)
         out.append((rmse_pos(tr.position, demo.position), np.linalg.norm(tr.position[-1] - demo.position[-1]),
                     float(Q.angle_between(tr.orientation[-1], demo.orientation[-1]))))
     (r0, p0, o0), (r1, p1, o1) = out
@@ -308,10 +311,12 @@ def test_static_goal_keeps_tau():
 
 
 def test_gd_reaches_lstsq_forcing_error():
+    """The paper's gradient descent (its preset: no boundary conditions) reaches the paper's
+    regression's forcing error."""
     demo = cdmp.Demonstration.from_robotasks(robotasks_path("pouring"), 0)
     for N in (10, 50):
-        a = cdmp.fit(demo, n_basis=N)
-        b = cdmp.fit(demo, n_basis=N, method="gd")          # documented default: 300 epochs
+        a = cdmp.fit(demo, n_basis=N, preset="paper")
+        b = cdmp.fit(demo, n_basis=N, method="gd", preset="paper")          # documented default: 300 epochs
         for k in ("forcing_rmse_position", "forcing_rmse_orientation"):
             assert b.fit_info[k] <= 1.05 * a.fit_info[k], (N, k)
         x, Fp, _ = forcing_targets(a, demo)

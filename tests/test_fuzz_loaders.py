@@ -56,7 +56,7 @@ def test_model_loader_field_corruption(tmp_path, field, value):
     """A valid model with one field replaced by arbitrary JSON loads or fails cleanly."""
     t = np.linspace(0, 1, 50)
     demo = cdmp.Demonstration(t, np.stack([t, t**2, 0 * t], 1))
-    d = cdmp.fit(demo, n_basis=5).to_dict()
+    d = cdmp.fit(demo, n_basis=6).to_dict()
     d[field] = value
     p = tmp_path / "m.json"
     p.write_text(json.dumps(d))

@@ -65,18 +65,26 @@ def test_compiled_equals_interpreted(model, name, rng):
 
 
 def test_basis_is_normalised_everywhere_and_compiled_truncation_is_invisible(model):
-    """phi(x) / x sums to 1 at every phase, also far below the last centre (no underflow to a
-    zero forcing term); the compiled basis (terms below exp(-40) relative dropped) matches
-    the exact normalised RBFs to 1e-15."""
+    """phi(x) / G(x) sums to 1 at every phase where the gate G is open, also far below the last
+    centre (no underflow to a zero forcing term); the compiled basis (terms below exp(-40)
+    relative dropped) matches the exact normalised RBFs to 1e-15. The paper's gate is G(x) = x;
+    the finite gate G(x) = (x - x_e)+ / (1 - x_e) is exactly 0 from x_e = exp(-alpha_x) down."""
     x = np.concatenate([np.geomspace(1e-8, 1.0, 400), [0.0]])
-    Phi = model.basis_matrix(x)
     c, h = model.centers, model.widths
     a = h[None] * (x[:, None] - c[None]) ** 2
     psi = np.exp(a.min(1, keepdims=True) - a)
-    exact = x[:, None] * psi / psi.sum(1, keepdims=True)
-    assert np.abs(Phi - exact).max() < 1e-15
-    assert np.allclose(Phi[:-1].sum(1) / x[:-1], 1.0, rtol=1e-14)
-    assert np.argmax(Phi[0]) == model.params.n_basis - 1      # late phase: the last RBF
+    for gating in ("phase", "finite"):
+        m = cdmp.CompositeDMP.from_dict({**model.to_dict(), "params": {**model.to_dict()["params"], "gating": gating}})
+        Phi = m.basis_matrix(x)
+        x_e = m.params.x_end
+        gate = np.maximum(x - x_e, 0.0) / (1.0 - x_e)
+        exact = gate[:, None] * psi / psi.sum(1, keepdims=True)
+        assert np.abs(Phi - exact).max() < 1e-15
+        open_ = gate > 0
+        assert np.allclose(Phi[open_].sum(1) / gate[open_], 1.0, rtol=1e-14)
+        assert np.all(Phi[~open_] == 0.0) and (gating == "finite") == (~open_[:-1]).any()
+        if gating == "phase":
+            assert np.argmax(Phi[0]) == m.params.n_basis - 1      # late phase: the last RBF
 
 
 def test_rollout_chunk_shares_one_parameter_vector(model):

@@ -271,7 +271,7 @@ def test_duration_only_for_npy(tmp_path):
 
 def test_orientation_task_fields_rejected_for_position_only_demo():
     p = builtin_problem("paper_fig4", ["task.goal_orientation=[1.0, 0.0, 0.0, 0.0]"])
-    model = cdmp.fit(p.load_demonstration(), n_basis=5)
+    model = cdmp.fit(p.load_demonstration(), n_basis=6)
     msg = one_line_error(p.rollout_kwargs, model)
     assert "task.goal_orientation" in msg
 

@@ -51,9 +51,11 @@ def boundary_rows(rep: Reproduction, model) -> tuple[np.ndarray, np.ndarray]:
     e0, _ = rep.initial()
     A = np.vstack([Ge, Gz, phi_end, phi_start])
     b = np.vstack([-fe, -fz, np.zeros_like(fe), -pr.alpha_z * pr.beta_z * e0])
-    if pr.gating == "finite":       # the gate is 0 there already (the row would be ~1e-13)
-        A, b = A[[0, 1, 3]], b[[0, 1, 3]]
-    return A, b
+    keep = [0, 1, 3] if pr.gating == "finite" else [0, 1, 2, 3]   # the gate is 0 at x_e already
+    import os
+    if os.environ.get("CDMP_NOSTART"):
+        keep = keep[:-1]
+    return A[keep], b[keep]
 
 
 def solve_constrained(H: np.ndarray, C: np.ndarray, A: np.ndarray, B: np.ndarray) -> np.ndarray:

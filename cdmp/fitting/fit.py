@@ -63,7 +63,8 @@ def fit(demo: Demonstration, n_basis: int | None = None, method: str = "lstsq", 
     CompositeDMP, with ``fit_info`` holding the method, time and forcing-term RMSE.
     """
     t0 = time.perf_counter()
-    n_basis, objective, boundary, dmp_params = _apply_preset(preset, n_basis, objective, boundary, dmp_params)
+    n_basis, objective, boundary, dmp_params = _apply_preset(preset, method, n_basis, objective, boundary,
+                                                             dmp_params)
     params = _check_request(demo, n_basis, method, objective, dmp_params)
     model = _empty_model(demo, params)
     ori = demo.has_orientation
@@ -106,14 +107,23 @@ def fit(demo: Demonstration, n_basis: int | None = None, method: str = "lstsq", 
     return model
 
 
-def _apply_preset(preset, n_basis, objective, boundary, dmp_params):
-    """``n_basis, objective, boundary, dmp_params`` with the preset's values where not given."""
+def _apply_preset(preset, method, n_basis, objective, boundary, dmp_params):
+    """``n_basis, objective, boundary, dmp_params`` with the preset's values where not given. The
+    preset's objective is for ``lstsq`` (the other methods regress the forcing term); ``nlp`` fits
+    without boundary conditions unless asked (its own objective and constraints decide the weights)."""
     choice(preset, PRESETS, "preset")
     values = dict(PRESET_VALUES[preset])
+    if method != "lstsq":
+        values["objective"] = "forcing"
+    if method == "nlp":
+        values["boundary"] = False
     given = {"n_basis": n_basis, "objective": objective, "boundary": boundary}
     out = {k: (values.pop(k) if v is None else (values.pop(k), v)[1]) for k, v in given.items()}
     if not isinstance(out["boundary"], (bool, np.bool_)):
         raise InvalidParameterError(f"boundary must be true or false, got {out['boundary']!r}")
+    if method == "nlp" and out["boundary"]:
+        raise InvalidParameterError("method='nlp' does not impose the boundary conditions (its QP/NLP has its own "
+                                    "objective and constraints); leave boundary unset or False")
     return out["n_basis"], out["objective"], bool(out["boundary"]), {**values, **dmp_params}
 
 

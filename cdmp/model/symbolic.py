@@ -38,6 +38,15 @@ from .layout import ParamLayout, Structure
 __all__ = ["SymbolicModel", "build"]
 
 # --------------------------------------------------------------------------- pieces
+#: m, the smallest radius within which the goal filter is linear (see ``goal_filter_deriv``).
+GOAL_FILTER_MIN_RADIUS = 0.1
+
+
+def _clip(v, r):
+    """``v`` scaled onto the ball of radius ``r`` when outside it (continuous, 1-Lipschitz)."""
+    return v * ca.fmin(1.0, r / ca.sqrt(ca.dot(v, v) + 1e-300))
+
+
 def _stack(layout, parts: dict):
     """``vertcat`` of named parts in the layout's order (every entry, nothing else)."""
     if set(parts) != set(layout):
@@ -204,22 +213,29 @@ class _Equations:
             G.update(qg=S["qg_f"] / ca.norm_2(S["qg_f"]), wg=S["wg_f"], wgd=S["wgd_f"])
         return G
 
-    def goal_filter_deriv(self, s, u, tau) -> dict:
+    def goal_filter_deriv(self, s, u) -> dict:
         """Time derivatives of the goal filter's states: a critically damped third-order filter
-        (poles at ``-a_g/tau``) of the goal, with its stated velocity fed forward, so a goal moving
+        (poles at ``-a_g/(kappa tau_d)``) of the goal, with its stated velocity fed forward, so a goal moving
         at constant velocity is followed without lag and only the third derivative of ``g_f``
         steps when the goal jumps, starts or stops. Orientation: the same in the tangent space,
         with the error ``2 log(q_g * conj(q_f))``."""
         S, U = self.unpack_s(s), self.unpack_u(u)
-        w = self.p["goal_filter"] / tau
+        # the nominal time constant, not the state's tau: the filter is time-invariant and tau's
+        # own step stays affine in tau (the planner's time scaling relies on it)
+        w = self.p["goal_filter"] / (self.p["kappa"] * self.p["tau_d"])
         w2, w3 = w * w, w * w * w
+        # errors clipped to a radius (position: the demonstrated displacement, at least 0.1 m; angle:
+        # pi) and their velocities to w times it: a goal outlier or a far jump moves g_f at a bounded
+        # rate instead of flinging the filter; inside the radius the filter is linear
+        R = ca.fmax(ca.norm_2(self.p["dp_d"]), GOAL_FILTER_MIN_RADIUS)
         d = {"g_f": S["gd_f"], "gd_f": S["gdd_f"],
-             "gdd_f": w3 * (U["g"] - S["g_f"]) + 3 * w2 * (U["gd"] - S["gd_f"]) - 3 * w * S["gdd_f"]}
+             "gdd_f": (w3 * _clip(U["g"] - S["g_f"], R) + 3 * w2 * _clip(U["gd"] - S["gd_f"], w * R)
+                       - 3 * w * S["gdd_f"])}
         if self.ori:
             qf = S["qg_f"] / ca.norm_2(S["qg_f"])
             d["qg_f"] = 0.5 * Q.multiply(ca.vertcat(0, S["wg_f"]), S["qg_f"])
             d["wg_f"] = S["wgd_f"]
-            d["wgd_f"] = (w3 * Q.log_error(U["qg"], qf) + 3 * w2 * (U["wg"] - S["wg_f"])
+            d["wgd_f"] = (w3 * Q.log_error(U["qg"], qf) + 3 * w2 * _clip(U["wg"] - S["wg_f"], w * ca.pi)
                           - 3 * w * S["wgd_f"])
         return d
 
@@ -322,7 +338,7 @@ class _Equations:
             parts["e_o"] = S["zo"] / tau
             parts["z_o"] = (-az * (bz * S["eo"] + S["zo"]) - So @ ((self.Wo @ psi) * scale)) / tau
         if self.st.goal_filter:
-            parts.update(self.goal_filter_deriv(s, u, tau))
+            parts.update(self.goal_filter_deriv(s, u))
         return _stack(self.st.state, parts)
 
     def outputs(self, s, u):
@@ -333,7 +349,8 @@ class _Equations:
         pos = U["g"] - S["ep"]
         vel = U["gd"] - S["zp"] / tau
         acc = U["gdd"] - d[SL["z_p"]] / tau + S["zp"] * dtau / tau**2
-        parts = {"position": pos, "velocity": vel, "acceleration": acc, "tau": tau, "phase": S["x"]}
+        parts = {"position": pos, "velocity": vel, "acceleration": acc, "tau": tau, "phase": S["x"],
+                 "goal_velocity": U["gd"]}
         if self.ori:
             deo = S["zo"] / tau
             ddeo = d[SL["z_o"]] / tau - S["zo"] * dtau / tau**2
@@ -344,7 +361,8 @@ class _Equations:
             wd = self.f_omega_dot(S["eo"], deo, ddeo, U["wg"])
             if self.st.goal_filter:
                 wd = wd + Q.rotate(E, U["wgd"])
-            parts.update(orientation=q, angular_velocity=w, angular_acceleration=wd)
+            parts.update(orientation=q, angular_velocity=w, angular_acceleration=wd, goal_orientation=U["qg"],
+                         goal_angular_velocity=U["wg"])
         return _stack(self.st.output, parts)
 
     def goal_at(self, u, h):

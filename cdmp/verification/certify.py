@@ -44,6 +44,14 @@ Each corner is realised by a vertex pair of ``start_box x goal_box`` (``g_hi`` w
 axis, or ``g_lo`` with ``p_hi``): so the 8 rolled-out pairs are 8 of the 64 vertices and their
 maximum is the maximum over all 64 (``vertex_mode="all"`` rolls out all 64, for checking).
 
+Rotation scaling (static goals). ``S = s R`` with ``s = |d|/|d_d|`` and ``R`` the rotation taking
+``d_d`` onto ``d``, and the run starts at rest with ``e(0) = d = s R d_d``. Every RK4 stage is linear
+in the state and the input ``S f``, so the whole sampled run is the reproduction toward ``d_d`` (same
+tau, same phase) with every state mapped by ``s R``: ``v_k = s R v_k^d`` and likewise ``a_k``, ``j_k``.
+``R`` is orthogonal, so ``|v_k| = s |v_k^d|`` with ``s`` a norm of ``d`` over a constant: convex in
+``d``, maximal at a corner of ``D``. (A moving goal changes ``R`` along the run: no longer exact.)
+The goal filter is constant for a static goal and linear in the goal for diagonal scaling.
+
 Time scale. For a constant ``tau`` the flow is ``s' = F(s)/tau``: the trajectory at ``tau`` is
 the one at ``tau_ref`` with time stretched by ``tau/tau_ref``, so ``v_tau(t) = (tau_ref/tau)
 v_ref(t tau_ref/tau)`` and ``a`` scales with ``(tau_ref/tau)^2``. Peaks therefore fall as ``tau``

@@ -167,8 +167,12 @@ class Context:
 
     @property
     def linear_ok(self) -> bool:
-        """The spatial scaling keeps the position DMP linear in the goal."""
-        return self.model.params.spatial_scaling in ("diagonal", "none")
+        """The position DMP's peaks over the displacement box are at its corners: diagonal or no
+        scaling (affine in the goal, also for a goal moving at constant velocity), or rotation
+        scaling with a static goal (every run is the reproduction mapped by ``s R``, so its speeds,
+        accelerations and jerks are ``s = |d|/|d_d|`` times the reproduction's: convex in ``d``)."""
+        sc = self.model.params.spatial_scaling
+        return sc in ("diagonal", "none") or (sc == "rotation" and self.static_goal)
 
     @property
     def adaptive(self) -> bool:

@@ -45,7 +45,7 @@ def require_exact(ctx: Context, todo: list[str]) -> None:
     if bad:
         why = f"{bad} (orientation is not linear)"
     elif not ctx.linear_ok:
-        why = f"spatial_scaling={ctx.model.params.spatial_scaling!r} (not linear in the goal)"
+        why = f"spatial_scaling={ctx.model.params.spatial_scaling!r} with a moving goal (not linear in the goal)"
     elif not ctx.static_goal and not _moving_exact(ctx):
         why = "a moving goal (goal_speed > 0) with adaptive tau or a time-scale range"
     if why:

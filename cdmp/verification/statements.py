@@ -52,9 +52,15 @@ def exact_statement(ctx: Context, name: str, n_vertex: int, tau_lb: float) -> st
     velocity = name.endswith("velocity")
     scale = "1/tau" if velocity else "1/tau^2"
     primes = "'" * (1 if velocity else 2)
-    base = (f"Exact-vertex: for a fixed tau and a static goal the position DMP ({model.params.spatial_scaling} "
-            f"spatial scaling) is affine in d = g - p0 at every RK4 sample, so |p{primes}| "
-            f"is convex in d and its maximum over goal_box - start_box is at one of its corners; "
+    if model.params.spatial_scaling == "rotation":
+        why = (f"(rotation spatial scaling) is, at every RK4 sample, the run toward the demonstrated goal mapped "
+               f"by s R with s = |d|/|d_d|, d = g - p0 (a linear system started at rest, input and state mapped "
+               f"alike), so |p{primes}| is s times a function of tau alone, convex in d")
+    else:
+        why = (f"({model.params.spatial_scaling} spatial scaling) is affine in d = g - p0 at every RK4 sample, "
+               f"so |p{primes}| is convex in d")
+    base = (f"Exact-vertex: for a fixed tau and a static goal the position DMP {why}, and its maximum over "
+            f"goal_box - start_box is at one of its corners; "
             f"{n_vertex} vertex scenario(s) rolled out at dt={o.dt:g} s with tau={tau_lb:.6g} s. ")
     if not ctx.static_goal:
         moves = ctx.k0 * model.tau_d if o.goal_motion_duration is None else o.goal_motion_duration
@@ -80,7 +86,7 @@ def search_reasons(ctx: Context, name: str) -> list[str]:
     if name.startswith("angular"):
         return ["orientation is not linear (exp map)"]
     if not ctx.linear_ok:
-        return [f"spatial_scaling={ctx.model.params.spatial_scaling!r} is not linear in the goal"]
+        return [f"spatial_scaling={ctx.model.params.spatial_scaling!r} is not linear in a moving goal"]
     k0, k1 = ctx.env.time_scale
     if not ctx.static_goal and (ctx.adaptive or k1 > k0):
         return ["moving goal with " + ("adaptive tau" if ctx.adaptive else "a time-scale range")]
