@@ -42,6 +42,8 @@ _LAZY = {
     "largest_certified_envelope": ".verification.certify",
     "smallest_certified_time_scale": ".verification.certify",
     "Robot": ".online.robot", "place_demonstration": ".online.robot",
+    "Sphere": ".online.obstacles", "Capsule": ".online.obstacles", "Box": ".online.obstacles",
+    "HalfSpace": ".online.obstacles",
     "JointFilter": ".online.joint_filter", "ExecutionReport": ".online.execution",
     "execute": ".online.execution", "plot_execution": ".app.plot",
 }

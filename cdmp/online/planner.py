@@ -52,6 +52,7 @@ from ..model.compiled import compile_function
 from ..model.primitive import CompositeDMP
 from ..validate import UNIT_TOL, choice, number, unit_quaternion, vector
 from .filter import NO_BOUND
+from .obstacle_filter import ObstacleFilter
 from .reference import Reference
 from .step_functions import (
     INTAKE_INFO,
@@ -73,6 +74,7 @@ assert tuple(INTAKE_INFO) == ("valid", "qnorm", "jump", "trusted")
 assert tuple(POST_INFO) == ("sigma_new", "sigma_ps", "lag", "angular_lag", "tracking_error", "active",
                             "feasible", "finite")
 _SIG_NEW, _ACTIVE, _FINITE = POST_INFO.index("sigma_new"), POST_INFO.index("active"), POST_INFO.index("finite")
+_FEASIBLE = POST_INFO.index("feasible")
 
 
 #: Largest time scaling ``sigma`` (τ raised by at most this factor) of ``filter="temporal"``.
@@ -99,6 +101,11 @@ class Planner:
     phase_stop_gain : α, 1/m² (default 1e4: 1 cm of error halves the speed)
     phase_stop_rho : m/rad, weight of the orientation error in ``d`` (default: the model's ρ)
     compile : None (compiled C unless ``CDMP_NO_COMPILE=1``), False (interpreted CasADi)
+    obstacles : list of cdmp.Sphere, Capsule, Box, HalfSpace (keep-out / keep-in barrier
+        constraints on the executed position; :mod:`cdmp.online.obstacle_filter`, docs/obstacles.md)
+    qp_solver : backend of the obstacle QP (``"daqp"``, or a ``qpsolvers`` name such as ``"proxqp"``)
+    obstacle_escape : add a tangential term when the DMP pushes into a keep-out shape
+    obstacle_horizon : barrier horizon beyond the step, s (default from the limits, ``v_max / a_max``)
 
     Examples
     --------
@@ -110,7 +117,8 @@ class Planner:
     def __init__(self, model: CompositeDMP, limits: Limits | None = None, dt: float = 0.001,
                  filter: str = "qp", time_scale: float = 1.0, phase_stopping: bool = False,
                  phase_stop_gain: float = 1e4, phase_stop_rho: float | None = None,
-                 compile: bool | None = None) -> None:
+                 compile: bool | None = None, obstacles=None, qp_solver: str = "daqp",
+                 obstacle_escape: bool = True, obstacle_horizon: float | None = None) -> None:
         if not hasattr(model, "compiled") or not hasattr(model, "param_vector"):
             raise InvalidParameterError("model must be a cdmp.CompositeDMP (from cdmp.fit)")
         if limits is None:
@@ -131,6 +139,11 @@ class Planner:
         self._build_functions(compile)
         self._alloc()
         self._reset_done = False
+        # --- obstacles (docs/obstacles.md): the barrier QP after the ball filter
+        self._obstacle_options = {"qp_solver": qp_solver, "escape": obstacle_escape, "horizon": obstacle_horizon}
+        self._obstacles = None
+        if obstacles is not None:
+            self.set_obstacles(obstacles)
 
     # ------------------------------------------------------------------ set-up
     def _index_layouts(self):
@@ -160,6 +173,7 @@ class Planner:
         self._f_step = get("step", sym.step)
         self._f_sync = get("sync_state", sym.sync_state)
         self._f_init = get("init_state", sym.init_state)
+        self._f_output = get("output", sym.output)
         self._f_intake = get(None, intake_function(st))
         self._f_post = get(None, post_function(st, jerk=self._use_filter and self._has_jerk,
                                                temporal=self.filter == "temporal"))
@@ -213,6 +227,8 @@ class Planner:
         self._call_post = b(self._f_post, [self._y, self._u, self._meas, self._pose, self._prev, self._dprev,
                                            self._s_next, self._u_ext_next, self._c],
                             [self._ve, self._we, self._info, self._pose_next, self._acc])
+        self._y_next = z(st.output.size)          # the DMP's outputs after the step (obstacle QP)
+        self._call_output = b(self._f_output, [self._s_next, self._u_ext_next, self._P], [self._y_next])
 
     # ------------------------------------------------------------------ reset
     def reset(self, position: ArrayLike, orientation: ArrayLike | None = None, velocity: ArrayLike | None = None,
@@ -264,6 +280,9 @@ class Planner:
              "filter_on": 1.0 if self._use_filter else 0.0, "dt": self.dt, "sigma_max": SIGMA_MAX,
              "gamma": self.model.params.gamma if self.model.params.tau_adaptation else 0.0}
         self._c[:] = POST_CONSTANTS.pack(**c)
+        if self._obstacles is not None:
+            self._obstacles.reset()
+            self._obstacles.check_start(p)
 
     def _check_stability(self):
         """Refuse a ``dt`` at which one RK4 step of the DMP's spring (double eigenvalue
@@ -316,6 +335,8 @@ class Planner:
             self._resync(jump)
         self._dmp_step(self._sigma)
         sigma, info = self._scale_and_filter(meas_q_ref)
+        if self._obstacles is not None:
+            self._filter_obstacles(info)
         ref = self._reference(sigma, info, held)
         self._advance(sigma, info)
         return ref
@@ -438,8 +459,11 @@ class Planner:
             q = pose[self._p_ori].copy()
         else:
             we = aacc = q = None
-        return Reference(self._k * dt, pose[self._p_pos].copy(), q, ve, we, acc, aacc, self._s[self._i_tau],
-                         self._y[self._i_phase], active or slowed, sigma, lag, alag, terr, held, feasible != 0.0)
+        ref = Reference(self._k * dt, pose[self._p_pos].copy(), q, ve, we, acc, aacc, self._s[self._i_tau],
+                        self._y[self._i_phase], active or slowed, sigma, lag, alag, terr, held, feasible != 0.0)
+        if self._obstacles is not None:
+            ref.blocked, ref.obstacle_clearance = self._obstacles.blocked, self._obstacles.clearance
+        return ref
 
     def _advance(self, sigma: float, info: list):
         """Move on to the next step: nominal τ, the executed pose after the step (``p + dt v``,
@@ -462,6 +486,55 @@ class Planner:
             self._dirty = False
         self._u_ext[:] = self._u_ext_next
         self._k += 1
+        if self._obstacles is not None:
+            self._obstacles.advance()
+
+    # ------------------------------------------------------------------ obstacles
+    def set_obstacles(self, obstacles) -> None:
+        """Replace the keep-out / keep-in shapes (from the next step on; None or [] for none).
+
+        Shapes may be set at any step (e.g. a moving obstacle's latest estimate); a shape set onto
+        the point is not an error: the step reports ``feasible = False`` and moves out as fast as
+        the limits allow (docs/obstacles.md).
+        """
+        if self.filter == "none" and obstacles:
+            raise InvalidParameterError("obstacles need a safety filter: use filter='qp' or 'temporal', "
+                                        "not 'none'")
+        if self._obstacles is None:
+            self._obstacles = ObstacleFilter(obstacles, self.limits, self.dt, **self._obstacle_options)
+        else:
+            self._obstacles.set_obstacles(obstacles)
+
+    @property
+    def obstacles(self) -> list:
+        """The shapes where they are now (moving ones advanced to the current step)."""
+        return [] if self._obstacles is None else self._obstacles.set.current()
+
+    @property
+    def obstacle_filter(self) -> ObstacleFilter | None:
+        """The obstacle stage (its counters: ``qp_steps``, ``blocked_steps``, ``infeasible_steps``,
+        ``relaxed_steps``), or None."""
+        return self._obstacles
+
+    def _secant(self) -> np.ndarray:
+        """The DMP's desired linear velocity: from the executed position to its position after the step."""
+        self._call_output()
+        return (self._y_next[self._o_pos] - self._pose[self._p_pos]) / self.dt
+
+    def _filter_obstacles(self, info: list) -> None:
+        """The obstacle QP on the linear velocity the ball filter returned; updates the executed
+        velocity, the pose after the step and the reported acceleration in place."""
+        lin, pp = self._t_lin, self._p_pos
+        prev = self._prev[lin]
+        v, changed, feasible = self._obstacles.step(self._pose[pp], self._ve.copy(), prev, self._dprev[lin],
+                                                    self._secant)
+        if changed:
+            self._ve[:] = v
+            self._pose_next[pp] = self._pose[pp] + self.dt * v
+            self._acc[lin] = (v - prev) / self.dt
+            info[_ACTIVE] = 1.0
+        if not feasible:
+            info[_FEASIBLE] = 0.0
 
     # ------------------------------------------------------------------ conveniences
     @property

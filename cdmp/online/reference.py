@@ -27,12 +27,16 @@ class Reference:
     tracking_error : m (+ rho rad), measured pose vs reference (0 without a measurement)
     goal_held : the given goal was not finite, the last valid one was used
     feasible : False if the velocity and acceleration bounds could not both be met (the
-        velocity bound was kept); only happens for a start velocity above the limit
+        velocity bound was kept); only happens for a start velocity above the limit -- or, with
+        obstacles, if a barrier or the jerk bound could not be met (docs/obstacles.md)
+    blocked : with obstacles: the obstacles have held the point still while the DMP pushes
+        (for ``BLOCKED_AFTER`` s); False without obstacles
+    obstacle_clearance : m, the smallest clearance of this pose to the obstacles (inf without)
     """
 
     __slots__ = ("t", "position", "orientation", "velocity", "angular_velocity", "acceleration",
                  "angular_acceleration", "tau", "phase", "filter_active", "time_scaling", "lag",
-                 "angular_lag", "tracking_error", "goal_held", "feasible")
+                 "angular_lag", "tracking_error", "goal_held", "feasible", "blocked", "obstacle_clearance")
 
     def __init__(self, t: float, position: np.ndarray, orientation: np.ndarray | None,
                  velocity: np.ndarray, angular_velocity: np.ndarray | None, acceleration: np.ndarray,
@@ -55,6 +59,8 @@ class Reference:
         self.tracking_error = tracking_error
         self.goal_held = goal_held
         self.feasible = feasible
+        self.blocked = False
+        self.obstacle_clearance = float("inf")
 
     def __repr__(self) -> str:
         return (f"Reference(t={self.t:.4f}, position={self.position}, velocity={self.velocity}, "
