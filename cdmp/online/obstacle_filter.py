@@ -40,27 +40,36 @@ import numpy as np
 
 from ..errors import InvalidInputError, InvalidParameterError, SolverError
 from ..limits import Limits
+from ..model.compiled import compile_function
 from ..validate import number
+from .obstacle_qp import (
+    ABSENT,
+    CHECK_TOL,
+    CUT_TOL,
+    ESCAPE_GAIN,
+    QP_RADII,
+    cut_function,
+    prepare_function,
+    segment_function,
+)
 from .obstacles import ObstacleSet, as_obstacles
 
-__all__ = ["ObstacleFilter", "QPBackend", "barrier_horizon", "braking_end", "MAX_CUTS", "MIN_HORIZON",
-           "ESCAPE_GAIN", "BLOCKED_SPEED", "BLOCKED_AFTER", "CHECK_TOL"]
+__all__ = ["ObstacleFilter", "QPBackend", "barrier_horizon", "MAX_CUTS", "MIN_HORIZON",
+           "ESCAPE_GAIN", "BLOCKED_SPEED", "BLOCKED_AFTER", "CHECK_TOL", "CUT_TOL"]
 
 #: cutting-plane rounds of the QP (each adds a tangent plane per ball the iterate leaves)
 MAX_CUTS = 8
-#: the cut rounds stop when every ball holds to this relative error
-CUT_TOL = 1e-10
 #: smallest barrier horizon ``T`` (s) beyond the step (without an acceleration bound)
 MIN_HORIZON = 0.02
-#: tangential term: the removed normal push, times this, is added along the obstacle's surface
-ESCAPE_GAIN = 1.0
-#: a step is "held" when the executed speed is below this fraction of the DMP's ...
+#: a step (on the QP path) is "held" when the executed velocity's component toward the goal is
+#: below this fraction of the DMP's desired speed (capped at ``v_max``) ...
 BLOCKED_SPEED = 0.1
-#: ... and the point is ``blocked`` after being held this long (s)
-BLOCKED_AFTER = 0.1
-#: relative rounding allowance of the exact checks (the constraint forms are evaluated in floats)
-CHECK_TOL = 1e-12
+#: ... and the point is ``blocked`` after being held this long (s); the tangential term is off
+#: while blocked (a goal inside an obstacle is not circled forever)
+BLOCKED_AFTER = 0.3
 _BIG = 1e30
+#: DAQP's primal feasibility tolerance (its default 1e-6 lets constraints be violated by that much)
+DAQP_PRIMAL_TOL = 1e-12
 
 
 def barrier_horizon(limits: Limits, dt: float, horizon: float | None = None) -> float:
@@ -89,15 +98,6 @@ def barrier_horizon(limits: Limits, dt: float, horizon: float | None = None) -> 
     return dt + T
 
 
-def braking_end(v: np.ndarray, dv: np.ndarray, r3: float) -> np.ndarray:
-    """NumPy twin of :func:`cdmp.online.filter.braking_end`: where braking the acceleration
-    ``dv / dt`` at the jerk bound (``r3 = j_max dt²``) ends, starting at ``v``."""
-    ratio = float(np.sqrt(dv @ dv)) / r3
-    m = np.floor(ratio)
-    s = m - m * (m + 1) / (2.0 * max(ratio, 1e-300)) if m >= 1 else 0.0
-    return v + dv * s
-
-
 class QPBackend:
     """``min 1/2 x' diag(P) x + q' x  s.t.  A x <= b`` for small dense problems.
 
@@ -114,6 +114,8 @@ class QPBackend:
             except ImportError as e:  # pragma: no cover - a declared dependency
                 raise InvalidParameterError("qp_solver='daqp' needs the daqp package: pip install daqp") from e
             self._daqp = daqp
+            self._lo, self._sense = np.zeros(0), np.zeros(0, dtype=ctypes.c_int)
+            self._pkey, self._H = None, None
         else:
             import qpsolvers
             if self.name not in qpsolvers.available_solvers:
@@ -126,11 +128,19 @@ class QPBackend:
         """The minimiser, or None when the solver reports no solution (infeasible, failure)."""
         if self.name == "daqp":
             m = b.shape[0]
-            x, _, flag, _ = self._daqp.solve(np.diag(P), q, np.ascontiguousarray(A), np.ascontiguousarray(b),
-                                             np.full(m, -_BIG), np.zeros(m, dtype=ctypes.c_int),
-                                             primal_start=x0)
-            return np.asarray(x, float) if flag > 0 else None
-        kw = {"eps_abs": 1e-12, "eps_rel": 0.0} if self.name in ("proxqp", "osqp") else {}
+            if m > self._lo.shape[0]:
+                self._lo, self._sense = np.full(2 * m, -_BIG), np.zeros(2 * m, dtype=ctypes.c_int)
+            key = P.tobytes()
+            if key != self._pkey:
+                self._pkey, self._H = key, np.diag(P)
+            x, _, flag, _ = self._daqp.solve(self._H, q, A, b, self._lo[:m], self._sense[:m], primal_start=x0,
+                                             primal_tol=DAQP_PRIMAL_TOL)
+            return x if flag > 0 else None
+        kw = {}
+        if self.name in ("proxqp", "osqp"):
+            kw = {"eps_abs": 1e-14 if self.name == "proxqp" else 1e-10, "eps_rel": 0.0}
+        if self.name == "proxqp":
+            kw["max_iter"] = 10000
         if self.name == "osqp":
             kw.update(max_iter=100000, polish=True)
         try:
@@ -152,10 +162,13 @@ class ObstacleFilter:
     escape : add the tangential term when the DMP pushes into a keep-out shape
     horizon : barrier horizon beyond the step, s (default :func:`barrier_horizon`)
     blocked_after : s held still before ``blocked`` is reported
+    warm_start : pass the previous step's answer to the solver as its start
+    compile : passed to :func:`cdmp.model.compiled.compile_function`
     """
 
     def __init__(self, obstacles, limits: Limits, dt: float, qp_solver: str = "daqp", escape: bool = True,
-                 horizon: float | None = None, blocked_after: float = BLOCKED_AFTER) -> None:
+                 horizon: float | None = None, blocked_after: float = BLOCKED_AFTER, warm_start: bool = False,
+                 compile: bool | None = None) -> None:
         self.dt = number(dt, "dt", positive=True, unit="s")
         self.H = barrier_horizon(limits, self.dt, horizon)
         L = limits
@@ -163,15 +176,41 @@ class ObstacleFilter:
         self.r2 = None if L.linear_acceleration is None else L.linear_acceleration * self.dt
         self.r3 = None if L.linear_jerk is None else L.linear_jerk * self.dt ** 2
         self.qp = QPBackend(qp_solver)
-        self.escape = bool(escape)
+        self.escape, self.warm_start, self._compile = bool(escape), bool(warm_start), compile
         self.blocked_after = number(blocked_after, "blocked_after", nonneg=True, unit="s")
+        rad = lambda b: ABSENT if b is None else b  # noqa: E731
+        self._r = QP_RADII.pack(v_max=rad(self.v_max), a_max_dt=rad(self.r2), j_max_dt2=rad(self.r3),
+                                escape=ESCAPE_GAIN if self.escape else 0.0)
+        self._i_esc = QP_RADII.index("escape")
+        self._cuts = compile_function(cut_function(), compile=compile)
         self.set_obstacles(obstacles)
         self.reset()
 
     # ------------------------------------------------------------------ set-up
     def set_obstacles(self, obstacles) -> None:
         """Replace the shapes (from the next step on)."""
-        self.set = ObstacleSet(as_obstacles(obstacles))
+        self.set = S = ObstacleSet(as_obstacles(obstacles), compile=self._compile)
+        m = S.size
+        if not m:
+            return
+        z = np.zeros
+        self._vd, self._prev, self._dprev, self._va, self._vq = (z(3) for _ in range(5))
+        self._keep = S.keep_out.astype(float)
+        self._q, self._vesc = z(3), z(3)
+        nmax = m + 3 * (1 + MAX_CUTS)
+        self._A, self._b = z(3 * nmax), z(nmax)            # the QP's rows (row-major), growing with the cuts
+        self._A2 = self._A.reshape(nmax, 3)
+        self._flags, self._v, self._va_ok, self._vq_ok = z(2), z(3), z(1), z(1)
+        self._conv, self._cA, self._cb = z(1), z(9), z(3)
+        Gt = S._G                                             # G row-major = Gt column-major
+        prep = compile_function(prepare_function(m), compile=self._compile)
+        seg = compile_function(segment_function(m), compile=self._compile)
+        self._call_prep = prep.bind([Gt, S.h, self._keep, self._vd, self._prev, self._dprev, self._r],
+                                    [self._q, self._A[:3 * (m + 3)], self._b[:m + 3], self._vesc])
+        self._call_seg = seg.bind([Gt, S.h, self._va, self._vq, self._prev, self._dprev, self._r, self._flags],
+                                  [self._v, self._va_ok, self._vq_ok])
+        self._call_cuts = self._cuts.bind([self._vq, self._prev, self._dprev, self._r],
+                                          [self._cA, self._cb, self._conv])
 
     def reset(self) -> None:
         """Clear the per-motion state (warm start, counters)."""
@@ -193,140 +232,9 @@ class ObstacleFilter:
             raise InvalidInputError(f"the start position {np.round(p, 6).tolist()} is inside "
                                     f"{self.set.describe(i)} by {-clr[i]:.4g} m; move the start or the obstacle")
 
-    # ------------------------------------------------------------------ checks
-    def _balls(self, prev, dprev, jerk=True):
-        """``[(centre, radius)]`` of the ball constraints that are set."""
-        out = []
-        if self.v_max is not None:
-            out.append((np.zeros(3), self.v_max))
-        if self.r2 is not None:
-            out.append((prev, self.r2))
-        if jerk and self.r3 is not None:
-            out.append((prev + dprev, self.r3))
-        return out
-
-    @staticmethod
-    def _rows_ok(G, h, v):
-        g = G @ v
-        return bool(np.all(g <= h + CHECK_TOL * (np.abs(h) + np.abs(g) + 1e-300)))
-
-    def _braking_ok(self, v, prev):
-        if self.r3 is None or self.v_max is None:
-            return True
-        e = braking_end(v, v - prev, self.r3)
-        return float(np.sqrt(e @ e)) <= self.v_max * (1 + CHECK_TOL)
-
-    def _feasible(self, v, G, h, balls, prev, jerk=True, rows=True):
-        if not np.isfinite(v).all():
-            return False
-        if rows and not self._rows_ok(G, h, v):
-            return False
-        for c, r in balls:
-            d = v - c
-            if np.sqrt(d @ d) > r * (1 + CHECK_TOL):
-                return False
-        return not jerk or self._braking_ok(v, prev)
-
-    # ------------------------------------------------------------------ QP
-    def _solve(self, vd, G, h, balls, soft=False):
-        """Cutting-plane QP: the minimiser of ``|v - vd|²`` over the rows and the balls (as cuts).
-        ``soft``: the rows get one shared slack ``s >= 0`` and ``s²`` is minimised first."""
-        n = 4 if soft else 3
-        if soft:
-            P = np.array([1e-6, 1e-6, 1e-6, 1.0])
-            q = np.concatenate([-1e-6 * vd, [0.0]])
-            A = np.hstack([G, -np.ones((G.shape[0], 1))])
-            A = np.vstack([A, [[0.0, 0.0, 0.0, -1.0]]])
-            b = np.concatenate([h, [0.0]])
-        else:
-            P, q, A, b = np.ones(3), -vd, G, h
-        cuts_A, cuts_b = [], []
-        for c, r in balls:                    # first cuts: toward the target from each centre
-            d = vd - c
-            nd = np.sqrt(d @ d)
-            if nd > r:
-                cuts_A.append(d / nd)
-                cuts_b.append(r + cuts_A[-1] @ c)
-        x0 = None if self._x0 is None or soft else self._x0
-        x = None
-        for _ in range(MAX_CUTS):
-            AA = np.vstack([A, np.hstack([np.array(cuts_A), np.zeros((len(cuts_A), n - 3))])]) if cuts_A else A
-            bb = np.concatenate([b, cuts_b]) if cuts_b else b
-            x = self.qp.solve(P, q, AA, bb, x0)
-            self.cut_rounds += 1
-            if x is None:
-                return None
-            v = x[:3]
-            added = False
-            for c, r in balls:
-                d = v - c
-                nd = np.sqrt(d @ d)
-                if nd > r * (1 + CUT_TOL):
-                    cuts_A.append(d / nd)
-                    cuts_b.append(r + cuts_A[-1] @ c)
-                    added = True
-            if not added:
-                break
-            x0 = x
-        return x[:3]
-
-    # ------------------------------------------------------------------ exact step
-    def _segment(self, va, vq, G, h, balls, prev, jerk, rows=True):
-        """The point of the segment ``[va, vq]`` nearest ``vq`` that meets every constraint
-        (``va`` must); ``va + lam (vq - va)``."""
-        D = vq - va
-        lam = 1.0
-        if rows:
-            gD = G @ D
-            slack = h - G @ va
-            pos = gD > 0
-            if pos.any():
-                lam = min(lam, float(np.min(np.maximum(slack[pos], 0.0) / gD[pos])))
-        a = D @ D
-        if a <= 0:
-            return va.copy()
-        for c, r in balls:
-            e0 = va - c
-            bq = e0 @ D
-            disc = bq * bq - a * (e0 @ e0 - r * r)
-            lam = min(lam, max(0.0, (-bq + np.sqrt(max(disc, 0.0))) / a))
-        lam = max(lam, 0.0)
-        for _ in range(60):
-            v = va + lam * D
-            if self._feasible(v, G, h, balls, prev, jerk, rows):
-                break
-            lam *= 0.5 if (jerk and self.r3 is not None and lam > 1e-3) else (1 - 1e-9)
-            if lam < 1e-12:
-                lam = 0.0
-        else:
-            lam = 0.0
-        if jerk and self.r3 is not None and lam < 1.0:      # bisect up toward vq (braking-safe set)
-            lo, hi = lam, min(1.0, 2 * lam + 1e-3)
-            for _ in range(20):
-                mid = 0.5 * (lo + hi)
-                if self._feasible(va + mid * D, G, h, balls, prev, jerk, rows):
-                    lo = mid
-                else:
-                    hi = mid
-            lam = lo
-        return va + lam * D
-
-    def _anchors(self, prev, dprev, v0):
-        """Candidate feasible points: the velocity-braking step, the jerk-braking step, zero."""
-        out = []
-        npv = np.sqrt(prev @ prev)
-        if self.r2 is None:
-            out.append(np.zeros(3))
-        else:
-            out.append(prev * max(0.0, 1.0 - self.r2 * (1 - 1e-9) / max(npv, 1e-300)))
-        if self.r3 is not None:
-            nd = np.sqrt(dprev @ dprev)
-            out.append(prev + dprev * max(0.0, 1.0 - self.r3 / max(nd, 1e-300)))
-        out.append(v0)
-        return out
-
     # ------------------------------------------------------------------ the step
-    def step(self, p: np.ndarray, v0: np.ndarray, prev: np.ndarray, dprev: np.ndarray, secant) -> tuple:
+    def step(self, p: np.ndarray, v0: np.ndarray, prev: np.ndarray, dprev: np.ndarray, secant,
+             goal: np.ndarray | None = None) -> tuple:
         """The executed linear velocity at the executed position ``p``.
 
         Parameters
@@ -334,6 +242,7 @@ class ObstacleFilter:
         p : (3,) m; v0 : (3,) the planner's filtered velocity (meets every ball constraint)
         prev, dprev : (3,) the previous executed velocity and its change over the step before
         secant : callable returning the DMP's desired velocity (3,) (called on the QP path only)
+        goal : (3,) the goal position (for ``blocked``: progress toward it; default: along ``v_d``)
 
         Returns
         -------
@@ -351,70 +260,124 @@ class ObstacleFilter:
             self._hold(False)
             return v0, False, True
         self.qp_steps += 1
-        r = S.real
-        G, h = S.G[r], S.h[r]
-        vd = np.asarray(secant(), float)
+        vd = secant()
+        self._vd[:], self._prev[:], self._dprev[:] = vd, prev, dprev
+        self._r[self._i_esc] = 0.0 if (self.blocked or not self.escape) else ESCAPE_GAIN
+        self._call_prep()
+        v, feasible = self._filtered(v0)
+        if self.warm_start:
+            self._x0 = v.copy()
         nvd = float(np.sqrt(vd @ vd))
-        if self.escape:
-            vd = self._tangential(vd, G, h, prev, S.keep_out[r])
-        v, feasible = self._filtered(vd, G, h, prev, dprev, v0)
-        self._x0 = v.copy()
         V = self.v_max if self.v_max is not None else max(nvd, 1e-9)
-        held = nvd > 1e-3 * V and float(np.sqrt(v @ v)) < BLOCKED_SPEED * min(nvd, V)
+        to = vd if goal is None else goal - p
+        nto = float(np.sqrt(to @ to))
+        held = nvd > 1e-3 * V and nto > 0 and float(v @ to) < BLOCKED_SPEED * min(nvd, V) * nto
         self._hold(held)
         return v, True, feasible
 
-    def _filtered(self, vd, G, h, prev, dprev, v0):
+    def _qp(self) -> bool:
+        """Cutting-plane rounds of the polyhedral QP; the answer in ``_vq``; False if none."""
+        k = self.set.size + 3
+        for _ in range(MAX_CUTS):
+            x = self.qp.solve(np.ones(3), self._q, self._A2[:k], self._b[:k], self._x0)
+            self.cut_rounds += 1
+            if x is None:
+                return False
+            self._vq[:] = x
+            self._call_cuts()
+            if self._conv[0] != 0.0:
+                break
+            self._A[3 * k:3 * k + 9] = self._cA
+            self._b[k:k + 3] = self._cb
+            k += 3
+        return True
+
+    def _segment(self, va, rows, jerk) -> tuple[bool, bool]:
+        self._va[:] = va
+        self._flags[0], self._flags[1] = float(rows), float(jerk)
+        self._call_seg()
+        return self._va_ok[0] != 0.0, self._vq_ok[0] != 0.0
+
+    def _filtered(self, v0):
         """Levels 1-3 of the module docstring: ``(v, feasible)``."""
-        balls = self._balls(prev, dprev)
-        vq = self._solve(vd, G, h, balls)
-        if vq is not None and self._feasible(vq, G, h, balls, prev):
-            self.level = 1
-            return vq, True
-        anchors = self._anchors(prev, dprev, v0)
+        solved = self._qp()
+        anchors = self._anchors(self._prev, self._dprev, v0)
+        if not solved:
+            self._vq[:] = anchors[0]
         for jerk in ((True, False) if self.r3 is not None else (True,)):
-            bl = balls if jerk else self._balls(prev, dprev, jerk=False)
             for va in anchors:
-                if self._feasible(va, G, h, bl, prev, jerk):
-                    if not jerk:
-                        vq2 = self._solve(vd, G, h, bl)
-                        vq = vq2 if vq2 is not None else vq
+                va_ok, vq_ok = self._segment(va, True, jerk)
+                if vq_ok or va_ok:
                     self.level = 1 if jerk else 2
                     if not jerk:
                         self.relaxed_steps += 1
-                    return (va.copy() if vq is None else self._segment(va, vq, G, h, bl, prev, jerk)), jerk
+                    return self._v.copy(), jerk
         # no anchor meets the barrier rows: the least-violating velocity within the v and a bounds
         self.level = 3
         self.infeasible_steps += 1
-        bl = self._balls(prev, dprev, jerk=False)
-        vs = self._solve(vd, G, h, bl, soft=True)
-        va = anchors[0]
-        if not self._feasible(va, G, h, bl, prev, jerk=False, rows=False):
-            va = v0                       # the ball filter's output meets the balls by construction
-        if vs is None:
-            return va.copy(), False
-        return self._segment(va, vs, G, h, bl, prev, jerk=False, rows=False), False
+        S = self.set
+        vs = self._soft_qp(self._vesc, S.G, S.h, self._balls(self._prev, self._dprev, jerk=False))
+        self._vq[:] = anchors[0] if vs is None else vs
+        va_ok, _ = self._segment(anchors[0], False, False)
+        if not va_ok:
+            self._segment(v0, False, False)           # v0 meets the balls by construction
+        return self._v.copy(), False
 
-    def _tangential(self, vd, G, h, prev, keep_out):
-        """``vd`` plus the tangential term of the keep-out row it violates most (docs/obstacles.md)."""
-        viol = G @ vd - h
-        viol[~keep_out] = -np.inf
-        i = int(np.argmax(viol))
-        if not viol[i] > 0:
-            return vd
-        n = -G[i]
-        t = vd - (vd @ n) * n
-        nvd = np.sqrt(vd @ vd)
-        if np.sqrt(t @ t) <= 0.1 * nvd:                 # head on: keep sliding the way it went
-            t = prev - (prev @ n) * n
-            if np.sqrt(t @ t) <= 1e-9 * (nvd + 1e-300):
-                e = np.array([0.0, 0.0, 1.0]) if abs(n[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-                t = e - (e @ n) * n
-        return vd + ESCAPE_GAIN * viol[i] * t / np.sqrt(t @ t)
+    def _anchors(self, prev, dprev, v0):
+        """Candidate feasible points: the velocity-braking step, the jerk-braking step, ``v0``."""
+        out = []
+        npv = np.sqrt(prev @ prev)
+        if self.r2 is None:
+            out.append(np.zeros(3))
+        else:
+            out.append(prev * max(0.0, 1.0 - self.r2 * (1 - 1e-9) / max(npv, 1e-300)))
+        if self.r3 is not None:
+            nd = np.sqrt(dprev @ dprev)
+            out.append(prev + dprev * max(0.0, 1.0 - self.r3 / max(nd, 1e-300)))
+        out.append(v0)
+        return out
+
+    def _balls(self, prev, dprev, jerk=True):
+        """``[(centre, radius)]`` of the ball constraints that are set."""
+        out = []
+        if self.v_max is not None:
+            out.append((np.zeros(3), self.v_max))
+        if self.r2 is not None:
+            out.append((prev, self.r2))
+        if jerk and self.r3 is not None:
+            out.append((prev + dprev, self.r3))
+        return out
+
+    def _soft_qp(self, vd, G, h, balls):
+        """The least-violating velocity: one shared slack ``s >= 0`` on the barrier rows, ``s²``
+        minimised first (weight 1e6 against ``|v - vd|²``), the balls as cutting planes."""
+        P = np.array([1e-6, 1e-6, 1e-6, 1.0])
+        q = np.concatenate([-1e-6 * vd, [0.0]])
+        A = np.vstack([np.hstack([G, -np.ones((G.shape[0], 1))]), [[0.0, 0.0, 0.0, -1.0]]])
+        b = np.concatenate([h, [0.0]])
+        cuts_A, cuts_b = [], []
+        x = None
+        for _ in range(MAX_CUTS):
+            AA = np.vstack([A, np.hstack([np.array(cuts_A), np.zeros((len(cuts_A), 1))])]) if cuts_A else A
+            bb = np.concatenate([b, cuts_b]) if cuts_b else b
+            x = self.qp.solve(P, q, np.ascontiguousarray(AA), np.ascontiguousarray(bb))
+            if x is None:
+                return None
+            added = False
+            for c, r in balls:
+                d = x[:3] - c
+                nd = np.sqrt(d @ d)
+                if nd > r * (1 + CUT_TOL):
+                    cuts_A.append(d / nd)
+                    cuts_b.append(r + cuts_A[-1] @ c)
+                    added = True
+            if not added:
+                break
+        return x[:3]
 
     def _hold(self, held: bool) -> None:
         self._held = self._held + 1 if held else 0
-        self.blocked = self._held * self.dt >= self.blocked_after and self._held > 0
+        self.blocked = self._held > 0 and self._held * self.dt >= self.blocked_after
         if self.blocked:
             self.blocked_steps += 1
 

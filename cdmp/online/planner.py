@@ -527,7 +527,7 @@ class Planner:
         lin, pp = self._t_lin, self._p_pos
         prev = self._prev[lin]
         v, changed, feasible = self._obstacles.step(self._pose[pp], self._ve.copy(), prev, self._dprev[lin],
-                                                    self._secant)
+                                                    self._secant, self._u[self._g_pos])
         if changed:
             self._ve[:] = v
             self._pose_next[pp] = self._pose[pp] + self.dt * v
