@@ -61,6 +61,10 @@ __all__ = ["ObstacleFilter", "QPBackend", "barrier_horizon", "MAX_CUTS", "MIN_HO
 MAX_CUTS = 8
 #: smallest barrier horizon ``T`` (s) beyond the step (without an acceleration bound)
 MIN_HORIZON = 0.02
+#: the braking horizon ``v_max / a_max`` is lengthened by this fraction, so that the braking anchor
+#: meets the barrier rows with room for rounding (the argument of docs/obstacles.md is tight at
+#: ``|v_prev| = v_max`` otherwise)
+HORIZON_SLACK = 1e-6
 #: a step (on the QP path) is "held" when the executed velocity's component toward the goal is
 #: below this fraction of the DMP's desired speed (capped at ``v_max``) ...
 BLOCKED_SPEED = 0.1
@@ -73,7 +77,7 @@ DAQP_PRIMAL_TOL = 1e-12
 
 
 def barrier_horizon(limits: Limits, dt: float, horizon: float | None = None) -> float:
-    """``H = dt + T``, the barrier horizon: ``T = max(MIN_HORIZON, v_max / a_max - dt)`` (plus
+    """``H = dt + T``, the barrier horizon: ``T = max(MIN_HORIZON, v_max / a_max (1 + 1e-6) - dt)`` (plus
     ``a_max / j_max`` with a jerk bound), or ``horizon`` when given (it must not be shorter).
 
     Raises
@@ -88,7 +92,7 @@ def barrier_horizon(limits: Limits, dt: float, horizon: float | None = None) -> 
             raise InvalidParameterError("obstacles with a linear_acceleration bound need a linear_velocity "
                                         "bound too (the braking horizon is v_max / a_max); set "
                                         "Limits(linear_velocity=...)")
-        T = max(T, v / a - dt) + (0.0 if j is None else a / j)
+        T = max(T, v / a * (1 + HORIZON_SLACK) - dt) + (0.0 if j is None else a / j)
     if horizon is not None:
         horizon = number(horizon, "obstacle_horizon", positive=True, unit="s")
         if horizon < T:
