@@ -52,7 +52,7 @@ from ..model.compiled import compile_function
 from ..model.primitive import CompositeDMP
 from ..validate import UNIT_TOL, choice, number, unit_quaternion, vector
 from .filter import NO_BOUND
-from .obstacle_filter import ObstacleFilter
+from .planner_obstacles import ObstacleHooks
 from .reference import Reference
 from .step_functions import (
     INTAKE_INFO,
@@ -74,7 +74,6 @@ assert tuple(INTAKE_INFO) == ("valid", "qnorm", "jump", "trusted")
 assert tuple(POST_INFO) == ("sigma_new", "sigma_ps", "lag", "angular_lag", "tracking_error", "active",
                             "feasible", "finite")
 _SIG_NEW, _ACTIVE, _FINITE = POST_INFO.index("sigma_new"), POST_INFO.index("active"), POST_INFO.index("finite")
-_FEASIBLE = POST_INFO.index("feasible")
 
 
 #: Largest time scaling ``sigma`` (τ raised by at most this factor) of ``filter="temporal"``.
@@ -83,7 +82,7 @@ SIGMA_MAX = 100.0
 RK4_STABLE = 2.7
 
 
-class Planner:
+class Planner(ObstacleHooks):
     """Online planner: a compiled 1 kHz DMP step with a velocity-limit safety filter.
 
     Parameters
@@ -104,8 +103,7 @@ class Planner:
     obstacles : list of cdmp.Sphere, Capsule, Box, HalfSpace (keep-out / keep-in barrier
         constraints on the executed position; :mod:`cdmp.online.obstacle_filter`, docs/obstacles.md)
     qp_solver : backend of the obstacle QP (``"daqp"``, or a ``qpsolvers`` name such as ``"proxqp"``)
-    obstacle_escape : add a tangential term when the DMP pushes into a keep-out shape
-    obstacle_horizon : barrier horizon beyond the step, s (default from the limits, ``v_max / a_max``)
+    obstacle_escape, obstacle_horizon : the tangential term on/off; the barrier horizon (s, default v_max/a_max)
 
     Examples
     --------
@@ -488,53 +486,6 @@ class Planner:
         self._k += 1
         if self._obstacles is not None:
             self._obstacles.advance()
-
-    # ------------------------------------------------------------------ obstacles
-    def set_obstacles(self, obstacles) -> None:
-        """Replace the keep-out / keep-in shapes (from the next step on; None or [] for none).
-
-        Shapes may be set at any step (e.g. a moving obstacle's latest estimate); a shape set onto
-        the point is not an error: the step reports ``feasible = False`` and moves out as fast as
-        the limits allow (docs/obstacles.md).
-        """
-        if self.filter == "none" and obstacles:
-            raise InvalidParameterError("obstacles need a safety filter: use filter='qp' or 'temporal', "
-                                        "not 'none'")
-        if self._obstacles is None:
-            self._obstacles = ObstacleFilter(obstacles, self.limits, self.dt, **self._obstacle_options)
-        else:
-            self._obstacles.set_obstacles(obstacles)
-
-    @property
-    def obstacles(self) -> list:
-        """The shapes where they are now (moving ones advanced to the current step)."""
-        return [] if self._obstacles is None else self._obstacles.set.current()
-
-    @property
-    def obstacle_filter(self) -> ObstacleFilter | None:
-        """The obstacle stage (its counters: ``qp_steps``, ``blocked_steps``, ``infeasible_steps``,
-        ``relaxed_steps``), or None."""
-        return self._obstacles
-
-    def _secant(self) -> np.ndarray:
-        """The DMP's desired linear velocity: from the executed position to its position after the step."""
-        self._call_output()
-        return (self._y_next[self._o_pos] - self._pose[self._p_pos]) / self.dt
-
-    def _filter_obstacles(self, info: list) -> None:
-        """The obstacle QP on the linear velocity the ball filter returned; updates the executed
-        velocity, the pose after the step and the reported acceleration in place."""
-        lin, pp = self._t_lin, self._p_pos
-        prev = self._prev[lin]
-        v, changed, feasible = self._obstacles.step(self._pose[pp], self._ve.copy(), prev, self._dprev[lin],
-                                                    self._secant, self._u[self._g_pos])
-        if changed:
-            self._ve[:] = v
-            self._pose_next[pp] = self._pose[pp] + self.dt * v
-            self._acc[lin] = (v - prev) / self.dt
-            info[_ACTIVE] = 1.0
-        if not feasible:
-            info[_FEASIBLE] = 0.0
 
     # ------------------------------------------------------------------ conveniences
     @property
