@@ -1,0 +1,390 @@
+"""The obstacle stage of the safety filter: one QP per step, made exactly feasible.
+
+Given the executed position ``p``, the previous executed velocities and the DMP's desired
+linear twist (its secant ``v_d``), :meth:`ObstacleFilter.step` returns the executed linear
+velocity ``v`` of the problem (docs/obstacles.md)::
+
+    minimise    |v - v_d|²
+    subject to  G v <= h                         (barrier rows, :mod:`cdmp.online.obstacles`)
+                |v| <= v_max,  |v - v_prev| <= a_max dt,
+                |v - v_prev - dv_prev| <= j_max dt², braking-safe (jerk bound)
+
+1. **Fast path.** The planner's exact two-ball filter already returned ``v0``, the projection of
+   ``v_d`` onto the ball constraints. If ``G v0 <= h`` it is also the projection onto the
+   intersection with the barrier half-spaces: it is returned unchanged (no QP).
+2. **QP.** Otherwise the balls (second-order cones) are replaced by tangent half-spaces, added
+   where the iterate leaves them (a cutting-plane / outer polyhedral approximation that converges
+   to the conic problem): the polyhedral QP is solved by DAQP (dual active set, warm-started from
+   the previous step's solution) or another backend of ``qpsolvers``, up to :data:`MAX_CUTS` times.
+3. **Exact step.** The QP's answer is checked against every constraint in its exact form. If it
+   fails any (solver tolerance, unconverged cuts), the answer is the point nearest it on the
+   segment from a known-feasible *anchor* that stays feasible (closed form for half-spaces and
+   balls, bisection for the braking-safe set). The anchor is the braking step
+   ``v_b = v_prev (1 - a_max dt / |v_prev|)^+`` (or the planner's jerk-braking step): with the
+   barrier horizon ``H >= v_max / a_max`` it meets every static barrier row whenever the previous
+   step met them (proof in docs/obstacles.md), so the feasible set is never empty for static shapes.
+4. **Fallbacks.** If no anchor meets every constraint (moving shapes, shapes set onto the point, a
+   jerk bound), the jerk bound is dropped first (the keep-out and the velocity and acceleration
+   bounds kept exactly), then the barrier rows become soft: the least-violating velocity within
+   the velocity and acceleration bounds (``feasible`` False; never NaN).
+
+A keep-out row that the DMP pushes into gets a tangential term (``escape``), and a point that
+the obstacles hold still while the DMP pushes is reported ``blocked``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+
+from ..errors import InvalidInputError, InvalidParameterError, SolverError
+from ..limits import Limits
+from ..model.compiled import compile_function
+from ..validate import number
+from .obstacle_qp import (
+    ABSENT,
+    CHECK_TOL,
+    CUT_TOL,
+    ESCAPE_GAIN,
+    QP_RADII,
+    cut_function,
+    prepare_function,
+    segment_function,
+)
+from .obstacles import ObstacleSet, as_obstacles
+
+__all__ = ["ObstacleFilter", "QPBackend", "barrier_horizon", "MAX_CUTS", "MIN_HORIZON",
+           "ESCAPE_GAIN", "BLOCKED_SPEED", "BLOCKED_AFTER", "CHECK_TOL", "CUT_TOL"]
+
+#: cutting-plane rounds of the QP (each adds a tangent plane per ball the iterate leaves)
+MAX_CUTS = 8
+#: smallest barrier horizon ``T`` (s) beyond the step (without an acceleration bound)
+MIN_HORIZON = 0.02
+#: the braking horizon ``v_max / a_max`` is lengthened by this fraction, so that the braking anchor
+#: meets the barrier rows with room for rounding (the argument of docs/obstacles.md is tight at
+#: ``|v_prev| = v_max`` otherwise)
+HORIZON_SLACK = 1e-6
+#: a step (on the QP path) is "held" when the executed velocity's component toward the goal is
+#: below this fraction of the DMP's desired speed (capped at ``v_max``) ...
+BLOCKED_SPEED = 0.1
+#: ... and the point is ``blocked`` after being held this long (s); the tangential term is off
+#: while blocked (a goal inside an obstacle is not circled forever)
+BLOCKED_AFTER = 0.3
+_BIG = 1e30
+#: DAQP's primal feasibility tolerance (its default 1e-6 lets constraints be violated by that much)
+DAQP_PRIMAL_TOL = 1e-12
+
+
+def barrier_horizon(limits: Limits, dt: float, horizon: float | None = None) -> float:
+    """``H = dt + T``, the barrier horizon: ``T = max(MIN_HORIZON, v_max / a_max (1 + 1e-6) - dt)`` (plus
+    ``a_max / j_max`` with a jerk bound), or ``horizon`` when given (it must not be shorter).
+
+    Raises
+    ------
+    InvalidParameterError : an acceleration bound without a velocity bound (the braking
+        horizon needs ``v_max``), or a ``horizon`` shorter than the braking-safe one.
+    """
+    a, v, j = limits.linear_acceleration, limits.linear_velocity, limits.linear_jerk
+    T = MIN_HORIZON
+    if a is not None:
+        if v is None:
+            raise InvalidParameterError("obstacles with a linear_acceleration bound need a linear_velocity "
+                                        "bound too (the braking horizon is v_max / a_max); set "
+                                        "Limits(linear_velocity=...)")
+        T = max(T, v / a * (1 + HORIZON_SLACK) - dt) + (0.0 if j is None else a / j)
+    if horizon is not None:
+        horizon = number(horizon, "obstacle_horizon", positive=True, unit="s")
+        if horizon < T:
+            raise InvalidParameterError(f"obstacle_horizon = {horizon:g} s is shorter than the braking "
+                                        f"horizon {T:.4g} s of these limits; give at least that, or None")
+        T = horizon
+    return dt + T
+
+
+class QPBackend:
+    """``min 1/2 x' diag(P) x + q' x  s.t.  A x <= b`` for small dense problems.
+
+    ``"daqp"`` calls DAQP's C interface directly (the default: 5 µs against 14 µs through
+    ``qpsolvers.solve_qp`` for the planner's problems, docs/obstacles.md); any other name is a
+    ``qpsolvers`` backend (``"proxqp"``, ``"osqp"``, ...), imported on first use.
+    """
+
+    def __init__(self, name: str = "daqp") -> None:
+        self.name = str(name)
+        if self.name == "daqp":
+            try:
+                import daqp
+            except ImportError as e:  # pragma: no cover - a declared dependency
+                raise InvalidParameterError("qp_solver='daqp' needs the daqp package: pip install daqp") from e
+            self._daqp = daqp
+            self._lo, self._sense = np.zeros(0), np.zeros(0, dtype=ctypes.c_int)
+            self._pkey, self._H = None, None
+        else:
+            import qpsolvers
+            if self.name not in qpsolvers.available_solvers:
+                raise InvalidParameterError(f"qp_solver {self.name!r} is not installed; available: "
+                                            f"{', '.join(qpsolvers.available_solvers)}")
+            self._qps = qpsolvers
+
+    def solve(self, P: np.ndarray, q: np.ndarray, A: np.ndarray, b: np.ndarray,
+              x0: np.ndarray | None = None) -> np.ndarray | None:
+        """The minimiser, or None when the solver reports no solution (infeasible, failure)."""
+        if self.name == "daqp":
+            m = b.shape[0]
+            if m > self._lo.shape[0]:
+                self._lo, self._sense = np.full(2 * m, -_BIG), np.zeros(2 * m, dtype=ctypes.c_int)
+            key = P.tobytes()
+            if key != self._pkey:
+                self._pkey, self._H = key, np.diag(P)
+            x, _, flag, _ = self._daqp.solve(self._H, q, A, b, self._lo[:m], self._sense[:m], primal_start=x0,
+                                             primal_tol=DAQP_PRIMAL_TOL)
+            return x if flag > 0 else None
+        kw = {}
+        if self.name in ("proxqp", "osqp"):
+            kw = {"eps_abs": 1e-14 if self.name == "proxqp" else 1e-10, "eps_rel": 0.0}
+        if self.name == "proxqp":
+            kw["max_iter"] = 10000
+        if self.name == "osqp":
+            kw.update(max_iter=100000, polish=True)
+        try:
+            x = self._qps.solve_qp(np.diag(P), q, A, b, solver=self.name, initvals=x0, **kw)
+        except Exception as e:  # noqa: BLE001 - any backend failure is a SolverError
+            raise SolverError(f"qpsolvers backend {self.name!r} failed: {e}") from e
+        return None if x is None else np.asarray(x, float)
+
+
+class ObstacleFilter:
+    """Barrier constraints of obstacles on the executed linear velocity (module docstring).
+
+    Parameters
+    ----------
+    obstacles : list of cdmp.Sphere, Capsule, Box, HalfSpace
+    limits : cdmp.Limits (linear velocity, acceleration and jerk bounds are used)
+    dt : s
+    qp_solver : ``"daqp"`` (default) or a ``qpsolvers`` backend name
+    escape : add the tangential term when the DMP pushes into a keep-out shape
+    horizon : barrier horizon beyond the step, s (default :func:`barrier_horizon`)
+    blocked_after : s held still before ``blocked`` is reported
+    warm_start : pass the previous step's answer to the solver as its start
+    compile : passed to :func:`cdmp.model.compiled.compile_function`
+    """
+
+    def __init__(self, obstacles, limits: Limits, dt: float, qp_solver: str = "daqp", escape: bool = True,
+                 horizon: float | None = None, blocked_after: float = BLOCKED_AFTER, warm_start: bool = False,
+                 compile: bool | None = None) -> None:
+        self.dt = number(dt, "dt", positive=True, unit="s")
+        self.H = barrier_horizon(limits, self.dt, horizon)
+        L = limits
+        self.v_max = L.linear_velocity
+        self.r2 = None if L.linear_acceleration is None else L.linear_acceleration * self.dt
+        self.r3 = None if L.linear_jerk is None else L.linear_jerk * self.dt ** 2
+        self.qp = QPBackend(qp_solver)
+        self.escape, self.warm_start, self._compile = bool(escape), bool(warm_start), compile
+        self.blocked_after = number(blocked_after, "blocked_after", nonneg=True, unit="s")
+        rad = lambda b: ABSENT if b is None else b  # noqa: E731
+        self._r = QP_RADII.pack(v_max=rad(self.v_max), a_max_dt=rad(self.r2), j_max_dt2=rad(self.r3),
+                                escape=ESCAPE_GAIN if self.escape else 0.0)
+        self._i_esc = QP_RADII.index("escape")
+        self._cuts = compile_function(cut_function(), compile=compile)
+        self.set_obstacles(obstacles)
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+    def set_obstacles(self, obstacles) -> None:
+        """Replace the shapes (from the next step on)."""
+        self.set = S = ObstacleSet(as_obstacles(obstacles), compile=self._compile)
+        m = S.size
+        if not m:
+            return
+        z = np.zeros
+        self._vd, self._prev, self._dprev, self._va, self._vq = (z(3) for _ in range(5))
+        self._keep = S.keep_out.astype(float)
+        self._q, self._vesc = z(3), z(3)
+        nmax = m + 3 * (1 + MAX_CUTS)
+        self._A, self._b = z(3 * nmax), z(nmax)            # the QP's rows (row-major), growing with the cuts
+        self._A2 = self._A.reshape(nmax, 3)
+        self._flags, self._v, self._va_ok, self._vq_ok = z(2), z(3), z(1), z(1)
+        self._conv, self._cA, self._cb = z(1), z(9), z(3)
+        Gt = S._G                                             # G row-major = Gt column-major
+        prep = compile_function(prepare_function(m), compile=self._compile)
+        seg = compile_function(segment_function(m), compile=self._compile)
+        self._call_prep = prep.bind([Gt, S.h, self._keep, self._vd, self._prev, self._dprev, self._r],
+                                    [self._q, self._A[:3 * (m + 3)], self._b[:m + 3], self._vesc])
+        self._call_seg = seg.bind([Gt, S.h, self._va, self._vq, self._prev, self._dprev, self._r, self._flags],
+                                  [self._v, self._va_ok, self._vq_ok])
+        self._call_cuts = self._cuts.bind([self._vq, self._prev, self._dprev, self._r],
+                                          [self._cA, self._cb, self._conv])
+
+    def reset(self) -> None:
+        """Clear the per-motion state (warm start, counters)."""
+        self._x0 = None
+        self._held = 0
+        self.blocked = False
+        self.clearance = np.inf
+        self.level = 0            # 0 fast path, 1 QP, 2 jerk dropped, 3 barrier soft
+        self.steps = self.qp_steps = self.relaxed_steps = self.infeasible_steps = self.blocked_steps = 0
+        self.cut_rounds = 0
+
+    def check_start(self, p: np.ndarray) -> None:
+        """Raise :class:`InvalidInputError` if ``p`` is inside a shape (clearance < 0)."""
+        if not self.set.size:
+            return
+        _, _, clr = self.set.constraints(p, self.H)
+        i = int(np.argmin(clr))
+        if clr[i] < 0:
+            raise InvalidInputError(f"the start position {np.round(p, 6).tolist()} is inside "
+                                    f"{self.set.describe(i)} by {-clr[i]:.4g} m; move the start or the obstacle")
+
+    # ------------------------------------------------------------------ the step
+    def step(self, p: np.ndarray, v0: np.ndarray, prev: np.ndarray, dprev: np.ndarray, secant,
+             goal: np.ndarray | None = None) -> tuple:
+        """The executed linear velocity at the executed position ``p``.
+
+        Parameters
+        ----------
+        p : (3,) m; v0 : (3,) the planner's filtered velocity (meets every ball constraint)
+        prev, dprev : (3,) the previous executed velocity and its change over the step before
+        secant : callable returning the DMP's desired velocity (3,) (called on the QP path only)
+        goal : (3,) the goal position (for ``blocked``: progress toward it; default: along ``v_d``)
+
+        Returns
+        -------
+        (v (3,), changed: bool, feasible: bool)
+        """
+        self.steps += 1
+        S = self.set
+        if not S.size:
+            self.level, self.clearance = 0, np.inf
+            return v0, False, True
+        ok = S.evaluate(p, v0, self.H)
+        self.clearance = float(S.clr.min())
+        if ok:
+            self.level = 0
+            self._hold(False)
+            return v0, False, True
+        self.qp_steps += 1
+        vd = secant()
+        self._vd[:], self._prev[:], self._dprev[:] = vd, prev, dprev
+        self._r[self._i_esc] = 0.0 if (self.blocked or not self.escape) else ESCAPE_GAIN
+        self._call_prep()
+        v, feasible = self._filtered(v0)
+        if self.warm_start:
+            self._x0 = v.copy()
+        nvd = float(np.sqrt(vd @ vd))
+        V = self.v_max if self.v_max is not None else max(nvd, 1e-9)
+        to = vd if goal is None else goal - p
+        nto = float(np.sqrt(to @ to))
+        held = nvd > 1e-3 * V and nto > 0 and float(v @ to) < BLOCKED_SPEED * min(nvd, V) * nto
+        self._hold(held)
+        return v, True, feasible
+
+    def _qp(self) -> bool:
+        """Cutting-plane rounds of the polyhedral QP; the answer in ``_vq``; False if none."""
+        k = self.set.size + 3
+        for _ in range(MAX_CUTS):
+            x = self.qp.solve(np.ones(3), self._q, self._A2[:k], self._b[:k], self._x0)
+            self.cut_rounds += 1
+            if x is None:
+                return False
+            self._vq[:] = x
+            self._call_cuts()
+            if self._conv[0] != 0.0:
+                break
+            self._A[3 * k:3 * k + 9] = self._cA
+            self._b[k:k + 3] = self._cb
+            k += 3
+        return True
+
+    def _segment(self, va, rows, jerk) -> tuple[bool, bool]:
+        self._va[:] = va
+        self._flags[0], self._flags[1] = float(rows), float(jerk)
+        self._call_seg()
+        return self._va_ok[0] != 0.0, self._vq_ok[0] != 0.0
+
+    def _filtered(self, v0):
+        """Levels 1-3 of the module docstring: ``(v, feasible)``."""
+        solved = self._qp()
+        anchors = self._anchors(self._prev, self._dprev, v0)
+        if not solved:
+            self._vq[:] = anchors[0]
+        for jerk in ((True, False) if self.r3 is not None else (True,)):
+            for va in anchors:
+                va_ok, vq_ok = self._segment(va, True, jerk)
+                if vq_ok or va_ok:
+                    self.level = 1 if jerk else 2
+                    if not jerk:
+                        self.relaxed_steps += 1
+                    return self._v.copy(), jerk
+        # no anchor meets the barrier rows: the least-violating velocity within the v and a bounds
+        self.level = 3
+        self.infeasible_steps += 1
+        S = self.set
+        vs = self._soft_qp(self._vesc, S.G, S.h, self._balls(self._prev, self._dprev, jerk=False))
+        self._vq[:] = anchors[0] if vs is None else vs
+        va_ok, _ = self._segment(anchors[0], False, False)
+        if not va_ok:
+            self._segment(v0, False, False)           # v0 meets the balls by construction
+        return self._v.copy(), False
+
+    def _anchors(self, prev, dprev, v0):
+        """Candidate feasible points: the velocity-braking step, the jerk-braking step, ``v0``."""
+        out = []
+        npv = np.sqrt(prev @ prev)
+        if self.r2 is None:
+            out.append(np.zeros(3))
+        else:
+            out.append(prev * max(0.0, 1.0 - self.r2 * (1 - 1e-9) / max(npv, 1e-300)))
+        if self.r3 is not None:
+            nd = np.sqrt(dprev @ dprev)
+            out.append(prev + dprev * max(0.0, 1.0 - self.r3 / max(nd, 1e-300)))
+        out.append(v0)
+        return out
+
+    def _balls(self, prev, dprev, jerk=True):
+        """``[(centre, radius)]`` of the ball constraints that are set."""
+        out = []
+        if self.v_max is not None:
+            out.append((np.zeros(3), self.v_max))
+        if self.r2 is not None:
+            out.append((prev, self.r2))
+        if jerk and self.r3 is not None:
+            out.append((prev + dprev, self.r3))
+        return out
+
+    def _soft_qp(self, vd, G, h, balls):
+        """The least-violating velocity: one shared slack ``s >= 0`` on the barrier rows, ``s²``
+        minimised first (weight 1e6 against ``|v - vd|²``), the balls as cutting planes."""
+        P = np.array([1e-6, 1e-6, 1e-6, 1.0])
+        q = np.concatenate([-1e-6 * vd, [0.0]])
+        A = np.vstack([np.hstack([G, -np.ones((G.shape[0], 1))]), [[0.0, 0.0, 0.0, -1.0]]])
+        b = np.concatenate([h, [0.0]])
+        cuts_A, cuts_b = [], []
+        x = None
+        for _ in range(MAX_CUTS):
+            AA = np.vstack([A, np.hstack([np.array(cuts_A), np.zeros((len(cuts_A), 1))])]) if cuts_A else A
+            bb = np.concatenate([b, cuts_b]) if cuts_b else b
+            x = self.qp.solve(P, q, np.ascontiguousarray(AA), np.ascontiguousarray(bb))
+            if x is None:
+                return None
+            added = False
+            for c, r in balls:
+                d = x[:3] - c
+                nd = np.sqrt(d @ d)
+                if nd > r * (1 + CUT_TOL):
+                    cuts_A.append(d / nd)
+                    cuts_b.append(r + cuts_A[-1] @ c)
+                    added = True
+            if not added:
+                break
+        return x[:3]
+
+    def _hold(self, held: bool) -> None:
+        self._held = self._held + 1 if held else 0
+        self.blocked = self._held > 0 and self._held * self.dt >= self.blocked_after
+        if self.blocked:
+            self.blocked_steps += 1
+
+    def advance(self) -> None:
+        """Move the moving shapes one step on."""
+        self.set.advance(self.dt)
