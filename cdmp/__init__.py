@@ -18,6 +18,7 @@ from .errors import (
     CdmpWarning,
     CompilationError,
     EvaluationError,
+    IncompatibleDemonstrationsError,
     InfeasibleLimitsError,
     InvalidDemonstrationError,
     InvalidInputError,
@@ -53,7 +54,8 @@ _MODULES = {"quaternion": ".quaternion", "batch": ".app.batch", "model": ".model
             "demonstration": ".demonstration"}
 
 __all__ = [
-    "CdmpError", "CdmpWarning", "CompilationError", "EvaluationError", "InfeasibleLimitsError",
+    "CdmpError", "CdmpWarning", "CompilationError", "EvaluationError", "IncompatibleDemonstrationsError",
+    "InfeasibleLimitsError",
     "InvalidDemonstrationError", "InvalidInputError", "InvalidParameterError", "ModelFileError", "OutputError",
     "ProblemError", "SolverError", "UnreachableError",
     *_LAZY, "quaternion", "__version__",

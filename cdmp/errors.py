@@ -11,6 +11,7 @@ from __future__ import annotations
 __all__ = [
     "CdmpError",
     "InvalidDemonstrationError",
+    "IncompatibleDemonstrationsError",
     "InvalidParameterError",
     "InvalidInputError",
     "InfeasibleLimitsError",
@@ -32,6 +33,16 @@ class CdmpError(Exception):
 
 class InvalidDemonstrationError(CdmpError, ValueError):
     """The demonstration samples cannot be used (NaN, shapes, time, quaternions...)."""
+
+
+class IncompatibleDemonstrationsError(InvalidDemonstrationError):
+    """Several demonstrations cannot make one skill: some have orientation and some not, or they
+    are too different to align (different skills). ``residual`` holds each one's alignment
+    residual (relative to the motion's extent) when that was the reason."""
+
+    def __init__(self, message: str, residual: list | None = None):
+        super().__init__(message)
+        self.residual = None if residual is None else list(residual)
 
 
 class InvalidParameterError(CdmpError, ValueError):

@@ -123,6 +123,42 @@ class Envelope:
             raise InvalidParameterError(f"goal_rotation must be <= pi rad, got {self.goal_rotation}")
         object.__setattr__(self, "samples", tuple(dict(s) for s in self.samples))
 
+    @classmethod
+    def from_demonstrations(cls, demos) -> Envelope:
+        """The envelope of tasks that several demonstrations of one skill span.
+
+        - ``start_box`` / ``goal_box``: the smallest boxes holding every demonstration's start /
+          goal position;
+        - ``goal_rotation``: the largest angle between a demonstration's goal orientation and
+          their mean (:func:`cdmp.quaternion.mean`, the goal of ``cdmp.fit(demos)``); 0 without
+          orientation;
+        - ``time_scale``: ``(min, max)`` of each duration over the mean duration (the ``tau_d`` of
+          ``cdmp.fit(demos)``);
+        - ``goal_speed``: 0 (demonstrations have a goal at rest).
+
+        Parameters
+        ----------
+        demos : list of cdmp.Demonstration (or one)
+        """
+        from . import quaternion as Q
+        from .demonstration import Demonstration
+        if isinstance(demos, Demonstration):
+            demos = [demos]
+        if not isinstance(demos, (list, tuple)) or not demos or \
+                not all(isinstance(d, Demonstration) for d in demos):
+            raise InvalidParameterError("demos must be a non-empty list of cdmp.Demonstration, got "
+                                        f"{type(demos).__name__}")
+        p0 = np.array([d.position[0] for d in demos])
+        g = np.array([d.position[-1] for d in demos])
+        rot = 0.0
+        if all(d.has_orientation for d in demos):
+            qg = np.array([d.orientation[-1] for d in demos])
+            rot = float(min(Q.angle_between(qg, Q.mean(qg)).max(), np.pi))
+        dur = np.array([d.duration for d in demos])
+        k = dur / dur.mean()
+        return cls(start_box=(p0.min(0), p0.max(0)), goal_box=(g.min(0), g.max(0)), goal_rotation=rot,
+                   time_scale=(float(k.min()), float(k.max())))
+
     def vertices(self, nominal_start: npt.ArrayLike, nominal_goal: npt.ArrayLike) -> list[dict]:
         """Corner scenarios: every combination of box corners and time-scale extremes.
 

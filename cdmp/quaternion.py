@@ -45,6 +45,7 @@ __all__ = [
     "to_xyzw",
     "from_xyzw",
     "angle_between",
+    "mean",
 ]
 
 #: Below this squared angle the series expansions are used (their truncation
@@ -295,3 +296,20 @@ def from_xyzw(q: npt.ArrayLike) -> np.ndarray:
 def angle_between(qa: npt.ArrayLike, qb: npt.ArrayLike) -> np.ndarray:
     """Geodesic angle (rad, in [0, pi]) between rotations, vectorised (NumPy)."""
     return np.linalg.norm(log_error(qa, qb), axis=-1)
+
+
+def mean(q: npt.ArrayLike) -> np.ndarray:
+    """Average rotation of quaternions (n, ..., 4) over the first axis (NumPy only; Markley
+    et al. 2007).
+
+    The unit eigenvector of the largest eigenvalue of ``sum_i q_i q_i^T``: it minimises the
+    sum of squared chordal distances, is blind to the signs of the ``q_i`` (hemispheres), and
+    equals the normalised sum when they lie in one hemisphere and close together. The result
+    is put on the hemisphere of ``q[0]``. Returns (..., 4).
+    """
+    q = np.asarray(q, dtype=float)
+    M = np.einsum("n...i,n...j->...ij", q, q)
+    _, V = np.linalg.eigh(M)
+    m = V[..., :, -1]
+    sign = np.where(np.einsum("...i,...i->...", m, q[0]) >= 0, 1.0, -1.0)
+    return m * sign[..., None]

@@ -30,7 +30,10 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits: L
 
     Parameters
     ----------
-    demo : Demonstration (position-only demonstrations give a position-only model)
+    demo : Demonstration (position-only demonstrations give a position-only model), or a list
+        of demonstrations of one skill: aligned to a common phase, one weight vector fitted per
+        demonstration, the model carries their mean and ``weight_covariance`` (see
+        :mod:`cdmp.fitting.multi`; keywords ``align="dtw"|"none"`` and ``max_misalignment``)
     n_basis : N basis functions per degree of freedom
     method : ``"lstsq"`` (ridge-regularised batch regression of the forcing targets, the
         default), ``"gd"`` (the paper's RBFNN gradient descent, ``epochs`` sweeps with learning
@@ -52,6 +55,13 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits: L
     -------
     CompositeDMP, with ``fit_info`` holding the method, time and forcing-term RMSE.
     """
+    if isinstance(demo, (list, tuple)):             # several demonstrations: cdmp.fitting.multi
+        from .multi import MULTI_KEYS, fit_many
+        multi = {k: dmp_params.pop(k) for k in MULTI_KEYS if k in dmp_params}
+        return fit_many(demo, dict(n_basis=n_basis, method=method, limits=limits, time_scale=time_scale,
+                                   envelope=envelope, objective=objective, end_weight=end_weight,
+                                   epochs=epochs, lr_position=lr_position, lr_orientation=lr_orientation,
+                                   nlp_options=nlp_options, **dmp_params), **multi)
     t0 = time.perf_counter()
     params = _check_request(demo, n_basis, method, objective, dmp_params)
     model = _empty_model(demo, params)

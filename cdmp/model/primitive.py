@@ -48,6 +48,9 @@ class CompositeDMP:
     start_position, goal_position : (3,) of the demonstration; start_orientation, goal_orientation : (4,)
     mask_position, mask_orientation : (3,) 1 where that axis is spatially scaled
     fit_info : dict (method, seconds, forcing-term RMSE, ...)
+    weight_covariance : (D, D) or None; D = 3N (position-only) or 6N. The covariance of the
+        per-demonstration weights of a fit to several demonstrations (:mod:`cdmp.fitting.multi`),
+        over :meth:`weight_vector`; None for a model fitted to one demonstration
     """
 
     def __init__(self, params: DMPParams, weights_position: npt.ArrayLike,
@@ -55,7 +58,7 @@ class CompositeDMP:
                  tau_d: float, start_position: npt.ArrayLike, goal_position: npt.ArrayLike,
                  start_orientation: npt.ArrayLike | None = None, goal_orientation: npt.ArrayLike | None = None,
                  mask_position: npt.ArrayLike | None = None, mask_orientation: npt.ArrayLike | None = None,
-                 fit_info: dict | None = None):
+                 fit_info: dict | None = None, weight_covariance: npt.ArrayLike | None = None):
         self.params = params
         self.weights_position = np.asarray(weights_position, float).reshape(3, params.n_basis)
         self.weights_orientation = (None if weights_orientation is None else
@@ -71,6 +74,7 @@ class CompositeDMP:
         self.mask_orientation = (None if self.weights_orientation is None else
                                  (np.ones(3) if mask_orientation is None else np.asarray(mask_orientation, float)))
         self.fit_info = dict(fit_info or {})
+        self.weight_covariance = None if weight_covariance is None else np.asarray(weight_covariance, float)
 
     # ------------------------------------------------------------------ structure
     @property
@@ -134,6 +138,63 @@ class CompositeDMP:
                 fn = getattr(sym, name)
             _COMPILED[key] = compile_function(fn)
         return _COMPILED[key]
+
+    # ------------------------------------------------------------------ weight distribution
+    def weight_vector(self) -> np.ndarray:
+        """The weights as one vector ``[weights_position.ravel(), weights_orientation.ravel()]``
+        (the order of :attr:`weight_covariance`), (3N,) or (6N,)."""
+        parts = [self.weights_position.ravel()]
+        if self.has_orientation:
+            parts.append(self.weights_orientation.ravel())
+        return np.concatenate(parts)
+
+    def with_weights(self, w: npt.ArrayLike) -> CompositeDMP:
+        """A copy of this model with the weight vector ``w`` (layout of :meth:`weight_vector`)
+        and no covariance."""
+        N = self.params.n_basis
+        w = np.asarray(w, float).ravel()
+        if w.shape != (3 * N * (2 if self.has_orientation else 1),):
+            raise InvalidInputError(f"weight vector has {w.size} entries, this model takes "
+                                    f"{3 * N * (2 if self.has_orientation else 1)}")
+        return CompositeDMP(self.params, w[:3 * N], w[3 * N:] if self.has_orientation else None,
+                            self.centers, self.widths, self.tau_d, self.start_position,
+                            self.goal_position, self.start_orientation, self.goal_orientation,
+                            self.mask_position, self.mask_orientation, dict(self.fit_info))
+
+    def sample(self, n: int, rng: np.random.Generator | int | None = None) -> list[CompositeDMP]:
+        """``n`` models whose weights are drawn from ``N(weights, weight_covariance)``.
+
+        The draw is ``w = mean + V sqrt(L) z``, ``z ~ N(0, I)``, with ``V L V^T`` the
+        eigendecomposition of the covariance (eigenvalues below rounding clipped to 0): it
+        stays in the span of the demonstrated weight deviations (the covariance has rank at
+        most ``n_demonstrations - 1``). Start, goal, duration and basis are this model's.
+
+        Parameters
+        ----------
+        n : number of models
+        rng : numpy Generator, or a seed (None: fresh entropy)
+
+        Raises
+        ------
+        InvalidParameterError
+            The model has no covariance (it was fitted to one demonstration).
+        """
+        if self.weight_covariance is None:
+            raise InvalidParameterError(
+                "this model was fitted to one demonstration and has no weight covariance; fit it "
+                "to several demonstrations of the skill, cdmp.fit([demo_1, demo_2, ...]), to sample")
+        n = number(n, "n", integer=True, nonneg=True)
+        rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        lam, V = np.linalg.eigh(self.weight_covariance)
+        lam = np.where(lam > 1e-12 * max(float(lam[-1]), 0.0), lam, 0.0)
+        mean = self.weight_vector()
+        Z = rng.standard_normal((int(n), lam.size))
+        out = []
+        for z in Z:
+            m = self.with_weights(mean + V @ (np.sqrt(lam) * z))
+            m.fit_info["sampled_from_covariance"] = True
+            out.append(m)
+        return out
 
     # ------------------------------------------------------------------ rollout
     def goal_sequence(self, t: np.ndarray, goal_position: np.ndarray, goal_orientation: np.ndarray | None,
@@ -326,6 +387,8 @@ class CompositeDMP:
              "mask_position": self.mask_position.tolist(),
              "mask_orientation": None if not self.has_orientation else self.mask_orientation.tolist(),
              "fit_info": jsonable(self.fit_info)}
+        if self.weight_covariance is not None:       # optional key: fits to several demonstrations
+            d["weight_covariance"] = self.weight_covariance.tolist()
         return d
 
     def save(self, path: PathLike) -> None:
@@ -355,6 +418,9 @@ class CompositeDMP:
                     arr("goal_orientation", (4,)) if ori else None,
                     arr("mask_position", (3,)), arr("mask_orientation", (3,)) if ori else None,
                     d.get("fit_info") or {})
+            if d.get("weight_covariance") is not None:
+                D = 3 * N * (2 if ori else 1)
+                m.weight_covariance = _checked(source, "weight_covariance", d["weight_covariance"], (D, D))
         except KeyError as e:
             raise ModelFileError(f"{source}: missing field {e}") from e
         except (InvalidParameterError, TypeError, ValueError) as e:
@@ -393,6 +459,11 @@ def _check_model_values(m: CompositeDMP, source: str) -> None:
     c = m.centers
     if not ((c > 0).all() and (c <= 1.0 + 1e-12).all() and (np.diff(c) < 0).all()):
         bad("centers must be phases in (0, 1], strictly decreasing")
+    C = m.weight_covariance
+    if C is not None:
+        scale = max(float(np.abs(C).max()), 1e-300)
+        if np.abs(C - C.T).max() > 1e-9 * scale or np.linalg.eigvalsh(C)[0] < -1e-9 * scale:
+            bad("weight_covariance must be symmetric positive semi-definite")
     masks = [("mask_position", m.mask_position)]
     if m.has_orientation:
         masks.append(("mask_orientation", m.mask_orientation))
