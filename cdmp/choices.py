@@ -4,7 +4,7 @@ from __future__ import annotations
 
 __all__ = ["SPATIAL_SCALINGS", "BASES", "ORIENTATION_TARGETS", "FIT_METHODS", "OBJECTIVES", "NLP_NORMS",
            "NLP_SOLVERS", "FILTERS", "CERTIFY_METHODS", "VERTEX_MODES", "ROBOT_NAMES", "ROBOT_PLACEMENTS",
-           "TOOL_ORIENTATIONS"]
+           "TOOL_ORIENTATIONS", "ALIGNMENTS"]
 
 #: ``DMPParams.spatial_scaling``: the paper's ``diag(g - p_0)``, the rotation-and-scale option, or none.
 SPATIAL_SCALINGS = ("diagonal", "rotation", "none")
@@ -12,6 +12,8 @@ SPATIAL_SCALINGS = ("diagonal", "rotation", "none")
 BASES = ("normalized", "plain")
 #: ``DMPParams.orientation_target``: exact derivatives of ``e_o``, or the paper's eq. 28 (omega).
 ORIENTATION_TARGETS = ("log", "omega")
+#: ``cdmp.fit([demo, ...], align=...)``: temporal alignment of several demonstrations (cdmp.fitting.align).
+ALIGNMENTS = ("dtw", "none")
 #: ``cdmp.fit(method=...)``.
 FIT_METHODS = ("lstsq", "gd", "nlp")
 #: ``cdmp.fit(objective=...)`` (``lstsq`` only).

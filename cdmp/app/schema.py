@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..choices import (
+    ALIGNMENTS,
     BASES,
     FILTERS,
     FIT_METHODS,
@@ -35,7 +36,7 @@ from ..validate import choice, number, unit_quaternion, vector
 from ..verification.context import MAX_EFFORT
 
 __all__ = ["SCHEMA", "FieldError", "Validator", "num", "integer", "boolean", "string", "one_of", "vec3",
-           "quaternion", "box", "time_scale_range", "ORIENTATION_TASK_FIELDS", "MAX_STEPS",
+           "quaternion", "box", "index_list", "string_list", "time_scale_range", "ORIENTATION_TASK_FIELDS", "MAX_STEPS",
            "QUATERNION_TOLERANCE"]
 
 #: Quaternions in a problem file whose norm is within this of 1 are normalised; others are an error.
@@ -110,6 +111,23 @@ def box(v: Any) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def index_list(v: Any) -> list[int]:
+    """A non-empty list of distinct integers >= 0 (demonstration indices)."""
+    if not isinstance(v, list) or not v:
+        raise FieldError(f"must be a non-empty list of demonstration indices, e.g. [0, 1, 2], got {v!r:.60}")
+    out = [integer(nonneg=True)(x) for x in v]
+    if len(set(out)) != len(out):
+        raise FieldError(f"lists an index twice: {out}")
+    return out
+
+
+def string_list(v: Any) -> list[str]:
+    """A non-empty list of non-empty strings (paths)."""
+    if not isinstance(v, list) or not v:
+        raise FieldError(f"must be a non-empty list of file names, got {v!r:.60}")
+    return [string(x) for x in v]
+
+
 def time_scale_range(v: Any) -> tuple[float, float]:
     """A time scale ``k`` (the range ``(k, k)``) or ``[min, max]``, all > 0."""
     if isinstance(v, (list, tuple)):
@@ -126,7 +144,8 @@ def time_scale_range(v: Any) -> tuple[float, float]:
 #: section -> key -> validator. This is the complete list of valid fields (see problems/README.md).
 SCHEMA: dict[str, dict[str, Validator]] = {
     "": {"name": string, "description": string},
-    "demo": {"file": string, "builtin": string, "lasa": string, "index": integer(nonneg=True),
+    "demo": {"file": string, "files": string_list, "builtin": string, "lasa": string,
+             "index": integer(nonneg=True), "indices": index_list,
              "position_scale": num(positive=True), "duration": num(positive=True, unit="s"),
              "window": integer(lo=5)},
     "dmp": {"n_basis": integer(lo=2, hi=MAX_BASIS), "alpha_z": num(positive=True),
@@ -140,7 +159,8 @@ SCHEMA: dict[str, dict[str, Validator]] = {
     "fit": {"method": one_of(FIT_METHODS), "objective": one_of(OBJECTIVES),
             "end_weight": num(nonneg=True),
             "epochs": integer(lo=1),
-            "lr_position": num(positive=True), "lr_orientation": num(positive=True)},
+            "lr_position": num(positive=True), "lr_orientation": num(positive=True),
+            "align": one_of(ALIGNMENTS), "max_misalignment": num(positive=True)},
     "limits": {"linear_velocity": num(positive=True, unit="m/s"),
                "angular_velocity": num(positive=True, unit="rad/s"),
                "linear_acceleration": num(positive=True, unit="m/s^2"),
@@ -153,7 +173,8 @@ SCHEMA: dict[str, dict[str, Validator]] = {
              "start_velocity": vec3, "start_angular_velocity": vec3,
              "time_scale": num(positive=True), "duration": num(positive=True, unit="s"),
              "dt": num(positive=True, hi=1.0, unit="s"), "filter": one_of(FILTERS)},
-    "envelope": {"goal_box": box, "start_box": box, "goal_rotation": num(nonneg=True, hi=math.pi),
+    "envelope": {"demonstrated": boolean, "goal_box": box, "start_box": box,
+                 "goal_rotation": num(nonneg=True, hi=math.pi),
                  "time_scale": time_scale_range, "goal_speed": num(nonneg=True, unit="m/s")},
     "certify": {"effort": num(positive=True, hi=MAX_EFFORT)},
     "robot": {"name": robot_name, "urdf": string, "frame": string, "place": one_of(ROBOT_PLACEMENTS),

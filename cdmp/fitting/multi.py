@@ -45,18 +45,17 @@ from typing import Any
 import numpy as np
 
 from .. import quaternion as Q
+from ..choices import ALIGNMENTS
 from ..demonstration import Demonstration
 from ..errors import IncompatibleDemonstrationsError, InvalidParameterError
 from ..validate import choice, number
 from .align import align_demonstrations
 from .fit import _empty_model, fit
-from .targets import reproduction_rmse, scaling_mask
+from .targets import reproduction_rmse, rmse, scaling_mask
 
 __all__ = ["fit_many", "check_demonstrations", "consistent_hemispheres", "mean_demonstration",
            "ALIGNMENTS", "MAX_MISALIGNMENT", "MULTI_KEYS"]
 
-#: Temporal alignments of :func:`fit_many`.
-ALIGNMENTS = ("dtw", "none")
 #: Largest alignment residual (RMS distance of a demonstration's DTW-aligned feature path to the
 #: mean path, relative to the motion's extent) of demonstrations of one skill. Measured on
 #: RoboTasks9 (docs/multi.md): at most 0.157 within a task (scoop); mixes of two tasks reach
@@ -171,6 +170,21 @@ def _shared_weights(shared, own, demos):
     return np.concatenate(mean), np.hstack(rows)
 
 
+def _replay_rmse(model, demo, dt=0.002):
+    """RMSE (m, rad or None) of ``model`` replayed with ``demo``'s start, goal and duration."""
+    ori = model.has_orientation
+    kw = dict(start_orientation=demo.orientation[0], goal_orientation=demo.orientation[-1]) if ori else {}
+    tr = model.rollout(demo.position[0], goal_position=demo.position[-1], time_scale=demo.duration / model.tau_d,
+                       duration=demo.duration, dt=dt, **kw)
+    t = demo.t - demo.t[0]
+    p = np.column_stack([np.interp(t, tr.t, tr.position[:, k]) for k in range(3)])
+    rp = rmse(np.linalg.norm(p - demo.position, axis=1))
+    if not ori:
+        return rp, None
+    q = Q.normalize(np.column_stack([np.interp(t, tr.t, tr.orientation[:, k]) for k in range(4)]))
+    return rp, rmse(Q.angle_between(q, demo.orientation))
+
+
 def fit_many(demos: Sequence[Demonstration], fit_kw: dict, align: str = "dtw",
              max_misalignment: float = MAX_MISALIGNMENT) -> Any:
     """Fit one composite DMP to several demonstrations of one skill (module docstring).
@@ -187,7 +201,9 @@ def fit_many(demos: Sequence[Demonstration], fit_kw: dict, align: str = "dtw",
     -------
     CompositeDMP with ``weight_covariance`` and in ``fit_info``: ``n_demonstrations``,
     ``align``, ``alignment_residual`` (per demonstration), ``demo_rmse_position`` /
-    ``demo_rmse_orientation`` (each demonstration's own fit, reproduced on the common timeline).
+    ``demo_rmse_orientation`` (each demonstration's own fit, reproduced on the common timeline)
+    and ``model_rmse_position`` / ``model_rmse_orientation`` (the model, replayed with each aligned
+    demonstration's start, goal and duration, against it).
     """
     t0 = time.perf_counter()
     demos = check_demonstrations(demos)
@@ -221,11 +237,14 @@ def fit_many(demos: Sequence[Demonstration], fit_kw: dict, align: str = "dtw",
     dev = W - mean
     shared.weight_covariance = dev.T @ dev / (len(W) - 1)
     reps = [reproduction_rmse(m, d) for m, d in zip(own, al.demos)]
+    gen = [_replay_rmse(shared, d) for d in al.demos]
     info = {k: v for k, v in own[0].fit_info.items() if not k.startswith(("forcing_rmse", "trajectory_rmse"))}
     info.update(method=method, n_demonstrations=len(demos), align=align,
                 alignment_residual=al.residual.tolist(),
                 demo_rmse_position=[r[0] for r in reps],
-                demo_rmse_orientation=[r[1] for r in reps] if shared.has_orientation else None)
+                demo_rmse_orientation=[r[1] for r in reps] if shared.has_orientation else None,
+                model_rmse_position=[r[0] for r in gen],
+                model_rmse_orientation=[r[1] for r in gen] if shared.has_orientation else None)
     shared.fit_info = info
     if nlp:
         from .constrained import fit_constrained  # scipy.sparse, OSQP: loaded when used
