@@ -23,11 +23,12 @@ Steps (see ``docs/multi.md`` for the measurements behind the choices):
    displacement on an axis is nearly zero says little about how that axis scales and counts
    little, instead of dividing by ~0 (the plain mean of ``F_i / d_i``: 1.6 rad orientation RMSE
    on openbox, docs/multi.md). Demonstration ``i``'s own weight vector is
-   ``W_i = W + S_d⁻¹ (F_i - S_i W)``: the mean plus what the mean misses at its task, expressed
-   at the nominal task (``S_d``).
+   ``W_i = W + D_i - mean_j D_j``, ``D_i = S_d⁻¹ (F_i - S_i W)``: the mean plus what the mean
+   misses at demonstration ``i``'s task, expressed at the nominal task (``S_d``), centred so that
+   ``mean_i W_i = W``.
 4. **The model.** Its nominal task is the demonstrations' mean: mean start and goal positions,
    mean start and goal orientations (:func:`cdmp.quaternion.mean`), mean duration. Its weights
-   are ``W`` (used by default); ``weight_covariance`` is ``sum_i (W_i - W)(W_i - W)ᵀ / (n - 1)``
+   are ``W = mean_i W_i`` (used by default); ``weight_covariance`` is ``sum_i (W_i - W)(W_i - W)ᵀ / (n - 1)``
    (rank at most ``n - 1``), in the order ``[weights_position.ravel(),
    weights_orientation.ravel()]``. :meth:`CompositeDMP.sample` draws models from ``N(W, covariance)``.
 5. ``method="nlp"``: steps 1-4 with ``lstsq``, then the constrained fit of the mean model
@@ -152,8 +153,9 @@ def _shared_weights(shared, own, demos):
 
     Per block (position, orientation), with ``F_i`` demonstration ``i``'s forcing weights and
     ``S_i`` the shared model's scaling at its task: the weights are the least-squares estimate
-    ``argmin_W sum_i |S_i W - F_i|^2`` and demonstration ``i`` is ``W + S_d^-1 (F_i - S_i W)``,
-    ``S_d`` the scaling at the nominal task.
+    ``argmin_W sum_i |S_i W - F_i|^2`` and demonstration ``i`` is ``W + D_i - mean_j D_j`` with
+    ``D_i = S_d^-1 (F_i - S_i W)``, ``S_d`` the scaling at the nominal task (so the mean of the
+    per-demonstration weights is ``W``).
     """
     FS = [_task_forcing(shared, m, d) for m, d in zip(own, demos)]
     Sd = shared.compiled("scaling_demo")(shared.param_vector())
@@ -164,9 +166,9 @@ def _shared_weights(shared, own, demos):
         A = sum(Si.T @ Si for Si in S)
         m = np.linalg.lstsq(A, sum(Si.T @ Fi for Fi, Si in zip(F, S)), rcond=None)[0]
         Sbar = np.asarray(Sd[b])
-        W = [m + np.linalg.lstsq(Sbar, Fi - Si @ m, rcond=None)[0] for Fi, Si in zip(F, S)]
+        dev = np.array([np.linalg.lstsq(Sbar, Fi - Si @ m, rcond=None)[0].ravel() for Fi, Si in zip(F, S)])
         mean.append(m.ravel())
-        rows.append(np.array([w.ravel() for w in W]))
+        rows.append(m.ravel() + dev - dev.mean(axis=0))
     return np.concatenate(mean), np.hstack(rows)
 
 
@@ -202,8 +204,9 @@ def fit_many(demos: Sequence[Demonstration], fit_kw: dict, align: str = "dtw",
     CompositeDMP with ``weight_covariance`` and in ``fit_info``: ``n_demonstrations``,
     ``align``, ``alignment_residual`` (per demonstration), ``demo_rmse_position`` /
     ``demo_rmse_orientation`` (each demonstration's own fit, reproduced on the common timeline)
-    and ``model_rmse_position`` / ``model_rmse_orientation`` (the model, replayed with each aligned
-    demonstration's start, goal and duration, against it).
+    ``model_rmse_position`` / ``model_rmse_orientation`` (the model, replayed with each aligned
+    demonstration's start, goal and duration, against it) and ``demo_weights`` (n, D), each
+    demonstration's weight vector in the shared basis.
     """
     t0 = time.perf_counter()
     demos = check_demonstrations(demos)
@@ -243,7 +246,7 @@ def fit_many(demos: Sequence[Demonstration], fit_kw: dict, align: str = "dtw",
                 alignment_residual=al.residual.tolist(),
                 demo_rmse_position=[r[0] for r in reps],
                 demo_rmse_orientation=[r[1] for r in reps] if shared.has_orientation else None,
-                model_rmse_position=[r[0] for r in gen],
+                demo_weights=W.tolist(), model_rmse_position=[r[0] for r in gen],
                 model_rmse_orientation=[r[1] for r in gen] if shared.has_orientation else None)
     shared.fit_info = info
     if nlp:
