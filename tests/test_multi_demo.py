@@ -171,7 +171,7 @@ def test_model_carries_the_mean_task(openbox9, model9):
         qs = np.array([d.orientation[end] for d in openbox9])
         assert Q.angle_between(q, Q.mean(qs)) < 1e-9 and abs(np.linalg.norm(q) - 1) < 1e-12
         # the mean rotation: no demonstrated one is closer to all of them (sum of squared chords)
-        chord = lambda c: np.sum(1 - (qs @ c) ** 2)  # noqa: E731
+        chord = lambda c, qs=qs: np.sum(1 - (qs @ c) ** 2)  # noqa: E731
         assert all(chord(q) <= chord(c) + 1e-12 for c in qs)
     info = m.fit_info
     assert info["n_demonstrations"] == 9 and info["align"] == "dtw"
