@@ -34,7 +34,7 @@ from ..errors import CdmpError, ProblemError, one_line
 from ..io import DATA_VARIABLE, MiB, data_dir, read_text
 from ..limits import Envelope, Limits
 from ..model.primitive import CompositeDMP
-from . import builtin
+from . import builtin, multi_demo
 from .schema import MAX_STEPS, ORIENTATION_TASK_FIELDS, QUATERNION_TOLERANCE, SCHEMA, FieldError
 
 try:  # Python >= 3.11
@@ -50,8 +50,6 @@ __all__ = ["Problem", "load_problem", "read_problem_data", "apply_overrides", "p
 MAX_PROBLEM_BYTES = MiB
 #: The sources of ``[demo]``: exactly one is given.
 DEMO_SOURCES = ("file", "files", "builtin", "lasa")
-#: ``[fit]`` keys of a fit to several demonstrations only.
-MULTI_FIT_KEYS = ("align", "max_misalignment")
 
 
 def _nearest(key: str, valid: Iterable[str]) -> str:
@@ -102,44 +100,21 @@ class Problem:
     @property
     def multi_demo(self) -> bool:
         """Whether ``[demo]`` names several demonstrations (``indices`` or ``files``)."""
-        return "indices" in self.demo or "files" in self.demo
+        return multi_demo.is_multi(self.demo)
 
     def load_demonstrations(self) -> list[Demonstration]:
         """Every demonstration of ``[demo]``: those of ``indices`` or ``files``, or the one."""
-        d = self.demo
         if not self.multi_demo:
             return [self.load_demonstration()]
-        kw = {} if "window" not in d else {"window": d["window"]}
-        key = "files" if "files" in d else next(k for k in DEMO_SOURCES if k in d)
-        out = []
-        try:
-            if "files" in d:
-                for f in d["files"]:
-                    out.append(self._read_demonstration({**d, "file": f}, kw))
-            else:
-                for i in d["indices"]:
-                    out.append(self._read_demonstration({**d, "index": i}, kw))
-        except CdmpError as e:
-            raise self.error(f"demo.{key}", str(e)) from e
-        return out
+        return multi_demo.read_demonstrations(self, self._read_demonstration)
 
     def load_demonstration(self) -> Demonstration:
-        """The demonstration of ``[demo]`` (errors name the ``demo.*`` field).
-
-        With several demonstrations (``indices``, ``files``): their mean on the common timeline
-        of the fit (:func:`cdmp.fitting.multi.mean_demonstration` of the aligned ones), whose
-        start, goal and duration are the fitted model's nominal task.
-        """
+        """The demonstration of ``[demo]`` (errors name the ``demo.*`` field); with several
+        (``indices``, ``files``) their mean on the fit's common timeline, whose start, goal and
+        duration are the fitted model's nominal task (:mod:`cdmp.app.multi_demo`)."""
         d = self.demo
         if self.multi_demo:
-            from ..fitting.align import align_demonstrations
-            from ..fitting.multi import check_demonstrations, mean_demonstration
-            demos = self.load_demonstrations()
-            try:
-                return mean_demonstration(align_demonstrations(check_demonstrations(demos),
-                                                               self.fit.get("align", "dtw")).demos)
-            except CdmpError as e:
-                raise self.error("demo", str(e)) from e
+            return multi_demo.mean_demonstration_of(self, self.load_demonstrations())
         key = next((k for k in DEMO_SOURCES if k in d), "file")
         try:
             return self._read_demonstration(d, {} if "window" not in d else {"window": d["window"]})
@@ -187,12 +162,7 @@ class Problem:
         of ``[demo]``; the other keys given override its fields."""
         if self.envelope is None:
             return None
-        env = {k: v for k, v in self.envelope.items() if k != "demonstrated"}
-        if self.envelope.get("demonstrated"):
-            spanned = Envelope.from_demonstrations(self.load_demonstrations())
-            env = {"start_box": spanned.start_box, "goal_box": spanned.goal_box,
-                   "goal_rotation": spanned.goal_rotation, "time_scale": spanned.time_scale, **env}
-        return Envelope(**env)
+        return Envelope(**multi_demo.envelope_fields(self.envelope, self.load_demonstrations))
 
     def certify_options(self) -> dict:
         """Keyword arguments of :func:`cdmp.certify` from ``[certify]`` (``effort``; none when absent)."""
@@ -312,18 +282,7 @@ def _check_demo(demo: dict | None, base_dir: str, err: _Checker) -> dict:
         what = "none" if not srcs else " and ".join(f"demo.{s}" for s in srcs)
         raise err("demo", f"give exactly one of demo.file, demo.files, demo.builtin, demo.lasa (got {what})")
     src = srcs[0]
-    if "indices" in demo:
-        if "index" in demo:
-            raise err("demo.indices", "give demo.index (one demonstration) or demo.indices (several), not both")
-        if src not in ("file", "lasa"):
-            raise err("demo.indices", f"only for demo.file (.npy) and demo.lasa, not for demo.{src}")
-    if src == "files":
-        for k in ("index", "indices"):
-            if k in demo:
-                raise err(f"demo.{k}", "not with demo.files (each file is one demonstration; use "
-                          "demo.file with demo.indices for several demonstrations of one .npy file)")
-        for f in demo["files"]:
-            _check_demo_file({**demo, "file": f}, base_dir, err, "demo.files")
+    if multi_demo.check_demo_table(demo, src, err, lambda d, f: _check_demo_file(d, base_dir, err, f)):
         return demo
     if src == "file":
         _check_demo_file(demo, base_dir, err)
@@ -400,13 +359,7 @@ def problem_from_dict(data: dict, source: str = "<problem>", base_dir: str | Non
     demo = _check_demo(out.get("demo"), base_dir, err)
     task = _check_task(out.get("task", {}), err)
     robot = _check_robot(out.get("robot"), base_dir, err)
-    multi = "indices" in demo or "files" in demo
-    for k in MULTI_FIT_KEYS:
-        if k in out.get("fit", {}) and not multi:
-            raise err(f"fit.{k}", "only for several demonstrations (demo.indices or demo.files)")
-    if multi and robot is not None:
-        raise err("robot", "not supported with several demonstrations (demo.indices / demo.files) yet; "
-                  "use one demonstration (demo.index) with [robot]")
+    multi_demo.check_fit_and_robot(demo, out.get("fit", {}), robot, err)
     top = out[""]
     name = top.get("name") or (os.path.splitext(os.path.basename(source))[0] if source else "problem")
     return Problem(name=name, source=source, base_dir=base_dir, demo=demo, dmp=out.get("dmp", {}),
