@@ -217,6 +217,23 @@ def test_position_only_demonstrations():
     assert np.linalg.norm(tr.position[-1] - m.goal_position) < 1e-3
 
 
+def test_demonstrations_of_different_durations():
+    """The nominal duration is the mean; Envelope.from_demonstrations spans the durations' ratios;
+    a demonstration of half the pace of another is aligned onto the same phase."""
+    demo = cdmp.app.builtin.demonstration("paper_fig7")
+    slow = cdmp.Demonstration(demo.t * 1.5, demo.position, demo.orientation)
+    m = cdmp.fit([demo, slow])
+    assert m.tau_d == pytest.approx(1.25 * demo.duration)
+    env = cdmp.Envelope.from_demonstrations([demo, slow])
+    assert env.time_scale == pytest.approx((0.8, 1.2))
+    # same shape, different pace: the same weights as a single fit of the shape (zero covariance)
+    one = cdmp.fit(demo)
+    np.testing.assert_allclose(m.weight_vector(), one.weight_vector(), rtol=1e-6,
+                               atol=1e-6 * np.abs(one.weight_vector()).max())
+    with pytest.raises(cdmp.InvalidParameterError, match="several demonstrations"):
+        cdmp.fit(demo, align="dtw")
+
+
 def test_hemispheres_are_made_consistent():
     demo = cdmp.app.builtin.demonstration("paper_fig7")
     demos = _noisy_copies(demo, 3, 0.005)

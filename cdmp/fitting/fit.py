@@ -62,6 +62,9 @@ def fit(demo: Demonstration, n_basis: int = 10, method: str = "lstsq", limits: L
                                    envelope=envelope, objective=objective, end_weight=end_weight,
                                    epochs=epochs, lr_position=lr_position, lr_orientation=lr_orientation,
                                    nlp_options=nlp_options, **dmp_params), **multi)
+    if any(k in dmp_params for k in ("align", "max_misalignment")):
+        raise InvalidParameterError("align and max_misalignment apply to several demonstrations; "
+                                    "pass a list: cdmp.fit([demo_1, demo_2, ...], align=...)")
     t0 = time.perf_counter()
     params = _check_request(demo, n_basis, method, objective, dmp_params)
     model = _empty_model(demo, params)
