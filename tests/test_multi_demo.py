@@ -293,21 +293,20 @@ def test_covariance_survives_save_and_load(tmp_path):
     m = cdmp.fit(_noisy_copies(demo, 4, 0.01))
     m.save(tmp_path / "m.json")
     back = cdmp.CompositeDMP.load(tmp_path / "m.json")
-    np.testing.assert_array_equal(back.weight_covariance, m.weight_covariance)
+    scale = np.abs(m.weight_covariance).max()
+    np.testing.assert_allclose(back.weight_covariance, m.weight_covariance, rtol=0, atol=1e-12 * scale)
     cdmp.fit(demo).save(tmp_path / "one.json")
     one = json.loads((tmp_path / "one.json").read_text())
     assert "weight_covariance" not in one                # single fits: the file format is unchanged
     assert cdmp.CompositeDMP.load(tmp_path / "one.json").weight_covariance is None
     d = json.loads((tmp_path / "m.json").read_text())
-    C = np.array(d["weight_covariance"])
-    d["weight_covariance"] = (C - 2 * np.abs(C).max() * np.eye(C.shape[0])).tolist()  # not PSD
-    (tmp_path / "bad.json").write_text(json.dumps(d))
-    with pytest.raises(cdmp.ModelFileError, match="positive semi-definite"):
-        cdmp.CompositeDMP.load(tmp_path / "bad.json")
-    d["weight_covariance"] = [[1.0, 2.0]]
-    (tmp_path / "bad.json").write_text(json.dumps(d))
-    with pytest.raises(cdmp.ModelFileError, match="shape"):
-        cdmp.CompositeDMP.load(tmp_path / "bad.json")
+    F = np.array(d["weight_covariance_factor"])            # stored as a factor of rank n - 1
+    assert F.shape == (60, 3)
+    for bad, fragment in (([[1.0, 2.0]], "shape"), ((F * np.nan).tolist(), "non-finite")):
+        d["weight_covariance_factor"] = bad
+        (tmp_path / "bad.json").write_text(json.dumps(d))
+        with pytest.raises(cdmp.ModelFileError, match=fragment):
+            cdmp.CompositeDMP.load(tmp_path / "bad.json")
 
 
 @needs_data

@@ -50,7 +50,8 @@ class CompositeDMP:
     fit_info : dict (method, seconds, forcing-term RMSE, ...)
     weight_covariance : (D, D) or None; D = 3N (position-only) or 6N. The covariance of the
         per-demonstration weights of a fit to several demonstrations (:mod:`cdmp.fitting.multi`),
-        over :meth:`weight_vector`; None for a model fitted to one demonstration
+        over :meth:`weight_vector`; None for a model fitted to one demonstration. Model files
+        store it as a factor (``weight_covariance_factor``, :func:`cdmp.model.distribution.covariance_factor`)
     """
 
     def __init__(self, params: DMPParams, weights_position: npt.ArrayLike,
@@ -162,39 +163,11 @@ class CompositeDMP:
                             self.mask_position, self.mask_orientation, dict(self.fit_info))
 
     def sample(self, n: int, rng: np.random.Generator | int | None = None) -> list[CompositeDMP]:
-        """``n`` models whose weights are drawn from ``N(weights, weight_covariance)``.
-
-        The draw is ``w = mean + V sqrt(L) z``, ``z ~ N(0, I)``, with ``V L V^T`` the
-        eigendecomposition of the covariance (eigenvalues below rounding clipped to 0): it
-        stays in the span of the demonstrated weight deviations (the covariance has rank at
-        most ``n_demonstrations - 1``). Start, goal, duration and basis are this model's.
-
-        Parameters
-        ----------
-        n : number of models
-        rng : numpy Generator, or a seed (None: fresh entropy)
-
-        Raises
-        ------
-        InvalidParameterError
-            The model has no covariance (it was fitted to one demonstration).
-        """
-        if self.weight_covariance is None:
-            raise InvalidParameterError(
-                "this model was fitted to one demonstration and has no weight covariance; fit it "
-                "to several demonstrations of the skill, cdmp.fit([demo_1, demo_2, ...]), to sample")
-        n = number(n, "n", integer=True, nonneg=True)
-        rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-        lam, V = np.linalg.eigh(self.weight_covariance)
-        lam = np.where(lam > 1e-12 * max(float(lam[-1]), 0.0), lam, 0.0)
-        mean = self.weight_vector()
-        Z = rng.standard_normal((int(n), lam.size))
-        out = []
-        for z in Z:
-            m = self.with_weights(mean + V @ (np.sqrt(lam) * z))
-            m.fit_info["sampled_from_covariance"] = True
-            out.append(m)
-        return out
+        """``n`` models whose weights are drawn from ``N(weights, weight_covariance)``
+        (:func:`cdmp.model.distribution.sample_models`; rng: a numpy Generator or a seed).
+        Raises InvalidParameterError for a model fitted to one demonstration (no covariance)."""
+        from .distribution import sample_models
+        return sample_models(self, n, rng)
 
     # ------------------------------------------------------------------ rollout
     def goal_sequence(self, t: np.ndarray, goal_position: np.ndarray, goal_orientation: np.ndarray | None,
@@ -388,7 +361,8 @@ class CompositeDMP:
              "mask_orientation": None if not self.has_orientation else self.mask_orientation.tolist(),
              "fit_info": jsonable(self.fit_info)}
         if self.weight_covariance is not None:       # optional key: fits to several demonstrations
-            d["weight_covariance"] = self.weight_covariance.tolist()
+            from .distribution import covariance_factor
+            d["weight_covariance_factor"] = covariance_factor(self.weight_covariance).tolist()
         return d
 
     def save(self, path: PathLike) -> None:
@@ -418,9 +392,12 @@ class CompositeDMP:
                     arr("goal_orientation", (4,)) if ori else None,
                     arr("mask_position", (3,)), arr("mask_orientation", (3,)) if ori else None,
                     d.get("fit_info") or {})
-            if d.get("weight_covariance") is not None:
+            F = d.get("weight_covariance_factor")
+            if F is not None:
                 D = 3 * N * (2 if ori else 1)
-                m.weight_covariance = _checked(source, "weight_covariance", d["weight_covariance"], (D, D))
+                F = np.asarray(F, dtype=float)
+                F = _checked(source, "weight_covariance_factor", F, (D, F.shape[1] if F.ndim == 2 else -1))
+                m.weight_covariance = F @ F.T
         except KeyError as e:
             raise ModelFileError(f"{source}: missing field {e}") from e
         except (InvalidParameterError, TypeError, ValueError) as e:
@@ -459,11 +436,6 @@ def _check_model_values(m: CompositeDMP, source: str) -> None:
     c = m.centers
     if not ((c > 0).all() and (c <= 1.0 + 1e-12).all() and (np.diff(c) < 0).all()):
         bad("centers must be phases in (0, 1], strictly decreasing")
-    C = m.weight_covariance
-    if C is not None:
-        scale = max(float(np.abs(C).max()), 1e-300)
-        if np.abs(C - C.T).max() > 1e-9 * scale or np.linalg.eigvalsh(C)[0] < -1e-9 * scale:
-            bad("weight_covariance must be symmetric positive semi-definite")
     masks = [("mask_position", m.mask_position)]
     if m.has_orientation:
         masks.append(("mask_orientation", m.mask_orientation))
