@@ -13,7 +13,7 @@ import pytest
 
 import cdmp
 from cdmp import quaternion as Q
-from cdmp.app import cli
+from cdmp.app import builtin, cli
 from cdmp.fitting.align import align_demonstrations, dtw_path
 from cdmp.fitting.multi import MAX_MISALIGNMENT
 from cdmp.fitting.targets import rmse
@@ -189,7 +189,7 @@ def _noisy_copies(demo, n, scale, seed=0):
 def test_identical_demonstrations_give_the_single_fit_with_any_settings():
     """Settings pass through (DMP parameters, objective): identical demonstrations give the single
     fit's weights and a zero covariance, whatever the settings."""
-    demo = cdmp.app.builtin.demonstration("paper_fig7")
+    demo = builtin.demonstration("paper_fig7")
     for kw in ({}, {"alpha_z": 40.0, "beta_z": 10.0, "objective": "trajectory"}, {"n_basis": 7}):
         one = cdmp.fit(demo, **kw)
         many = cdmp.fit([demo, demo, demo], **kw)
@@ -200,7 +200,7 @@ def test_identical_demonstrations_give_the_single_fit_with_any_settings():
 
 
 def test_single_element_list_is_a_single_fit():
-    demo = cdmp.app.builtin.demonstration("paper_fig7")
+    demo = builtin.demonstration("paper_fig7")
     one, lst = cdmp.fit(demo), cdmp.fit([demo])
     np.testing.assert_array_equal(one.weight_vector(), lst.weight_vector())
     assert lst.weight_covariance is None and "n_demonstrations" not in lst.fit_info
@@ -209,7 +209,7 @@ def test_single_element_list_is_a_single_fit():
 
 
 def test_position_only_demonstrations():
-    demo = cdmp.app.builtin.demonstration("paper_fig4")
+    demo = builtin.demonstration("paper_fig4")
     demos = _noisy_copies(demo, 4, 0.01)
     m = cdmp.fit(demos, align="none")
     assert not m.has_orientation and m.weight_covariance.shape == (30, 30)
@@ -220,7 +220,7 @@ def test_position_only_demonstrations():
 def test_demonstrations_of_different_durations():
     """The nominal duration is the mean; Envelope.from_demonstrations spans the durations' ratios;
     a demonstration of half the pace of another is aligned onto the same phase."""
-    demo = cdmp.app.builtin.demonstration("paper_fig7")
+    demo = builtin.demonstration("paper_fig7")
     slow = cdmp.Demonstration(demo.t * 1.5, demo.position, demo.orientation)
     m = cdmp.fit([demo, slow])
     assert m.tau_d == pytest.approx(1.25 * demo.duration)
@@ -235,7 +235,7 @@ def test_demonstrations_of_different_durations():
 
 
 def test_hemispheres_are_made_consistent():
-    demo = cdmp.app.builtin.demonstration("paper_fig7")
+    demo = builtin.demonstration("paper_fig7")
     demos = _noisy_copies(demo, 3, 0.005)
     flipped = [demos[0], cdmp.Demonstration(demos[1].t, demos[1].position, -demos[1].orientation), demos[2]]
     a, b = cdmp.fit(demos), cdmp.fit(flipped)
@@ -245,7 +245,7 @@ def test_hemispheres_are_made_consistent():
 
 
 def test_mixed_orientation_and_bad_lists_are_refused():
-    demo = cdmp.app.builtin.demonstration("paper_fig7")
+    demo = builtin.demonstration("paper_fig7")
     with pytest.raises(cdmp.IncompatibleDemonstrationsError, match="no orientation"):
         cdmp.fit([demo, cdmp.Demonstration(demo.t, demo.position)])
     with pytest.raises(cdmp.InvalidParameterError, match="empty"):
@@ -272,7 +272,7 @@ def test_demonstrations_of_different_skills_are_refused(openbox9, mix):
 def test_dtw_recovers_a_known_time_warp():
     """A demonstration replayed with a known monotone time warp is aligned back onto the original
     timeline; the DTW path is monotone from (0, 0) to the end."""
-    demo = cdmp.app.builtin.demonstration("paper_fig7")
+    demo = builtin.demonstration("paper_fig7")
     u = (demo.t - demo.t[0]) / demo.duration
     warp = u + 0.15 * np.sin(np.pi * u) * (1 - u)          # slow at first, then fast; w(0)=0, w(1)=1
     p = np.column_stack([np.interp(warp, u, demo.position[:, k]) for k in range(3)])
@@ -288,8 +288,33 @@ def test_dtw_recovers_a_known_time_warp():
     assert (np.diff(path, axis=0) >= 0).all() and (np.diff(path, axis=0).sum(axis=1) >= 1).all()
 
 
+def test_dtw_keeps_the_shape_and_speed_of_differently_paced_demonstrations():
+    """One motion replayed at different paces: DTW averages the shape and the pace (the model's
+    path within a small fraction of the unaligned average's distance from the original, its peak
+    speed close to the demonstrations'); without alignment the average is blurred and slow."""
+    demo = builtin.demonstration("paper_fig7")
+    u = (demo.t - demo.t[0]) / demo.duration
+    demos = []
+    for a in (-0.3, -0.15, 0.1, 0.25, 0.3):
+        w = u + 2 * a * np.sin(np.pi * u) * (1 - u)
+        p = np.column_stack([np.interp(w, u, demo.position[:, k]) for k in range(3)])
+        q = Q.normalize(np.column_stack([np.interp(w, u, demo.orientation[:, k]) for k in range(4)]))
+        demos.append(cdmp.Demonstration(demo.t, p, q))
+    peak = np.mean([np.linalg.norm(d.velocity, axis=1).max() for d in demos])
+    out = {}
+    for al in ("dtw", "none"):
+        tr = cdmp.fit(demos, align=al).rollout(dt=0.002)
+        k = np.linspace(0, len(tr.t) - 1, 300).astype(int)
+        kk = np.linspace(0, demo.n_samples - 1, 300).astype(int)
+        path = dtw_path(tr.position[k], demo.position[kk])
+        shape = rmse(np.linalg.norm(tr.position[k][path[:, 0]] - demo.position[kk][path[:, 1]], axis=1))
+        out[al] = shape, tr.speed.max() / peak
+    assert out["dtw"][0] < 0.25 * out["none"][0], out
+    assert abs(out["dtw"][1] - 1) < abs(out["none"][1] - 1), out
+
+
 def test_covariance_survives_save_and_load(tmp_path):
-    demo = cdmp.app.builtin.demonstration("paper_fig7")
+    demo = builtin.demonstration("paper_fig7")
     m = cdmp.fit(_noisy_copies(demo, 4, 0.01))
     m.save(tmp_path / "m.json")
     back = cdmp.CompositeDMP.load(tmp_path / "m.json")
@@ -334,7 +359,7 @@ def test_envelope_from_demonstrations_feeds_certify_and_the_constrained_fit():
 def test_problem_file_with_several_demonstration_files_through_the_cli(tmp_path, capsys):
     """``[demo] files = [...]`` -> the multi-demonstration fit through ``cdmp fit`` / ``cdmp solve``
     (``[demo] indices`` on RoboTasks9: problems/robotasks_openbox_multi.toml, solved by test_cli)."""
-    demo = cdmp.app.builtin.demonstration("paper_fig7")
+    demo = builtin.demonstration("paper_fig7")
     names = []
     for i, d in enumerate(_noisy_copies(demo, 3, 0.01)):
         d.to_csv(tmp_path / f"d{i}.csv")
@@ -363,7 +388,7 @@ def test_problem_file_with_several_demonstration_files_through_the_cli(tmp_path,
     ('builtin = "paper_fig7"\nindices = [0, 1]', "demo.indices"),
 ])
 def test_bad_multi_demo_tables_name_the_field(tmp_path, capsys, demo_table, field):
-    demo = cdmp.app.builtin.demonstration("paper_fig7")
+    demo = builtin.demonstration("paper_fig7")
     demo.to_csv(tmp_path / "d.csv")
     np.save(tmp_path / "d.npy", np.concatenate([demo.position * 100, demo.orientation], axis=1)[None])
     prob = tmp_path / "p.toml"
