@@ -30,7 +30,10 @@ import sys
 import time
 import warnings
 
-import numpy as np
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):   # one BLAS thread for
+    os.environ.setdefault(_v, "1")                                         # both, before NumPy loads
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
