@@ -34,7 +34,7 @@ from ..errors import CdmpError, ProblemError, one_line
 from ..io import DATA_VARIABLE, MiB, data_dir, read_text
 from ..limits import Envelope, Limits
 from ..model.primitive import CompositeDMP
-from . import builtin
+from . import builtin, multi_demo
 from .schema import MAX_STEPS, ORIENTATION_TASK_FIELDS, QUATERNION_TOLERANCE, SCHEMA, FieldError
 
 try:  # Python >= 3.11
@@ -49,7 +49,7 @@ __all__ = ["Problem", "load_problem", "read_problem_data", "apply_overrides", "p
 #: Problem files larger than this are rejected (they are a few hundred bytes normally).
 MAX_PROBLEM_BYTES = MiB
 #: The sources of ``[demo]``: exactly one is given.
-DEMO_SOURCES = ("file", "builtin", "lasa")
+DEMO_SOURCES = ("file", "files", "builtin", "lasa")
 
 
 def _nearest(key: str, valid: Iterable[str]) -> str:
@@ -97,9 +97,24 @@ class Problem:
         return ProblemError(one_line(f"{self.source}: {field_name}: {message}"))
 
     # ------------------------------------------------------------------ derived objects
+    @property
+    def multi_demo(self) -> bool:
+        """Whether ``[demo]`` names several demonstrations (``indices`` or ``files``)."""
+        return multi_demo.is_multi(self.demo)
+
+    def load_demonstrations(self) -> list[Demonstration]:
+        """Every demonstration of ``[demo]``: those of ``indices`` or ``files``, or the one."""
+        if not self.multi_demo:
+            return [self.load_demonstration()]
+        return multi_demo.read_demonstrations(self, self._read_demonstration)
+
     def load_demonstration(self) -> Demonstration:
-        """The demonstration of ``[demo]`` (errors name the ``demo.*`` field)."""
+        """The demonstration of ``[demo]`` (errors name the ``demo.*`` field); with several
+        (``indices``, ``files``) their mean on the fit's common timeline, whose start, goal and
+        duration are the fitted model's nominal task (:mod:`cdmp.app.multi_demo`)."""
         d = self.demo
+        if self.multi_demo:
+            return multi_demo.mean_demonstration_of(self, self.load_demonstrations())
         key = next((k for k in DEMO_SOURCES if k in d), "file")
         try:
             return self._read_demonstration(d, {} if "window" not in d else {"window": d["window"]})
@@ -141,10 +156,13 @@ class Problem:
         return Limits(**self.limits)
 
     def make_envelope(self) -> Envelope | None:
-        """:class:`cdmp.Envelope` of ``[envelope]``, or None."""
+        """:class:`cdmp.Envelope` of ``[envelope]``, or None.
+
+        ``demonstrated = true``: :meth:`cdmp.Envelope.from_demonstrations` of the demonstrations
+        of ``[demo]``; the other keys given override its fields."""
         if self.envelope is None:
             return None
-        return Envelope(**self.envelope)
+        return Envelope(**multi_demo.envelope_fields(self.envelope, self.load_demonstrations))
 
     def certify_options(self) -> dict:
         """Keyword arguments of :func:`cdmp.certify` from ``[certify]`` (``effort``; none when absent)."""
@@ -262,8 +280,10 @@ def _check_demo(demo: dict | None, base_dir: str, err: _Checker) -> dict:
     srcs = [k for k in DEMO_SOURCES if k in demo]
     if len(srcs) != 1:
         what = "none" if not srcs else " and ".join(f"demo.{s}" for s in srcs)
-        raise err("demo", f"give exactly one of demo.file, demo.builtin, demo.lasa (got {what})")
+        raise err("demo", f"give exactly one of demo.file, demo.files, demo.builtin, demo.lasa (got {what})")
     src = srcs[0]
+    if multi_demo.check_demo_table(demo, src, err, lambda d, f: _check_demo_file(d, base_dir, err, f)):
+        return demo
     if src == "file":
         _check_demo_file(demo, base_dir, err)
         return demo
@@ -277,13 +297,16 @@ def _check_demo(demo: dict | None, base_dir: str, err: _Checker) -> dict:
     return demo
 
 
-def _check_demo_file(demo: dict, base_dir: str, err: _Checker) -> None:
+def _check_demo_file(demo: dict, base_dir: str, err: _Checker, fld: str = "demo.file") -> None:
     path = resolve_path(base_dir, demo["file"])
     if not os.path.isfile(path):
-        raise err("demo.file", f"no such file {path} (paths are relative to the problem file's folder)")
+        raise err(fld, f"no such file {path} (paths are relative to the problem file's folder)")
     ext = os.path.splitext(path)[1].lower()
     if ext not in (".csv", ".npz", ".npy"):
-        raise err("demo.file", f"unsupported file type {ext!r}; use .csv, .npz or .npy")
+        raise err(fld, f"unsupported file type {ext!r}; use .csv, .npz or .npy")
+    if "indices" in demo and ext != ".npy":
+        raise err("demo.indices", f"only for .npy files (several demonstrations in one file), not {ext}; "
+                  "give several files with demo.files")
     if "duration" in demo and ext != ".npy":
         raise err("demo.duration", f"only for .npy files (without a time column); {ext} files "
                   "carry their own time")
@@ -336,6 +359,7 @@ def problem_from_dict(data: dict, source: str = "<problem>", base_dir: str | Non
     demo = _check_demo(out.get("demo"), base_dir, err)
     task = _check_task(out.get("task", {}), err)
     robot = _check_robot(out.get("robot"), base_dir, err)
+    multi_demo.check_fit_and_robot(demo, out.get("fit", {}), robot, err)
     top = out[""]
     name = top.get("name") or (os.path.splitext(os.path.basename(source))[0] if source else "problem")
     return Problem(name=name, source=source, base_dir=base_dir, demo=demo, dmp=out.get("dmp", {}),
