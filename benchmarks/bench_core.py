@@ -37,6 +37,7 @@ import argparse
 import contextlib
 import gc
 import io
+import math
 import os
 import platform
 import statistics
@@ -61,7 +62,7 @@ from cdmp import quaternion as Q  # noqa: E402
 
 __all__ = ["ROBOTASKS", "data_dir", "robotasks_demo", "hand_demo", "lasa_shapes", "lasa_demo",
            "Scenario", "Run", "nominal", "CdmpMethod", "MpCartesianMethod", "MpDMPMethod", "PydmpsMethod",
-           "pos_rmse", "ori_rmse", "dtw_distance", "peak_speed", "machine_info", "median_time", "no_gc", "planner_class"]
+           "min_rotation", "arclength_resample", "pos_rmse", "ori_rmse", "dtw_distance", "peak_speed", "machine_info", "median_time", "no_gc", "planner_class"]
 
 ROBOTASKS = ["openbox", "bottle2shelf", "platestandingtolying", "pouring", "matfolding",
              "obstaclerotate", "pan2stove", "scoop", "wineglass"]
@@ -516,6 +517,30 @@ class PydmpsMethod:
                 lat[i] = clock() - t0
         self.latency_kind = "DMPs_discrete.step"
         return lat
+
+
+# =========================================================================== geometry
+def min_rotation(a, b):
+    """Quaternion of the smallest rotation taking direction ``a`` onto ``b``."""
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    c = np.cross(a, b)
+    s, cth = np.linalg.norm(c), float(a @ b)
+    if s < 1e-12:
+        if cth > 0:
+            return Q.identity()
+        perp = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+        return Q.from_rotation_vector(math.pi * perp / np.linalg.norm(perp))
+    return Q.from_rotation_vector(c / s * math.atan2(s, cth))
+
+
+def arclength_resample(P, m=200):
+    """``P`` resampled at ``m`` points equally spaced in arc length."""
+    d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+    if d[-1] <= 0:
+        return np.repeat(P[:1], m, axis=0)
+    s = np.linspace(0.0, d[-1], m)
+    return np.stack([np.interp(s, d, P[:, i]) for i in range(P.shape[1])], axis=1)
+
 
 
 # =========================================================================== metrics

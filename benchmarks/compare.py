@@ -64,11 +64,13 @@ from bench_core import (  # noqa: E402
     MpDMPMethod,
     PydmpsMethod,
     Scenario,
+    arclength_resample,
     dtw_distance,
     hand_demo,
     lasa_demo,
     lasa_shapes,
     machine_info,
+    min_rotation,
     no_gc,
     nominal,
     ori_rmse,
@@ -121,19 +123,6 @@ def methods_for(kind: str, ns):
 
 
 # =========================================================================== scenarios
-def _min_rotation(a, b):
-    """Quaternion of the smallest rotation taking direction ``a`` onto ``b``."""
-    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
-    c = np.cross(a, b)
-    s, cth = np.linalg.norm(c), float(a @ b)
-    if s < 1e-12:
-        if cth > 0:
-            return Q.identity()
-        perp = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
-        return Q.from_rotation_vector(math.pi * perp / np.linalg.norm(perp))
-    return Q.from_rotation_vector(c / s * math.atan2(s, cth))
-
-
 def goal_offsets(demo, kind):
     """[(position offset (3,), rotation vector (3,))] for the new-goal scenarios."""
     if kind == "pose":
@@ -185,22 +174,14 @@ def generalisation_scenarios(demo, kind):
     return out
 
 
-def _arclength_resample(P, m=200):
-    d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
-    if d[-1] <= 0:
-        return np.repeat(P[:1], m, axis=0)
-    s = np.linspace(0.0, d[-1], m)
-    return np.stack([np.interp(s, d, P[:, i]) for i in range(P.shape[1])], axis=1)
-
-
 def shape_error(run, demo, sc: Scenario, group: str) -> float:
     if group == "new goal":
         p0, g = demo.position[0], demo.position[-1]
         a, b = g - p0, sc.goal_position - sc.start_position
-        R = _min_rotation(a, b)
+        R = min_rotation(a, b)
         s = np.linalg.norm(b) / np.linalg.norm(a)
         ref = sc.start_position + s * Q.rotate(R[None, :], demo.position - p0)
-        return pos_rmse(_arclength_resample(run.position), _arclength_resample(ref))
+        return pos_rmse(arclength_resample(run.position), arclength_resample(ref))
     if group.startswith("time scale"):
         k = sc.time_scale
         keep = run.t <= k * demo.duration + 1e-9
@@ -643,7 +624,7 @@ def new_goals_main(args):
         text.append(NG.table(NG.summarise([r for r in rows if r["N"] == N]), f"N = {N}") + "\n")
     out = "\n".join(text)
     print(out)
-    path = args.out or (None if args.quick else str(ROOT / "benchmarks" / "results" / "new_goals.md"))
+    path = args.out
     if path:
         Path(path).write_text(out)
     return 0
@@ -663,7 +644,7 @@ def main(argv=None):
                     help="only the first K demos of every LASA shape / RoboTasks9 task")
     ap.add_argument("--new-goals", action="store_true",
                     help="only the new-goal table of issue #16 (benchmarks/new_goals.py) on the held-out "
-                         "demonstrations -> benchmarks/results/new_goals.md")
+                         "demonstrations (--out FILE to keep it)")
     args = ap.parse_args(argv)
     if args.new_goals:
         return new_goals_main(args)

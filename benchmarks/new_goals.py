@@ -17,8 +17,8 @@ direction). All runs start at rest from the demonstration's start, at its dt, an
 :func:`split` names the tuning and held-out parts (defaults are tuned on the first only; see
 docs/defaults.md and ``benchmarks/tune_defaults.py``).
 
-Run: ``python benchmarks/compare.py --new-goals`` (tables to the terminal and
-``benchmarks/results/new_goals.md``).
+Run: ``python benchmarks/compare.py --new-goals`` (tables to the terminal; ``--out FILE`` keeps them).
+The tables of the last run are in docs/defaults.md.
 """
 
 from __future__ import annotations
@@ -32,9 +32,11 @@ from bench_core import (
     MpCartesianMethod,
     MpDMPMethod,
     Scenario,
+    arclength_resample,
     hand_demo,
     lasa_demo,
     lasa_shapes,
+    min_rotation,
     nominal,
     peak_speed,
     pos_rmse,
@@ -69,20 +71,6 @@ def split(part: str, demos_per_task: int = 9, lasa_per_shape: int = 1):
     return out
 
 
-def _min_rotation(a, b):
-    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
-    c = np.cross(a, b)
-    s, cth = np.linalg.norm(c), float(a @ b)
-    if s < 1e-12:
-        return Q.identity() if cth > 0 else Q.from_rotation_vector(math.pi * _perp(a))
-    return Q.from_rotation_vector(c / s * math.atan2(s, cth))
-
-
-def _perp(a):
-    p = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
-    return p / np.linalg.norm(p)
-
-
 def goals_for(demo, kind, rng, n):
     """``n`` seeded new goals ``(position, orientation or None)``."""
     out = []
@@ -103,17 +91,9 @@ def goals_for(demo, kind, rng, n):
 def _shape(run_p, demo, g):
     p0 = demo.position[0]
     a, b = demo.position[-1] - p0, g - p0
-    R = _min_rotation(a, b)
+    R = min_rotation(a, b)
     ref = p0 + np.linalg.norm(b) / np.linalg.norm(a) * Q.rotate(R[None, :], demo.position - p0)
-    return pos_rmse(_arclength(run_p), _arclength(ref))
-
-
-def _arclength(P, m=200):
-    d = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
-    if d[-1] <= 0:
-        return np.repeat(P[:1], m, axis=0)
-    s = np.linspace(0.0, d[-1], m)
-    return np.stack([np.interp(s, d, P[:, i]) for i in range(P.shape[1])], axis=1)
+    return pos_rmse(arclength_resample(run_p), arclength_resample(ref))
 
 
 def methods(kind, N, cdmp_configs=None):
