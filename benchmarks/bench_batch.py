@@ -13,7 +13,8 @@ every worker runs a warm-up batch before it is timed; cluster start-up is not ti
 Prints the table and, from the measured serial per-job cost, what a 100-core cluster would do with
 10^5 jobs (assuming linear scaling).
 
-Run from the repository root: ``python benchmarks/bench_batch.py``.
+Run from the repository root: ``python benchmarks/bench_batch.py``; ``--certify`` instead times one
+large certification serially and with ``cdmp.certify(..., client=)`` on 2 workers (same certificate).
 Environment: CDMP_BENCH_REPEATS (default 1: each timing is the best of this many runs).
 """
 
@@ -92,5 +93,31 @@ def main():
           f"({1e5 * cost / 3600:.1f} core-hours)")
 
 
+def certify_main():
+    """One envelope certified serially and over a 2-worker LocalCluster (the same certificate)."""
+    import cdmp
+    from cdmp.app import builtin
+    from distributed import Client, LocalCluster
+    m = cdmp.fit(builtin.demonstration("paper_fig7"), n_basis=20)
+    g = m.goal_position
+    env = cdmp.Envelope(goal_box=(g - 0.03, g + 0.03), goal_rotation=0.3, time_scale=(1.0, 1.5))
+    lim = cdmp.Limits(linear_velocity=0.3, angular_velocity=1.0, linear_acceleration=2.0, angular_acceleration=8.0)
+    kw = dict(dt=0.002, samples=512, search_evals=60)
+    cdmp.certify(m, lim, env, dt=0.002, samples=8, search_evals=4)              # compile / load
+    t0 = time.perf_counter()
+    serial = cdmp.certify(m, lim, env, **kw)
+    ts = time.perf_counter() - t0
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        cdmp.certify(m, lim, env, client=client, dt=0.002, samples=64, search_evals=4)   # workers warm up
+        t0 = time.perf_counter()
+        dist = cdmp.certify(m, lim, env, client=client, **kw)
+        td = time.perf_counter() - t0
+    a, b = serial.to_dict(), dist.to_dict()
+    a.pop("seconds"), b.pop("seconds")
+    print(f"certify: {serial.n_scenarios} rollouts; serial {ts:.2f} s, 2 workers {td:.2f} s ({ts / td:.2f}x); "
+          f"the same certificate: {a == b}; load average {os.getloadavg()[0]:.1f}")
+
+
 if __name__ == "__main__":
-    main()
+    certify_main() if "--certify" in sys.argv[1:] else main()

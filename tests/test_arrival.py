@@ -215,3 +215,39 @@ def test_bad_preset_arguments(kw, match):
     demo = cdmp.Demonstration(t, np.stack([t, t**2, 0 * t], 1))
     with pytest.raises(cdmp.InvalidParameterError, match=match):
         cdmp.fit(demo, **kw)
+
+
+def test_planner_goal_jump_is_smooth(demos):
+    """A goal that jumps by 10 cm and 0.3 rad mid-motion, through the planner without limits: the
+    emitted poses keep a Franka's acceleration and jerk limits at dt = 1 ms with the goal filter;
+    the paper's DMP (re-synced at the jump, so the pose does not jump) steps its acceleration."""
+    demo = demos[("openbox", 0)]
+    dt, n, k_jump = 1e-3, 4000, 1500
+    g2 = demo.position[-1] + [0.1, 0.0, 0.0]
+    q2 = Q.multiply(Q.from_rotation_vector([0.0, 0.3, 0.0]), demo.orientation[-1])
+    jerk = {}
+    for preset in ("cdmp", "paper"):
+        m = cdmp.fit(demo, preset=preset)
+        pl = cdmp.Planner(m, None, dt=dt, filter="none", time_scale=0.5)
+        pl.reset(m.start_position, m.start_orientation)
+        refs = [pl.step(*((m.goal_position, m.goal_orientation) if k < k_jump else (g2, q2))) for k in range(n)]
+        P = np.array([r.position for r in refs])
+        _, a, j, _, al, jw = emitted_derivatives(type("T", (), {"position": P,
+                                                                "orientation": np.array([r.orientation for r in refs])}),
+                                                 dt)
+        jerk[preset] = j.max()
+        if preset == "cdmp":
+            assert a.max() <= FRANKA["a"] and j.max() <= FRANKA["j"], (a.max(), j.max())
+            assert al.max() <= FRANKA["alpha"] and jw.max() <= FRANKA["jerk_w"], (al.max(), jw.max())
+    assert jerk["paper"] > 10 * jerk["cdmp"]
+
+
+def test_problem_file_preset(tmp_path):
+    """``[dmp] preset`` selects the preset; ``[fit] boundary`` overrides it."""
+    from cdmp.app.fit_stage import fit_stage
+    from cdmp.app.problem import builtin_problem
+    for sets, want in ((["dmp.preset=\"paper\""], ("diagonal", False)), ([], ("rotation", True)),
+                       (["dmp.preset=\"paper\"", "fit.boundary=true"], ("diagonal", True))):
+        p = builtin_problem("paper_fig4", sets)
+        model, section = fit_stage(p, p.load_demonstration())
+        assert (model.params.spatial_scaling, model.fit_info["boundary"]) == want, sets

@@ -10,6 +10,7 @@ import sys
 import cloudpickle
 import pytest
 
+import cdmp
 from cdmp.app import batch, cli
 from cdmp.app.problem import problem_from_dict
 from cdmp.app.report import solve
@@ -194,3 +195,22 @@ def test_batch_is_reachable_as_cdmp_batch():
     import cdmp
     from cdmp.app import batch
     assert cdmp.batch is batch and cdmp.batch.run is batch.run
+
+
+def test_distributed_certification_is_the_serial_certificate(client):
+    """Issue #18 item 4: cdmp.certify(..., client=) splits the rollouts over the workers and returns
+    the serial certificate (exact-vertex and searched limits, samples and search rounds)."""
+    from cdmp.app import builtin
+    m = cdmp.fit(builtin.demonstration("paper_fig7"), n_basis=12)
+    g = m.goal_position
+    env = cdmp.Envelope(goal_box=(g - 0.02, g + 0.02), goal_rotation=0.2, time_scale=(1.0, 1.3))
+    lim = cdmp.Limits(linear_velocity=0.3, angular_velocity=1.0, linear_acceleration=2.0)
+    kw = dict(dt=0.005, samples=40, search_evals=24)
+    serial = cdmp.certify(m, lim, env, **kw)
+    dist = cdmp.certify(m, lim, env, client=client, **kw)
+    a, b = serial.to_dict(), dist.to_dict()
+    for d in (a, b):
+        d.pop("seconds")
+    assert a == b
+    assert serial.method["linear_velocity"] == "exact-vertex" and serial.method["angular_velocity"] == "search"
+    assert serial.n_scenarios > 64        # more than one batch: the split really happened

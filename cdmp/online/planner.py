@@ -66,7 +66,7 @@ from .step_functions import (
 __all__ = ["Planner", "Reference", "GOAL_JUMP_TOL"]
 
 #: A goal whose pose differs from the previous goal extrapolated at its velocity by more
-#: than this (m, or quaternion components) is treated as a jump (the DMP state is re-synced).
+#: than this (m, or quaternion components) is a jump: the DMP is re-synced (not with a goal filter).
 GOAL_JUMP_TOL = 1e-10
 
 # The helpers' info vectors are unpacked from one tolist() per call, in their layouts' order.
@@ -146,10 +146,10 @@ class Planner(ObstacleHooks):
     # ------------------------------------------------------------------ set-up
     def _index_layouts(self):
         """Slices and indices of the model's vectors (looked up once, used every step)."""
-        st = self.structure
-        S, G, O, Pz, T, C = st.state, st.goal, st.output, st.pose, st.twist, POST_CONSTANTS
-        self._i_x, self._i_tau = S.index("x"), S.index("tau")
-        self._i_phase = O.index("phase")
+        st, C = self.structure, POST_CONSTANTS
+        S, G, O, Pz, T = st.state, st.goal, st.output, st.pose, st.twist
+        self._i_x, self._i_tau, self._i_phase = S.index("x"), S.index("tau"), O.index("phase")
+        self._jump_tol = np.inf if st.goal_filter else GOAL_JUMP_TOL    # a filtered goal needs no re-sync
         self._o_pos, self._o_vel, self._o_acc = O["position"], O["velocity"], O["acceleration"]
         self._g_pos, self._g_vel = G["position"], G["velocity"]
         self._p_pos, self._t_lin = Pz["position"], T["linear"]
@@ -329,7 +329,7 @@ class Planner(ObstacleHooks):
             meas_q_ref = False
         else:
             meas_q_ref = self._take_measurement(measured_position, measured_orientation)
-        if self._first or self._dirty or jump > GOAL_JUMP_TOL:
+        if self._first or self._dirty or jump > self._jump_tol:
             self._resync(jump)
         self._dmp_step(self._sigma)
         sigma, info = self._scale_and_filter(meas_q_ref)

@@ -32,7 +32,7 @@ def certify(model: CompositeDMP, limits: Limits, envelope: Envelope | None = Non
             *, search_starts: int = 3, search_evals: int = 120, search_dt: float | None = None,
             recheck: int = 8, horizon: float = 1.5,
             goal_motion_duration: float | None = None, vertex_mode: str = "displacement",
-            nominal: dict | None = None, effort: float = 1.0) -> Certificate:
+            nominal: dict | None = None, effort: float = 1.0, client=None) -> Certificate:
     """Certify that the model's generated motion stays within ``limits`` over ``envelope``.
 
     Parameters
@@ -70,6 +70,11 @@ def certify(model: CompositeDMP, limits: Limits, envelope: Envelope | None = Non
         ``ceil(value * effort)`` (``recheck`` at least 1). The certificate's assumptions state
         ``effort`` and the scaled values; ``assumptions["details"][limit]["budget"]`` the rollouts
         each limit used.
+    client : a ``dask.distributed.Client`` (None: serial). The rollouts of every step of the
+        certification (vertices, samples, each round of the search) are split into chunks over its
+        workers; each scenario's rollout does not depend on the others, so the certificate is the
+        serial one (same verdicts, peaks, worst cases, counts). The model is sent once per call;
+        each worker builds its compiled rollout once.
 
     Returns
     -------
@@ -87,6 +92,7 @@ def certify(model: CompositeDMP, limits: Limits, envelope: Envelope | None = Non
                            recheck=recheck, horizon=horizon, goal_motion_duration=goal_motion_duration,
                            vertex_mode=vertex_mode, effort=effort)
     ctx = Context.of(model, limits, envelope, nominal, opts)
+    ctx.client = client
     found = Findings()
     todo = _not_rolled_out(ctx, found)
     if opts.method == "exact-vertex":

@@ -136,6 +136,7 @@ class Context:
     lims: dict = field(default_factory=dict)
     names: list = field(default_factory=list)
     rollers: list = field(default_factory=list)
+    client: object = None        # a dask.distributed Client: rollouts spread over its workers
 
     @classmethod
     def of(cls, model: CompositeDMP, limits: Limits, envelope: Envelope | None, nominal: dict | None,
@@ -185,6 +186,7 @@ class Context:
     def roller(self, names: list, dt: float | None = None) -> Roller:
         """A new :class:`Roller` for limits ``names`` at step ``dt`` (default: the certified dt)."""
         o = self.opts
-        r = Roller(self.model, o.dt if dt is None else dt, o.horizon, o.goal_motion_duration, names, self.nom)
+        r = Roller(self.model, o.dt if dt is None else dt, o.horizon, o.goal_motion_duration, names, self.nom,
+                   client=self.client)
         self.rollers.append(r)
         return r

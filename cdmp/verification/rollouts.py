@@ -24,6 +24,7 @@ from .scenarios import Nominal
 __all__ = ["Roller", "PreparedScenario", "interval_bounds", "BATCH", "CHUNK"]
 
 BATCH = 8            # scenarios per compiled call
+DISTRIBUTE_MIN = 32  # with a Dask client, runs of at least this many scenarios are split over its workers
 CHUNK = 128          # steps per compiled call
 
 
@@ -80,6 +81,20 @@ class PreparedScenario:
     U0: np.ndarray
 
 
+_WORKER_ROLLERS: dict = {}     # per worker process: (model id, args) -> Roller (its compiled probe)
+
+
+def _remote_run(model: CompositeDMP, args: tuple, scenarios: list[dict]):
+    """One chunk of a distributed :meth:`Roller.run`, on a Dask worker."""
+    key = (id(model), args[0], args[1], args[2], args[3])
+    r = _WORKER_ROLLERS.get(key)
+    if r is None:
+        if len(_WORKER_ROLLERS) > 8:
+            _WORKER_ROLLERS.clear()
+        r = _WORKER_ROLLERS[key] = Roller(model, *args)
+    return r.run(scenarios)
+
+
 class Roller:
     """Rolls out many scenarios in compiled batches and reduces them on the fly.
 
@@ -98,8 +113,10 @@ class Roller:
     """
 
     def __init__(self, model: CompositeDMP, dt: float, horizon: float, goal_motion_duration: float | None,
-                 limit_names: Sequence[str], nominal: Nominal) -> None:
+                 limit_names: Sequence[str], nominal: Nominal, client=None) -> None:
         self.model = model
+        self.client, self._remote = client, None
+        self._args = (dt, horizon, goal_motion_duration, tuple(limit_names), nominal)
         self.nom = nominal
         self.st = model.structure
         self.dt = float(dt)
@@ -152,6 +169,8 @@ class Roller:
         SolverError : the compiled rollout failed to evaluate.
         """
         n, nL = len(scenarios), len(self.names)
+        if self.client is not None and n >= DISTRIBUTE_MIN:
+            return self._run_distributed(scenarios)
         sampled = np.full((n, nL), -np.inf)
         bound = np.full((n, nL), -np.inf)
         when = np.zeros((n, nL))
@@ -163,6 +182,21 @@ class Roller:
             self._run_batch([preps[i] for i in idx], idx, sampled, bound, when)
             self.count += len(idx)
         return sampled, bound, when
+
+    def _run_distributed(self, scenarios: list[dict]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`run` with the scenarios split into chunks of whole batches over the Dask client's
+        workers. Every scenario's rollout is independent of the others in its batch, so the rows
+        are the serial ones and the certificate is the serial certificate."""
+        n = len(scenarios)
+        workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        per = max(BATCH, -(-n // (2 * workers) // BATCH) * BATCH)
+        if self._remote is None:     # the model, sent once per Roller (a fresh key: no stale copy)
+            self._remote = self.client.scatter(self.model, broadcast=True, hash=False)
+        futures = [self.client.submit(_remote_run, self._remote, self._args, scenarios[a:a + per], pure=False)
+                   for a in range(0, n, per)]
+        parts = self.client.gather(futures)
+        self.count += n
+        return tuple(np.concatenate([p[i] for p in parts], axis=0) for i in range(3))
 
     # ---- steps of run() ---------------------------------------------------------------------
     def _run_batch(self, preps, idx, sampled, bound, when) -> None:
