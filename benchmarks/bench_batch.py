@@ -95,9 +95,10 @@ def main():
 
 def certify_main():
     """One envelope certified serially and over a 2-worker LocalCluster (the same certificate)."""
+    from distributed import Client, LocalCluster
+
     import cdmp
     from cdmp.app import builtin
-    from distributed import Client, LocalCluster
     m = cdmp.fit(builtin.demonstration("paper_fig7"), n_basis=20)
     g = m.goal_position
     env = cdmp.Envelope(goal_box=(g - 0.03, g + 0.03), goal_rotation=0.3, time_scale=(1.0, 1.5))
