@@ -11,6 +11,7 @@ the arm at rest before the first sample, at dt = 1 ms: what a position-controlle
 """
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -231,10 +232,9 @@ def test_planner_goal_jump_is_smooth(demos):
         pl = cdmp.Planner(m, None, dt=dt, filter="none", time_scale=0.5)
         pl.reset(m.start_position, m.start_orientation)
         refs = [pl.step(*((m.goal_position, m.goal_orientation) if k < k_jump else (g2, q2))) for k in range(n)]
-        P = np.array([r.position for r in refs])
-        _, a, j, _, al, jw = emitted_derivatives(type("T", (), {"position": P,
-                                                                "orientation": np.array([r.orientation for r in refs])}),
-                                                 dt)
+        run = SimpleNamespace(position=np.array([r.position for r in refs]),
+                              orientation=np.array([r.orientation for r in refs]))
+        _, a, j, _, al, jw = emitted_derivatives(run, dt)
         jerk[preset] = j.max()
         if preset == "cdmp":
             assert a.max() <= FRANKA["a"] and j.max() <= FRANKA["j"], (a.max(), j.max())
