@@ -26,9 +26,11 @@ DEMO_DURATION = 5.0
 
 @pytest.fixture(scope="module")
 def models():
-    return {name: cdmp.fit(cdmp.Demonstration.from_robotasks(robotasks_path(name), index=0,
-                                                             duration=DEMO_DURATION), n_basis=N_BASIS)
-            for name in TASKS}
+    demo = lambda name: cdmp.Demonstration.from_robotasks(robotasks_path(name), index=0,  # noqa: E731
+                                                          duration=DEMO_DURATION)
+    out = {name: cdmp.fit(demo(name), n_basis=N_BASIS) for name in TASKS}
+    out["pouring_paper"] = cdmp.fit(demo("pouring"), n_basis=N_BASIS, preset="paper")
+    return out
 
 
 
@@ -103,8 +105,9 @@ def _states_along_a_motion(m, dt=0.002, n=600, every=100):
 
 def test_rescaled_twist_is_the_models_output_at_a_scaled_tau(models):
     """The planner's closed form of the twist at a new time scaling (affine in 1/τ) equals the
-    model's own ``output`` evaluated with τ multiplied by sigma, for several sigma."""
-    m = models["pouring"]
+    model's own ``output`` evaluated with τ multiplied by sigma, for several sigma (without a goal
+    filter: with one, the filter's catching-up is scaled too, see ``_twist_parts``)."""
+    m = models["pouring_paper"]
     st = m.structure
     S, O = st.state, st.output
     out = m.compiled("output")
@@ -129,10 +132,11 @@ def test_rescaled_twist_is_the_models_output_at_a_scaled_tau(models):
 @pytest.mark.parametrize("adapt", [True, False])
 def test_tau_decay_is_the_models_rk4_step(models, adapt):
     """τ after one step of the model's ``step`` is affine in the τ it starts from, with slope
-    ``rk4_decay(gamma dt)`` (the planner's nominal-τ update under a time scaling sigma)."""
-    m = models["openbox"] if adapt else cdmp.fit(
+    ``rk4_decay(gamma dt)`` (the planner's nominal-τ update under a time scaling sigma). Without a
+    goal filter: its rate follows τ, which bends this by ~1e-9 relative for a moving goal."""
+    m = models["pouring_paper"] if adapt else cdmp.fit(
         cdmp.Demonstration.from_robotasks(robotasks_path("openbox"), index=0, duration=DEMO_DURATION),
-        n_basis=N_BASIS, tau_adaptation=False)
+        n_basis=N_BASIS, tau_adaptation=False, preset="paper")
     dt = 0.002
     i_tau = m.structure.state.index("tau")
     step = m.compiled("step")

@@ -215,14 +215,14 @@ class _Equations:
 
     def goal_filter_deriv(self, s, u) -> dict:
         """Time derivatives of the goal filter's states: a critically damped third-order filter
-        (poles at ``-a_g/(kappa tau_d)``) of the goal, with its stated velocity fed forward, so a goal moving
+        (poles at ``-a_g/tau``) of the goal, with its stated velocity fed forward, so a goal moving
         at constant velocity is followed without lag and only the third derivative of ``g_f``
         steps when the goal jumps, starts or stops. Orientation: the same in the tangent space,
         with the error ``2 log(q_g * conj(q_f))``."""
         S, U = self.unpack_s(s), self.unpack_u(u)
-        # the nominal time constant, not the state's tau: the filter is time-invariant and tau's
-        # own step stays affine in tau (the planner's time scaling relies on it)
-        w = self.p["goal_filter"] / (self.p["kappa"] * self.p["tau_d"])
+        # the DMP's own time constant: slowing the DMP (the planner's temporal mode raises tau)
+        # slows its goal filter with it, so the filtered goal cannot outrun a slowed motion
+        w = self.p["goal_filter"] / S["tau"]
         w2, w3 = w * w, w * w * w
         # errors clipped to a radius (position: the demonstrated displacement, at least 0.1 m; angle:
         # pi) and their velocities to w times it: a goal outlier or a far jump moves g_f at a bounded

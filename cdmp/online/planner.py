@@ -52,6 +52,7 @@ from ..model.compiled import compile_function
 from ..model.primitive import CompositeDMP
 from ..validate import UNIT_TOL, choice, number, unit_quaternion, vector
 from .filter import NO_BOUND
+from .goal_filter import restart_goal_filter
 from .planner_obstacles import ObstacleHooks
 from .reference import Reference
 from .step_functions import (
@@ -65,8 +66,7 @@ from .step_functions import (
 
 __all__ = ["Planner", "Reference", "GOAL_JUMP_TOL"]
 
-#: A goal whose pose differs from the previous goal extrapolated at its velocity by more
-#: than this (m, or quaternion components) is a jump: the DMP is re-synced (not with a goal filter).
+#: A goal differing from the previous one extrapolated by more than this (m, quaternion) is a jump.
 GOAL_JUMP_TOL = 1e-10
 
 # The helpers' info vectors are unpacked from one tolist() per call, in their layouts' order.
@@ -75,12 +75,10 @@ assert tuple(POST_INFO) == ("sigma_new", "sigma_ps", "lag", "angular_lag", "trac
                             "feasible", "finite")
 _SIG_NEW, _ACTIVE, _FINITE = POST_INFO.index("sigma_new"), POST_INFO.index("active"), POST_INFO.index("finite")
 
-
 #: Largest time scaling ``sigma`` (τ raised by at most this factor) of ``filter="temporal"``.
 SIGMA_MAX = 100.0
 #: RK4's stability limit on the negative real axis (``|h lambda|``), with a small margin.
 RK4_STABLE = 2.7
-
 
 class Planner(ObstacleHooks):
     """Online planner: a compiled 1 kHz DMP step with a velocity-limit safety filter.
@@ -370,6 +368,8 @@ class Planner(ObstacleHooks):
             self._have_goal = True
             if trusted == 0.0:
                 self.goal_velocity_distrusted += 1
+                if self._k == 1 and self.structure.goal_filter:   # the filter started from it
+                    restart_goal_filter(self)
         self._u_chk[:] = self._u_chk_next
         self._k_in[1] = 0.0
         return held, jump

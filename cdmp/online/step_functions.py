@@ -151,13 +151,17 @@ def _rescale(v, w, fixed_v, fixed_w, mu):
 
 
 def _twist_parts(st: Structure, y, u):
-    """``(v, w, v_fixed, w_fixed)``: the twist in ``y`` and its parts that τ does not scale (from
-    the goal the DMP moves toward, which the outputs carry: the goal filter's, else ``u``'s)."""
-    Y = st.output.split(y)
+    """``(v, w, v_fixed, w_fixed)``: the twist in ``y`` and its parts that τ does not scale: the goal
+    input's velocities. Exact without a goal filter. With one, the filtered goal's velocity is
+    ``gd_f`` (the outputs carry it as ``goal_velocity``), and ``gd_f - g'`` (nonzero while the filter
+    settles) is treated here as part of the scaled term, an approximation of the twist at the new
+    time scale (the planner tests pass with it; the exact variant was not measured). The bounds do
+    not depend on it (the exact projection follows)."""
+    Y, U = st.output.split(y), st.goal.split(u)
     if not st.orientation:
-        return Y["velocity"], None, Y["goal_velocity"], None
-    E = Q.multiply(Y["orientation"], Q.conjugate(Y["goal_orientation"]))    # q = E * q_g
-    return Y["velocity"], Y["angular_velocity"], Y["goal_velocity"], Q.rotate(E, Y["goal_angular_velocity"])
+        return Y["velocity"], None, U["velocity"], None
+    E = Q.multiply(Y["orientation"], Q.conjugate(U["orientation"]))    # q = E * q_g
+    return Y["velocity"], Y["angular_velocity"], U["velocity"], Q.rotate(E, U["angular_velocity"])
 
 
 class _Part:
