@@ -35,6 +35,7 @@ from .builtin import DEFAULT_PROBLEM, PROBLEMS, problem_dict
 from .certify_stage import certify_stage
 from .cli_output import Output, cert_lines, fmt, plan_lines, safe_name, verdicts
 from .fit_stage import fit_stage
+from .obstacle_tables import check_obstacle_task
 from .plan_stage import plan_stage
 from .plot import save_report_figures
 from .problem import (
@@ -94,6 +95,8 @@ def _strict(args, plan=None, cert=None):
     why = []
     if plan is not None and plan["limit_violations"]:
         why.append(f"the plan breaks a limit at {plan['limit_violations']} sample(s)")
+    if plan is not None and plan.get("obstacle_violations"):
+        why.append(f"the plan enters an obstacle at {plan['obstacle_violations']} sample(s)")
     if plan is not None and not plan["goal_reached"]:
         why.append("the plan does not reach the goal (1 mm / 1e-3 rad)")
     if cert is not None and not cert["holds"]:
@@ -183,12 +186,14 @@ def cmd_certify(args: argparse.Namespace, out: Output) -> None:
 def cmd_plot(args: argparse.Namespace, out: Output) -> None:
     traj = Trajectory.from_csv(args.trajectory)
     limits, demo, title = None, None, os.path.splitext(os.path.basename(args.trajectory))[0]
+    obstacles = None
     if args.problem:
         problem = load_problem(args.problem)
         limits, demo, title = problem.make_limits(), problem.load_demonstration(), problem.name
+        obstacles = problem.make_obstacles()
     out_dir = args.out or "figures"
     out.progress(f"drawing figures into {out_dir}")
-    names = save_report_figures(traj, demo, limits, out_dir, title=title)
+    names = save_report_figures(traj, demo, limits, out_dir, title=title, obstacles=obstacles)
     out.result({"figures": [os.path.join(out_dir, n) for n in names]},
                [f"wrote {os.path.join(out_dir, n)}" for n in names])
 
@@ -205,9 +210,16 @@ def cmd_check(args: argparse.Namespace, out: Output) -> None:
     problem.make_envelope()
     summary = demo_summary(demo)
     warns = unit_warnings(demo, limits)
-    out.result({"problem": problem.to_dict(), "demo": summary, "warnings": warns},
-               [f"{problem.source}: {'ok' if not warns else f'read, with {len(warns)} warning(s)'} ({demo!r})",
-                *summary_lines(summary)])
+    if problem.obstacles:
+        summary["obstacles"], more = check_obstacle_task(problem, demo)
+        warns += more
+    lines = [f"{problem.source}: {'ok' if not warns else f'read, with {len(warns)} warning(s)'} ({demo!r})",
+             *summary_lines(summary)]
+    if problem.obstacles:
+        o = summary["obstacles"]
+        lines.append(f"  obstacles {o['count']} ({', '.join(o['shapes'])}); clearance of the start "
+                     f"{fmt(o['start_clearance'], 'mm', 1e3)}, of the final goal {fmt(o['goal_clearance'], 'mm', 1e3)}")
+    out.result({"problem": problem.to_dict(), "demo": summary, "warnings": warns}, lines)
     for w in warns:
         warnings.warn(w, CdmpWarning, stacklevel=2)
     if warns and getattr(args, "strict", False):

@@ -10,7 +10,7 @@ import time
 
 from ..io import jsonable
 
-__all__ = ["Output", "safe_name", "fmt", "plan_lines", "verdicts", "cert_lines"]
+__all__ = ["Output", "safe_name", "fmt", "plan_lines", "obstacle_line", "verdicts", "cert_lines"]
 
 
 class Output:
@@ -45,9 +45,21 @@ def fmt(v, unit="", scale=1.0, digits=3):
     return f"{v * scale:.{digits}g}{(' ' + unit) if unit else ''}"
 
 
+def obstacle_line(plan):
+    """The plan's ``[[obstacles]]`` line (None without obstacles)."""
+    if not plan.get("obstacles"):
+        return None
+    how = "kept out by the filter" if plan.get("obstacles_enforced") else "NOT enforced (measured only)"
+    blocked = plan.get("blocked_steps")
+    return (f"           {plan['obstacles']} obstacle(s), {how}: min clearance "
+            f"{fmt(plan['min_obstacle_distance'], 'mm', 1e3)}, {plan['obstacle_violations']} pose(s) inside"
+            + ("" if blocked is None else f", {blocked} blocked step(s)"))
+
+
 def plan_lines(plan):
     eo = plan.get("final_orientation_error")
     ws = plan.get("max_angular_speed")
+    obst = obstacle_line(plan)
     return [
         f"  plan     {plan['method']}: final error {fmt(plan['final_position_error'], 'mm', 1e3)}"
         + ("" if eo is None else f" / {fmt(eo, 'rad')}")
@@ -55,7 +67,7 @@ def plan_lines(plan):
         f"           max |v| {fmt(plan['max_linear_speed'], 'm/s')}"
         + ("" if ws is None else f", max |w| {fmt(ws, 'rad/s')}")
         + f", {plan['limit_violations']} limit violation(s)",
-    ]
+    ] + ([] if obst is None else [obst])
 
 
 def verdicts(cert):

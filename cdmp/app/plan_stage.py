@@ -17,23 +17,37 @@ from __future__ import annotations
 
 import functools
 import time
+import warnings
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import CdmpWarning
 from ..limits import Limits
 from ..model.primitive import CompositeDMP
 from ..model.trajectory import Trajectory
 from ..online.planner import Planner
 from .metrics import trajectory_metrics
+from .obstacle_tables import obstacle_metrics
 from .problem import Problem, no_progress
 
 __all__ = ["plan_stage", "planner_planner", "rollout_planner", "planner_method", "goal_schedule",
-           "PlannerFunction"]
+           "PlannerFunction", "PlannedTrajectory"]
 
 #: ``planner(model, problem, limits) -> Trajectory``.
 PlannerFunction = Callable[..., Trajectory]
 
+
+@dataclass
+class PlannedTrajectory(Trajectory):
+    """A :class:`cdmp.Trajectory` of the planner's references, with what the planner reported per
+    step: ``blocked`` and ``feasible`` (T,) bools, and whether the ``[[obstacles]]`` were given to
+    its filter (``obstacles_enforced``)."""
+
+    blocked: np.ndarray | None = None
+    feasible: np.ndarray | None = None
+    obstacles_enforced: bool = False
 
 
 def rollout_planner(model: CompositeDMP, problem: Problem, limits: Limits) -> Trajectory:
@@ -72,7 +86,7 @@ def _step_through(planner, model: CompositeDMP, U: np.ndarray) -> dict[str, np.n
     ori = model.has_orientation
     n = U.shape[1]
     out = {"position": np.empty((n, 3)), "velocity": np.empty((n, 3)), "tau": np.empty(n),
-           "phase": np.empty(n)}
+           "phase": np.empty(n), "blocked": np.zeros(n, bool), "feasible": np.ones(n, bool)}
     if ori:
         out["orientation"], out["angular_velocity"] = np.empty((n, 4)), np.empty((n, 3))
     for k in range(n):
@@ -85,6 +99,7 @@ def _step_through(planner, model: CompositeDMP, U: np.ndarray) -> dict[str, np.n
             ref = planner.step(u["position"], None, goal_velocity=u["velocity"])
         out["position"][k], out["velocity"][k] = ref.position, ref.velocity
         out["tau"][k], out["phase"][k] = ref.tau, ref.phase
+        out["blocked"][k], out["feasible"][k] = getattr(ref, "blocked", False), getattr(ref, "feasible", True)
     return out
 
 
@@ -97,24 +112,34 @@ def planner_planner(model: CompositeDMP, problem: Problem, limits: Limits, *,
     the references; accelerations are finite differences of the reference velocities.
 
     ``planner_class`` is anything with the :class:`cdmp.Planner` API of DESIGN §3
-    (``planner_class(model, limits=, dt=, filter=, time_scale=)``, ``reset``, ``step``).
+    (``planner_class(model, limits=, dt=, filter=, time_scale=)``, ``reset``, ``step``; with
+    ``[[obstacles]]`` also ``obstacles=``). The obstacles are given to the planner unless
+    ``task.filter`` is ``"none"`` (then they are only measured, with a :class:`cdmp.CdmpWarning`).
     """
     kw = problem.rollout_kwargs(model)
     ori = model.has_orientation
     dt = kw.get("dt", 0.001)
     t, U = goal_schedule(model, kw)
-    planner = planner_class(model, limits=limits, dt=dt, filter=problem.task.get("filter", "qp"),
-                            time_scale=kw.get("time_scale", 1.0))
+    filt = problem.task.get("filter", "qp")
+    extra = {}
+    if problem.obstacles and filt != "none":
+        extra["obstacles"] = problem.make_obstacles()
+    elif problem.obstacles:
+        warnings.warn(f"{problem.source}: task.filter = 'none': the [[obstacles]] are measured but not "
+                      "avoided; use filter 'qp' or 'temporal' to keep out of them", CdmpWarning, stacklevel=2)
+    planner = planner_class(model, limits=limits, dt=dt, filter=filt, time_scale=kw.get("time_scale", 1.0),
+                            **extra)
     planner.reset(kw.get("start_position", model.start_position),
                   kw.get("start_orientation", model.start_orientation) if ori else None)
     r = _step_through(planner, model, U)
     G = model.structure.goal
-    return Trajectory(t=t, position=r["position"], velocity=r["velocity"],
+    return PlannedTrajectory(t=t, position=r["position"], velocity=r["velocity"],
                       acceleration=np.gradient(r["velocity"], dt, axis=0),
                       orientation=r.get("orientation"), angular_velocity=r.get("angular_velocity"),
                       angular_acceleration=np.gradient(r["angular_velocity"], dt, axis=0) if ori else None,
                       tau=r["tau"], phase=r["phase"], goal_position=U[G["position"]].T.copy(),
-                      goal_orientation=U[G["orientation"]].T.copy() if ori else None)
+                      goal_orientation=U[G["orientation"]].T.copy() if ori else None,
+                      blocked=r["blocked"], feasible=r["feasible"], obstacles_enforced=bool(extra))
 
 
 planner_planner.method = "planner"
@@ -141,7 +166,9 @@ def plan_stage(model: CompositeDMP, problem: Problem, limits: Limits, planner: P
     -------
     trajectory : cdmp.Trajectory
     section : dict of :func:`cdmp.app.metrics.trajectory_metrics` plus ``method``, ``seconds``
-        and ``filter``.
+        and ``filter``, and the obstacle entries of :func:`cdmp.app.obstacle_tables.obstacle_metrics`
+        (``min_obstacle_distance``, ``obstacle_violations``, ``blocked_steps``, ...: measured on the
+        emitted positions with the report's own geometry).
     """
     planner = planner or planner_planner
     method = planner_method(planner)
@@ -151,6 +178,9 @@ def plan_stage(model: CompositeDMP, problem: Problem, limits: Limits, planner: P
     traj = planner(model, problem, limits)
     seconds = time.perf_counter() - t0
     section = {"method": method, **trajectory_metrics(traj, limits), "seconds": seconds}
+    section.update(obstacle_metrics(problem.make_obstacles(), traj.t - traj.t[0], traj.position,
+                                    getattr(traj, "blocked", None), getattr(traj, "feasible", None),
+                                    getattr(traj, "obstacles_enforced", False)))
     if method == "rollout":
         section["filter"] = "none (open-loop rollout; the safety filter is not applied)"
     else:
@@ -158,5 +188,6 @@ def plan_stage(model: CompositeDMP, problem: Problem, limits: Limits, planner: P
     eo = section["final_orientation_error"]
     progress(f"planned in {seconds:.2f} s: final error {section['final_position_error'] * 1e3:.3g} mm"
              + ("" if eo is None else f" / {eo:.3g} rad")
-             + f", {section['limit_violations']} limit violation(s)")
+             + f", {section['limit_violations']} limit violation(s)"
+             + ("" if not problem.obstacles else f", {section['obstacle_violations']} pose(s) inside an obstacle"))
     return traj, section

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import io
 import os
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -87,8 +88,9 @@ def _goal_velocity(traj):
 
 
 def plot_path(traj: Trajectory, demo: Demonstration | None = None, ax: Axes | None = None,
-              title: str = "3-D path", label: str = "plan") -> Figure:
-    """3-D path of the plan (and the demonstration), with the goal's path and the end points."""
+              title: str = "3-D path", label: str = "plan", obstacles: Sequence | None = None) -> Figure:
+    """3-D path of the plan (and the demonstration), with the goal's path and the end points; with
+    ``obstacles`` (cdmp shapes) also the shapes (:mod:`cdmp.app.plot_obstacles`), at equal aspect."""
     if ax is None:
         fig, (ax,) = new_figure(1, figsize=(6.4, 5.6), projection="3d")
     fig = ax.figure
@@ -107,11 +109,17 @@ def plot_path(traj: Trajectory, demo: Demonstration | None = None, ax: Axes | No
                depthshade=False)
     if moved:
         ax.scatter(*g[-1], color="tab:red", marker="*", s=90, label="final goal", depthshade=False)
+    handles = []
+    if obstacles:
+        from .plot_obstacles import draw_obstacles, scene_bounds, set_view
+        lo, hi = scene_bounds([p, g, None if demo is None else d], obstacles, float(traj.t[-1] - traj.t[0]))
+        handles = draw_obstacles(ax, obstacles, lo, hi, float(traj.t[-1] - traj.t[0]))
+        set_view(ax, lo, hi)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
     ax.set_title(title)
-    ax.legend(loc="upper left", fontsize="small")
+    ax.legend(handles=ax.get_legend_handles_labels()[0] + handles, loc="upper left", fontsize="small")
     return fig
 
 
@@ -279,12 +287,13 @@ def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = 110) -> str | o
 
 
 def save_report_figures(traj: Trajectory, demo: Demonstration | None, limits: Limits | None,
-                        out_dir: str | os.PathLike, title: str = "") -> list[str]:
-    """Draw the standard figures of a solved problem into ``out_dir``; returns their file names."""
+                        out_dir: str | os.PathLike, title: str = "", obstacles: Sequence | None = None) -> list[str]:
+    """Draw the standard figures of a solved problem into ``out_dir``; returns their file names.
+    With ``obstacles`` the path figure draws them and ``clearance.png`` shows the clearance to each."""
     os.makedirs(out_dir, exist_ok=True)
     pre = f"{title}: " if title else ""
     figs = {
-        "path.png": plot_path(traj, demo, title=f"{pre}3-D path"),
+        "path.png": plot_path(traj, demo, title=f"{pre}3-D path", obstacles=obstacles),
         "position.png": plot_positions(traj, demo, title=f"{pre}position and goal"),
     }
     ori = traj.orientation is not None
@@ -298,6 +307,10 @@ def save_report_figures(traj: Trajectory, demo: Demonstration | None, limits: Li
         plot_orientation_error(traj, ax=axs[4])
         figs["orientation.png"] = fig
     figs["tau.png"] = plot_tau(traj, title=f"{pre}temporal scaling and phase")
+    if obstacles:
+        from .plot_obstacles import plot_clearance
+        figs["clearance.png"] = plot_clearance(traj, obstacles, getattr(traj, "blocked", None),
+                                               title=f"{pre}clearance to the obstacles")
     names = []
     for name, fig in figs.items():
         save_figure(fig, os.path.join(out_dir, name))

@@ -35,6 +35,7 @@ from ..io import DATA_VARIABLE, MiB, data_dir, read_text
 from ..limits import Envelope, Limits
 from ..model.primitive import CompositeDMP
 from . import builtin
+from .obstacle_tables import check_obstacles, make_shapes, obstacles_override
 from .schema import MAX_STEPS, ORIENTATION_TASK_FIELDS, QUATERNION_TOLERANCE, SCHEMA, FieldError
 
 try:  # Python >= 3.11
@@ -90,6 +91,8 @@ class Problem:
     robot: dict | None = None
     description: str = ""
     certify: dict = field(default_factory=dict)
+    #: ``[[obstacles]]`` tables as validated (:mod:`cdmp.app.obstacle_tables`), in file order
+    obstacles: list = field(default_factory=list)
 
     # ------------------------------------------------------------------ errors
     def error(self, field_name: str, message: str) -> ProblemError:
@@ -146,6 +149,10 @@ class Problem:
             return None
         return Envelope(**self.envelope)
 
+    def make_obstacles(self) -> list:
+        """The shapes of ``[[obstacles]]`` (:class:`cdmp.Sphere`, ``Capsule``, ``Box``, ``HalfSpace``; [] if none)."""
+        return make_shapes(self.obstacles)
+
     def certify_options(self) -> dict:
         """Keyword arguments of :func:`cdmp.certify` from ``[certify]`` (``effort``; none when absent)."""
         return dict(self.certify)
@@ -193,6 +200,8 @@ class Problem:
                 out[k] = plain(v)
         if self.certify:
             out["certify"] = plain(self.certify)
+        if self.obstacles:
+            out["obstacles"] = [plain(t) for t in self.obstacles]
         return out
 
 
@@ -331,6 +340,10 @@ def problem_from_dict(data: dict, source: str = "<problem>", base_dir: str | Non
     ProblemError naming the field.
     """
     err = _Checker(source)
+    obstacles: list = []
+    if isinstance(data, dict) and "obstacles" in data:    # [[obstacles]]: an array of tables
+        data = dict(data)
+        obstacles = check_obstacles(data.pop("obstacles"), source)
     out = _validate_fields(data, err)
     base_dir = os.path.abspath(base_dir or os.getcwd())
     demo = _check_demo(out.get("demo"), base_dir, err)
@@ -341,7 +354,7 @@ def problem_from_dict(data: dict, source: str = "<problem>", base_dir: str | Non
     return Problem(name=name, source=source, base_dir=base_dir, demo=demo, dmp=out.get("dmp", {}),
                    fit=out.get("fit", {}), limits=out.get("limits", {}), task=task,
                    envelope=out.get("envelope"), robot=robot, description=top.get("description", ""),
-                   certify=out.get("certify", {}))
+                   certify=out.get("certify", {}), obstacles=obstacles)
 
 
 # =========================================================================== reading
@@ -402,25 +415,35 @@ def apply_overrides(data: dict, overrides: Sequence[str] | None, source: str = "
     """Set ``SECTION.KEY = VALUE`` overrides (strings; VALUE in TOML syntax) on a problem table.
 
     ``"task.dt=0.005"``, ``"fit.method=\"gd\""`` (or unquoted ``fit.method=gd``),
-    ``"task.goal_position=[0.5, 0, 0.2]"``. Returns a new dict; validation happens later.
+    ``"task.goal_position=[0.5, 0, 0.2]"``. The ``[[obstacles]]`` list is replaced as a whole:
+    ``'obstacles=[{shape = "sphere", center = [0.4, 0, 0.3], radius = 0.03}]'`` (``obstacles=[]``:
+    none); one key of one table cannot be set. Returns a new dict; validation happens later.
     """
     data = copy.deepcopy(data)
     for item in overrides or ():
         if "=" not in item:
             raise ProblemError(f"--set {item!r}: expected SECTION.KEY=VALUE, e.g. task.dt=0.005")
         key, value = (s.strip() for s in item.split("=", 1))
+        if key.split(".")[0].split("[")[0] == "obstacles":      # the whole [[obstacles]] list
+            data["obstacles"] = obstacles_override(item, key, _override_value(value))
+            continue
         parts = key.split(".")
         if len(parts) != 2 or not all(parts):
             raise ProblemError(f"--set {item!r}: the key must be SECTION.KEY, e.g. task.dt")
-        try:
-            v = parse_toml(f"v = {value}", f"--set {key}")["v"]
-        except TomlSyntaxError:
-            v = value  # a bare word: a string (too deep or unreadable values still raise)
+        v = _override_value(value, key)
         sec = data.setdefault(parts[0], {})
         if not isinstance(sec, dict):
             raise ProblemError(f"{source}: {parts[0]}: is not a section")
         sec[parts[1]] = v
     return data
+
+
+def _override_value(value: str, key: str = "obstacles"):
+    """An override's VALUE parsed as TOML; a bare word is a string (too deep or unreadable values raise)."""
+    try:
+        return parse_toml(f"v = {value}", f"--set {key}")["v"]
+    except TomlSyntaxError:
+        return value
 
 
 def load_problem(path: str | os.PathLike, overrides: Sequence[str] | None = None) -> Problem:

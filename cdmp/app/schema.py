@@ -38,7 +38,7 @@ from ..verification.context import MAX_EFFORT
 
 __all__ = ["SCHEMA", "FieldError", "Validator", "num", "integer", "boolean", "string", "one_of", "vec3",
            "quaternion", "box", "time_scale_range", "ORIENTATION_TASK_FIELDS", "MAX_STEPS",
-           "QUATERNION_TOLERANCE"]
+           "QUATERNION_TOLERANCE", "OBSTACLE_SCHEMA", "OBSTACLE_REQUIRED", "OBSTACLE_COMMON", "MAX_OBSTACLES"]
 
 #: Quaternions in a problem file whose norm is within this of 1 are normalised; others are an error.
 QUATERNION_TOLERANCE = 1e-2
@@ -162,3 +162,22 @@ SCHEMA: dict[str, dict[str, Validator]] = {
     "robot": {"name": robot_name, "urdf": string, "frame": string, "place": one_of(ROBOT_PLACEMENTS),
               "tool_orientation": one_of(TOOL_ORIENTATIONS)},
 }
+
+
+# =========================================================================== [[obstacles]] (issue #17)
+# An array of tables, one per shape: not a section of SCHEMA (cdmp.app.obstacle_tables validates it).
+#: ``[[obstacles]]`` keys every shape takes (``velocity`` m/s, constant; ``margin`` m, >= 0).
+OBSTACLE_COMMON: dict[str, Validator] = {"velocity": vec3, "margin": num(nonneg=True, unit="m")}
+#: ``shape`` -> key -> validator of one ``[[obstacles]]`` table (besides ``shape`` itself); the keys
+#: are the arguments of ``cdmp.Sphere``, ``Capsule``, ``Box``, ``HalfSpace``.
+OBSTACLE_SCHEMA: dict[str, dict[str, Validator]] = {
+    "sphere": {"center": vec3, "radius": num(positive=True, unit="m"), **OBSTACLE_COMMON},
+    "capsule": {"a": vec3, "b": vec3, "radius": num(positive=True, unit="m"), **OBSTACLE_COMMON},
+    "box": {"lower": vec3, "upper": vec3, "keep": one_of(("out", "in")), **OBSTACLE_COMMON},
+    "halfspace": {"normal": vec3, "offset": num(unit="m"), **OBSTACLE_COMMON},
+}
+#: The keys a table of each shape must give.
+OBSTACLE_REQUIRED: dict[str, tuple[str, ...]] = {"sphere": ("center", "radius"), "capsule": ("a", "b", "radius"),
+                                                 "box": ("lower", "upper"), "halfspace": ("normal", "offset")}
+#: Most ``[[obstacles]]`` tables a problem may have (each adds rows to the per-step QP).
+MAX_OBSTACLES = 64
