@@ -24,6 +24,7 @@ EXPECTED = {
     "paper_fig6.py": ["paper_fig6_orientation.png", "paper_fig6_angular_velocity.png"],
     "paper_fig7.py": ["paper_fig7_path.png", "paper_fig7_position.png",
                       "paper_fig7_orientation_error.png", "paper_fig7_tau.png"],
+    "paper_fig7_obstacle.py": ["paper_fig7_obstacle_path.png", "paper_fig7_obstacle_clearance.png"],
 }
 
 
