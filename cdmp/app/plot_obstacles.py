@@ -26,9 +26,9 @@ if TYPE_CHECKING:
 
 __all__ = ["draw_obstacles", "set_view", "scene_bounds", "plot_clearance", "OBSTACLE_COLORS"]
 
-#: Keep-out shapes (cycled) and keep-in / half-space planes.
+#: Keep-out shapes (cycled) and keep-in / half-space planes (cycled).
 OBSTACLE_COLORS = ("tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
-PLANE_COLOR = "tab:gray"
+PLANE_COLORS = ("tab:gray", "tab:cyan", "darkslategray")
 _N = 24            # surface resolution
 
 
@@ -135,7 +135,7 @@ def _label(s: Shape, i: int) -> str:
     if isinstance(s, (Sphere, Capsule)):
         return f"obstacles[{i}]: {s.kind} r = {s.radius * 1e3:g} mm{extra}"
     if isinstance(s, Box):
-        return f"obstacles[{i}]: box (keep {s.keep}){extra}"
+        return f"obstacles[{i}]: {'box' if s.keep == 'out' else 'workspace box (keep in)'}{extra}"
     return f"obstacles[{i}]: half-space{extra}"
 
 
@@ -155,7 +155,7 @@ def _draw_shape(ax: Axes, s: Shape, color: str, lo: np.ndarray, hi: np.ndarray, 
                   [(np.eye(3)[k], s.upper[k]) for k in range(3)] + [(-np.eye(3)[k], -s.lower[k]) for k in range(3)])
         polys = [poly for n, off in planes if (poly := plane_polygon(n, off, lo, hi)) is not None]
         if polys:
-            ax.add_collection3d(Poly3DCollection(polys, facecolor=PLANE_COLOR, alpha=0.6 * alpha,
+            ax.add_collection3d(Poly3DCollection(polys, facecolor=color, alpha=0.6 * alpha,
                                                  edgecolor="dimgray", linewidth=0.8, linestyle="--"))
 
 
@@ -165,11 +165,7 @@ def draw_obstacles(ax: Axes, shapes: Sequence[Shape], lo: np.ndarray, hi: np.nda
     legend handles (one per shape)."""
     from matplotlib.patches import Patch
     handles = []
-    k = 0
-    for i, s in enumerate(shapes):
-        plane = isinstance(s, HalfSpace) or (isinstance(s, Box) and s.keep == "in")
-        color = PLANE_COLOR if plane else OBSTACLE_COLORS[k % len(OBSTACLE_COLORS)]
-        k += not plane
+    for i, (s, color) in enumerate(zip(shapes, _colors(shapes))):
         _draw_shape(ax, s, color, lo, hi, alpha)
         if np.any(s.velocity != 0) and t_end > 0:
             _draw_shape(ax, s.moved(t_end), color, lo, hi, 0.35 * alpha)
@@ -179,6 +175,19 @@ def draw_obstacles(ax: Axes, shapes: Sequence[Shape], lo: np.ndarray, hi: np.nda
                 ax.plot(*np.array([c0, c1]).T, ":", color=color, lw=1.5)
         handles.append(Patch(facecolor=color, alpha=min(1.0, 2 * alpha), edgecolor=color, label=_label(s, i)))
     return handles
+
+
+def _colors(shapes: Sequence[Shape]) -> list[str]:
+    """One colour per shape: keep-out shapes from :data:`OBSTACLE_COLORS`, planes from :data:`PLANE_COLORS`."""
+    out, k, j = [], 0, 0
+    for s in shapes:
+        if isinstance(s, HalfSpace) or (isinstance(s, Box) and s.keep == "in"):
+            out.append(PLANE_COLORS[j % len(PLANE_COLORS)])
+            j += 1
+        else:
+            out.append(OBSTACLE_COLORS[k % len(OBSTACLE_COLORS)])
+            k += 1
+    return out
 
 
 def _center(s: Shape) -> np.ndarray | None:
@@ -201,13 +210,10 @@ def plot_clearance(traj: Trajectory, shapes: Sequence[Shape], blocked: np.ndarra
         fig, (ax,) = new_figure(1, figsize=(7.0, 3.2))
     t = traj.t - traj.t[0]
     d = signed_distances(shapes, traj.position, t)
-    k = 0
-    for i, s in enumerate(shapes):
-        plane = isinstance(s, HalfSpace) or (isinstance(s, Box) and s.keep == "in")
-        color = PLANE_COLOR if plane else OBSTACLE_COLORS[k % len(OBSTACLE_COLORS)]
-        k += not plane
+    for i, (s, color) in enumerate(zip(shapes, _colors(shapes))):
+        kind = "workspace box" if isinstance(s, Box) and s.keep == "in" else s.kind
         ax.plot(t, d[:, i] * 1e3, style, color=color, lw=1.6,
-                label=f"obstacles[{i}] ({s.kind}, {label}): min {d[:, i].min() * 1e3:.3g} mm")
+                label=f"obstacles[{i}] ({kind}, {label}): min {d[:, i].min() * 1e3:.3g} mm")
     inside = d.min(axis=1) < -OBSTACLE_TOLERANCE
     if inside.any():
         ax.fill_between(t, 0, 1, where=inside, color="tab:red", alpha=0.12, transform=ax.get_xaxis_transform(),
