@@ -153,6 +153,7 @@ BAD_TABLES = [
     ("a table, not an array", '[obstacles]\nshape = "sphere"\n', "obstacles", "[[obstacles]]"),
     ("not tables", "obstacles = [1, 2]\n", "obstacles[0]", "must be a table"),
     ("a number", "obstacles = 3\n", "obstacles", "array of tables"),
+    ("misspelt", '[[obstacle]]\nshape = "sphere"\n', "obstacle", "did you mean 'obstacles'"),
 ]
 
 

@@ -88,8 +88,9 @@ def _check_table(i: int, table: Any, source: str) -> dict:
     return out
 
 
-def check_obstacles(value: Any, source: str = "<problem>") -> list[dict]:
-    """The ``obstacles`` entry of a problem table (an array of tables), validated.
+def check_obstacles(value: Any, source: str = "<problem>", others: Any = ()) -> list[dict]:
+    """The ``obstacles`` entry of a problem table (an array of tables), validated; ``others`` (the
+    other top-level names) are checked for a misspelt ``obstacles`` (``[[obstacle]]``).
 
     Returns
     -------
@@ -99,6 +100,9 @@ def check_obstacles(value: Any, source: str = "<problem>") -> list[dict]:
     ------
     ProblemError naming ``obstacles`` or ``obstacles[i].key``.
     """
+    for k in others:
+        if isinstance(k, str) and difflib.get_close_matches(k, ["obstacles"], n=1, cutoff=0.75):
+            raise _error(source, k, "unknown key; did you mean 'obstacles' ([[obstacles]])?")
     if value is None:
         return []
     if isinstance(value, dict):

@@ -341,9 +341,9 @@ def problem_from_dict(data: dict, source: str = "<problem>", base_dir: str | Non
     """
     err = _Checker(source)
     obstacles: list = []
-    if isinstance(data, dict) and "obstacles" in data:    # [[obstacles]]: an array of tables
+    if isinstance(data, dict):                            # [[obstacles]]: an array of tables
         data = dict(data)
-        obstacles = check_obstacles(data.pop("obstacles"), source)
+        obstacles = check_obstacles(data.pop("obstacles", None), source, data)
     out = _validate_fields(data, err)
     base_dir = os.path.abspath(base_dir or os.getcwd())
     demo = _check_demo(out.get("demo"), base_dir, err)
