@@ -31,7 +31,10 @@ def fit(demo: Demonstration, n_basis: int | None = None, method: str = "lstsq", 
 
     Parameters
     ----------
-    demo : Demonstration (position-only demonstrations give a position-only model)
+    demo : Demonstration (position-only demonstrations give a position-only model), or a list
+        of demonstrations of one skill: aligned to a common phase, one weight vector fitted per
+        demonstration with these settings, the model carries their mean and ``weight_covariance``
+        (see :mod:`cdmp.fitting.multi`; keywords ``align="dtw"|"none"`` and ``max_misalignment``)
     n_basis : N basis functions per degree of freedom (None: the preset's)
     preset : ``"cdmp"`` (the default: rotation scaling, finite forcing gate, goal filter,
         boundary conditions; chosen on held-out demonstrations, see docs/defaults.md) or
@@ -62,6 +65,16 @@ def fit(demo: Demonstration, n_basis: int | None = None, method: str = "lstsq", 
     -------
     CompositeDMP, with ``fit_info`` holding the method, time and forcing-term RMSE.
     """
+    if isinstance(demo, (list, tuple)):             # several demonstrations: cdmp.fitting.multi
+        from .multi import MULTI_KEYS, fit_many
+        multi = {k: dmp_params.pop(k) for k in MULTI_KEYS if k in dmp_params}
+        return fit_many(demo, dict(n_basis=n_basis, method=method, limits=limits, time_scale=time_scale,
+                                   envelope=envelope, preset=preset, objective=objective, end_weight=end_weight,
+                                   boundary=boundary, epochs=epochs, lr_position=lr_position,
+                                   lr_orientation=lr_orientation, nlp_options=nlp_options, **dmp_params), **multi)
+    if any(k in dmp_params for k in ("align", "max_misalignment")):
+        raise InvalidParameterError("align and max_misalignment apply to several demonstrations; "
+                                    "pass a list: cdmp.fit([demo_1, demo_2, ...], align=...)")
     t0 = time.perf_counter()
     n_basis, objective, boundary, dmp_params = _apply_preset(preset, method, n_basis, objective, boundary,
                                                              dmp_params)

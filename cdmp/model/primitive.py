@@ -48,6 +48,10 @@ class CompositeDMP:
     start_position, goal_position : (3,) of the demonstration; start_orientation, goal_orientation : (4,)
     mask_position, mask_orientation : (3,) 1 where that axis is spatially scaled
     fit_info : dict (method, seconds, forcing-term RMSE, ...)
+    weight_covariance : (D, D) or None; D = 3N (position-only) or 6N. The covariance of the
+        per-demonstration weights of a fit to several demonstrations (:mod:`cdmp.fitting.multi`),
+        over :meth:`weight_vector`; None for a model fitted to one demonstration. Model files
+        store it as a factor (``weight_covariance_factor``, :func:`cdmp.model.distribution.covariance_factor`)
     """
 
     def __init__(self, params: DMPParams, weights_position: npt.ArrayLike,
@@ -55,7 +59,7 @@ class CompositeDMP:
                  tau_d: float, start_position: npt.ArrayLike, goal_position: npt.ArrayLike,
                  start_orientation: npt.ArrayLike | None = None, goal_orientation: npt.ArrayLike | None = None,
                  mask_position: npt.ArrayLike | None = None, mask_orientation: npt.ArrayLike | None = None,
-                 fit_info: dict | None = None):
+                 fit_info: dict | None = None, weight_covariance: npt.ArrayLike | None = None):
         self.params = params
         self.weights_position = np.asarray(weights_position, float).reshape(3, params.n_basis)
         self.weights_orientation = (None if weights_orientation is None else
@@ -71,6 +75,7 @@ class CompositeDMP:
         self.mask_orientation = (None if self.weights_orientation is None else
                                  (np.ones(3) if mask_orientation is None else np.asarray(mask_orientation, float)))
         self.fit_info = dict(fit_info or {})
+        self.weight_covariance = None if weight_covariance is None else np.asarray(weight_covariance, float)
 
     # ------------------------------------------------------------------ structure
     @property
@@ -134,6 +139,35 @@ class CompositeDMP:
                 fn = getattr(sym, name)
             _COMPILED[key] = compile_function(fn)
         return _COMPILED[key]
+
+    # ------------------------------------------------------------------ weight distribution
+    def weight_vector(self) -> np.ndarray:
+        """The weights as one vector ``[weights_position.ravel(), weights_orientation.ravel()]``
+        (the order of :attr:`weight_covariance`), (3N,) or (6N,)."""
+        parts = [self.weights_position.ravel()]
+        if self.has_orientation:
+            parts.append(self.weights_orientation.ravel())
+        return np.concatenate(parts)
+
+    def with_weights(self, w: npt.ArrayLike) -> CompositeDMP:
+        """A copy of this model with the weight vector ``w`` (layout of :meth:`weight_vector`)
+        and no covariance."""
+        N = self.params.n_basis
+        w = np.asarray(w, float).ravel()
+        if w.shape != (3 * N * (2 if self.has_orientation else 1),):
+            raise InvalidInputError(f"weight vector has {w.size} entries, this model takes "
+                                    f"{3 * N * (2 if self.has_orientation else 1)}")
+        return CompositeDMP(self.params, w[:3 * N], w[3 * N:] if self.has_orientation else None,
+                            self.centers, self.widths, self.tau_d, self.start_position,
+                            self.goal_position, self.start_orientation, self.goal_orientation,
+                            self.mask_position, self.mask_orientation, dict(self.fit_info))
+
+    def sample(self, n: int, rng: np.random.Generator | int | None = None) -> list[CompositeDMP]:
+        """``n`` models whose weights are drawn from ``N(weights, weight_covariance)``
+        (:func:`cdmp.model.distribution.sample_models`; rng: a numpy Generator or a seed).
+        Raises InvalidParameterError for a model fitted to one demonstration (no covariance)."""
+        from .distribution import sample_models
+        return sample_models(self, n, rng)
 
     # ------------------------------------------------------------------ rollout
     def goal_sequence(self, t: np.ndarray, goal_position: np.ndarray, goal_orientation: np.ndarray | None,
@@ -326,6 +360,9 @@ class CompositeDMP:
              "mask_position": self.mask_position.tolist(),
              "mask_orientation": None if not self.has_orientation else self.mask_orientation.tolist(),
              "fit_info": jsonable(self.fit_info)}
+        if self.weight_covariance is not None:       # optional key: fits to several demonstrations
+            from .distribution import covariance_factor
+            d["weight_covariance_factor"] = covariance_factor(self.weight_covariance).tolist()
         return d
 
     def save(self, path: PathLike) -> None:
@@ -355,6 +392,12 @@ class CompositeDMP:
                     arr("goal_orientation", (4,)) if ori else None,
                     arr("mask_position", (3,)), arr("mask_orientation", (3,)) if ori else None,
                     d.get("fit_info") or {})
+            F = d.get("weight_covariance_factor")
+            if F is not None:
+                D = 3 * N * (2 if ori else 1)
+                F = np.asarray(F, dtype=float)
+                F = _checked(source, "weight_covariance_factor", F, (D, F.shape[1] if F.ndim == 2 else -1))
+                m.weight_covariance = F @ F.T
         except KeyError as e:
             raise ModelFileError(f"{source}: missing field {e}") from e
         except (InvalidParameterError, TypeError, ValueError) as e:
