@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import cdmp.io
+from cdmp import quaternion as Q
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = cdmp.io.data_dir()
@@ -65,3 +66,22 @@ def goal_args(model, U, k):
     (the arguments of :meth:`Planner.step`), read through the model's goal layout."""
     G = model.structure.goal.split(U[:, k])
     return G["position"], G.get("orientation"), G["velocity"], G.get("angular_velocity")
+
+
+# ---------------------------------------------------------------- the emitted poses
+def pose_differences(P, Qs, dt, v0=None, w0=None):
+    """Velocities, accelerations and jerks read from the emitted poses alone (the state before
+    the first step at rest, or moving at ``v0``, ``w0``): lists of (T-1, 3), (T-1, 3), (T-1, 3)
+    per part (``"linear"``, ``"angular"``)."""
+    v = np.diff(P, axis=0) / dt
+    out = {"linear": [v]}
+    if Qs is not None:
+        rel = Q.multiply(Qs[1:], Q.conjugate(Qs[:-1]))
+        out["angular"] = [Q.to_rotation_vector(rel) / dt]
+    start = {"linear": np.zeros(3) if v0 is None else v0, "angular": np.zeros(3) if w0 is None else w0}
+    for part, series in out.items():
+        vel = np.vstack([start[part], start[part], series[0]])      # at rest (or v0) before
+        acc = np.diff(vel, axis=0) / dt
+        jerk = np.diff(acc, axis=0) / dt
+        series += [acc[1:], jerk]
+    return out

@@ -20,7 +20,7 @@ import cdmp
 from cdmp import quaternion as Q
 from cdmp.model.params import PRESET_VALUES
 
-from conftest import robotasks_path
+from conftest import pose_differences, robotasks_path
 
 TASKS = ("openbox", "pouring", "bottle2shelf")
 FRANKA = {"a": 13.0, "j": 6500.0, "alpha": 25.0, "jerk_w": 12500.0}
@@ -39,18 +39,10 @@ def errors_at(tr, k, g, qg):
 
 
 def emitted_derivatives(tr, dt):
-    """Finite differences of the emitted poses with the arm at rest before the first sample:
-    linear (velocity, acceleration, jerk) and angular (velocity, acceleration, jerk)."""
-    p = np.vstack([tr.position[:1]] * 3 + [tr.position])
-    v = np.diff(p, axis=0) / dt
-    a = np.diff(v, axis=0) / dt
-    j = np.diff(a, axis=0) / dt
-    q = np.vstack([tr.orientation[:1]] * 3 + [tr.orientation])
-    w = Q.log_error(q[1:], q[:-1]) / dt                   # world-frame angular velocity per step
-    al = np.diff(w, axis=0) / dt
-    jw = np.diff(al, axis=0) / dt
-    n = lambda x: np.linalg.norm(x, axis=1)  # noqa: E731
-    return n(v), n(a), n(j), n(w), n(al), n(jw)
+    """Norms of the finite differences of the emitted poses with the arm at rest before the first
+    sample (:func:`conftest.pose_differences`): linear velocity, acceleration, jerk, then angular."""
+    d = pose_differences(tr.position, tr.orientation, dt)
+    return tuple(np.linalg.norm(x, axis=1) for part in ("linear", "angular") for x in d[part])
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from cdmp import quaternion as Q
 from cdmp.online.filter import project_two_balls
 from cdmp.online.planner import SIGMA_MAX, Planner
 
-from conftest import random_direction, robotasks_path
+from conftest import pose_differences, random_direction, robotasks_path
 
 TASKS = ("openbox", "pouring", "bottle2shelf")
 EPS = np.finfo(float).eps
@@ -30,23 +30,6 @@ def models():
 
 
 # --------------------------------------------------------------------------- checking the poses
-def pose_differences(P, Qs, dt, v0=None, w0=None):
-    """Velocities, accelerations and jerks read from the emitted poses alone (the state before
-    the first step at rest, or moving at ``v0``, ``w0``): lists of (T-1, 3), (T-1, 3), (T-1, 3)."""
-    v = np.diff(P, axis=0) / dt
-    out = {"linear": [v]}
-    if Qs is not None:
-        rel = Q.multiply(Qs[1:], Q.conjugate(Qs[:-1]))
-        out["angular"] = [Q.to_rotation_vector(rel) / dt]
-    start = {"linear": np.zeros(3) if v0 is None else v0, "angular": np.zeros(3) if w0 is None else w0}
-    for part, series in out.items():
-        vel = np.vstack([start[part], start[part], series[0]])      # at rest (or v0) before
-        acc = np.diff(vel, axis=0) / dt
-        jerk = np.diff(acc, axis=0) / dt
-        series += [acc[1:], jerk]
-    return out
-
-
 def rounding(P, dt, order):
     """Rounding allowance of an order-``order`` difference of positions near ``|P|``."""
     return 4.0 * 2 ** order * EPS * max(1.0, np.abs(P).max()) / dt ** order

@@ -44,17 +44,12 @@ def boundary_rows(rep: Reproduction, model) -> tuple[np.ndarray, np.ndarray]:
             f"boundary conditions need n_basis >= {MIN_BASIS} (4 of the weights per axis go to them), "
             f"got {pr.n_basis}; use more basis functions or boundary=False")
     fe, fz, Ge, Gz = rep.end_rows()
-    tau = rep.tau
-    x_end = np.exp(-pr.alpha_x * rep.t[-1] / tau)
-    phi_end = model.basis_matrix(np.array([x_end]))[0]
+    phi_end = model.basis_matrix(np.array([rep.x_last]))[0]
     phi_start = model.basis_matrix(np.array([1.0]))[0]
     e0, _ = rep.initial()
     A = np.vstack([Ge, Gz, phi_end, phi_start])
     b = np.vstack([-fe, -fz, np.zeros_like(fe), -pr.alpha_z * pr.beta_z * e0])
     keep = [0, 1, 3] if pr.gating == "finite" else [0, 1, 2, 3]   # the gate is 0 at x_e already
-    import os
-    if os.environ.get("CDMP_NOSTART"):
-        keep = keep[:-1]
     return A[keep], b[keep]
 
 

@@ -98,10 +98,8 @@ def fit(demo: Demonstration, n_basis: int | None = None, method: str = "lstsq", 
         W_p, W_o, traj_info = fit_trajectory_weights(model, demo, params.ridge, Phi, end_weight, boundary)
         W = W_p if not ori else np.vstack([W_p, W_o])
         info.update(traj_info)
-    elif boundary:
-        W = _fit_lstsq_boundary(model, demo, Phi, F, params.ridge)
     else:
-        W = fit_lstsq(Phi, F, params.ridge)
+        W = fit_lstsq(Phi, F, params.ridge, _boundary_in_weights(model, demo, Phi) if boundary else None)
     if boundary and method == "gd":
         W = _project_boundary(model, demo, Phi, W)
     info["boundary"] = bool(boundary)
@@ -131,7 +129,8 @@ def _apply_preset(preset, method, n_basis, objective, boundary, dmp_params):
     if method == "nlp":
         values["boundary"] = False
     given = {"n_basis": n_basis, "objective": objective, "boundary": boundary}
-    out = {k: (values.pop(k) if v is None else (values.pop(k), v)[1]) for k, v in given.items()}
+    out = {k: values.pop(k) for k in given}                       # the fit's own options ...
+    out.update({k: v for k, v in given.items() if v is not None})  # ... unless given
     if not isinstance(out["boundary"], (bool, np.bool_)):
         raise InvalidParameterError(f"boundary must be true or false, got {out['boundary']!r}")
     if method == "nlp" and out["boundary"]:
@@ -150,13 +149,6 @@ def _boundary_in_weights(model, demo, Phi):
     S = [np.asarray(m) for m in model.compiled("scaling")(rep.U[:, 0], rep.P)]
     s = np.concatenate([np.diag(S[0])] + ([np.diag(S[1])] if model.has_orientation else []))
     return A, B / s[None, :]
-
-
-def _fit_lstsq_boundary(model, demo, Phi, F, ridge):
-    from .boundary import solve_constrained
-    H = Phi.T @ Phi
-    H = H + ridge * np.trace(H) / H.shape[0] * np.eye(H.shape[0])
-    return solve_constrained(H, Phi.T @ F, *_boundary_in_weights(model, demo, Phi))
 
 
 def _project_boundary(model, demo, Phi, W):

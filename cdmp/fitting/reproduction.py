@@ -114,6 +114,7 @@ class Reproduction:
     h: float                 # grid step, s
     on_grid: bool            # the demonstration lies on the grid
     tau: float
+    x_last: float            # the phase at the last sample (the RK4 phase, as the rollout's)
     M: np.ndarray            # (2, 2)
     D0: np.ndarray           # (T, N): e-row of D_k
     D1: np.ndarray           # (T, N): z-row of D_k
@@ -123,16 +124,10 @@ class Reproduction:
     pairs: list              # [("e_p", "z_p"), ("e_o", "z_o")]
     layout: object           # the model's state layout
 
-    def filters(self):
-        return _filters(self.M)
-
     def initial(self) -> tuple[np.ndarray, np.ndarray]:
         """``e(0)``, ``z(0)`` of every axis (D,) from the model state."""
-        return self._rows(self.s0)
-
-    def _rows(self, s):
-        return (np.concatenate([s[self.layout[e]] for e, _ in self.pairs]),
-                np.concatenate([s[self.layout[z]] for _, z in self.pairs]))
+        return (np.concatenate([self.s0[self.layout[e]] for e, _ in self.pairs]),
+                np.concatenate([self.s0[self.layout[z]] for _, z in self.pairs]))
 
     def end_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The state at the last sample as ``e_T = fe + Ge v``, ``z_T = fz + Gz v`` (every axis):
@@ -176,12 +171,12 @@ def reproduction(model: CompositeDMP, demo: Demonstration, Phi_demo: np.ndarray 
         D0 = D0 + C[0, j] * Phi
         D1 = D1 + C[1, j] * Phi
     pairs = [("e_p", "z_p")] + ([("e_o", "z_o")] if model.has_orientation else [])
-    return Reproduction(tg, h, on_grid, tau, M, D0, D1, s0, P, U, pairs, SL)
+    return Reproduction(tg, h, on_grid, tau, float(x1[-1]), M, D0, D1, s0, P, U, pairs, SL)
 
 
 def response(rep: Reproduction) -> tuple[np.ndarray, np.ndarray]:
     """Sampled ``e_k = free_k + G_k v`` of every axis: ``free`` (T, D), ``G`` (T, N)."""
-    b_e, b_z, den = rep.filters()
+    b_e, b_z, den = _filters(rep.M)
     G = _response(b_e, b_z, den, rep.D0, rep.D1)
     T = rep.t.shape[0]
     e0, z0 = rep.initial()

@@ -86,10 +86,16 @@ def forcing_targets(model: CompositeDMP, demo: Demonstration) -> tuple[np.ndarra
     return x, F_p, F_o
 
 
-def fit_lstsq(Phi: np.ndarray, F: np.ndarray, ridge: float) -> np.ndarray:
+def fit_lstsq(Phi: np.ndarray, F: np.ndarray, ridge: float,
+              constraints: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """Ridge regression of ``F`` (T, D) on ``Phi`` (T, N): ``W`` (D, N); with ``constraints``
+    ``(A, B)`` subject to ``A w_i = b_i`` per column (:func:`cdmp.fitting.boundary.solve_constrained`)."""
     A = Phi.T @ Phi
-    lam = ridge * np.trace(A) / A.shape[0]
-    return np.linalg.solve(A + lam * np.eye(A.shape[0]), Phi.T @ F).T    # (D, N)
+    H = A + ridge * np.trace(A) / A.shape[0] * np.eye(A.shape[0])
+    if constraints is not None:
+        from .boundary import solve_constrained
+        return solve_constrained(H, Phi.T @ F, *constraints)
+    return np.linalg.solve(H, Phi.T @ F).T    # (D, N)
 
 
 def fit_gd(Phi: np.ndarray, F: np.ndarray, lr: npt.ArrayLike, epochs: int, momentum: float = 0.9) -> np.ndarray:

@@ -8,9 +8,7 @@ an ``int``), so adding an entry changes one line here and nothing else.
   filter also ``[g_f(3), gd_f(3), gdd_f(3), qg_f(4), wg_f(3), wgd_f(3)]`` (33; position-only: 17),
 - goal input ``u = [g(3), g_dot(3), q_g(4), omega_g(3)]`` (13; position-only: 6),
 - outputs ``y = [position(3), velocity(3), acceleration(3), orientation(4),
-  angular_velocity(3), angular_acceleration(3), tau, phase, goal_velocity(3), goal_orientation(4),
-  goal_angular_velocity(3)]`` (31; position-only: 14); the goal ones are the goal the DMP moves
-  toward (the goal filter's, else the input),
+  angular_velocity(3), angular_acceleration(3), tau, phase]`` (21; position-only: 11),
 - pose ``[position(3), orientation(4)]``, twist ``[linear(3), angular(3)]``,
 - parameters ``P``: :class:`ParamLayout`.
 """
@@ -174,10 +172,7 @@ class Structure:
         items = [("position", 3), ("velocity", 3), ("acceleration", 3)]
         if self.orientation:
             items += [("orientation", 4), ("angular_velocity", 3), ("angular_acceleration", 3)]
-        items += [("tau", 1), ("phase", 1), ("goal_velocity", 3)]
-        if self.orientation:
-            items += [("goal_orientation", 4), ("goal_angular_velocity", 3)]
-        return Layout(items)
+        return Layout(items + [("tau", 1), ("phase", 1)])
 
     @cached_property
     def pose(self) -> Layout:

@@ -349,8 +349,7 @@ class _Equations:
         pos = U["g"] - S["ep"]
         vel = U["gd"] - S["zp"] / tau
         acc = U["gdd"] - d[SL["z_p"]] / tau + S["zp"] * dtau / tau**2
-        parts = {"position": pos, "velocity": vel, "acceleration": acc, "tau": tau, "phase": S["x"],
-                 "goal_velocity": U["gd"]}
+        parts = {"position": pos, "velocity": vel, "acceleration": acc, "tau": tau, "phase": S["x"]}
         if self.ori:
             deo = S["zo"] / tau
             ddeo = d[SL["z_o"]] / tau - S["zo"] * dtau / tau**2
@@ -361,8 +360,7 @@ class _Equations:
             wd = self.f_omega_dot(S["eo"], deo, ddeo, U["wg"])
             if self.st.goal_filter:
                 wd = wd + Q.rotate(E, U["wgd"])
-            parts.update(orientation=q, angular_velocity=w, angular_acceleration=wd, goal_orientation=U["qg"],
-                         goal_angular_velocity=U["wg"])
+            parts.update(orientation=q, angular_velocity=w, angular_acceleration=wd)
         return _stack(self.st.output, parts)
 
     def goal_at(self, u, h):

@@ -153,8 +153,8 @@ def _rescale(v, w, fixed_v, fixed_w, mu):
 def _twist_parts(st: Structure, y, u):
     """``(v, w, v_fixed, w_fixed)``: the twist in ``y`` and its parts that τ does not scale: the goal
     input's velocities. Exact without a goal filter. With one, the filtered goal's velocity is
-    ``gd_f`` (the outputs carry it as ``goal_velocity``), and ``gd_f - g'`` (nonzero while the filter
-    settles) is treated here as part of the scaled term, an approximation of the twist at the new
+    ``gd_f`` (a state), and ``gd_f - g'`` (nonzero while the filter settles) is treated here as part
+    of the scaled term, an approximation of the twist at the new
     time scale (the planner tests pass with it; the exact variant was not measured). The bounds do
     not depend on it (the exact projection follows)."""
     Y, U = st.output.split(y), st.goal.split(u)
