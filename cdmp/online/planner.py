@@ -50,9 +50,9 @@ from ..errors import InvalidInputError, InvalidParameterError
 from ..limits import Limits
 from ..model.compiled import compile_function
 from ..model.primitive import CompositeDMP
-from ..validate import UNIT_TOL, choice, number, unit_quaternion, vector
+from ..validate import choice, number, unit_quaternion, vector
 from .filter import NO_BOUND
-from .goal_filter import restart_goal_filter
+from .planner_inputs import InputHooks
 from .planner_obstacles import ObstacleHooks
 from .reference import Reference
 from .step_functions import (
@@ -80,7 +80,7 @@ SIGMA_MAX = 100.0
 #: RK4's stability limit on the negative real axis (``|h lambda|``), with a small margin.
 RK4_STABLE = 2.7
 
-class Planner(ObstacleHooks):
+class Planner(InputHooks, ObstacleHooks):
     """Online planner: a compiled 1 kHz DMP step with a velocity-limit safety filter.
 
     Parameters
@@ -102,6 +102,7 @@ class Planner(ObstacleHooks):
         constraints on the executed position; :mod:`cdmp.online.obstacle_filter`, docs/obstacles.md)
     qp_solver : backend of the obstacle QP (``"daqp"``, or a ``qpsolvers`` name such as ``"proxqp"``)
     obstacle_escape, obstacle_horizon : the tangential term on/off; the barrier horizon (s, default v_max/a_max)
+    robot : cdmp.Robot -- the arm inside the loop (joint limits in the filter; see ``RobotPlanner``)
 
     Examples
     --------
@@ -110,11 +111,24 @@ class Planner(ObstacleHooks):
     >>> ref = planner.step(goal_position, goal_orientation, goal_velocity)
     """
 
+    def __new__(cls, model=None, *args, robot=None, **kwargs):
+        """``Planner(model, robot=robot)`` builds :class:`cdmp.online.robot_planner.RobotPlanner`
+        (the arm in the loop) and ``Planner(sequence, ...)`` :class:`cdmp.online.sequence.SequencePlanner`;
+        both are subclasses, so ``isinstance(p, Planner)`` holds."""
+        if cls is Planner:
+            if robot is not None:
+                from .robot_planner import RobotPlanner
+                cls = RobotPlanner
+            elif getattr(model, "is_sequence", False):
+                from .sequence import SequencePlanner
+                cls = SequencePlanner
+        return super().__new__(cls)
+
     def __init__(self, model: CompositeDMP, limits: Limits | None = None, dt: float = 0.001,
                  filter: str = "qp", time_scale: float = 1.0, phase_stopping: bool = False,
                  phase_stop_gain: float = 1e4, phase_stop_rho: float | None = None,
                  compile: bool | None = None, obstacles=None, qp_solver: str = "daqp",
-                 obstacle_escape: bool = True, obstacle_horizon: float | None = None) -> None:
+                 obstacle_escape: bool = True, obstacle_horizon: float | None = None, robot=None) -> None:
         if not hasattr(model, "compiled") or not hasattr(model, "param_vector"):
             raise InvalidParameterError("model must be a cdmp.CompositeDMP (from cdmp.fit)")
         if limits is None:
@@ -336,62 +350,6 @@ class Planner(ObstacleHooks):
         ref = self._reference(sigma, info, held)
         self._advance(sigma, info)
         return ref
-
-    def _take_goal(self, goal_position, goal_orientation, goal_velocity, goal_angular_velocity):
-        """Goal intake (compiled): ``(held, jump)``; raises on malformed input."""
-        ur = self._u_raw
-        try:
-            ur[self._g_pos] = goal_position
-            ur[self._g_vel] = 0.0 if goal_velocity is None else goal_velocity
-            if self.orientation:
-                if goal_orientation is None:
-                    raise InvalidInputError("goal_orientation is required for a composite model")
-                ur[self._g_ori] = goal_orientation
-                ur[self._g_w] = 0.0 if goal_angular_velocity is None else goal_angular_velocity
-            elif goal_orientation is not None or goal_angular_velocity is not None:
-                raise InvalidInputError("goal orientation given, but this is a position-only model")
-        except (ValueError, TypeError) as e:
-            raise InvalidInputError(f"goal inputs must be vectors of 3 (position, velocities) "
-                                    f"and 4 (quaternion) numbers: {e}") from e
-        self._call_intake()
-        valid, qnorm, jump, trusted = self._intake_info.tolist()
-        held = valid == 0.0
-        if held:
-            if not self._have_goal:
-                raise InvalidInputError("the first goal must be finite (there is no earlier goal to hold)")
-            self.goal_holds += 1
-        else:
-            if self.orientation and abs(qnorm - 1.0) > UNIT_TOL:
-                raise InvalidInputError(f"goal_orientation must be a unit quaternion [w, x, y, z], "
-                                        f"its norm is {qnorm:.6g}")
-            self._u_last[:] = self._u
-            self._have_goal = True
-            if trusted == 0.0:
-                self.goal_velocity_distrusted += 1
-                if self._k == 1 and self.structure.goal_filter:   # the filter started from it
-                    restart_goal_filter(self)
-        self._u_chk[:] = self._u_chk_next
-        self._k_in[1] = 0.0
-        return held, jump
-
-    def _take_measurement(self, measured_position, measured_orientation) -> bool:
-        """Store the measured pose; returns whether its orientation is to be the reference's."""
-        if measured_position is None:
-            if measured_orientation is not None:
-                raise InvalidInputError("measured_orientation needs measured_position as well")
-            self._c[self._c_meas] = 0.0
-            return False
-        meas, ori = self._meas, self.orientation and measured_orientation is not None
-        try:
-            meas[self._p_pos] = measured_position
-            if ori:
-                meas[self._p_ori] = measured_orientation
-        except (ValueError, TypeError) as e:
-            raise InvalidInputError(f"measured pose must be 3 (+4) numbers: {e}") from e
-        if not np.isfinite(meas[self._p_pos]).all() or (ori and not np.isfinite(meas[self._p_ori]).all()):
-            raise InvalidInputError("measured pose must be finite")
-        self._c[self._c_meas] = 1.0
-        return self.orientation and measured_orientation is None
 
     def _resync(self, jump: float):
         """Set the DMP state: at the first step (from the reset pose and twist), after a

@@ -32,11 +32,15 @@ class Reference:
     blocked : with obstacles: the obstacles have held the point still while the DMP pushes
         (for ``BLOCKED_AFTER`` s); False without obstacles
     obstacle_clearance : m, the smallest clearance of this pose to the obstacles (inf without)
+    segment : with a :class:`cdmp.Sequence`: the index of the active primitive (None without)
+    joint_position, joint_velocity, joint_acceleration : (n,) rad, rad/s, rad/s² -- with a
+        ``robot``: the arm's joint reference (None without)
     """
 
     __slots__ = ("t", "position", "orientation", "velocity", "angular_velocity", "acceleration",
                  "angular_acceleration", "tau", "phase", "filter_active", "time_scaling", "lag",
-                 "angular_lag", "tracking_error", "goal_held", "feasible", "blocked", "obstacle_clearance")
+                 "angular_lag", "tracking_error", "goal_held", "feasible", "blocked", "obstacle_clearance",
+                 "segment", "joint_position", "joint_velocity", "joint_acceleration")
 
     def __init__(self, t: float, position: np.ndarray, orientation: np.ndarray | None,
                  velocity: np.ndarray, angular_velocity: np.ndarray | None, acceleration: np.ndarray,
@@ -61,6 +65,8 @@ class Reference:
         self.feasible = feasible
         self.blocked = False
         self.obstacle_clearance = float("inf")
+        self.segment = None
+        self.joint_position = self.joint_velocity = self.joint_acceleration = None
 
     def __repr__(self) -> str:
         return (f"Reference(t={self.t:.4f}, position={self.position}, velocity={self.velocity}, "
