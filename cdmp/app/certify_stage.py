@@ -16,6 +16,7 @@ returning a dict or an object with ``holds, method, margin`` (converted by
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
 from typing import Any
@@ -28,6 +29,7 @@ from ..model.primitive import CompositeDMP
 from ..model.trajectory import Trajectory
 from ..verification.certificate import FILTER_ONLY_LIMITS
 from ..verification.certify import certify
+from .certify_obstacles import add_obstacle_verdicts
 from .metrics import LIMIT_TOLERANCE, limit_series
 from .plan_stage import rollout_planner
 from .problem import Problem, no_progress
@@ -124,6 +126,12 @@ def library_certifier(model: CompositeDMP, limits: Limits, envelope: Envelope | 
                 "note": "no [limits] given: there is nothing to certify"}
     env, kw = task_envelope(problem, envelope)
     filt = problem.task.get("filter", "qp") if problem is not None else "qp"
+    shapes = problem.make_obstacles() if problem is not None and problem.obstacles else []
+    if shapes:              # keep-out verdicts; linear_jerk is not by construction with obstacles
+        plain = library_certifier(model, limits, envelope, trajectory=trajectory, certify_fn=certify_fn,
+                                  problem=_without_obstacles(problem))
+        return add_obstacle_verdicts(certificate_section(plain), model, limits, shapes, filt, env, kw,
+                                     samples=min(int(kw.get("samples") or 64), 64))
     # the open-loop DMP is certified without jerk bounds (only the filter enforces those)
     open_loop = Limits(**{k: v for k, v in limits.to_dict().items() if k not in FILTER_ONLY_LIMITS})
     jerk = [k for k in FILTER_ONLY_LIMITS if k in limits.to_dict()]
@@ -143,6 +151,13 @@ def library_certifier(model: CompositeDMP, limits: Limits, envelope: Envelope | 
     if raw is not None:
         section["dmp"] = certificate_section(raw)
     return section
+
+
+def _without_obstacles(problem: Problem) -> Problem:
+    """The same problem without its ``[[obstacles]]`` (a shallow copy)."""
+    p = copy.copy(problem)
+    p.obstacles = []
+    return p
 
 
 def certify_stage(model: CompositeDMP, problem: Problem, limits: Limits, envelope: Envelope | None,

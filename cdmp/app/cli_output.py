@@ -80,7 +80,12 @@ def verdicts(cert):
     parts = []
     for k, m in method.items():
         v = verdict.get(k, "")
-        extra = "" if m == "filter" else f", margin {fmt(margin.get(k))}"
+        if m == "filter":
+            extra = ""
+        elif k == "obstacles":        # no margin: how deep the sampled DMP went into a shape
+            extra = f", depth {fmt((cert.get('peak') or {}).get('obstacle_penetration'), 'mm', 1e3)}"
+        else:
+            extra = f", margin {fmt(margin.get(k))}"
         parts.append(f"{k} {v} ({m}{extra})")
     return "; ".join(parts) or "no limits set"
 

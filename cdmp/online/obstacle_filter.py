@@ -65,10 +65,11 @@ MIN_HORIZON = 0.02
 #: meets the barrier rows with room for rounding (the argument of docs/obstacles.md is tight at
 #: ``|v_prev| = v_max`` otherwise)
 HORIZON_SLACK = 1e-6
-#: a step (on the QP path) is "held" when the executed velocity's component toward the goal is
-#: below this fraction of the DMP's desired speed (capped at ``v_max``) ...
+#: near a shape, the point is "held" when, over the last ``BLOCKED_AFTER`` s, the executed velocity's
+#: component toward the goal sums to less than this fraction of the DMP's desired speed (capped at
+#: ``v_max``) ...
 BLOCKED_SPEED = 0.1
-#: ... and the point is ``blocked`` after being held this long (s); the tangential term is off
+#: ... that window (s); a held point is ``blocked`` and the tangential term is off
 #: while blocked (a goal inside an obstacle is not circled forever)
 BLOCKED_AFTER = 0.3
 _BIG = 1e30
@@ -182,6 +183,8 @@ class ObstacleFilter:
         self.qp = QPBackend(qp_solver)
         self.escape, self.warm_start, self._compile = bool(escape), bool(warm_start), compile
         self.blocked_after = number(blocked_after, "blocked_after", nonneg=True, unit="s")
+        # within this clearance the barrier can bind (h < H |v|): progress is watched (blocked)
+        self._near = 2.0 * self.H * (self.v_max if self.v_max is not None else 1.0)
         rad = lambda b: ABSENT if b is None else b  # noqa: E731
         self._r = QP_RADII.pack(v_max=rad(self.v_max), a_max_dt=rad(self.r2), j_max_dt2=rad(self.r3),
                                 escape=ESCAPE_GAIN if self.escape else 0.0)
@@ -219,8 +222,10 @@ class ObstacleFilter:
     def reset(self) -> None:
         """Clear the per-motion state (warm start, counters)."""
         self._x0 = None
-        self._held = 0
-        self.blocked = False
+        W = max(1, int(round(self.blocked_after / self.dt)))
+        self._want, self._made = np.zeros(W), np.zeros(W)
+        self._w_n = 1
+        self._clear_window()
         self.clearance = np.inf
         self.level = 0            # 0 fast path, 1 QP, 2 jerk dropped, 3 barrier soft
         self.steps = self.qp_steps = self.relaxed_steps = self.infeasible_steps = self.blocked_steps = 0
@@ -261,7 +266,10 @@ class ObstacleFilter:
         self.clearance = float(S.clr.min())
         if ok:
             self.level = 0
-            self._hold(False)
+            if self.clearance < self._near:    # near a shape: is the point still making progress?
+                self._progress(p, v0, secant(), goal)
+            else:
+                self._clear_window()
             return v0, False, True
         self.qp_steps += 1
         vd = secant()
@@ -271,12 +279,7 @@ class ObstacleFilter:
         v, feasible = self._filtered(v0)
         if self.warm_start:
             self._x0 = v.copy()
-        nvd = float(np.sqrt(vd @ vd))
-        V = self.v_max if self.v_max is not None else max(nvd, 1e-9)
-        to = vd if goal is None else goal - p
-        nto = float(np.sqrt(to @ to))
-        held = nvd > 1e-3 * V and nto > 0 and float(v @ to) < BLOCKED_SPEED * min(nvd, V) * nto
-        self._hold(held)
+        self._progress(p, v, vd, goal)
         return v, True, feasible
 
     def _qp(self) -> bool:
@@ -379,11 +382,35 @@ class ObstacleFilter:
                 break
         return x[:3]
 
-    def _hold(self, held: bool) -> None:
-        self._held = self._held + 1 if held else 0
-        self.blocked = self._held > 0 and self._held * self.dt >= self.blocked_after
+    def _progress(self, p, v, vd, goal) -> None:
+        """Window of the last ``blocked_after`` s near the shapes: the speed the DMP asks for
+        (``min(|v_d|, v_max)``) and the executed speed toward the goal (along ``v_d`` without a
+        goal). ``blocked`` when the window is full and the progress made is below
+        ``BLOCKED_SPEED`` times the progress asked for -- a point that oscillates at a shape
+        (e.g. under a tight jerk bound) is blocked as well as one held still."""
+        nvd = float(np.sqrt(vd @ vd))
+        V = self.v_max if self.v_max is not None else max(nvd, 1e-9)
+        to = vd if goal is None else goal - p
+        nto = float(np.sqrt(to @ to))
+        want = min(nvd, V) if (nvd > 1e-3 * V and nto > 0) else 0.0
+        made = float(v @ to) / nto if nto > 0 else 0.0
+        i, W = self._w_i, self._want.shape[0]
+        self._want_sum += want - self._want[i]
+        self._made_sum += made - self._made[i]
+        self._want[i], self._made[i] = want, made
+        self._w_i, self._w_n = (i + 1) % W, min(self._w_n + 1, W)
+        self.blocked = (self._w_n == W and self._want_sum > 1e-12 * W * V
+                        and self._made_sum < BLOCKED_SPEED * self._want_sum)
         if self.blocked:
             self.blocked_steps += 1
+
+    def _clear_window(self) -> None:
+        """Far from every shape: nothing holds the point."""
+        if self._w_n:
+            self._want[:] = self._made[:] = 0.0
+            self._want_sum = self._made_sum = 0.0
+            self._w_i = self._w_n = 0
+        self.blocked = False
 
     def advance(self) -> None:
         """Move the moving shapes one step on."""
