@@ -28,10 +28,12 @@ from collections.abc import Sequence
 from .. import __version__
 from ..errors import CdmpError, CdmpWarning, ProblemError, one_line
 from ..io import atomic_write_json, check_output_file, jsonable
+from ..model.compiled import set_compile_notice
 from ..model.primitive import MODEL_MARKER, CompositeDMP
 from ..model.trajectory import TRAJECTORY_MARKER, Trajectory
 from . import batch
 from .builtin import DEFAULT_PROBLEM, PROBLEMS, problem_dict
+from .bundled import bundled_problem_path, bundled_problems, copy_problem, problems_dir
 from .certify_stage import certify_stage
 from .cli_output import Output, cert_lines, fmt, plan_lines, safe_name, verdicts
 from .fit_stage import fit_stage
@@ -64,11 +66,13 @@ examples:
   cdmp certify model.json P.toml --out certificate.json
   cdmp plot trajectory.csv --problem P.toml --out figures/
   cdmp check P.toml
+  cdmp problems                                the bundled problem files
+  cdmp problems copy paper_fig4_moving_goal .  write one out, to edit
   cdmp batch P.toml --demos data/*.npy --out out/batch --sweep task.time_scale=1.0,1.5
 
 exit status: 0 ok, 1 bad input or infeasible (and, with --strict, a failed check),
 2 usage, 3 internal error (rerun with --debug for the traceback).
-The problem file format is documented in problems/README.md.
+The problem file format: README.md beside the bundled problems ('cdmp problems' prints where).
 """
 
 
@@ -85,7 +89,13 @@ def _problem(args) -> Problem:
     if getattr(args, "problem", None) and getattr(args, "builtin", None):
         raise _Usage("give a PROBLEM file or --builtin, not both")
     if getattr(args, "problem", None):
-        return load_problem(args.problem, sets)
+        path = args.problem
+        if not os.path.exists(path) and os.sep not in path and "/" not in path:
+            try:                       # a bundled problem by name: cdmp solve paper_fig4_moving_goal
+                path = str(bundled_problem_path(path))
+            except CdmpError:
+                pass                   # load_problem says the file is missing
+        return load_problem(path, sets)
     return builtin_problem(getattr(args, "builtin", None), sets)
 
 
@@ -224,6 +234,34 @@ def cmd_check(args: argparse.Namespace, out: Output) -> None:
         warnings.warn(w, CdmpWarning, stacklevel=2)
     if warns and getattr(args, "strict", False):
         raise _Failed(f"{len(warns)} unit warning(s): {warns[0]}")
+
+
+def cmd_problems(args: argparse.Namespace, out: Output) -> None:
+    if args.action in (None, "list"):
+        if args.name or args.folder:
+            raise _Usage("'cdmp problems' lists them; to write one out: cdmp problems copy NAME DIR")
+        rows = bundled_problems()
+        width = max(len(r["name"]) for r in rows)
+        lines = [f"{len(rows)} bundled problem(s) in {problems_dir()} (format: README.md there):"]
+        for r in rows:
+            needs = f"  [needs {', '.join(r['needs'])}]" if r["needs"] else ""
+            lines.append(f"  {r['name']:<{width}}  {r['description']}{needs}")
+        lines.append("run one: cdmp solve NAME --out DIR; edit one: cdmp problems copy NAME DIR")
+        out.result({"problems": rows, "folder": str(problems_dir())}, lines)
+        return
+    if args.action == "copy":
+        if not args.name or not args.folder:
+            raise _Usage("usage: cdmp problems copy NAME DIR (cdmp problems lists the names)")
+        dest = copy_problem(args.name, args.folder, force=args.force)
+        out.result({"written": str(dest)}, [f"wrote {dest}", f"run it: cdmp solve {dest} --out DIR"])
+        return
+    if args.action == "show":
+        if not args.name:
+            raise _Usage("usage: cdmp problems show NAME")
+        text = bundled_problem_path(args.name).read_text(encoding="utf-8")
+        out.result({"name": args.name, "text": text}, [text.rstrip("\n")])
+        return
+    raise _Usage(f"unknown action {args.action!r}: use list, show NAME or copy NAME DIR")
 
 
 def _batch_template(args) -> tuple[dict, str | None, str]:
@@ -377,6 +415,12 @@ def _add_commands(sub, common: argparse.ArgumentParser) -> None:
     _problem_args(sp)
     sp.add_argument("--strict", action="store_true", help="exit 1 when a unit warning is printed")
 
+    sp = add("problems", "list the bundled problem files, show one, or copy one out to edit", cmd_problems)
+    sp.add_argument("action", nargs="?", choices=("list", "show", "copy"), help="default: list")
+    sp.add_argument("name", nargs="?", metavar="NAME", help="a bundled problem (as listed)")
+    sp.add_argument("folder", nargs="?", metavar="DIR", help="copy: the folder to write NAME.toml into")
+    sp.add_argument("--force", action="store_true", help="copy: overwrite an existing file")
+
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``cdmp`` argument parser (commands ``solve, fit, plan, certify, plot, check, batch``)."""
@@ -409,6 +453,7 @@ def _run(args: argparse.Namespace, out: Output) -> int:
 
     with warnings.catch_warnings():
         warnings.showwarning = show_warning
+        previous = set_compile_notice(out.progress)      # "compiling ... to C (once; cached in ...)"
         try:
             args.func(args, out)
         except _Usage as e:
@@ -423,6 +468,8 @@ def _run(args: argparse.Namespace, out: Output) -> int:
         except Exception as e:  # a bug: short message, traceback with --debug
             return fail(EXIT_INTERNAL, f"internal error: {type(e).__name__}: {e} "
                         "(rerun with --debug for the traceback and please report it)")
+        finally:
+            set_compile_notice(previous)
     return EXIT_OK
 
 

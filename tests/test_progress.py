@@ -1,0 +1,53 @@
+"""Progress a user sees (issue #20): the one-time C compilation is announced, silent with --quiet."""
+
+import casadi as ca
+import numpy as np
+
+from cdmp.app import cli
+from cdmp.model import compiled
+
+
+def _tiny(name):
+    x = ca.SX.sym("x", 2)
+    return ca.Function(name, [x], [ca.sumsqr(x) + 1.0])
+
+
+def test_a_cache_miss_is_announced_once(tmp_path, monkeypatch):
+    monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path))
+    compiled.forget_loaded()
+    said = []
+    old = compiled.set_compile_notice(said.append)
+    try:
+        f = compiled.compile_function(_tiny("cdmp_test_notice"))
+        assert f.backend == "compiled" or said == []          # no compiler: interpreted, nothing said
+        if f.backend == "compiled":
+            assert len(said) == 1 and "cdmp_test_notice" in said[0] and str(tmp_path) in said[0]
+            compiled.forget_loaded()
+            compiled.compile_function(_tiny("cdmp_test_notice"))   # from the disk cache: silent
+            assert len(said) == 1
+        np.testing.assert_allclose(f(np.array([1.0, 2.0]))[0], 6.0)
+    finally:
+        compiled.set_compile_notice(old)
+        compiled.forget_loaded()
+
+
+def test_the_cli_prints_it_on_stderr_and_restores_the_notice(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path / "cache"))
+    compiled.forget_loaded()
+    before = compiled.set_compile_notice(None)
+    try:
+        code = cli.main(["fit", "--builtin", "paper_fig4", "--out", str(tmp_path / "m.json"),
+                         "--set", "dmp.n_basis=7"])
+        err = capsys.readouterr().err
+        assert code == 0
+        if compiled.compiler() is not None:
+            assert "compiling cdmp_" in err and "once; cached in" in err
+        assert compiled.set_compile_notice(None) is None          # restored after the command
+        compiled.forget_loaded()
+        monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path / "cache2"))
+        code = cli.main(["-q", "fit", "--builtin", "paper_fig4", "--out", str(tmp_path / "m2.json"),
+                         "--set", "dmp.n_basis=7"])
+        assert code == 0 and capsys.readouterr().err == ""
+    finally:
+        compiled.set_compile_notice(before)
+        compiled.forget_loaded()
