@@ -196,14 +196,14 @@ def cmd_certify(args: argparse.Namespace, out: Output) -> None:
 def cmd_plot(args: argparse.Namespace, out: Output) -> None:
     traj = Trajectory.from_csv(args.trajectory)
     limits, demo, title = None, None, os.path.splitext(os.path.basename(args.trajectory))[0]
-    obstacles = None
+    obstacles, kappa = None, 1.0
     if args.problem:
         problem = load_problem(args.problem)
         limits, demo, title = problem.make_limits(), problem.load_demonstration(), problem.name
-        obstacles = problem.make_obstacles()
+        obstacles, kappa = problem.make_obstacles(), float(problem.task.get("time_scale", 1.0))
     out_dir = args.out or "figures"
     out.progress(f"drawing figures into {out_dir}")
-    names = save_report_figures(traj, demo, limits, out_dir, title=title, obstacles=obstacles)
+    names = save_report_figures(traj, demo, limits, out_dir, title=title, obstacles=obstacles, time_scale=kappa)
     out.result({"figures": [os.path.join(out_dir, n) for n in names]},
                [f"wrote {os.path.join(out_dir, n)}" for n in names])
 

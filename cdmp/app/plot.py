@@ -5,11 +5,8 @@ figure, made without :mod:`matplotlib.pyplot`, so no display is needed) and retu
 Units: m, m/s, rad, rad/s, s. :func:`save_figure` writes a PNG atomically;
 :func:`save_report_figures` draws the standard set of ``cdmp solve``:
 
-``path.png``         3-D path: demonstration, plan, the goal's path, start and end
-``position.png``     per-axis position of the plan and of the goal (and the demonstration)
-``velocity.png``     speed and angular speed against their limits; per-axis velocity with the goal's
-``orientation.png``  quaternion components with the goal's; angle to the goal (log scale)
-``tau.png``          temporal scaling tau, its rate, and the phase x
+``path.png``, ``position.png``, ``velocity.png``, ``orientation.png``, ``tau.png`` (and
+``clearance.png``), composed in :mod:`cdmp.app.plot_report`.
 """
 
 from __future__ import annotations
@@ -104,11 +101,11 @@ def plot_path(traj: Trajectory, demo: Demonstration | None = None, ax: Axes | No
     moved = np.ptp(g, axis=0).max() > 1e-9
     if moved:
         ax.plot(g[:, 0], g[:, 1], g[:, 2], color="tab:orange", lw=2.5, label="goal path")
-    ax.scatter(*p[0], color="tab:green", s=40, label="start", depthshade=False)
-    ax.scatter(*g[0], color="tab:orange", marker="x", s=50, label="goal at t = 0" if moved else "goal",
+    ax.scatter(*p[0], color="tab:green", s=40, label="A: start", depthshade=False)
+    ax.scatter(*g[0], color="tab:orange", marker="x", s=50, label="B: goal at t = 0" if moved else "B: goal",
                depthshade=False)
     if moved:
-        ax.scatter(*g[-1], color="tab:red", marker="*", s=90, label="final goal", depthshade=False)
+        ax.scatter(*g[-1], color="tab:red", marker="*", s=90, label="C: final goal", depthshade=False)
     handles = []
     if obstacles:
         from .plot_obstacles import draw_obstacles, scene_bounds, set_view
@@ -141,7 +138,7 @@ def plot_positions(traj: Trajectory, demo: Demonstration | None = None, axes: Ax
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize="small")
     axs[0].set_title(title)
-    axs[2].set_xlabel("time [s]")
+    axs[min(2, len(axs) - 1)].set_xlabel("time [s]")
     return fig
 
 
@@ -287,32 +284,15 @@ def save_figure(fig: Figure, path: str | os.PathLike, dpi: int = 110) -> str | o
 
 
 def save_report_figures(traj: Trajectory, demo: Demonstration | None, limits: Limits | None,
-                        out_dir: str | os.PathLike, title: str = "", obstacles: Sequence | None = None) -> list[str]:
-    """Draw the standard figures of a solved problem into ``out_dir``; returns their file names.
-    With ``obstacles`` the path figure draws them and ``clearance.png`` shows the clearance to each."""
+                        out_dir: str | os.PathLike, title: str = "", obstacles: Sequence | None = None,
+                        time_scale: float = 1.0) -> list[str]:
+    """Draw the standard figures of a solved problem into ``out_dir``
+    (:func:`cdmp.app.plot_report.report_figures`); returns their file names. ``time_scale`` (κ)
+    stretches the demonstration drawn against the plan's velocities."""
+    from .plot_report import report_figures
     os.makedirs(out_dir, exist_ok=True)
-    pre = f"{title}: " if title else ""
-    figs = {
-        "path.png": plot_path(traj, demo, title=f"{pre}3-D path", obstacles=obstacles),
-        "position.png": plot_positions(traj, demo, title=f"{pre}position and goal"),
-    }
-    ori = traj.orientation is not None
-    fig, axs = new_figure(5 if ori else 4)
-    plot_speeds(traj, limits, axes=axs[:2 if ori else 1], title=f"{pre}speed against the limits")
-    plot_velocities(traj, axes=axs[2 if ori else 1:], title="velocity and goal velocity")
-    figs["velocity.png"] = fig
-    if ori:
-        fig, axs = new_figure(5)
-        plot_orientation(traj, demo, axes=axs[:4], title=f"{pre}orientation and goal")
-        plot_orientation_error(traj, ax=axs[4])
-        figs["orientation.png"] = fig
-    figs["tau.png"] = plot_tau(traj, title=f"{pre}temporal scaling and phase")
-    if obstacles:
-        from .plot_obstacles import plot_clearance
-        figs["clearance.png"] = plot_clearance(traj, obstacles, getattr(traj, "blocked", None),
-                                               title=f"{pre}clearance to the obstacles")
     names = []
-    for name, fig in figs.items():
+    for name, fig in report_figures(traj, demo, limits, title, obstacles, time_scale).items():
         save_figure(fig, os.path.join(out_dir, name))
         names.append(name)
     return names
@@ -343,14 +323,20 @@ def _cartesian_path_panel(ax: Axes, r: ExecutionReport, goal_position: np.ndarra
 
 
 def _cartesian_speed_panel(ax: Axes, r: ExecutionReport) -> None:
-    ax.plot(r.t, r.linear_speed, color="C0", label="|v| = |J_v q'| [m/s]")
-    ax.plot(r.t, r.angular_speed, color="C1", label="|w| = |J_w q'| [rad/s]")
+    ax.plot(r.t, r.linear_speed, color="C0", label="|v| = |J_v q'|")
     if r.linear_velocity_limit is not None:
         ax.axhline(r.linear_velocity_limit, color="C0", ls="--", lw=1, label="v_max")
+    ax.set(xlabel="t [s]", ylabel="|v| [m/s]", title="Cartesian speeds of the commanded twist")
+    ax.tick_params(axis="y", colors="C0")
+    aw = ax.twinx()                          # rad/s on its own axis, not on the m/s one
+    aw.plot(r.t, r.angular_speed, color="C1", label="|ω| = |J_ω q'|")
     if r.angular_velocity_limit is not None:
-        ax.axhline(r.angular_velocity_limit, color="C1", ls="--", lw=1, label="w_max")
-    ax.set(xlabel="t [s]", title="Cartesian speeds of the commanded twist")
-    ax.legend(fontsize=7)
+        aw.axhline(r.angular_velocity_limit, color="C1", ls="--", lw=1, label="ω_max")
+    aw.set_ylabel("|ω| [rad/s]")
+    aw.tick_params(axis="y", colors="C1")
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = aw.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, fontsize=7)
     _shade(ax, r)
 
 

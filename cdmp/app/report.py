@@ -82,7 +82,8 @@ def _write_files(report: dict, out_dir: str, problem: Problem, model: CompositeD
         return
     progress("drawing figures")
     report["figures"] = save_report_figures(traj, demo, limits, out_dir, title=problem.name,
-                                            obstacles=problem.make_obstacles())
+                                            obstacles=problem.make_obstacles(),
+                                            time_scale=float(problem.task.get("time_scale", 1.0)))
     if execution is not None:
         plot_execution(execution, traj.goal_position, os.path.join(out_dir, "robot.png"),
                        title=f"{problem.name}: {robot_name}")
