@@ -51,6 +51,7 @@ from .problem import (
 from .report import solve
 from .sanity import demo_summary, summary_lines, unit_warnings
 from .schema import ORIENTATION_TASK_FIELDS
+from .viewer import write_view
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_INPUT", "EXIT_USAGE", "EXIT_INTERNAL"]
 
@@ -204,6 +205,8 @@ def cmd_plot(args: argparse.Namespace, out: Output) -> None:
     out_dir = args.out or "figures"
     out.progress(f"drawing figures into {out_dir}")
     names = save_report_figures(traj, demo, limits, out_dir, title=title, obstacles=obstacles, time_scale=kappa)
+    names.append(os.path.basename(write_view(os.path.join(out_dir, "view.html"), traj, demo, obstacles,
+                                             title=title)))
     out.result({"figures": [os.path.join(out_dir, n) for n in names]},
                [f"wrote {os.path.join(out_dir, n)}" for n in names])
 

@@ -34,6 +34,8 @@ import time
 import warnings
 from collections.abc import Callable
 
+import numpy as np
+
 from .. import __version__
 from ..errors import CdmpWarning
 from ..io import atomic_write_json, check_output_dir, jsonable, staged_dir
@@ -59,6 +61,7 @@ from .plot import plot_execution, save_report_figures
 from .problem import Problem, no_progress
 from .robot_stage import load_robot, robot_stage
 from .sanity import unit_warnings
+from .viewer import write_view
 
 __all__ = ["solve", "write_report", "fit_stage", "plan_stage", "certify_stage", "robot_stage", "load_robot",
            "rollout_planner", "planner_planner", "nominal_rollout_check", "library_certifier",
@@ -69,6 +72,7 @@ __all__ = ["solve", "write_report", "fit_stage", "plan_stage", "certify_stage", 
 
 def _write_files(report: dict, out_dir: str, problem: Problem, model: CompositeDMP, traj: Trajectory,
                  demo, limits, *, execution, robot_name: str | None, plots: bool, save_model: bool,
+                 robot=None,
                  save_trajectory: bool, progress: Callable[[str], None]) -> None:
     """``model.json``, ``trajectory.csv`` and the figures into ``out_dir``; listed in the report."""
     os.makedirs(out_dir, exist_ok=True)
@@ -88,6 +92,13 @@ def _write_files(report: dict, out_dir: str, problem: Problem, model: CompositeD
         plot_execution(execution, traj.goal_position, os.path.join(out_dir, "robot.png"),
                        title=f"{problem.name}: {robot_name}")
         report["figures"].append("robot.png")
+    progress("writing view.html (interactive 3-D, self-contained)")
+    arm = None
+    if execution is not None and robot is not None:
+        from .viewer import ANIMATION_FRAMES, arm_points
+        arm = arm_points(robot, execution.q[np.linspace(0, len(execution.q) - 1, ANIMATION_FRAMES).astype(int)])
+    write_view(os.path.join(out_dir, "view.html"), traj, demo, problem.make_obstacles(), arm, title=problem.name)
+    report["files"].append("view.html")
 
 
 def solve(problem: Problem, out_dir: str | os.PathLike | None = None, *, plots: bool = True,
@@ -139,7 +150,7 @@ def solve(problem: Problem, out_dir: str | os.PathLike | None = None, *, plots: 
         return report
     with staged_dir(out_dir) as tmp:         # all or nothing: report.json with its files
         _write_files(report, tmp, problem, model, traj, demo, limits, execution=execution,
-                     robot_name=None if robot is None else robot.name, plots=plots,
+                     robot_name=None if robot is None else robot.name, plots=plots, robot=robot,
                      save_model=save_model, save_trajectory=save_trajectory, progress=progress)
         report["seconds"] = time.perf_counter() - t0
         write_report(report, os.path.join(tmp, "report.json"))
