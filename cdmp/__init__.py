@@ -39,6 +39,7 @@ _LAZY = {
     "CompositeDMP": ".model.primitive", "DMPParams": ".model.params", "Trajectory": ".model.trajectory",
     "fit": ".fitting.fit",
     "Planner": ".online.planner", "Reference": ".online.planner", "SafetyFilter": ".online.filter",
+    "Sequence": ".online.sequence",
     "Certificate": ".verification.certify", "certify": ".verification.certify",
     "largest_certified_envelope": ".verification.certify",
     "smallest_certified_time_scale": ".verification.certify",

@@ -93,6 +93,8 @@ class Problem:
     certify: dict = field(default_factory=dict)
     #: ``[[obstacles]]`` tables as validated (:mod:`cdmp.app.obstacle_tables`), in file order
     obstacles: list = field(default_factory=list)
+    #: ``[[sequence]]`` tables as validated (:mod:`cdmp.app.sequence_stage`; ``demo`` is then the first's)
+    sequence: list = field(default_factory=list)
 
     # ------------------------------------------------------------------ errors
     def error(self, field_name: str, message: str) -> ProblemError:
@@ -218,8 +220,9 @@ class Problem:
                 out[k] = plain(v)
         if self.certify:
             out["certify"] = plain(self.certify)
-        if self.obstacles:
-            out["obstacles"] = [plain(t) for t in self.obstacles]
+        for k in ("obstacles", "sequence"):
+            if getattr(self, k):
+                out[k] = [plain(t) for t in getattr(self, k)]
         return out
 
 
@@ -363,7 +366,10 @@ def problem_from_dict(data: dict, source: str = "<problem>", base_dir: str | Non
     ProblemError naming the field.
     """
     err = _Checker(source)
-    obstacles: list = []
+    obstacles, sequence = [], []
+    if isinstance(data, dict) and "sequence" in data:     # [[sequence]]: cdmp.app.sequence_stage
+        from .sequence_stage import check_sequence
+        data, sequence = check_sequence(data, source, base_dir)
     if isinstance(data, dict):                            # [[obstacles]]: an array of tables
         data = dict(data)
         obstacles = check_obstacles(data.pop("obstacles", None), source, data)
@@ -378,7 +384,7 @@ def problem_from_dict(data: dict, source: str = "<problem>", base_dir: str | Non
     return Problem(name=name, source=source, base_dir=base_dir, demo=demo, dmp=out.get("dmp", {}),
                    fit=out.get("fit", {}), limits=out.get("limits", {}), task=task,
                    envelope=out.get("envelope"), robot=robot, description=top.get("description", ""),
-                   certify=out.get("certify", {}), obstacles=obstacles)
+                   certify=out.get("certify", {}), obstacles=obstacles, sequence=sequence)
 
 
 # =========================================================================== reading

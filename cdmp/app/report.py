@@ -107,8 +107,13 @@ def solve(problem: Problem, out_dir: str | os.PathLike | None = None, *, plots: 
     Returns
     -------
     The report (dict): ``cdmp_version, problem, demo, fit, plan, certificate, figures, files,
-    seconds`` (and ``robot`` with ``[robot]``).
+    seconds`` (and ``robot`` with ``[robot]``; ``sequence`` with ``[[sequence]]``:
+    :func:`cdmp.app.sequence_stage.solve_sequence`).
     """
+    if problem.sequence:                     # [[sequence]]: one report for the chained primitives
+        from .sequence_stage import solve_sequence
+        return solve_sequence(problem, out_dir, plots=plots, planner=planner, certifier=certifier,
+                              progress=progress, save_model=save_model, save_trajectory=save_trajectory)
     t0 = time.perf_counter()
     if out_dir is not None:
         check_output_dir(out_dir)            # before any work

@@ -1,0 +1,383 @@
+"""Problem files with a sequence of primitives: the ``[[sequence]]`` tables, and ``cdmp solve`` of them.
+
+A sequence problem has one ``[[sequence]]`` table per primitive, in execution order, instead of
+``[demo]``; the other sections (``[dmp]``, ``[fit]``, ``[limits]``, ``[task]``) are shared::
+
+    [[sequence]]
+    demo = {file = "${CDMP_DATA}/robotasks9/pan2stove.npy", index = 0, duration = 10.0}
+    goal_position = [0.408, 0.102, 0.332]      # the intermediate goal (default: the demonstration's)
+    goal_orientation = [-0.47, -0.50, -0.52, 0.51]
+    goal_velocity = [0.0, 0.02, 0.0]           # optional: it moves (m/s) ...
+    goal_motion_duration = 2.0                 # ... for 2 s from the start of the plan, then stops
+    stop = false                               # true: wait at rest at this goal
+    switch_radius = 0.02                       # m: the next primitive takes over this close ...
+    switch_angle = 0.1                         # rad: ... and within this angle
+    time_scale = 1.0                           # κ of this primitive (default: task.time_scale)
+
+``demo`` takes the keys of ``[demo]`` (one demonstration: ``file``/``builtin``/``lasa``, ``index``,
+``position_scale``, ``duration``, ``window``). ``[task]`` keeps ``start_position``,
+``start_orientation``, ``start_velocity``, ``start_angular_velocity``, ``time_scale``, ``duration``,
+``dt``, ``filter``; its goal keys are refused (each segment has its own). The first segment's
+demonstration stands for the problem's ``[demo]`` wherever one demonstration is read (``cdmp
+check``, unit warnings). See ``docs/sequence.md`` and ``problems/README.md``.
+
+:func:`check_sequence` validates the tables (:func:`cdmp.app.problem.problem_from_dict` calls it);
+:func:`solve_sequence` fits every segment, plans the whole motion with
+:class:`cdmp.online.sequence.SequencePlanner` and writes the report: the usual ``fit``, ``plan``
+and ``certificate`` sections for the whole motion plus a ``sequence`` list, one entry per segment.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+import time
+import warnings
+from collections.abc import Callable
+
+import numpy as np
+
+from .. import __version__, quaternion as Q
+from ..errors import CdmpError, CdmpWarning, ProblemError, one_line
+from ..io import check_output_dir, staged_dir
+from ..online.sequence import SWITCH_ANGLE, SWITCH_RADIUS, Sequence, SequencePlanner
+from .schema import SCHEMA, FieldError, boolean, num, quaternion, vec3
+
+__all__ = ["check_sequence", "solve_sequence", "plan_sequence", "segment_problem", "SEGMENT_SCHEMA",
+           "SWITCH_WINDOW", "MAX_SEGMENTS", "SEQUENCE_TASK_KEYS"]
+
+#: key -> validator of one ``[[sequence]]`` table (``demo``: an inline table with the keys of ``[demo]``).
+SEGMENT_SCHEMA = {
+    "goal_position": vec3, "goal_orientation": quaternion, "goal_velocity": vec3, "goal_angular_velocity": vec3,
+    "goal_motion_duration": num(nonneg=True, unit="s"), "stop": boolean, "time_scale": num(positive=True),
+    "switch_radius": num(positive=True, unit="m"), "switch_angle": num(positive=True, unit="rad"),
+}
+#: ``[task]`` keys a sequence problem takes (the goals are per segment).
+SEQUENCE_TASK_KEYS = ("start_position", "start_orientation", "start_velocity", "start_angular_velocity",
+                      "time_scale", "duration", "dt", "filter")
+#: s: the report's peak accelerations "at the switch" are over this long either side of it.
+SWITCH_WINDOW = 0.1
+#: Most ``[[sequence]]`` tables a problem may have.
+MAX_SEGMENTS = 32
+#: Sections a sequence problem does not take (yet), and why.
+_REFUSED = {"demo": "give each segment's demonstration in its [[sequence]] table (demo = {file = ..., index = ...})",
+            "envelope": "not supported with [[sequence]] yet (each segment is certified at its executed task)",
+            "robot": "not supported with [[sequence]] yet", "obstacles": "not supported with [[sequence]] yet"}
+
+
+def _err(source: str, fld: str, msg: str) -> ProblemError:
+    return ProblemError(one_line(f"{source}: {fld}: {msg}"))
+
+
+def _near(key: str, valid) -> str:
+    near = difflib.get_close_matches(key, list(valid), n=1, cutoff=0.5)
+    return f"; did you mean {near[0]!r}?" if near else f"; valid: {', '.join(sorted(valid))}"
+
+
+# =========================================================================== validation
+def check_sequence(data: dict, source: str, base_dir: str | None) -> tuple[dict, list[dict]]:
+    """The ``sequence`` entry of a problem table (an array of tables), validated.
+
+    Returns ``(data, segments)``: the problem table without ``sequence`` and with ``[demo]`` set to
+    the first segment's demonstration, and the validated segments (dicts; ``demo`` a dict of
+    validated ``[demo]`` values). Errors are :class:`ProblemError` naming ``sequence[i].key``.
+    """
+    from .problem import _check_demo  # (problem.py imports this module lazily)
+    value = data.get("sequence")
+    if isinstance(value, dict):
+        raise _err(source, "sequence", "must be an array of tables: write [[sequence]] (double brackets) "
+                   "once per primitive, not [sequence]")
+    if not isinstance(value, list) or not value or not all(isinstance(t, dict) for t in value):
+        raise _err(source, "sequence", f"must be an array of tables ([[sequence]] demo = {{...}}), got {value!r:.60}")
+    if len(value) > MAX_SEGMENTS:
+        raise _err(source, "sequence", f"{len(value)} segments; at most {MAX_SEGMENTS}")
+    for k, why in _REFUSED.items():
+        if k in data:
+            raise _err(source, f"[{k}]" if k != "obstacles" else "obstacles", f"with [[sequence]]: {why}")
+    task = data.get("task", {})
+    if isinstance(task, dict):
+        for k in task:
+            if k not in SEQUENCE_TASK_KEYS and k in SCHEMA["task"]:
+                raise _err(source, f"task.{k}", "not with [[sequence]]: give each segment's goal in its "
+                           "[[sequence]] table (goal_position, goal_orientation, goal_velocity, ...)")
+    base = os.path.abspath(base_dir or os.getcwd())
+    segs = []
+    for i, table in enumerate(value):
+        fld = f"sequence[{i}]"
+        seg = {}
+        for k, v in table.items():
+            if k == "demo":
+                seg["demo"] = _check_segment_demo(v, f"{fld}.demo", source, base, _check_demo)
+            elif k not in SEGMENT_SCHEMA:
+                raise _err(source, f"{fld}.{k}", f"unknown key{_near(k, ['demo', *SEGMENT_SCHEMA])}")
+            else:
+                try:
+                    seg[k] = SEGMENT_SCHEMA[k](v)
+                except FieldError as e:
+                    raise _err(source, f"{fld}.{k}", str(e)) from None
+        if "demo" not in seg:
+            raise _err(source, f"{fld}.demo", "missing; give the segment's demonstration, e.g. "
+                       "demo = {file = \"${CDMP_DATA}/robotasks9/pouring.npy\", index = 0}")
+        if "goal_motion_duration" in seg and not ("goal_velocity" in seg or "goal_angular_velocity" in seg):
+            raise _err(source, f"{fld}.goal_motion_duration", "given without goal_velocity or "
+                       "goal_angular_velocity; the goal does not move")
+        segs.append(seg)
+    out = {k: v for k, v in data.items() if k != "sequence"}
+    out["demo"] = dict(value[0]["demo"])
+    return out, segs
+
+
+def _check_segment_demo(v, fld: str, source: str, base: str, check_demo) -> dict:
+    if not isinstance(v, dict):
+        raise _err(source, fld, f"must be an inline table like {{file = \"demo.npy\", index = 0}}, got {v!r:.60}")
+    spec, demo = SCHEMA["demo"], {}
+    for k, x in v.items():
+        if k not in spec:
+            raise _err(source, f"{fld}.{k}", f"unknown key{_near(k, spec)}")
+        if k in ("indices", "files"):
+            raise _err(source, f"{fld}.{k}", "one demonstration per segment (demo.index); several "
+                       "demonstrations per segment are not supported yet")
+        try:
+            demo[k] = spec[k](x)
+        except FieldError as e:
+            raise _err(source, f"{fld}.{k}", str(e)) from None
+    # the [demo] rules (one source, the file exists, keys that fit it), errors named after this field
+    check_demo(demo, base, lambda f, msg: _err(source, fld + f[len("demo"):], msg))
+    return demo
+
+
+# =========================================================================== fitting and planning
+def segment_problem(problem, i: int, task: dict | None = None):
+    """The single-primitive :class:`~cdmp.app.problem.Problem` of segment ``i`` (its demonstration,
+    the shared ``[dmp]``, ``[fit]``, ``[limits]``, and ``task``): for fitting and certifying it."""
+    seg = problem.sequence[i]
+    t = {"time_scale": seg.get("time_scale", problem.task.get("time_scale", 1.0))}
+    t.update(task or {})
+    return dataclasses.replace(problem, demo=seg["demo"], task=t, envelope=None, sequence=[])
+
+
+def _goal_schedules(models, problem, t: np.ndarray, dt: float) -> list[np.ndarray]:
+    """Per segment, its goal inputs (n_goal, T) over the plan's time (a goal moves from t = 0)."""
+    out = []
+    for m, seg in zip(models, problem.sequence):
+        ori = m.has_orientation
+        g0 = seg.get("goal_position", m.goal_position)
+        q0 = seg.get("goal_orientation", m.goal_orientation) if ori else None
+        gv = seg.get("goal_velocity", np.zeros(3))
+        wg = seg.get("goal_angular_velocity", np.zeros(3)) if ori else None
+        out.append(m.goal_sequence(t, np.asarray(g0, float), q0, np.asarray(gv, float), wg,
+                                   seg.get("goal_motion_duration"), dt))
+    return out
+
+
+def plan_sequence(models, problem, limits) -> tuple:
+    """Step :class:`SequencePlanner` through the task: ``(trajectory, segment (T,) ints, planner, U)``
+    with ``U`` the per-segment goal schedules; the trajectory's goal is the active segment's."""
+    from .plan_stage import PlannedTrajectory
+    task, segs = problem.task, problem.sequence
+    dt = task.get("dt", 0.001)
+    ori = models[0].has_orientation
+    kap = [s.get("time_scale", task.get("time_scale", 1.0)) for s in segs]
+    dur = task.get("duration", 1.5 * sum(k * m.tau_d for k, m in zip(kap, models))
+                   + max((s.get("goal_motion_duration", 0.0) for s in segs), default=0.0))
+    t = np.arange(int(round(dur / dt)) + 1) * dt
+    if t.shape[0] > 2_000_000:
+        raise problem.error("task.dt", f"duration/dt = {t.shape[0]:.3g} samples are too many; raise dt or "
+                            "shorten task.duration")
+    U = _goal_schedules(models, problem, t, dt)
+    seq = Sequence(models, [(u[m.structure.goal["position"], 0],
+                             u[m.structure.goal["orientation"], 0] if ori else None) for m, u in zip(models, U)],
+                   stop=[s.get("stop", False) for s in segs], time_scale=kap,
+                   switch_radius=[s.get("switch_radius", SWITCH_RADIUS) for s in segs],
+                   switch_angle=[s.get("switch_angle", SWITCH_ANGLE) for s in segs])
+    planner = SequencePlanner(seq, limits=limits, dt=dt, filter=task.get("filter", "qp"),
+                              time_scale=task.get("time_scale", 1.0))
+    m0 = models[0]
+    planner.reset(task.get("start_position", m0.start_position),
+                  task.get("start_orientation", m0.start_orientation) if ori else None,
+                  task.get("start_velocity"), task.get("start_angular_velocity") if ori else None)
+    n = t.shape[0]
+    r = {k: np.empty((n, 3)) for k in ("position", "velocity", "goal_position")}
+    r.update(tau=np.empty(n), phase=np.empty(n), segment=np.empty(n, int), feasible=np.ones(n, bool))
+    if ori:
+        r.update(orientation=np.empty((n, 4)), angular_velocity=np.empty((n, 3)), goal_orientation=np.empty((n, 4)))
+    for k in range(n):
+        i = planner.segment
+        G = models[i].structure.goal
+        u = U[i][:, k]
+        ref = planner.step(u[G["position"]], u[G["orientation"]] if ori else None, u[G["velocity"]],
+                           u[G["angular_velocity"]] if ori else None)
+        r["position"][k], r["velocity"][k], r["goal_position"][k] = ref.position, ref.velocity, u[G["position"]]
+        r["tau"][k], r["phase"][k], r["segment"][k], r["feasible"][k] = ref.tau, ref.phase, i, ref.feasible
+        if ori:
+            r["orientation"][k], r["angular_velocity"][k] = ref.orientation, ref.angular_velocity
+            r["goal_orientation"][k] = u[G["orientation"]]
+    grad = lambda a: np.gradient(a, dt, axis=0)  # noqa: E731  (as plan_stage.planner_planner)
+    traj = PlannedTrajectory(t=t, position=r["position"], velocity=r["velocity"], acceleration=grad(r["velocity"]),
+                             orientation=r.get("orientation"), angular_velocity=r.get("angular_velocity"),
+                             angular_acceleration=grad(r["angular_velocity"]) if ori else None,
+                             tau=r["tau"], phase=r["phase"], goal_position=r["goal_position"],
+                             goal_orientation=r.get("goal_orientation"), blocked=np.zeros(n, bool),
+                             feasible=r["feasible"])
+    return traj, r["segment"], planner, U
+
+
+def _emitted_differences(traj, dt: float) -> tuple[np.ndarray, np.ndarray | None]:
+    """|second differences| / dt² of the emitted positions and rotation vectors (at rest before the
+    first sample), per sample: what a position-controlled arm reads."""
+    p = np.vstack([traj.position[:1], traj.position])
+    v = np.diff(p, axis=0) / dt                        # v[k] = (p[k] - p[k-1]) / dt, 0 before the start
+    a = np.linalg.norm(np.diff(np.vstack([np.zeros(3), v]), axis=0), axis=1) / dt
+    if traj.orientation is None:
+        return a, None
+    q = traj.orientation
+    w = np.vstack([np.zeros(3), Q.log_error(q[1:], q[:-1]) / dt])
+    aa = np.linalg.norm(np.diff(np.vstack([np.zeros(3), w]), axis=0), axis=1) / dt
+    return a, aa
+
+
+def _segment_entries(problem, models, fits, traj, seg, planner, U) -> list[dict]:
+    """The report's ``sequence`` list (see :func:`solve_sequence`)."""
+    dt = float(traj.t[1] - traj.t[0]) if traj.t.shape[0] > 1 else problem.task.get("dt", 0.001)
+    a, aa = _emitted_differences(traj, dt)
+    starts = {s["segment"]: s for s in planner.switches}
+    out = []
+    for i, (m, fit) in enumerate(zip(models, fits)):
+        G = m.structure.goal
+        gp = U[i][G["position"]].T
+        run = np.flatnonzero(seg >= i)
+        entry = {"index": i, "demo": dict(problem.sequence[i]["demo"]), "stop": planner.sequence.stop[i],
+                 "time_scale": planner._kappa(i), "goal_position": gp[0],
+                 "fit": {k: fit[k] for k in ("method", "rmse_position", "rmse_orientation", "seconds", "n_basis")},
+                 "start_time": float(starts[i]["t"]) if i in starts else (0.0 if i == 0 else None)}
+        if m.has_orientation:
+            entry["goal_orientation"] = U[i][G["orientation"], 0]
+        if run.size:
+            d = np.linalg.norm(traj.position[run] - gp[run], axis=1)
+            entry["pass_distance"] = float(d.min())
+            if m.has_orientation:
+                entry["pass_angle"] = float(Q.angle_between(traj.orientation[run], U[i][G["orientation"]].T[run]).min())
+        nxt = starts.get(i + 1)
+        entry["switch_time"] = None if nxt is None else float(nxt["t"])
+        if nxt is not None:
+            k = int(round(nxt["t"] / dt))
+            win = slice(max(k - int(round(SWITCH_WINDOW / dt)), 0), k + int(round(SWITCH_WINDOW / dt)) + 1)
+            entry.update(switch_distance=nxt["distance"], switch_angle=nxt["angle"] if m.has_orientation else None,
+                         switch_speed=nxt["speed"], switch_angular_speed=nxt["angular_speed"],
+                         peak_linear_acceleration_at_switch=float(a[win].max()),
+                         peak_angular_acceleration_at_switch=None if aa is None else float(aa[win].max()))
+        out.append(entry)
+    return out
+
+
+def _certificate(problem, models, limits, planner, U, certifier, progress) -> dict:
+    """Each segment certified at its executed task (from the pose at which it took over); combined."""
+    from .certify_stage import certify_stage
+    starts = {s["segment"]: s for s in planner.switches}
+    certs = []
+    for i, m in enumerate(models):
+        G = m.structure.goal
+        task = {"dt": planner.dt, "filter": planner.filter, "goal_position": U[i][G["position"], 0]}
+        if m.has_orientation:
+            task["goal_orientation"] = U[i][G["orientation"], 0]
+        if i in starts:
+            task["start_position"] = starts[i]["position"]
+        elif i == 0 and "start_position" in problem.task:
+            task["start_position"] = problem.task["start_position"]
+        seg = problem.sequence[i]
+        for k in ("goal_velocity", "goal_motion_duration"):
+            if k in seg:
+                task[k] = seg[k]
+        certs.append(certify_stage(m, segment_problem(problem, i, task), limits, None, None, certifier, progress))
+    keys = {k for c in certs for k in (c.get("margin") or {})}
+    margin = {k: min(c["margin"][k] for c in certs if k in (c.get("margin") or {})) for k in sorted(keys)}
+    return {"holds": all(c["holds"] for c in certs), "method": certs[0].get("method"), "margin": margin,
+            "verdict": certs[0].get("verdict"), "bounds": limits.to_dict(), "segments": certs,
+            "seconds": sum(c.get("seconds", 0.0) for c in certs),
+            "note": "each segment certified at its executed task (from the pose at which it took over); across "
+                    "the switches the bounds hold because the filter carries the executed twist and its "
+                    "difference into the next segment (docs/sequence.md)"}
+
+
+def solve_sequence(problem, out_dir=None, *, plots: bool = True, planner=None, certifier=None,
+                   progress: Callable[[str], None] | None = None, save_model: bool = True,
+                   save_trajectory: bool = False) -> dict:
+    """:func:`cdmp.app.report.solve` of a ``[[sequence]]`` problem.
+
+    The report has the usual ``fit`` (the worst segment's RMSE, the summed time), ``plan`` (the
+    whole motion, measured as :func:`cdmp.app.metrics.trajectory_metrics` against the active
+    segment's goal) and ``certificate`` (every segment's, under ``segments``) sections, and
+    ``sequence``: per segment ``fit``, ``goal_position``, ``pass_distance`` (m, the closest the
+    emitted poses came to its goal from its start on; the last segment: to the final goal),
+    ``pass_angle``, ``start_time``, ``switch_time`` (s, or None), ``switch_distance``,
+    ``switch_speed``, ``switch_angular_speed`` (the twist handed over) and
+    ``peak_linear_acceleration_at_switch`` / ``peak_angular_acceleration_at_switch`` (the emitted
+    poses' second differences within :data:`SWITCH_WINDOW` s of the switch). Files: ``model_<i>.json``.
+    """
+    from .fit_stage import fit_stage
+    from .metrics import trajectory_metrics
+    from .plot import save_report_figures
+    from .report import write_report
+    from .sanity import unit_warnings
+    progress = progress or (lambda _m: None)
+    if planner is not None:
+        raise ProblemError(f"{problem.source}: a [[sequence]] problem is planned by the sequence planner; "
+                           "a planner= stage function is not supported")
+    t0 = time.perf_counter()
+    if out_dir is not None:
+        check_output_dir(out_dir)
+    limits = problem.make_limits()
+    models, fits, demos = [], [], []
+    for i in range(len(problem.sequence)):
+        sp = segment_problem(problem, i)
+        demo = sp.load_demonstration()
+        for w in unit_warnings(demo, limits):
+            warnings.warn(f"sequence[{i}]: {w}", CdmpWarning, stacklevel=2)
+        progress(f"segment {i}:")
+        model, sec = fit_stage(sp, demo, progress)
+        models.append(model)
+        fits.append(sec)
+        demos.append(demo)
+    try:
+        Sequence(models, [(m.goal_position, m.goal_orientation) for m in models])
+    except CdmpError as e:
+        raise problem.error("sequence", str(e)) from e
+    progress(f"planning the sequence of {len(models)} primitives")
+    tp = time.perf_counter()
+    traj, seg, pl, U = plan_sequence(models, problem, limits)
+    plan = {"method": "sequence", **trajectory_metrics(traj, limits), "seconds": time.perf_counter() - tp,
+            "filter": pl.filter, "switch_times": [s["t"] for s in pl.switches]}
+    progress(f"planned: {len(pl.switches)} switch(es), final error {plan['final_position_error'] * 1e3:.3g} mm, "
+             f"{plan['limit_violations']} limit violation(s)")
+    cert = _certificate(problem, models, limits, pl, U, certifier, progress)
+    fit = {"method": fits[0]["method"], "n_basis": fits[0]["n_basis"],
+           "rmse_position": max(f["rmse_position"] for f in fits),
+           "rmse_orientation": (None if fits[0]["rmse_orientation"] is None
+                                else max(f["rmse_orientation"] for f in fits)),
+           "seconds": sum(f["seconds"] for f in fits), "n_segments": len(fits),
+           "note": "rmse_*: the worst segment's (each segment's under sequence[i].fit)"}
+    d0 = demos[0]
+    report = {"cdmp_version": __version__, "problem": problem.to_dict(),
+              "demo": {"n_samples": d0.n_samples, "duration": d0.duration, "has_orientation": d0.has_orientation,
+                       "quaternion_sign_flips": d0.n_flips, "note": "the first segment's demonstration"},
+              "fit": fit, "plan": plan, "certificate": cert,
+              "sequence": _segment_entries(problem, models, fits, traj, seg, pl, U), "figures": [], "files": []}
+    if out_dir is None:
+        report["seconds"] = time.perf_counter() - t0
+        return report
+    with staged_dir(out_dir) as tmp:
+        os.makedirs(tmp, exist_ok=True)
+        if save_model:
+            for i, m in enumerate(models):
+                m.save(os.path.join(tmp, f"model_{i}.json"))
+                report["files"].append(f"model_{i}.json")
+        if save_trajectory:
+            traj.to_csv(os.path.join(tmp, "trajectory.csv"))
+            report["files"].append("trajectory.csv")
+        if plots:
+            progress("drawing figures")
+            report["figures"] = save_report_figures(traj, None, limits, tmp, title=problem.name)
+        report["seconds"] = time.perf_counter() - t0
+        write_report(report, os.path.join(tmp, "report.json"))
+    return report
