@@ -49,6 +49,7 @@ from .problem import (
 from .report import solve
 from .sanity import demo_summary, summary_lines, unit_warnings
 from .schema import ORIENTATION_TASK_FIELDS
+from .sequence_stage import segment_problem, sequence_lines
 
 __all__ = ["main", "build_parser", "EXIT_OK", "EXIT_INPUT", "EXIT_USAGE", "EXIT_INTERNAL"]
 
@@ -117,15 +118,23 @@ def cmd_solve(args: argparse.Namespace, out: Output) -> None:
              f"{fmt(fit['rmse_position'], 'mm', 1e3)}"
              + ("" if fit["rmse_orientation"] is None else f" / {fmt(fit['rmse_orientation'], 'rad')}")
              + f" ({fit['seconds']:.2f} s)",
-             *plan_lines(plan), *cert_lines(cert),
+             *plan_lines(plan), *cert_lines(cert), *sequence_lines(report.get("sequence")),
              f"  wrote    {os.path.join(out_dir, 'report.json')}"
              + (f" and {len(report['figures'])} figure(s)" if report["figures"] else "")]
     out.result({"report": os.path.join(out_dir, "report.json"), **report}, lines)
     _strict(args, plan, cert)
 
 
+def _single(problem: Problem, command: str) -> Problem:
+    """Refuse a ``[[sequence]]`` problem in a command that handles one primitive."""
+    if problem.sequence:
+        raise ProblemError(f"{problem.source}: sequence: 'cdmp {command}' handles one primitive; solve a "
+                           "[[sequence]] problem whole with 'cdmp solve'")
+    return problem
+
+
 def cmd_fit(args: argparse.Namespace, out: Output) -> None:
-    problem = _problem(args)
+    problem = _single(_problem(args), "fit")
     path = args.out or f"{safe_name(problem.name)}.model.json"
     check_output_file(path, MODEL_MARKER, "cdmp model file")        # before any work
     demo = problem.load_demonstration()
@@ -147,7 +156,7 @@ def _plan_problem(args, model):
         if v is not None:
             sets.append(f"task.{key}={json.dumps(v)}")
     if args.problem:
-        return load_problem(args.problem, sets)
+        return _single(load_problem(args.problem, sets), args.command)
     data = apply_overrides({"demo": {"builtin": "paper_fig7"}}, sets, "command line")
     return problem_from_dict(data, source="command line")
 
@@ -213,7 +222,13 @@ def cmd_check(args: argparse.Namespace, out: Output) -> None:
     if problem.obstacles:
         summary["obstacles"], more = check_obstacle_task(problem, demo)
         warns += more
-    lines = [f"{problem.source}: {'ok' if not warns else f'read, with {len(warns)} warning(s)'} ({demo!r})",
+    if problem.sequence:                   # every segment's demonstration (the first one is [demo])
+        for i in range(1, len(problem.sequence)):
+            d = segment_problem(problem, i).load_demonstration()
+            warns += [f"sequence[{i}]: {w}" for w in unit_warnings(d, limits)]
+            summary.setdefault("sequence", []).append(demo_summary(d))
+    lines = [f"{problem.source}: {'ok' if not warns else f'read, with {len(warns)} warning(s)'} ({demo!r})"
+             + (f", {len(problem.sequence)} segments" if problem.sequence else ""),
              *summary_lines(summary)]
     if problem.obstacles:
         o = summary["obstacles"]
@@ -236,7 +251,7 @@ def _batch_template(args) -> tuple[dict, str | None, str]:
         name = args.builtin or DEFAULT_PROBLEM
         data, base, src = problem_dict(name), None, f"builtin:{name}"
     data = apply_overrides(data, args.set, src)
-    problem_from_dict(data, source=src, base_dir=base)
+    _single(problem_from_dict(data, source=src, base_dir=base), "batch")
     return data, base, src
 
 

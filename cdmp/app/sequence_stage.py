@@ -44,7 +44,7 @@ from ..io import check_output_dir, staged_dir
 from ..online.sequence import SWITCH_ANGLE, SWITCH_RADIUS, Sequence, SequencePlanner
 from .schema import SCHEMA, FieldError, boolean, num, quaternion, vec3
 
-__all__ = ["check_sequence", "solve_sequence", "plan_sequence", "segment_problem", "SEGMENT_SCHEMA",
+__all__ = ["check_sequence", "solve_sequence", "plan_sequence", "segment_problem", "sequence_lines", "SEGMENT_SCHEMA",
            "SWITCH_WINDOW", "MAX_SEGMENTS", "SEQUENCE_TASK_KEYS"]
 
 #: key -> validator of one ``[[sequence]]`` table (``demo``: an inline table with the keys of ``[demo]``).
@@ -145,6 +145,19 @@ def _check_segment_demo(v, fld: str, source: str, base: str, check_demo) -> dict
     # the [demo] rules (one source, the file exists, keys that fit it), errors named after this field
     check_demo(demo, base, lambda f, msg: _err(source, fld + f[len("demo"):], msg))
     return demo
+
+
+def sequence_lines(entries) -> list[str]:
+    """What ``cdmp solve`` prints per segment of a ``[[sequence]]`` report (nothing without)."""
+    from .cli_output import fmt
+    out = []
+    for e in entries or ():
+        sw = e.get("switch_time")
+        out.append(f"  segment {e['index']}: fit RMSE {fmt(e['fit']['rmse_position'], 'mm', 1e3)}, came within "
+                   f"{fmt(e.get('pass_distance'), 'mm', 1e3)} of its goal"
+                   + ("" if sw is None else f"; switch at {sw:.3f} s, {fmt(e['switch_speed'], 'm/s')}, peak |a| "
+                      f"{fmt(e['peak_linear_acceleration_at_switch'], 'm/s^2')} within {SWITCH_WINDOW:g} s"))
+    return out
 
 
 # =========================================================================== fitting and planning

@@ -50,6 +50,12 @@ STOP_TOLERANCE, STOP_ANGLE_TOLERANCE = 1e-3, 1e-2
 REST_SPEED, REST_ANGULAR_SPEED = 1e-3, 1e-2
 
 
+def _flag(v) -> bool:
+    if not isinstance(v, (bool, np.bool_)):
+        raise InvalidParameterError(f"stop must be True or False (per segment), got {v!r:.60}")
+    return bool(v)
+
+
 class Sequence:
     """Primitives executed one after the other, each toward its own goal.
 
@@ -92,7 +98,7 @@ class Sequence:
         self.models = models
         self.has_orientation = ori
         self.goals = [self._goal(i, g) for i, g in enumerate(goals)]
-        self.stop = self._per_segment(stop, "stop", bool, False)
+        self.stop = self._per_segment(stop, "stop", _flag, False)
         self.time_scale = self._per_segment(time_scale, "time_scale",
                                             lambda v: number(v, "time_scale", positive=True), None)
         self.switch_radius = self._per_segment(switch_radius, "switch_radius",
