@@ -282,3 +282,26 @@ def test_bad_sequence_problems_exit_1_with_one_line(tmp_path, capsys):
     code = cli.main(["fit", str(PROBLEM), "--out", str(tmp_path / "m.json")])
     out, err = capsys.readouterr()
     assert code == 1 and "cdmp solve" in err
+
+
+def test_position_only_sequence_keeps_the_contract():
+    """Position-only models chain the same way (goals (position, None)); the contract and the
+    linear bounds hold across the switch."""
+    lin = cdmp.Limits(linear_velocity=0.25, linear_acceleration=1.0, linear_jerk=20.0)
+    ms = []
+    for t in ("matfolding", "bottle2shelf"):
+        d = cdmp.Demonstration.from_robotasks(robotasks_path(t), index=0)
+        ms.append(cdmp.fit(cdmp.Demonstration(d.t, d.position), n_basis=20))
+    seq = cdmp.Sequence(ms, [(ms[1].start_position, None), (ms[1].goal_position, None)])
+    p = cdmp.Planner(seq, limits=lin, dt=DT)
+    p.reset(ms[0].start_position)
+    refs = [p.step() for _ in range(int(25.0 / DT))]
+    P = np.array([r.position for r in refs])
+    V = np.array([r.velocity for r in refs])
+    assert len(p.switches) == 1 and refs[-1].segment == 1 and refs[0].orientation is None
+    gap = np.linalg.norm(P[1:] - (P[:-1] + DT * V[:-1]), axis=1)
+    assert gap.max() <= 1e-12 * lin.linear_velocity * DT + 2 * EPS * np.abs(P).max()
+    for order, (s, name) in enumerate(zip(pose_differences(P, None, DT)["linear"],
+                                          ("linear_velocity", "linear_acceleration", "linear_jerk")), start=1):
+        assert np.linalg.norm(s, axis=1).max() <= getattr(lin, name) * (1 + 1e-9) + rounding(P, order), name
+    assert np.linalg.norm(P[-1] - ms[1].goal_position) <= GOAL_TOL

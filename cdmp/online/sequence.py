@@ -26,12 +26,12 @@ carried state, which the previous segment's filter produced under the same bound
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence as _Seq
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .. import quaternion as Q
 from ..errors import InvalidInputError, InvalidParameterError
 from ..limits import Limits
 from ..validate import number, unit_quaternion, vector
@@ -227,12 +227,16 @@ class SequencePlanner(Planner):
 
     def _goal_distance(self, planner: Planner) -> tuple[float, float]:
         """Distance (m) and angle (rad) from the executed pose after the step to the goal of the step
-        (as taken in: a held goal if the given one was not finite)."""
+        (as taken in: a held goal if the given one was not finite). Plain floats: this runs every step."""
         pose, u = planner._pose, planner._u
-        d = float(np.linalg.norm(pose[planner._p_pos] - u[planner._g_pos]))
+        d = math.dist(pose[planner._p_pos].tolist(), u[planner._g_pos].tolist())
         if not self.orientation:
             return d, 0.0
-        return d, float(Q.angle_between(pose[planner._p_ori], u[planner._g_ori]))
+        q, g = pose[planner._p_ori].tolist(), u[planner._g_ori].tolist()
+        if sum(a * b for a, b in zip(q, g)) < 0.0:           # the same rotation: the nearer sign
+            g = [-b for b in g]
+        # the rotation angle 4 atan2(|q - g|, |q + g|): accurate at small angles too (unit quaternions)
+        return d, 4.0 * math.atan2(math.dist(q, g), math.hypot(*(a + b for a, b in zip(q, g))))
 
     def _hand_over(self, i: int, planner: Planner, d: float, a: float) -> bool:
         seq = self.sequence
