@@ -261,11 +261,11 @@ def _segment_entries(problem, models, fits, traj, seg, planner, U) -> list[dict]
         gp = U[i][G["position"]].T
         run = np.flatnonzero(seg >= i)
         entry = {"index": i, "demo": dict(problem.sequence[i]["demo"]), "stop": planner.sequence.stop[i],
-                 "time_scale": planner._kappa(i), "goal_position": gp[0],
+                 "time_scale": planner._kappa(i), "goal_position": gp[0].tolist(),
                  "fit": {k: fit[k] for k in ("method", "rmse_position", "rmse_orientation", "seconds", "n_basis")},
                  "start_time": float(starts[i]["t"]) if i in starts else (0.0 if i == 0 else None)}
         if m.has_orientation:
-            entry["goal_orientation"] = U[i][G["orientation"], 0]
+            entry["goal_orientation"] = U[i][G["orientation"], 0].tolist()
         if run.size:
             d = np.linalg.norm(traj.position[run] - gp[run], axis=1)
             entry["pass_distance"] = float(d.min())
@@ -361,6 +361,10 @@ def solve_sequence(problem, out_dir=None, *, plots: bool = True, planner=None, c
     traj, seg, pl, U = plan_sequence(models, problem, limits)
     plan = {"method": "sequence", **trajectory_metrics(traj, limits), "seconds": time.perf_counter() - tp,
             "filter": pl.filter, "switch_times": [s["t"] for s in pl.switches]}
+    if len(pl.switches) < len(models) - 1:
+        warnings.warn(f"{problem.source}: sequence[{len(pl.switches) + 1}] never started within task.duration = "
+                      f"{traj.t[-1]:g} s (segment {len(pl.switches)} did not come within its switch radius); "
+                      "raise task.duration or the segment's switch_radius / switch_angle", CdmpWarning, stacklevel=2)
     progress(f"planned: {len(pl.switches)} switch(es), final error {plan['final_position_error'] * 1e3:.3g} mm, "
              f"{plan['limit_violations']} limit violation(s)")
     cert = _certificate(problem, models, limits, pl, U, certifier, progress)
