@@ -9,7 +9,7 @@ at the intermediate goal), "sequence" switches within ``switch_radius`` / ``swit
 
 Every figure is read from the emitted poses (finite differences; at rest before the first step):
 total time (until the pose stays within 1 mm and 1e-3 rad of the final goal), the switch time and
-the speed there, the closest approach to the intermediate goal ("pass"), the peak linear and
+the speed there, the lowest speed within 1 s of the switch, the closest approach to the intermediate goal ("pass"), the peak linear and
 angular acceleration within 0.1 s of the switch, the peak jerk over the whole motion, and the
 steps over any bound (relative 1e-9 plus the rounding of a difference of positions).
 
@@ -97,7 +97,8 @@ def measure(P, Qs, planner, goals):
     sw = planner.switches[0]
     ks = int(round(sw["t"] / DT))
     w = slice(max(ks - int(WINDOW / DT), 0), ks + int(WINDOW / DT))
-    return {"total": total, "switch": sw["t"], "speed": sw["speed"],
+    near = slice(max(ks - int(1.0 / DT), 0), ks + int(1.0 / DT))
+    return {"total": total, "switch": sw["t"], "speed": sw["speed"], "v_min": float(d["linear"][0][near].min()),
             "pass": float(np.linalg.norm(P - inter[0], axis=1).min()),
             "pass_angle": float(Q.angle_between(Qs, inter[1]).min()),
             "a_sw": float(d["linear"][1][w].max()), "alpha_sw": float(d["angular"][1][w].max()),
@@ -105,10 +106,11 @@ def measure(P, Qs, planner, goals):
 
 
 def comparison(pairs):
-    rows = ["| pair | mode | total time (s) | switch at (s) | speed at switch (m/s) | pass (mm) | pass (rad) | "
+    rows = ["| pair | mode | total time (s) | switch at (s) | speed at switch (m/s) | min speed ±1 s (m/s) | "
+            "pass (mm) | pass (rad) | "
             "peak \\|a\\| at switch (m/s²) | peak \\|α\\| at switch (rad/s²) | peak \\|a\\| (m/s²) | "
             "peak \\|j\\| (m/s³) | steps over a bound | µs/step |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for a, b in pairs:
         models = models_of(a, b)
         res = {}
@@ -116,6 +118,7 @@ def comparison(pairs):
             P, Qs, pl, goals, wall = run(models, stop)
             m = res[mode] = measure(P, Qs, pl, goals)
             rows.append(f"| {a} → {b} | {mode} | {m['total']:.3f} | {m['switch']:.3f} | {m['speed']:.4f} | "
+                        f"{m['v_min']:.4f} | "
                         f"{m['pass'] * 1e3:.1f} | {m['pass_angle']:.3f} | {m['a_sw']:.3f} | {m['alpha_sw']:.3f} | "
                         f"{m['a_max']:.3f} | {m['j_max']:.2f} | {m['over']} | {wall / len(P) * 1e6:.1f} |")
         saved = res["stop-and-go"]["total"] - res["sequence"]["total"]

@@ -121,9 +121,11 @@ def test_two_real_primitives_with_a_moving_intermediate_goal(models):
     ks = int(np.flatnonzero(seg == 1)[0])
     assert np.all(seg[:ks] == 0) and np.all(seg[ks:] == 1)
     assert refs[ks].t == pytest.approx(ks * DT) and planner.switches[0]["t"] == pytest.approx(ks * DT)
-    # the arm did not halt: it passed the intermediate goal moving
+    # the arm did not halt: it passed the intermediate goal moving, and never came to rest around the
+    # switch (the pour reverses the reach's direction, so its speed dips ~0.4 s later; measured 2.9 mm/s)
     speed = np.linalg.norm(np.diff(P, axis=0), axis=1) / DT
     assert speed[ks - 50:ks + 50].min() > 10 * REST_SPEED
+    assert speed[ks - 1000:ks + 1000].min() > REST_SPEED
     # the contract and every bound on the emitted poses, all steps (the switch included)
     peaks, norms = check_emitted(refs, LIMITS)
     # continuous velocity: the twist steps at the switch by at most a_max dt
@@ -255,6 +257,8 @@ def test_problem_file_solves_with_a_per_segment_report(tmp_path, capsys):
     lim = report["problem"]["limits"]
     assert seq[0]["peak_linear_acceleration_at_switch"] <= lim["linear_acceleration"] * (1 + 1e-9)
     assert seq[0]["peak_angular_acceleration_at_switch"] <= lim["angular_acceleration"] * (1 + 1e-9)
+    assert seq[0]["peak_linear_speed_at_switch"] <= lim["linear_velocity"] * (1 + 1e-9)
+    assert seq[0]["peak_linear_speed_at_switch"] >= seq[0]["switch_speed"] - 1e-9
     a = np.linalg.norm(np.diff(tr.position, 2, axis=0), axis=1) / dt ** 2
     assert seq[0]["peak_linear_acceleration_at_switch"] >= a[ks - 2:ks + 1].max() - 1e-9
     ep = np.linalg.norm(tr.position[-1] - tr.goal_position[-1])

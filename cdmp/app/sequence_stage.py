@@ -236,24 +236,25 @@ def plan_sequence(models, problem, limits) -> tuple:
     return traj, r["segment"], planner, U
 
 
-def _emitted_differences(traj, dt: float) -> tuple[np.ndarray, np.ndarray | None]:
-    """|second differences| / dt² of the emitted positions and rotation vectors (at rest before the
-    first sample), per sample: what a position-controlled arm reads."""
-    p = np.vstack([traj.position[:1], traj.position])
-    v = np.diff(p, axis=0) / dt                        # v[k] = (p[k] - p[k-1]) / dt, 0 before the start
-    a = np.linalg.norm(np.diff(np.vstack([np.zeros(3), v]), axis=0), axis=1) / dt
-    if traj.orientation is None:
-        return a, None
-    q = traj.orientation
-    w = np.vstack([np.zeros(3), Q.log_error(q[1:], q[:-1]) / dt])
-    aa = np.linalg.norm(np.diff(np.vstack([np.zeros(3), w]), axis=0), axis=1) / dt
-    return a, aa
+def _emitted_differences(traj, dt: float) -> dict[str, np.ndarray | None]:
+    """Per sample, the norms of the first and second differences (/dt, /dt²) of the emitted
+    positions and rotation vectors (at rest before the first sample): what a position-controlled
+    arm reads. Keys ``v, a`` (linear) and ``w, alpha`` (angular; None without orientation)."""
+    def norms(d):                                     # d[k]: the step into sample k (0 before the start)
+        v = np.vstack([np.zeros(3), d / dt])
+        return np.linalg.norm(v[1:], axis=1), np.linalg.norm(np.diff(v, axis=0), axis=1) / dt
+    out = dict(zip(("v", "a"), norms(np.diff(np.vstack([traj.position[:1], traj.position]), axis=0))))
+    out["w"] = out["alpha"] = None
+    if traj.orientation is not None:
+        q = traj.orientation
+        out["w"], out["alpha"] = norms(np.vstack([np.zeros(3), Q.log_error(q[1:], q[:-1])]))
+    return out
 
 
 def _segment_entries(problem, models, fits, traj, seg, planner, U) -> list[dict]:
     """The report's ``sequence`` list (see :func:`solve_sequence`)."""
     dt = float(traj.t[1] - traj.t[0]) if traj.t.shape[0] > 1 else problem.task.get("dt", 0.001)
-    a, aa = _emitted_differences(traj, dt)
+    e = _emitted_differences(traj, dt)
     starts = {s["segment"]: s for s in planner.switches}
     out = []
     for i, (m, fit) in enumerate(zip(models, fits)):
@@ -274,12 +275,14 @@ def _segment_entries(problem, models, fits, traj, seg, planner, U) -> list[dict]
         nxt = starts.get(i + 1)
         entry["switch_time"] = None if nxt is None else float(nxt["t"])
         if nxt is not None:
+            peak = lambda key, w: None if e[key] is None else float(e[key][w].max())  # noqa: E731
             k = int(round(nxt["t"] / dt))
             win = slice(max(k - int(round(SWITCH_WINDOW / dt)), 0), k + int(round(SWITCH_WINDOW / dt)) + 1)
             entry.update(switch_distance=nxt["distance"], switch_angle=nxt["angle"] if m.has_orientation else None,
                          switch_speed=nxt["speed"], switch_angular_speed=nxt["angular_speed"],
-                         peak_linear_acceleration_at_switch=float(a[win].max()),
-                         peak_angular_acceleration_at_switch=None if aa is None else float(aa[win].max()))
+                         peak_linear_speed_at_switch=peak("v", win), peak_angular_speed_at_switch=peak("w", win),
+                         peak_linear_acceleration_at_switch=peak("a", win),
+                         peak_angular_acceleration_at_switch=peak("alpha", win))
         out.append(entry)
     return out
 
@@ -325,8 +328,8 @@ def solve_sequence(problem, out_dir=None, *, plots: bool = True, planner=None, c
     emitted poses came to its goal from its start on; the last segment: to the final goal),
     ``pass_angle``, ``start_time``, ``switch_time`` (s, or None), ``switch_distance``,
     ``switch_speed``, ``switch_angular_speed`` (the twist handed over) and
-    ``peak_linear_acceleration_at_switch`` / ``peak_angular_acceleration_at_switch`` (the emitted
-    poses' second differences within :data:`SWITCH_WINDOW` s of the switch). Files: ``model_<i>.json``.
+    ``peak_{linear,angular}_{speed,acceleration}_at_switch`` (the emitted poses' first and second
+    differences within :data:`SWITCH_WINDOW` s of the switch). Files: ``model_<i>.json``.
     """
     from .fit_stage import fit_stage
     from .metrics import trajectory_metrics
