@@ -13,9 +13,10 @@ import os
 import pathlib
 
 from ..errors import InvalidInputError, ProblemError
+from .cli_output import _Usage
 from .problem import read_problem_data
 
-__all__ = ["problems_dir", "bundled_problems", "bundled_problem_path", "copy_problem"]
+__all__ = ["cmd_problems", "problems_dir", "bundled_problems", "bundled_problem_path", "copy_problem"]
 
 
 def problems_dir() -> pathlib.Path:
@@ -86,3 +87,32 @@ def copy_problem(name: str, folder: str | os.PathLike, force: bool = False) -> p
     tmp.write_text(src.read_text(encoding="utf-8"), encoding="utf-8")
     os.replace(tmp, dest)
     return dest
+
+
+def cmd_problems(args, out) -> None:
+    """``cdmp problems [list | show NAME | copy NAME DIR]`` (``out``: the CLI's Output)."""
+    if args.action in (None, "list"):
+        if args.name or args.folder:
+            raise _Usage("'cdmp problems' lists them; to write one out: cdmp problems copy NAME DIR")
+        rows = bundled_problems()
+        width = max(len(r["name"]) for r in rows)
+        lines = [f"{len(rows)} bundled problem(s) in {problems_dir()} (format: README.md there):"]
+        for r in rows:
+            needs = f"  [needs {', '.join(r['needs'])}]" if r["needs"] else ""
+            lines.append(f"  {r['name']:<{width}}  {r['description']}{needs}")
+        lines.append("run one: cdmp solve NAME --out DIR; edit one: cdmp problems copy NAME DIR")
+        out.result({"problems": rows, "folder": str(problems_dir())}, lines)
+        return
+    if args.action == "copy":
+        if not args.name or not args.folder:
+            raise _Usage("usage: cdmp problems copy NAME DIR (cdmp problems lists the names)")
+        dest = copy_problem(args.name, args.folder, force=args.force)
+        out.result({"written": str(dest)}, [f"wrote {dest}", f"run it: cdmp solve {dest} --out DIR"])
+        return
+    if args.action == "show":
+        if not args.name:
+            raise _Usage("usage: cdmp problems show NAME")
+        text = bundled_problem_path(args.name).read_text(encoding="utf-8")
+        out.result({"name": args.name, "text": text}, [text.rstrip("\n")])
+        return
+    raise _Usage(f"unknown action {args.action!r}: use list, show NAME or copy NAME DIR")

@@ -33,9 +33,9 @@ from ..model.primitive import MODEL_MARKER, CompositeDMP
 from ..model.trajectory import TRAJECTORY_MARKER, Trajectory
 from . import batch
 from .builtin import DEFAULT_PROBLEM, PROBLEMS, problem_dict
-from .bundled import bundled_problem_path, bundled_problems, copy_problem, problems_dir
+from .bundled import bundled_problem_path, cmd_problems
 from .certify_stage import certify_stage
-from .cli_output import Output, cert_lines, fmt, plan_lines, safe_name, verdicts
+from .cli_output import Output, _Failed, _Usage, cert_lines, fmt, plan_lines, safe_name, verdicts
 from .fit_stage import fit_stage
 from .obstacle_tables import check_obstacle_task
 from .plan_stage import plan_stage
@@ -76,14 +76,6 @@ exit status: 0 ok, 1 bad input or infeasible (and, with --strict, a failed check
 2 usage, 3 internal error (rerun with --debug for the traceback).
 The problem file format: README.md beside the bundled problems ('cdmp problems' prints where).
 """
-
-
-class _Usage(CdmpError):
-    """A usage error found after parsing (exit 2)."""
-
-
-class _Failed(CdmpError):
-    """A --strict check failed (exit 1)."""
 
 
 def _problem(args) -> Problem:
@@ -252,34 +244,6 @@ def cmd_check(args: argparse.Namespace, out: Output) -> None:
         warnings.warn(w, CdmpWarning, stacklevel=2)
     if warns and getattr(args, "strict", False):
         raise _Failed(f"{len(warns)} unit warning(s): {warns[0]}")
-
-
-def cmd_problems(args: argparse.Namespace, out: Output) -> None:
-    if args.action in (None, "list"):
-        if args.name or args.folder:
-            raise _Usage("'cdmp problems' lists them; to write one out: cdmp problems copy NAME DIR")
-        rows = bundled_problems()
-        width = max(len(r["name"]) for r in rows)
-        lines = [f"{len(rows)} bundled problem(s) in {problems_dir()} (format: README.md there):"]
-        for r in rows:
-            needs = f"  [needs {', '.join(r['needs'])}]" if r["needs"] else ""
-            lines.append(f"  {r['name']:<{width}}  {r['description']}{needs}")
-        lines.append("run one: cdmp solve NAME --out DIR; edit one: cdmp problems copy NAME DIR")
-        out.result({"problems": rows, "folder": str(problems_dir())}, lines)
-        return
-    if args.action == "copy":
-        if not args.name or not args.folder:
-            raise _Usage("usage: cdmp problems copy NAME DIR (cdmp problems lists the names)")
-        dest = copy_problem(args.name, args.folder, force=args.force)
-        out.result({"written": str(dest)}, [f"wrote {dest}", f"run it: cdmp solve {dest} --out DIR"])
-        return
-    if args.action == "show":
-        if not args.name:
-            raise _Usage("usage: cdmp problems show NAME")
-        text = bundled_problem_path(args.name).read_text(encoding="utf-8")
-        out.result({"name": args.name, "text": text}, [text.rstrip("\n")])
-        return
-    raise _Usage(f"unknown action {args.action!r}: use list, show NAME or copy NAME DIR")
 
 
 def _batch_template(args) -> tuple[dict, str | None, str]:

@@ -8,9 +8,18 @@ import re
 import sys
 import time
 
+from ..errors import CdmpError
 from ..io import jsonable
 
-__all__ = ["Output", "safe_name", "fmt", "plan_lines", "obstacle_line", "verdicts", "cert_lines"]
+__all__ = ["_Usage", "_Failed", "Output", "safe_name", "fmt", "plan_lines", "obstacle_line", "verdicts", "cert_lines"]
+
+
+class _Usage(CdmpError):
+    """A usage error found after parsing (exit 2)."""
+
+
+class _Failed(CdmpError):
+    """A --strict check failed (exit 1)."""
 
 
 class Output:
