@@ -1,5 +1,6 @@
 """Shared fixtures: the real demonstrations in ``$CDMP_DATA`` (:func:`cdmp.io.data_dir`)."""
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -85,3 +86,16 @@ def pose_differences(P, Qs, dt, v0=None, w0=None):
         jerk = np.diff(acc, axis=0) / dt
         series += [acc[1:], jerk]
     return out
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _outputs_in_a_scratch_folder(tmp_path_factory):
+    """Commands run without --out write under $CDMP_OUTPUT (default ~/cdmp-output): a scratch
+    folder for the test session, never the user's home."""
+    old = os.environ.get("CDMP_OUTPUT")
+    os.environ["CDMP_OUTPUT"] = str(tmp_path_factory.mktemp("cdmp-output"))
+    yield
+    if old is None:
+        os.environ.pop("CDMP_OUTPUT", None)
+    else:
+        os.environ["CDMP_OUTPUT"] = old

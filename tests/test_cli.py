@@ -533,7 +533,32 @@ def test_default_output_folder_is_safe(tmp_path, capsys, monkeypatch):
     p = tmp_path / "p.toml"
     p.write_text('name = "../../evil/name"\n[demo]\nbuiltin = "paper_fig4"\n[task]\ndt = 0.01\n')
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("CDMP_OUTPUT", str(tmp_path / "out"))
     code, _, err = main(capsys, "solve", p, "--no-plots", "--quiet")
     assert code == 0, err
     reports = list(tmp_path.rglob("report.json"))
-    assert len(reports) == 1 and reports[0].parent.parent == tmp_path / "cdmp-output"
+    assert len(reports) == 1 and reports[0].parent.parent == tmp_path / "out"
+
+
+def test_without_out_nothing_lands_in_the_current_folder(tmp_path, capsys, monkeypatch):
+    """fit, plan, certify and plot without --out write under ~/cdmp-output/<name>/, printed with ~."""
+    work, home = tmp_path / "work", tmp_path / "home"
+    work.mkdir()
+    home.mkdir()
+    monkeypatch.chdir(work)
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.delenv("CDMP_OUTPUT", raising=False)
+    prob = tmp_path / "p.toml"
+    prob.write_text('name = "q"\n[demo]\nbuiltin = "paper_fig4"\n[task]\ndt = 0.01\n'
+                    '[limits]\nlinear_velocity = 0.5\n')
+    code, out, err = main(capsys, "fit", prob)
+    assert code == 0, err
+    model = home / "cdmp-output" / "q" / "model.json"
+    assert model.is_file() and "wrote ~/cdmp-output/q/model.json" in out
+    code, out, err = main(capsys, "plan", model, prob)
+    assert code == 0 and (home / "cdmp-output" / "q" / "trajectory.csv").is_file(), err
+    code, out, err = main(capsys, "certify", model, prob)
+    assert code == 0 and (home / "cdmp-output" / "q" / "certificate.json").is_file(), err
+    code, out, err = main(capsys, "plot", home / "cdmp-output" / "q" / "trajectory.csv")
+    assert code == 0 and (home / "cdmp-output" / "trajectory" / "figures" / "velocity.png").is_file(), err
+    assert list(work.iterdir()) == []

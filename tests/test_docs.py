@@ -7,7 +7,6 @@ words and the same figures -- timings (``(0.75 s)``) are free, other numbers agr
 numbers below 1e-6 (rounding noise such as ``1.78e-12 mm``) only need to be below 1e-6 too.
 """
 
-import os
 import pathlib
 import re
 import shlex
@@ -68,8 +67,13 @@ def test_sample_output_is_what_the_tool_prints(lines, tmp_path, capsys, monkeypa
     if args[0] in NOT_RUN:
         assert NOT_RUN[args[0]]
         return
-    (tmp_path / "problems").symlink_to(ROOT / "problems")
-    monkeypatch.chdir(tmp_path)
+    work, home = tmp_path / "work", tmp_path / "home"
+    work.mkdir()
+    home.mkdir()
+    (work / "problems").symlink_to(ROOT / "problems")
+    monkeypatch.chdir(work)
+    monkeypatch.setenv("HOME", str(home))          # the default output folder is ~/cdmp-output
+    monkeypatch.delenv("CDMP_OUTPUT", raising=False)
     code = cli.main(args)
     out = capsys.readouterr().out.splitlines()
     assert code == 0, out
@@ -80,4 +84,6 @@ def test_sample_output_is_what_the_tool_prints(lines, tmp_path, capsys, monkeypa
             i += 1
         assert i < len(out), f"documented line not printed (or out of order):\n  {w}\nprinted:\n" + "\n".join(out)
         i += 1
-    assert os.path.isdir(tmp_path / "cdmp-output") or args[0] != "solve" or "--out" in args
+    # nothing lands in the current folder unless asked: the default output is ~/cdmp-output/<name>
+    assert sorted(p.name for p in work.iterdir()) == ["problems"]
+    assert (home / "cdmp-output").is_dir() or "--out" in args

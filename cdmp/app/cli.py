@@ -35,7 +35,7 @@ from . import batch
 from .builtin import DEFAULT_PROBLEM, PROBLEMS, problem_dict
 from .bundled import bundled_problem_path, cmd_problems
 from .certify_stage import certify_stage
-from .cli_output import Output, _Failed, _Usage, cert_lines, fmt, plan_lines, safe_name, verdicts
+from .cli_output import Output, _Failed, _Usage, cert_lines, default_output, fmt, plan_lines, shown, verdicts
 from .fit_stage import fit_stage
 from .obstacle_tables import check_obstacle_task
 from .plan_stage import plan_stage
@@ -112,7 +112,7 @@ def _strict(args, plan=None, cert=None):
 # =========================================================================== commands
 def cmd_solve(args: argparse.Namespace, out: Output) -> None:
     problem = _problem(args)
-    out_dir = args.out or os.path.join("cdmp-output", safe_name(problem.name))
+    out_dir = args.out or default_output(problem.name)
     report = solve(problem, out_dir, plots=not args.no_plots, progress=out.progress,
                    save_trajectory=args.save_trajectory)
     fit, plan, cert = report["fit"], report["plan"], report["certificate"]
@@ -122,7 +122,7 @@ def cmd_solve(args: argparse.Namespace, out: Output) -> None:
              + ("" if fit["rmse_orientation"] is None else f" / {fmt(fit['rmse_orientation'], 'rad')}")
              + f" ({fit['seconds']:.2f} s)",
              *plan_lines(plan), *cert_lines(cert), *sequence_lines(report.get("sequence")),
-             f"  wrote    {os.path.join(out_dir, 'report.json')}"
+             f"  wrote    {shown(os.path.join(out_dir, 'report.json'))}"
              + (f" and {len(report['figures'])} figure(s)" if report["figures"] else "")]
     out.result({"report": os.path.join(out_dir, "report.json"), **report}, lines)
     _strict(args, plan, cert)
@@ -138,7 +138,7 @@ def _single(problem: Problem, command: str) -> Problem:
 
 def cmd_fit(args: argparse.Namespace, out: Output) -> None:
     problem = _single(_problem(args), "fit")
-    path = args.out or f"{safe_name(problem.name)}.model.json"
+    path = args.out or _default_file(problem.name, "model.json")
     check_output_file(path, MODEL_MARKER, "cdmp model file")        # before any work
     demo = problem.load_demonstration()
     model, sec = fit_stage(problem, demo, out.progress)
@@ -146,7 +146,14 @@ def cmd_fit(args: argparse.Namespace, out: Output) -> None:
     out.result({"model": path, "fit": sec},
                [f"fitted {model!r}: reproduction RMSE {fmt(sec['rmse_position'], 'mm', 1e3)}"
                 + ("" if sec["rmse_orientation"] is None else f" / {fmt(sec['rmse_orientation'], 'rad')}"),
-                f"wrote {path}"])
+                f"wrote {shown(path)}"])
+
+
+def _default_file(name: str, file: str) -> str:
+    """:func:`default_output` for a file, its folder created."""
+    path = default_output(name, file)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    return path
 
 
 def _plan_problem(args, model):
@@ -169,14 +176,14 @@ def _load_model(path) -> CompositeDMP:
 
 
 def cmd_plan(args: argparse.Namespace, out: Output) -> None:
-    path = args.out or "trajectory.csv"
-    check_output_file(path, TRAJECTORY_MARKER, "cdmp trajectory file")   # before any work
     model = _load_model(args.model)
     problem = _plan_problem(args, model)
+    path = args.out or _default_file(problem.name, "trajectory.csv")
+    check_output_file(path, TRAJECTORY_MARKER, "cdmp trajectory file")   # before any work
     limits = problem.make_limits()
     traj, sec = plan_stage(model, problem, limits, progress=out.progress)
     traj.to_csv(path)
-    out.result({"trajectory": path, "plan": sec}, plan_lines(sec) + [f"wrote {path}"])
+    out.result({"trajectory": path, "plan": sec}, plan_lines(sec) + [f"wrote {shown(path)}"])
     _strict(args, plan=sec)
 
 
@@ -189,9 +196,9 @@ def cmd_certify(args: argparse.Namespace, out: Output) -> None:
                            "(add a [limits] section, e.g. linear_velocity = 0.25)")
     traj, _ = plan_stage(model, problem, limits, progress=out.progress)
     cert = certify_stage(model, problem, limits, problem.make_envelope(), traj, progress=out.progress)
-    path = args.out or "certificate.json"
+    path = args.out or _default_file(problem.name, "certificate.json")
     atomic_write_json(path, jsonable(cert))
-    out.result({"certificate_file": path, "certificate": cert}, cert_lines(cert) + [f"wrote {path}"])
+    out.result({"certificate_file": path, "certificate": cert}, cert_lines(cert) + [f"wrote {shown(path)}"])
     _strict(args, cert=cert)
 
 
@@ -203,13 +210,13 @@ def cmd_plot(args: argparse.Namespace, out: Output) -> None:
         problem = load_problem(args.problem)
         limits, demo, title = problem.make_limits(), problem.load_demonstration(), problem.name
         obstacles, kappa = problem.make_obstacles(), float(problem.task.get("time_scale", 1.0))
-    out_dir = args.out or "figures"
-    out.progress(f"drawing figures into {out_dir}")
+    out_dir = args.out or default_output(title, "figures")
+    out.progress(f"drawing figures into {shown(out_dir)}")
     names = save_report_figures(traj, demo, limits, out_dir, title=title, obstacles=obstacles, time_scale=kappa)
     names.append(os.path.basename(write_view(os.path.join(out_dir, "view.html"), traj, demo, obstacles,
                                              title=title)))
     out.result({"figures": [os.path.join(out_dir, n) for n in names]},
-               [f"wrote {os.path.join(out_dir, n)}" for n in names])
+               [f"wrote {shown(os.path.join(out_dir, n))}" for n in names])
 
 
 def cmd_check(args: argparse.Namespace, out: Output) -> None:

@@ -4,6 +4,7 @@ one-line renderings of a plan and a certificate that :mod:`cdmp.app.cli` uses.""
 from __future__ import annotations
 
 import json
+import os
 import re
 import sys
 import time
@@ -11,7 +12,8 @@ import time
 from ..errors import CdmpError
 from ..io import jsonable
 
-__all__ = ["_Usage", "_Failed", "Output", "safe_name", "fmt", "plan_lines", "obstacle_line", "verdicts", "cert_lines"]
+__all__ = ["_Usage", "_Failed", "default_output", "shown",
+           "Output", "safe_name", "fmt", "plan_lines", "obstacle_line", "verdicts", "cert_lines"]
 
 
 class _Usage(CdmpError):
@@ -20,6 +22,21 @@ class _Usage(CdmpError):
 
 class _Failed(CdmpError):
     """A --strict check failed (exit 1)."""
+
+
+def default_output(name: str, *parts: str) -> str:
+    """Where a command writes when ``--out`` is not given: ``$CDMP_OUTPUT/<name>/...``, by default
+    ``~/cdmp-output/<name>/...`` -- never the current folder unless asked (``--out .``)."""
+    base = os.environ.get("CDMP_OUTPUT") or os.path.join(os.path.expanduser("~"), "cdmp-output")
+    return os.path.join(base, safe_name(name), *parts)
+
+
+def shown(path: str) -> str:
+    """``path`` as printed: an absolute path under the home folder with ``~`` for it; others as given."""
+    home = os.path.expanduser("~")
+    if os.path.isabs(path) and home not in ("", os.sep) and path.startswith(home + os.sep):
+        return "~" + path[len(home):]
+    return path
 
 
 class Output:
