@@ -51,3 +51,26 @@ def test_the_cli_prints_it_on_stderr_and_restores_the_notice(tmp_path, monkeypat
     finally:
         compiled.set_compile_notice(before)
         compiled.forget_loaded()
+
+
+def test_the_nlp_fit_and_certification_report_their_milestones():
+    """cdmp.progress: silent by default; with a listener, the constrained fit says each round and
+    envelope check, certification each part."""
+    import cdmp
+    from cdmp import progress
+    from cdmp.app.builtin import demonstration
+
+    demo = demonstration("paper_fig4")
+    said = []
+    lims = cdmp.Limits(linear_velocity=0.2)
+    env = cdmp.Envelope(goal_box=([0.6, 0.0, 0.3], [0.62, 0.02, 0.32]))
+    with progress.listening(said.append):
+        model = cdmp.fit(demo, n_basis=10, method="nlp", limits=lims, envelope=env, preset="paper")
+        n_fit = len(said)
+        cdmp.certify(model, lims, env)
+    assert n_fit >= 4 and all(s.startswith("nlp fit: ") for s in said[:n_fit])
+    assert any("envelope checked" in s for s in said[:n_fit])
+    assert said[n_fit].startswith("certify: ") and said[-1].startswith("certify: rollouts done")
+    before = len(said)
+    cdmp.certify(model, lims, env)                    # no listener: nothing said
+    assert len(said) == before and progress.set_listener(None) is None

@@ -31,6 +31,7 @@ from ..io import atomic_write_json, check_output_file, jsonable
 from ..model.compiled import set_compile_notice
 from ..model.primitive import MODEL_MARKER, CompositeDMP
 from ..model.trajectory import TRAJECTORY_MARKER, Trajectory
+from ..progress import set_listener
 from . import batch
 from .builtin import DEFAULT_PROBLEM, PROBLEMS, problem_dict
 from .bundled import bundled_problem_path, cmd_problems
@@ -443,6 +444,7 @@ def _run(args: argparse.Namespace, out: Output) -> int:
     with warnings.catch_warnings():
         warnings.showwarning = show_warning
         previous = set_compile_notice(out.progress)      # "compiling ... to C (once; cached in ...)"
+        previous_listener = set_listener(out.progress)   # the nlp fit's and certification's milestones
         try:
             args.func(args, out)
         except _Usage as e:
@@ -459,6 +461,7 @@ def _run(args: argparse.Namespace, out: Output) -> int:
                         "(rerun with --debug for the traceback and please report it)")
         finally:
             set_compile_notice(previous)
+            set_listener(previous_listener)
     return EXIT_OK
 
 

@@ -12,6 +12,7 @@ import time
 
 from ..limits import Envelope, Limits
 from ..model.primitive import CompositeDMP
+from ..progress import say
 from .certificate import VERDICTS_THAT_HOLD, Certificate
 from .context import Context, Findings, Options
 from .exact import exact_names, exact_vertex_part, require_exact, uses_exact
@@ -102,10 +103,16 @@ def certify(model: CompositeDMP, limits: Limits, envelope: Envelope | None = Non
     if uses_exact(ctx, todo):
         exact = exact_names(todo)
         search_names = [n for n in todo if n not in exact]
+        say(f"certify: exact vertices for {', '.join(exact)}")
         left, tau_lb = exact_vertex_part(ctx, exact, found)
         search_names += left
     if search_names:
-        search_part(ctx, [n for n in ctx.names if n in search_names], found)
+        names = [n for n in ctx.names if n in search_names]
+        say(f"certify: sampling and search for {', '.join(names)} ({opts.samples} samples, "
+            f"{opts.search_evals} search evaluations per limit)")
+        search_part(ctx, names, found)
+    if todo:
+        say(f"certify: rollouts done in {time.perf_counter() - t_start:.2f} s")
     return _certificate(ctx, found, tau_lb, t_start)
 
 

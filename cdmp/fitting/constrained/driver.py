@@ -10,6 +10,7 @@ from ...demonstration import Demonstration
 from ...errors import SolverError
 from ...limits import Envelope, Limits
 from ...model.primitive import CompositeDMP
+from ...progress import say
 from ..targets import reproduction_rmse, rmse
 from .infeasible import raise_infeasible
 from .ipopt import ipopt, norm_constraints, position_exprs
@@ -81,7 +82,9 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
         ridge=ridge, norm=norm, solver=solver, verify_dt=verify_dt, tol=tol, max_refinements=max_refinements,
         max_iter=max_iter, ipopt_options=ipopt_options, margins=margins, verify_samples=verify_samples,
         verify_evals=verify_evals, seed=seed, exchange_rounds=exchange_rounds)
+    say("nlp fit: building the constraint tasks (vertices, samples; their affine rollouts)")
     prob = build_problem(model, demo, lim, time_scale, envelope, opts)
+    say(f"nlp fit: {len(prob.scenarios)} constraint task(s) built in {time.perf_counter() - t_start:.2f} s")
     new, peaks, refinements, info_solver, t_solve, probes = _solve_exchanged(prob)
     new.fit_info = _report(prob, new, peaks, refinements, info_solver, t_solve, t_start)
     new.fit_info["envelope_check"] = probes
@@ -103,6 +106,8 @@ def _solve_exchanged(prob: Problem):
     t_solve, rounds = 0.0, []
     final = False
     for rnd in range(opts.exchange_rounds + 2):
+        say(f"nlp fit: {'final solve with dense verification' if final else f'round {rnd + 1}'}, "
+            f"{len(prob.scenarios)} constraint task(s)")
         if final:
             new, peaks, refinements, info_solver, ts = _solve_verified(prob, w)
         else:
@@ -110,6 +115,7 @@ def _solve_exchanged(prob: Problem):
         t_solve += ts
         tp = time.perf_counter()
         effort = 3 if final else 1
+        say(f"nlp fit: solved in {ts:.2f} s; checking the envelope ({effort * opts.verify_samples} samples)")
         pr = probe_envelope(new, prob.envelope, lim, opts.norm, opts.horizon, opts.dt, opts.verify_dt,
                             effort * opts.verify_samples, effort * opts.verify_evals, opts.seed + rnd)
         bad = [(r, sc) for r, sc in zip(pr.ratios, pr.scenarios) if r > 1 + VERIFY_RTOL]
@@ -118,6 +124,8 @@ def _solve_exchanged(prob: Problem):
                        "seconds": time.perf_counter() - tp})
         w = (new.weights_position.ravel().copy(),
              new.weights_orientation.ravel().copy() if new.has_orientation else None)
+        say(f"nlp fit: envelope checked, worst peak / limit {pr.worst:.4f}"
+            + (f", {len(bad)} task(s) over a limit: adding them" if bad else ""))
         if not bad:
             if final:
                 return new, peaks, refinements, info_solver, t_solve, {
@@ -180,6 +188,8 @@ def _solve_verified(prob: Problem, w_start: tuple | None = None):
     w = w_start
     t_solve = 0.0
     for refinements in range(opts.max_refinements + 1):
+        say(f"nlp fit: solving, {len(prob.scenarios)} constraint task(s)"
+            + (f", refinement {refinements} (bounds tightened)" if refinements else ""))
         new, info_solver, ts = _solve_once(prob, w)
         t_solve += ts
         w = (new.weights_position.ravel().copy(),
