@@ -5,8 +5,8 @@ online planner (cdmp.Planner, 1 kHz, exact safety filter) toward a goal that mov
 turns at 0.1 rad/s for 2 s, then stops (problems/paper_fig7_obstacle.toml). A sphere of 3 cm radius
 sits on the path the planner takes without it. With the sphere in the filter (a discrete-time
 barrier on the executed velocity, docs/obstacles.md), every emitted pose stays outside it, the
-speed and acceleration limits hold (the problem sets no linear jerk bound: near an obstacle the
-filter may relax one, so the certificate could not state it), and position and orientation still reach the moving goal.
+speed, acceleration and jerk limits hold (near the sphere the filter keeps a jerk-limited braking
+distance), and position and orientation still reach the moving goal.
 The clearance is measured here with the report's own geometry (cdmp.app.obstacle_tables), not
 with the planner's barrier rows.
 
@@ -83,5 +83,7 @@ assert traj.speed.max() <= limits.linear_velocity * (1 + 1e-9)
 assert traj.angular_speed.max() <= limits.angular_velocity * (1 + 1e-9)
 dt = traj.t[1] - traj.t[0]
 acc = np.linalg.norm(np.diff(traj.velocity, axis=0), axis=1) / dt
+jerk = np.linalg.norm(np.diff(traj.velocity, 2, axis=0), axis=1) / dt ** 2
 assert acc.max() <= limits.linear_acceleration * (1 + 1e-9)
+assert jerk.max() <= limits.linear_jerk * (1 + 1e-9)
 print(f"ok: figures in {OUT}")

@@ -170,22 +170,34 @@ def test_seeded_trials(models, seed):
         print(f"\nobstacle trials: {_STATS}")
 
 
-def test_jerk_bounded_trials(models):
-    """With a jerk bound as well: keep-out, velocity and acceleration still hold exactly; the jerk
-    bound is dropped only on steps reported infeasible (counted)."""
-    over = relaxed = 0
-    for s in range(6):
+@pytest.mark.parametrize("jerk", [50.0, 10.0])
+def test_jerk_bounded_trials(models, jerk):
+    """With a jerk bound as well (static shapes): keep-out and every bound, the jerk bound included,
+    hold exactly on the emitted positions -- the braking-distance condition keeps a jerk-feasible
+    step available (cdmp.online.obstacle_brake) -- and the goal is reached unless blocked."""
+    braked = reached = held = 0
+    kinds = ("sphere", "floor", "capsule", "box", "sphere", "floor")
+    for s in range(len(kinds)):
         rng = np.random.default_rng(1000 + s)
         model = models[TASKS[s % 3]]
-        limits = cdmp.Limits(linear_velocity=0.2, angular_velocity=1.0, linear_acceleration=2.0, linear_jerk=50.0)
-        obs = scenario(model, rng, ("sphere", "floor")[s % 2])
-        P, _, feasible, pl = run(model, obs, limits, model.tau_d + 1.0)
+        limits = cdmp.Limits(linear_velocity=0.2, angular_velocity=1.0, linear_acceleration=2.0, linear_jerk=jerk)
+        obs = scenario(model, rng, kinds[s])
+        P, blocked, feasible, pl = run(model, obs, limits, model.tau_d + EXTRA)
         for o in obs:
-            assert clearance(o, P, np.zeros(len(P))).min() >= -REL * size(o)
-        over += check_limits(P, limits, DT)
-        relaxed += pl.obstacle_filter.relaxed_steps
-        assert over <= relaxed + 2 * relaxed            # jerk excess only where it was relaxed (and after)
-    print(f"\njerk-bounded trials: {over} samples over the jerk bound, {relaxed} relaxed steps")
+            assert clearance(o, P, np.zeros(len(P))).min() >= -REL * size(o), (s, kinds[s])
+        assert check_limits(P, limits, DT) == 0, (s, kinds[s])
+        assert feasible.all() and pl.obstacle_filter.relaxed_steps == 0 and pl.obstacle_filter.infeasible_steps == 0, \
+            (s, kinds[s], int((~feasible).sum()), pl.obstacle_filter.relaxed_steps, pl.obstacle_filter.infeasible_steps)
+        braked += pl.obstacle_filter.braked_steps
+        g = model.goal_position
+        if np.linalg.norm(P[-1] - g) <= 2e-3:
+            reached += 1
+        elif blocked.any():         # held at a shape for a while (it may get out later, more slowly)
+            held += 1
+        else:
+            assert not all(clearance(o, g[None], np.zeros(1))[0] > 0 for o in obs), (s, kinds[s])
+    assert braked > 0 and reached >= len(kinds) // 2       # the braking distance did act; most reach
+    print(f"\njerk {jerk:g}: {braked} braked steps, {reached} of {len(kinds)} reached, {held} held a while")
 
 
 def test_blocked_goal_inside_obstacle(models):

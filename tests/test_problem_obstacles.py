@@ -338,14 +338,15 @@ upper = [0.6, 0.0, 0.3]
 
 
 def test_certificate_states_what_the_filter_guarantees_about_obstacles(tmp_path):
-    """Static sphere, filter: keep-out by construction and the certificate holds; the unfiltered
-    DMP's sampled depth is at least the nominal task's own depth; a linear jerk bound is not by
-    construction with obstacles; a moving shape is not certified."""
+    """Static sphere, filter: keep-out and the linear jerk bound by construction (the braking
+    distance), the certificate holds; the unfiltered DMP's sampled depth is at least the nominal
+    task's own depth; a moving shape is not certified, nor is the jerk bound then."""
     p = load_problem(PROBLEM, ["task.dt=0.002"])
     rep = report.solve(p, None)
     cert = rep["certificate"]
     assert cert["verdict"]["obstacles"] == "by construction" and cert["holds"]
-    assert "linear_jerk" not in p.make_limits().to_dict()
+    assert p.make_limits().linear_jerk is not None and cert["verdict"]["linear_jerk"] == "by construction"
+    assert "braking distance" in cert["statements"]["linear_jerk"]
     raw = cert["dmp"]
     free = load_problem(PROBLEM, ["task.dt=0.002", "task.filter=none"])
     depth = -report.solve(free, None)["plan"]["min_obstacle_distance"]
@@ -353,23 +354,24 @@ def test_certificate_states_what_the_filter_guarantees_about_obstacles(tmp_path)
     assert raw["verdict"]["obstacles"] == "violated" and not raw["holds"]
     assert raw["peak"]["obstacle_penetration"] >= depth - 1e-9
     assert raw["obstacle_scenarios"] >= 10
-    jerk = report.solve(load_problem(PROBLEM, ["task.dt=0.002", "limits.linear_jerk=3000"]), None)["certificate"]
-    assert jerk["verdict"]["linear_jerk"] == "relaxed near obstacles" and not jerk["holds"]
-    assert jerk["verdict"]["obstacles"] == "by construction"
+    free_v = report.solve(load_problem(PROBLEM, ["task.dt=0.002", "limits.linear_velocity=1e9"]), None)
+    assert free_v["certificate"]["verdict"]["obstacles"] == "by construction"
     moving = PROBLEM.read_text() + '\n[[obstacles]]\nshape = "sphere"\ncenter = [0.2, 0.5, 0.5]\nradius = 0.01\n' \
         'velocity = [0.0, 0.01, 0.0]\n'
     mc = report.solve(load_problem(write(tmp_path, moving, "m.toml"), ["task.dt=0.002"]), None)["certificate"]
     assert mc["verdict"]["obstacles"] == "not certified" and not mc["holds"]
+    assert mc["verdict"]["linear_jerk"] == "relaxed near obstacles"
 
 
-def test_a_stall_under_a_tight_jerk_bound_is_reported_blocked():
-    """Under a 20 m/s³ linear jerk bound the point oscillates at the sphere instead of sliding
-    around it: it must be reported blocked, not stall silently (docs/obstacles.md)."""
-    p = load_problem(PROBLEM, ["limits.linear_jerk=20", "task.duration=6.0"])
-    rep = report.solve(p, None)
-    plan = rep["plan"]
-    assert plan["obstacle_violations"] == 0
-    assert plan["goal_reached"] or plan["blocked_steps"] > 1000, plan["blocked_steps"]
+def test_a_tight_jerk_bound_slides_around_the_sphere():
+    """The problem's 20 m/s³ linear jerk bound: the point slides around the sphere (it stalled
+    there, oscillating, before the braking-distance condition) and reaches the moving goal, every
+    bound held on the emitted samples (docs/obstacles.md)."""
+    p = load_problem(PROBLEM, ["task.duration=6.0"])
+    assert p.make_limits().linear_jerk == 20.0
+    plan = report.solve(p, None)["plan"]
+    assert plan["obstacle_violations"] == 0 and plan["limit_violations"] == 0 and plan["min_obstacle_distance"] >= 0
+    assert plan["goal_reached"] and plan["blocked_steps"] == 0 and plan["infeasible_steps"] == 0
 
 
 def test_filter_none_measures_but_does_not_avoid(tmp_path, capsys):

@@ -9,10 +9,11 @@ library_certifier` when the problem has obstacles; every sentence it adds is dec
   step meets every barrier row whenever the previous step did, so the barrier QP is never empty,
   by induction from a start outside: docs/obstacles.md), ``"not certified"`` when a shape moves
   (a shape that moves toward the point can outrun the limits; the planner reports such steps
-  ``feasible = False``). A ``linear_jerk`` bound is **not** by construction with obstacles: the
-  obstacle stage drops it first when no jerk-feasible step meets the barrier (the keep-out, the
-  velocity and the acceleration bounds stay exact), so its verdict becomes ``"relaxed near
-  obstacles"`` and the certificate does not hold for it.
+  ``feasible = False``). A ``linear_jerk`` bound (with a velocity bound, static shapes) stays by
+  construction: the filter keeps the braking distance of a jerk-limited braking law
+  (:mod:`cdmp.online.obstacle_brake`, :data:`BRAKING_STATEMENT`). Otherwise (a moving shape, no
+  velocity bound) the obstacle stage may drop it when no jerk-feasible step meets the barrier, its
+  verdict becomes ``"relaxed near obstacles"`` and the certificate does not hold for it.
 - **For the unfiltered DMP** (``certificate.dmp``, or the certificate itself under
   ``filter = "none"``): seeded sampling of the envelope -- the nominal task, the corners of its
   boxes at the smallest and largest time scale, and ``samples`` random tasks -- rolled out at the
@@ -33,7 +34,8 @@ from ..online.obstacles import Shape
 from ..verification.scenarios import EnvelopeSpace, nominal_task
 from .obstacle_tables import OBSTACLE_TOLERANCE, signed_distances
 
-__all__ = ["add_obstacle_verdicts", "sampled_penetration", "KEEP_OUT_STATEMENT", "JERK_STATEMENT"]
+__all__ = ["add_obstacle_verdicts", "sampled_penetration", "KEEP_OUT_STATEMENT", "JERK_STATEMENT",
+           "BRAKING_STATEMENT"]
 
 KEEP_OUT_STATEMENT = (
     "The planner emits p_k+1 = p_k + dt v_k. For each convex shape with clearance h (distance to its "
@@ -50,10 +52,18 @@ _MOVING = ("Not certified: a shape moves. A shape that moves toward the point fa
            "feasible = False and then emits the least-violating velocity within the velocity and "
            "acceleration bounds.")
 JERK_STATEMENT = (
-    "Not certified with obstacles: when no step within the jerk bound meets the barrier rows (the "
-    "jerk-braking step does not brake the velocity), the obstacle stage drops the jerk bound for "
-    "that step and keeps the keep-out, velocity and acceleration bounds exactly; the planner counts "
-    "these steps (obstacle_filter.relaxed_steps).")
+    "Not certified with obstacles here (a moving shape, or no linear velocity bound): when no step "
+    "within the jerk bound meets the barrier rows, the obstacle stage drops the jerk bound for that "
+    "step and keeps the keep-out, velocity and acceleration bounds exactly; the planner counts these "
+    "steps (obstacle_filter.relaxed_steps).")
+BRAKING_STATEMENT = (
+    "With a jerk bound (and a velocity bound) near static shapes the filter also keeps the braking "
+    "distance: the emitted velocity is one from which a fixed jerk-limited braking law, simulated to "
+    "rest, stays within every bound and keeps every future position outside the shapes. The braking "
+    "law's own next step keeps that property (its continuation is the tail of the same braking), so "
+    "it is always a feasible anchor, by induction from rest outside the shapes; the emitted step is "
+    "the point nearest the QP's answer on the segment from it that keeps the balls and the braking "
+    "distance (cdmp/online/obstacle_brake.py).")
 
 
 def add_obstacle_verdicts(section: dict, model: CompositeDMP, limits: Limits, shapes: Sequence[Shape],
@@ -69,10 +79,16 @@ def add_obstacle_verdicts(section: dict, model: CompositeDMP, limits: Limits, sh
         section["verdict"]["obstacles"] = "by construction" if static else "not certified"
         section["method"]["obstacles"] = "filter"
         section["statements"]["obstacles"] = KEEP_OUT_STATEMENT if static else _MOVING
-        if limits.linear_jerk is not None:
+        jerk_relaxed = limits.linear_jerk is not None and (limits.linear_velocity is None or not static)
+        if jerk_relaxed:
             section["verdict"]["linear_jerk"] = "relaxed near obstacles"
             section["statements"]["linear_jerk"] = JERK_STATEMENT
-        section["holds"] = bool(section.get("holds")) and static and limits.linear_jerk is None
+        elif limits.linear_jerk is not None:
+            section["statements"]["linear_jerk"] = (section["statements"].get("linear_jerk", "") + " "
+                                                    + BRAKING_STATEMENT).strip()
+            if static:
+                section["statements"]["obstacles"] += " " + BRAKING_STATEMENT
+        section["holds"] = bool(section.get("holds")) and static and not jerk_relaxed
         raw = section.get("dmp")
         if isinstance(raw, dict):
             section["dmp"] = _sampled_section(raw, model, shapes, env, kw, samples, seed)

@@ -35,6 +35,7 @@ the obstacles hold still while the DMP pushes is reported ``blocked``.
 from __future__ import annotations
 
 import ctypes
+import math
 
 import numpy as np
 
@@ -42,6 +43,7 @@ from ..errors import InvalidInputError, InvalidParameterError, SolverError
 from ..limits import Limits
 from ..model.compiled import compile_function
 from ..validate import number
+from .obstacle_brake import BISECTIONS as BRAKE_BISECTIONS, BrakingCheck, points_clearance
 from .obstacle_qp import (
     ABSENT,
     CHECK_TOL,
@@ -185,6 +187,10 @@ class ObstacleFilter:
         self.blocked_after = number(blocked_after, "blocked_after", nonneg=True, unit="s")
         # within this clearance the barrier can bind (h < H |v|): progress is watched (blocked)
         self._near = 2.0 * self.H * (self.v_max if self.v_max is not None else 1.0)
+        # a jerk bound: keep the braking distance of a jerk-limited braking law (docs/obstacles.md)
+        self._brake, self._now, self._now_step = None, [], -1
+        if self.r3 is not None and self.v_max is not None:
+            self._brake = BrakingCheck(self.v_max, self.r2, self.r3, self.dt, compile=compile)
         rad = lambda b: ABSENT if b is None else b  # noqa: E731
         self._r = QP_RADII.pack(v_max=rad(self.v_max), a_max_dt=rad(self.r2), j_max_dt2=rad(self.r3),
                                 escape=ESCAPE_GAIN if self.escape else 0.0)
@@ -229,6 +235,7 @@ class ObstacleFilter:
         self.clearance = np.inf
         self.level = 0            # 0 fast path, 1 QP, 2 jerk dropped, 3 barrier soft
         self.steps = self.qp_steps = self.relaxed_steps = self.infeasible_steps = self.blocked_steps = 0
+        self.braked_steps = 0
         self.cut_rounds = 0
 
     def check_start(self, p: np.ndarray) -> None:
@@ -264,6 +271,9 @@ class ObstacleFilter:
             return v0, False, True
         ok = S.evaluate(p, v0, self.H)
         self.clearance = float(S.clr.min())
+        brake = self._brake is not None and self.clearance < self._brake.far
+        if ok and brake:       # with a jerk bound: the braking distance too (cdmp.online.obstacle_brake)
+            ok = self._balls_hold(v0, prev, dprev) and self._brake.slack(v0, prev, p, self._shapes_now()) >= 0.0
         if ok:
             self.level = 0
             if self.clearance < self._near:    # near a shape: is the point still making progress?
@@ -274,13 +284,86 @@ class ObstacleFilter:
         self.qp_steps += 1
         vd = secant()
         self._vd[:], self._prev[:], self._dprev[:] = vd, prev, dprev
-        self._r[self._i_esc] = 0.0 if (self.blocked or not self.escape) else ESCAPE_GAIN
+        # the tangential term: off while blocked if the goal is inside a shape (not circled forever)
+        off = not self.escape or (self.blocked and (goal is None or self._goal_inside(goal)))
+        self._r[self._i_esc] = 0.0 if off else ESCAPE_GAIN
         self._call_prep()
         v, feasible = self._filtered(v0)
+        if brake:
+            level = self.level
+            v, feasible = self._braked(p, v, prev, dprev, feasible)
+            if feasible and level == 2:          # the braking step met the jerk bound after all
+                self.relaxed_steps -= 1
+            elif feasible and level == 3:        # ... and the keep-out (the braking distance)
+                self.infeasible_steps -= 1
         if self.warm_start:
             self._x0 = v.copy()
         self._progress(p, v, vd, goal)
         return v, True, feasible
+
+    def _goal_inside(self, goal: np.ndarray) -> bool:
+        """The goal is inside (or on) a shape, where the point cannot get."""
+        return bool(points_clearance(self._shapes_now(), np.asarray(goal, float).reshape(1, 3))[0] <= 0.0)
+
+    def _shapes_now(self) -> list:
+        """The shapes where they are at this step (cached per step)."""
+        if self._now_step != self.steps:
+            self._now, self._now_step = self.set.current(), self.steps
+        return self._now
+
+    def _coast_ok(self, v, prev) -> bool:
+        """The planner's braking-safe set: bringing the acceleration ``v - prev`` to zero at the
+        jerk bound ends within ``v_max`` (:func:`cdmp.online.filter.braking_end`)."""
+        dv = v - prev
+        ratio = math.sqrt(float(dv @ dv)) / self.r3
+        m = math.floor(ratio)
+        s = m - m * (m + 1) / (2.0 * ratio) if m >= 1 else 0.0
+        e = v + dv * s
+        return float(e @ e) <= (self.v_max * (1 + 1e-12)) ** 2
+
+    def _balls_hold(self, v, prev, dprev) -> bool:
+        """``v`` in the velocity, acceleration and jerk balls (1e-12 relative rounding allowance)."""
+        for c, r in self._balls(prev, dprev):
+            e = v - c
+            if float(e @ e) > (r * (1 + 1e-12)) ** 2:
+                return False
+        return True
+
+    def _braked(self, p, v, prev, dprev, feasible):
+        """With a jerk bound: ``v`` if it is in the balls and keeps the braking distance
+        (:mod:`cdmp.online.obstacle_brake`), else the point nearest it on the segment from the braking
+        law's step that does. The braking distance alone keeps every emitted pose outside the
+        shapes (``h(p_k+1) >= h(p_k) - dt |v_k| > 0``); the barrier rows then only shape the motion
+        (the QP's target). ``(v, feasible)``."""
+        bc, clr = self._brake, self._shapes_now()
+        if self._balls_hold(v, prev, dprev) and self._coast_ok(v, prev) and bc.slack(v, prev, p, clr) >= 0.0:
+            return v, True
+        a = bc.anchor(prev, dprev)
+        if not self._balls_hold(a, prev, dprev) or bc.slack(a, prev, p, clr) < 0.0:
+            return v, False            # no braking-safe anchor (a moving shape, a start inside the zone)
+        coast = self._coast_ok(a, prev)        # keep the planner's own braking-safe set where the anchor is in it
+        ok = lambda u: bc.slack(u, prev, p, clr) >= 0.0 and (not coast or self._coast_ok(u, prev))  # noqa: E731
+        D = v - a
+        lam = 1.0
+        dd = max(float(D @ D), 1e-300)
+        for c, r in self._balls(prev, dprev):
+            e0 = a - c
+            b = float(e0 @ D)
+            disc = b * b - dd * (float(e0 @ e0) - r * r)
+            lam = min(lam, max(0.0, (-b + np.sqrt(max(disc, 0.0))) / dd))
+        lam *= 1.0 - 1e-12
+        if not ok(a + lam * D):
+            lo, hi = 0.0, lam
+            for _ in range(BRAKE_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                if ok(a + mid * D):
+                    lo = mid
+                else:
+                    hi = mid
+            lam = lo
+        self.braked_steps += 1
+        self.level = 1
+        return a + lam * D, True
 
     def _qp(self) -> bool:
         """Cutting-plane rounds of the polyhedral QP; the answer in ``_vq``; False if none."""
