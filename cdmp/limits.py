@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import itertools
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -36,6 +36,11 @@ class Limits:
     angular_acceleration : rad/s², bound on ``|omega'|``
     linear_jerk : m/s³, bound on the norm of the third derivative of ``p``
     angular_jerk : rad/s³, bound on ``|omega''|``
+    joint_acceleration : rad/s², bound on each joint's ``|q''|`` (one number for every joint, or
+        one per joint), enforced by a planner with a ``robot`` (:mod:`cdmp.online.robot_planner`)
+        on the differences of its joint velocities. It is not a Cartesian bound: :meth:`items`
+        and :meth:`to_dict` (what certification and the Cartesian metrics read) leave it out;
+        :meth:`joint_acceleration_array` gives it per joint.
 
     The planner enforces every bound on the poses it emits (the executed-reference contract of
     :class:`cdmp.Planner`): velocities are first differences of the positions, accelerations
@@ -48,17 +53,50 @@ class Limits:
     angular_acceleration: float | None = None
     linear_jerk: float | None = None
     angular_jerk: float | None = None
+    joint_acceleration: float | tuple | None = None
 
     def __post_init__(self):
         for k in LIMIT_UNITS:
             object.__setattr__(self, k, _positive_or_none(k, getattr(self, k)))
+        ja = self.joint_acceleration
+        if ja is not None:
+            if np.ndim(ja) == 0:
+                ja = _positive_or_none("joint_acceleration", ja)
+            else:
+                try:
+                    vals = [float(v) for v in np.ravel(np.asarray(ja, dtype=float))]
+                except (TypeError, ValueError):
+                    raise InvalidParameterError(f"joint_acceleration must be a number or one number per "
+                                                f"joint (rad/s²), got {ja!r:.80}") from None
+                if not vals:
+                    raise InvalidParameterError("joint_acceleration: give one number (rad/s²) or one per joint")
+                ja = tuple(_positive_or_none("joint_acceleration", v) for v in vals)
+            object.__setattr__(self, "joint_acceleration", ja)
+
+    def joint_acceleration_array(self, n: int) -> np.ndarray | None:
+        """The joint acceleration bound as ``(n,)`` rad/s² (None when not set).
+
+        Raises
+        ------
+        InvalidParameterError : a per-joint bound with a number of entries other than ``n``
+        """
+        ja = self.joint_acceleration
+        if ja is None:
+            return None
+        if np.ndim(ja) == 0:
+            return np.full(n, float(ja))
+        if len(ja) != n:
+            raise InvalidParameterError(f"joint_acceleration has {len(ja)} entries but the robot has {n} joints; "
+                                        f"give one number for every joint or exactly {n}")
+        return np.array(ja, dtype=float)
 
     def items(self) -> list[tuple[str, float]]:
         """``(name, bound)`` for every bound that is set."""
-        return [(k, v) for k, v in asdict(self).items() if v is not None]
+        return [(k, getattr(self, k)) for k in LIMIT_UNITS if getattr(self, k) is not None]
 
     def to_dict(self) -> dict:
-        return {k: v for k, v in asdict(self).items() if v is not None}
+        """The Cartesian bounds that are set (``joint_acceleration`` is left out: see the class)."""
+        return dict(self.items())
 
     @classmethod
     def from_dict(cls, d: dict) -> Limits:

@@ -1,0 +1,263 @@
+"""The arm inside the planner's loop: :class:`RobotPlanner` (``cdmp.Planner(model, ..., robot=robot)``).
+
+Each :meth:`RobotPlanner.step`
+
+1. takes the goal in and runs one compiled DMP step, exactly as :class:`cdmp.Planner` does;
+2. runs the planner's exact Cartesian filter on the DMP's secant (from the executed pose to the
+   DMP's pose after the step: this is the pose feedback), which gives the target twist within the
+   Cartesian velocity, acceleration and jerk bounds (``filter="qp"`` or ``"temporal"``);
+3. solves **one joint QP** over ``q'`` (:class:`cdmp.online.robot_step.JointStage`): track that
+   twist subject to the joint velocity limits, the joint position limits over the next step, the
+   optional ``Limits(joint_acceleration=...)`` (with the braking bound that keeps a joint able to
+   stop before its position limit), and the Cartesian bounds on the *executed secant* of the
+   forward kinematics, made exactly feasible after the solver;
+4. integrates ``q <- q + dt q'``; the emitted pose **is** ``FK(q)`` and the emitted twist is the
+   secant ``[(p(q_next) - p(q)) / dt; log(R(q_next) R(q)^T) / dt]``, so the executed-reference
+   contract of :class:`cdmp.Planner` holds with the arm's own forward kinematics (to rounding), and
+   every Cartesian bound is a bound on the differences of the poses the arm reaches;
+5. when the joint stage or the Cartesian filter changed the motion, or the executed pose differs
+   from the DMP's pose after the step by more than :data:`DEVIATION_TOL`, re-syncs the DMP to the
+   executed pose and twist (phase and τ kept): when a joint limit releases there is no jump and
+   no catching up.
+
+Singularities: the QP is damped (``damping``), so ``q'`` stays bounded (and the box bounds it
+anyway): never a NaN. Unreachable goals (also a goal that leaves the workspace mid-run): the arm
+goes as far as its limits let it and stays there, every bound holding; when the arm has moved
+less than half of what the DMP asked for :data:`BLOCKED_AFTER` s in a row, ``ref.blocked`` is set
+(``planner.blocked_steps`` counts such steps). An unreachable *start* raises
+:class:`cdmp.UnreachableError` in :meth:`RobotPlanner.reset`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .. import quaternion as Q
+from ..errors import InvalidInputError, InvalidParameterError, UnreachableError
+from ..limits import Limits
+from ..validate import vector
+from .filter import NO_BOUND
+from .planner import Planner
+from .reference import Reference
+from .robot import Robot
+from .robot_step import JointStage
+from .step_functions import POST_INFO
+
+__all__ = ["RobotPlanner", "DEVIATION_TOL", "START_TOL", "BLOCKED_AFTER", "RADIUS_MARGIN"]
+
+#: m and rad: an executed pose further than this from the DMP's pose after the step re-syncs the DMP.
+DEVIATION_TOL = 1e-10
+#: m and rad: a given ``joint_position`` whose FK misses the given start pose by more raises.
+START_TOL = 1e-6
+#: s: the arm moving less than half of what the DMP asks for this long sets ``ref.blocked``.
+BLOCKED_AFTER = 0.1
+#: The Cartesian filter aims this fraction inside each Cartesian radius, so that the joint
+#: stage's exact secant (second order in dt) rarely needs the correction of step 3.
+RADIUS_MARGIN = 1e-5
+
+_ACTIVE, _FEASIBLE = POST_INFO.index("active"), POST_INFO.index("feasible")
+
+
+def _angle(a, b) -> float:
+    """Rotation angle between unit quaternions ``a``, ``b`` (wxyz), accurate near 0."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    # vector part of a * conj(b)
+    x = -aw * bx + ax * bw - ay * bz + az * by
+    y = -aw * by + ay * bw - az * bx + ax * bz
+    z = -aw * bz + az * bw - ax * by + ay * bx
+    w = aw * bw + ax * bx + ay * by + az * bz
+    return 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
+
+
+class RobotPlanner(Planner):
+    """:class:`cdmp.Planner` with the arm in the loop (module docstring).
+
+    Built by ``cdmp.Planner(model, limits=..., dt=..., filter=..., robot=robot)``; takes the
+    :class:`cdmp.Planner` arguments (except ``obstacles``) and
+
+    Parameters
+    ----------
+    robot : cdmp.Robot (its joint velocity and position limits are enforced)
+    damping : lambda of the joint QP, (rad/s)^-2
+    posture_gain : 1/s, null-space pull toward ``robot.home`` (redundant arms)
+    orientation_weight : weight of rad/s against m/s in the twist error
+    joint_solver : ``"daqp"`` (default), ``"proxqp"``, ``"osqp"`` (``qpsolvers``) or ``"segment"``
+        (no QP) for steps where a Cartesian bound and the joint box bind together; ``box_solver``
+        ``"active-set"`` (default) or ``"daqp"`` for the box-only QP (benchmarks/bench_robot_loop.py)
+
+    With ``filter="none"`` the Cartesian bounds are not enforced, the joint limits still are.
+    ``ref.joint_position``, ``ref.joint_velocity``, ``ref.joint_acceleration`` are ``q`` now, the
+    ``q'`` applied over the step and ``(q' - q'_prev) / dt``; ``planner.joint_stage.info`` says what
+    the joint QP did (``status``, ``joint_active``, ``feasible``) and :attr:`deviation` how far the
+    executed pose is from the DMP's.
+    """
+
+    def __init__(self, model, limits: Limits | None = None, dt: float = 0.001, filter: str = "qp",
+                 time_scale: float = 1.0, phase_stopping: bool = False, phase_stop_gain: float = 1e4,
+                 phase_stop_rho: float | None = None, compile: bool | None = None, obstacles=None,
+                 qp_solver: str = "daqp", obstacle_escape: bool = True, obstacle_horizon: float | None = None,
+                 robot: Robot | None = None, damping: float = 1e-6, posture_gain: float = 1.0,
+                 orientation_weight: float = 1.0, joint_solver: str = "daqp",
+                 box_solver: str = "active-set") -> None:
+        if not isinstance(robot, Robot):
+            raise InvalidParameterError(f"robot must be a cdmp.Robot (cdmp.Robot.load('panda')), got "
+                                        f"{type(robot).__name__}")
+        if obstacles:
+            raise InvalidParameterError("obstacles together with robot= are not supported yet: the barrier "
+                                        "constraints act on the Cartesian twist, not through the joint QP; "
+                                        "plan without robot= to avoid obstacles")
+        super().__init__(model, limits, dt, filter, time_scale, phase_stopping, phase_stop_gain, phase_stop_rho,
+                         compile, None, qp_solver, obstacle_escape, obstacle_horizon)
+        self.robot = robot
+        lim = self.limits
+        self.limits.joint_acceleration_array(robot.n)          # checks the number of entries
+        if self.filter == "none":                # joint limits only
+            lim = Limits(joint_acceleration=self.limits.joint_acceleration)
+        self.joint_stage = JointStage(robot, self.dt, lim, damping=damping, posture_gain=posture_gain,
+                                      orientation_weight=orientation_weight, solver=joint_solver,
+                                      box_solver=box_solver, compile=compile)
+        self._t6 = np.zeros(6)
+        self._ntw = self.structure.twist.size
+        self.deviation = (0.0, 0.0)
+
+    def _set_bounds(self):
+        super()._set_bounds()
+        for k, v in self._radii.items():     # aim slightly inside (the joint stage checks exactly)
+            if v < NO_BOUND:
+                self._radii[k] = v * (1.0 - RADIUS_MARGIN)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, position: ArrayLike | None = None, orientation: ArrayLike | None = None,
+              velocity: ArrayLike | None = None, angular_velocity: ArrayLike | None = None,
+              time_scale: float | None = None, joint_position: ArrayLike | None = None) -> None:
+        """Start a new motion at rest, from a joint configuration or a pose.
+
+        Parameters
+        ----------
+        position, orientation : the start pose (m; wxyz). Without ``joint_position`` the start
+            configuration is its inverse kinematics seeded at ``robot.home``
+            (:class:`cdmp.UnreachableError` if out of reach); with it, may be omitted, and must
+            agree with ``FK(joint_position)`` to :data:`START_TOL` (m, rad).
+        joint_position : (n,) rad within the joint limits
+        velocity, angular_velocity : must be None or zero (with a robot the motion starts at rest)
+        time_scale : as :meth:`cdmp.Planner.reset`
+
+        The planner's start pose is ``FK(q0)`` exactly (the reference is the forward kinematics).
+        """
+        robot, ori = self.robot, self.orientation
+        for name, v in (("velocity", velocity), ("angular_velocity", angular_velocity)):
+            if v is not None and np.any(vector(v, 3, name) != 0.0):
+                raise InvalidInputError(f"{name}: with robot= the motion starts at rest; give None "
+                                        "(or reset the planner once the arm has stopped)")
+        if orientation is not None and not ori:
+            raise InvalidInputError("orientation given, but this is a position-only model")
+        if joint_position is None:
+            if position is None:
+                raise InvalidInputError("give the start pose (position, orientation) or joint_position")
+            if ori and orientation is None:
+                raise InvalidInputError("orientation is required for a composite (position + orientation) "
+                                        "model: give a unit quaternion [w, x, y, z], or joint_position")
+            try:
+                q0 = robot.inverse_kinematics(position, orientation if ori else None, q0=robot.home)
+            except UnreachableError as e:
+                raise UnreachableError(f"start pose: {e}", distance=e.distance) from e
+        else:
+            q0 = robot.check_configuration(joint_position).copy()
+            if not robot.within_limits(q0):
+                raise InvalidInputError(f"joint_position {q0} lies outside the joint limits "
+                                        f"[{robot.lower}, {robot.upper}]")
+        p0, quat0 = robot.forward_kinematics(q0)
+        if joint_position is not None and position is not None:
+            ep = float(np.linalg.norm(vector(position, 3, "position") - p0))
+            eo = float(Q.angle_between(Q.normalize(vector(orientation, 4, "orientation")), quat0)) \
+                if (ori and orientation is not None) else 0.0
+            if ep > START_TOL or eo > START_TOL:
+                raise InvalidInputError(
+                    f"joint_position puts the tool {ep:.3g} m / {eo:.3g} rad away from the given start pose "
+                    f"(tolerance {START_TOL:g}); give matching values, or only joint_position (the pose is "
+                    "then its forward kinematics), or only the pose (then its inverse kinematics is used)")
+        super().reset(p0, quat0 if ori else None, None, None, time_scale)
+        self.joint_stage.reset(q0)
+        self._R_hold = self.joint_stage.R.copy()
+        self._stall = 0
+        self.blocked_steps = 0
+        self.joint_infeasible_steps = 0
+        self.deviation = (0.0, 0.0)
+
+    # ------------------------------------------------------------------ step
+    def step(self, goal_position: ArrayLike, goal_orientation: ArrayLike | None = None,
+             goal_velocity: ArrayLike | None = None, goal_angular_velocity: ArrayLike | None = None,
+             measured_position: ArrayLike | None = None, measured_orientation: ArrayLike | None = None) -> Reference:
+        """One control period (see :meth:`cdmp.Planner.step` and the module docstring); the
+        reference also holds ``joint_position``, ``joint_velocity``, ``joint_acceleration``."""
+        if not self._reset_done:
+            raise InvalidInputError("call reset(position, orientation) or reset(joint_position=q0) before step()")
+        held, jump = self._take_goal(goal_position, goal_orientation, goal_velocity, goal_angular_velocity)
+        if measured_position is None and measured_orientation is None:
+            self._c[self._c_meas] = 0.0
+            meas_q_ref = False
+        else:
+            meas_q_ref = self._take_measurement(measured_position, measured_orientation)
+        if self._first or self._dirty or jump > self._jump_tol:
+            self._resync(jump)
+        self._dmp_step(self._sigma)
+        sigma, info = self._scale_and_filter(meas_q_ref)
+        q_now = self.joint_stage.q
+        moved = self._joint_step(info)
+        ref = self._reference(sigma, info, held)
+        js = self.joint_stage
+        ref.joint_position, ref.joint_velocity = q_now.copy(), js.x.copy()
+        ref.joint_acceleration = (js.x - js.x_prev) * (1.0 / self.dt)
+        self._stall = self._stall + 1 if not moved else 0
+        ref.blocked = self._stall * self.dt >= BLOCKED_AFTER
+        self.blocked_steps += ref.blocked
+        dirty = info[_ACTIVE] != 0.0 or max(self.deviation) > DEVIATION_TOL
+        self._advance(sigma, info)
+        self._dirty = self._dirty or dirty
+        js.advance()
+        return ref
+
+    def _joint_step(self, info: list) -> bool:
+        """The joint QP on the Cartesian filter's twist; writes the executed secant, the pose
+        after the step (FK) and the acceleration into the planner's buffers. Returns whether the
+        arm moved at least a quarter (in squared norm) of what was asked."""
+        js, t, dt = self.joint_stage, self._t6, self.dt
+        t[:] = self._vw[:6]
+        self._call_output()              # the DMP's pose after the step (y_next)
+        y = self._y_next
+        js.y_pos[:] = y[self._o_pos]
+        if self.orientation:
+            js.y_quat[:] = y[self._o_ori]
+            js.q_now[:] = self._pose[self._p_ori]
+        else:                            # position-only: hold the start orientation
+            t[3:] = js._log3(self._R_hold @ js.R.T) * (1.0 / dt)
+            js.y_quat[:] = js.q_now[:] = (1.0, 0.0, 0.0, 0.0)
+        js.step(t)
+        s, st = js.executed_twist, js.info
+        self._pose_next[self._p_pos] = js.pn
+        if self.orientation:
+            self._pose_next[self._p_ori] = js.quat_next
+            self.deviation = (float(js.dev[0]), float(js.dev[1]))
+        else:
+            self.deviation = (float(js.dev[0]), 0.0)
+        ntw = self._ntw
+        self._vw[:ntw] = s[:ntw]
+        self._acc[:] = (s[:ntw] - js.prev[:ntw]) * (1.0 / dt)
+        if st.status == "free":
+            return True
+        info[_ACTIVE] = 1.0
+        if not st.feasible:
+            info[_FEASIBLE] = 0.0
+            self.joint_infeasible_steps += 1
+        want = float(t @ t)
+        return want < 1e-12 or float(s @ s) >= 0.25 * want
+
+    # ------------------------------------------------------------------ conveniences
+    @property
+    def joint_position(self) -> np.ndarray:
+        """The joint configuration the next step starts from (rad), a copy."""
+        return self.joint_stage.q.copy()

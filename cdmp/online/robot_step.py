@@ -1,0 +1,379 @@
+"""The joint stage of :class:`cdmp.online.robot_planner.RobotPlanner`: one QP over ``q'`` per step.
+
+Each step, :meth:`JointStage.step` is given the twist ``t = [v; w]`` the Cartesian filter
+returned (the DMP's secant, already projected onto the Cartesian velocity, acceleration and jerk
+bounds) and returns joint velocities ``q'`` solving
+
+.. math::
+
+    \\min_{q'} \\; \\|J q' + r - t\\|_W^2 + \\lambda \\|q' - k_{post} (q_{home} - q)\\|^2
+    \\quad\\text{s.t.}\\quad lb \\le q' \\le ub, \\qquad S(q') \\in \\mathcal{C}
+
+- ``lb, ub`` (:meth:`JointStage.bounds`): the joint velocity limits, the joint position limits
+  over the next step (``q + dt q'`` in ``[lo, hi]``) and, with ``Limits(joint_acceleration=a)``,
+  ``|q' - q'_prev| <= a dt`` and the braking bound ``dt q' + q'^2 / (2a) <= hi - q`` (and its
+  mirror), which keeps the box non-empty at every later step (a joint can always brake before its
+  position limit: by induction from rest);
+- ``S(q') = [(p(q + dt q') - p(q)) / dt; log(R(q + dt q') R(q)^T) / dt]`` is the *executed secant*:
+  the twist whose integration gives the forward kinematics of the next joint position exactly (the
+  executed-reference contract of :class:`cdmp.Planner` with ``FK(q)`` as the pose);
+  ``C`` the Cartesian bounds on it: ``|S_v| <= v_max``, ``|S_v - v_prev| <= a_max dt``,
+  ``|S_v - v_prev - dv_prev| <= j_max dt²`` and the angular ones (balls; the braking-safe set of a
+  jerk bound is enforced on ``t`` by the Cartesian filter only);
+- ``r`` predicts the miss ``S(q') - J q'`` (second order in ``dt``, plus the bias of the damping
+  and posture terms) by its value at the previous step, so that the executed secant meets ``t``
+  to ``O(dt)`` of its rate of change.
+
+How it is solved, and why every bound holds *exactly* (to rounding):
+
+1. the unconstrained minimiser; when it lies in the box and its exact secant (one forward
+   kinematics) meets ``C`` it is returned (``status "free"``: almost every step);
+2. the box-constrained QP (exact: the NumPy active set :func:`cdmp.online.dense_qp.box_qp`, or
+   DAQP with the box as simple bounds); if its secant meets ``C``: ``status "box"``;
+3. otherwise the QP with each Cartesian ball linearised at ``J q' + r`` and replaced by its outer
+   polytope (13 slab pairs, :func:`cdmp.online.dense_qp.sphere_directions`) is solved by
+   ``solver`` (``"daqp"``, or a ``qpsolvers`` name; ``"segment"`` skips the QP and uses the box
+   solution), and the result is made exactly feasible: the largest step on the segment from a
+   feasible anchor (the previous ``q'`` clipped to the box, else the box point nearest 0) toward
+   it whose exact secant meets ``C`` (closed form on the secants, checked with forward kinematics,
+   bisection if the check fails): ``status "segment"``.
+
+The joint box is never violated (every candidate is clipped to it). If no anchor meets ``C``
+(the bounds conflict: e.g. a joint limit that forces a faster braking than the Cartesian
+acceleration bound allows, without a joint acceleration bound), the joint bounds win, the
+candidate nearest to ``C`` is used and ``feasible`` is False (``status "infeasible"``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import InvalidParameterError
+from ..limits import Limits
+from ..model.compiled import compile_function
+from ..validate import number
+from .dense_qp import box_qp, sphere_directions
+from .robot import Robot, pinocchio
+from .robot_functions import SOLVE_CONSTANTS, check_function, solve_function
+
+__all__ = ["JointStage", "StageInfo", "JOINT_SOLVERS", "CHECK_TOL", "SEGMENT_BISECTIONS"]
+
+#: Solvers of the linearised joint QP (step 3): DAQP directly, two ``qpsolvers`` backends, or none.
+JOINT_SOLVERS = ("daqp", "proxqp", "osqp", "segment")
+#: Relative rounding allowance of the exact checks of the secant against the Cartesian balls.
+CHECK_TOL = 1e-12
+#: Bisection steps of the segment search when the closed-form step fails the exact check.
+SEGMENT_BISECTIONS = 30
+_BIG = 1e30
+
+
+@dataclass
+class StageInfo:
+    """What the last :meth:`JointStage.step` did."""
+
+    status: str = "free"        # "free", "box", "segment", "infeasible"
+    joint_active: bool = False  # the joint box was binding
+    feasible: bool = True       # every bound (joint and Cartesian) holds
+    qp_calls: int = 0           # QP-solver calls this step (step 3)
+    fk_calls: int = 0           # forward kinematics evaluated this step
+
+
+class JointStage:
+    """The per-step joint QP (module docstring) for ``robot`` at control period ``dt``.
+
+    Parameters
+    ----------
+    robot : cdmp.Robot (its ``velocity_limits``, ``lower``, ``upper``, ``home``)
+    dt : s
+    limits : cdmp.Limits (the Cartesian bounds and ``joint_acceleration``)
+    damping : lambda, (rad/s)^-2: keeps the QP strictly convex and ``q'`` bounded at singularities
+    posture_gain : k_post, 1/s (acts in the null space of a redundant arm)
+    orientation_weight : w_o, weight of rad/s against m/s in the twist error
+    solver : one of :data:`JOINT_SOLVERS` (step 3); ``box_solver`` ``"active-set"`` or ``"daqp"`` (step 2)
+    compile : as :class:`cdmp.Planner` (None: compiled C unless ``CDMP_NO_COMPILE=1``)
+    """
+
+    def __init__(self, robot: Robot, dt: float, limits: Limits, damping: float = 1e-6,
+                 posture_gain: float = 1.0, orientation_weight: float = 1.0, solver: str = "daqp",
+                 box_solver: str = "active-set", compile: bool | None = None) -> None:
+        pin = pinocchio()
+        self.robot, self.dt, self.n = robot, float(dt), robot.n
+        n = self.n
+        self.damping = number(damping, "damping", positive=True)
+        self.k_post = number(posture_gain, "posture_gain", nonneg=True, unit="(1/s)")
+        w_o = number(orientation_weight, "orientation_weight", positive=True)
+        if solver not in JOINT_SOLVERS:
+            raise InvalidParameterError(f"joint_solver must be one of {JOINT_SOLVERS}, got {solver!r}")
+        if box_solver not in ("active-set", "daqp"):
+            raise InvalidParameterError(f"box_solver must be 'active-set' or 'daqp', got {box_solver!r}")
+        self.solver, self.box_solver = solver, box_solver
+        if solver in ("proxqp", "osqp"):
+            import qpsolvers
+            if solver not in qpsolvers.available_solvers:
+                raise InvalidParameterError(f"joint_solver {solver!r} is not installed; available: "
+                                            f"{', '.join(qpsolvers.available_solvers)} (or 'daqp', 'segment')")
+            self._qps = qpsolvers
+        if solver == "daqp" or box_solver == "daqp":
+            import daqp
+            self._daqp = daqp
+        self.w = np.array([1.0, 1.0, 1.0, w_o, w_o, w_o])
+        self.qd_max = robot.velocity_limits.copy()
+        self.lo, self.hi = robot.lower.copy(), robot.upper.copy()
+        self.home = robot.home.copy()
+        self.a_joint = limits.joint_acceleration_array(n)
+        L, big = limits, _BIG
+        self.radii = np.array([b if b is not None else big for b in (
+            L.linear_velocity, None if L.linear_acceleration is None else L.linear_acceleration * dt,
+            None if L.linear_jerk is None else L.linear_jerk * dt * dt,
+            L.angular_velocity, None if L.angular_acceleration is None else L.angular_acceleration * dt,
+            None if L.angular_jerk is None else L.angular_jerk * dt * dt)], dtype=float)
+        self._D = sphere_directions()
+        self._model, self._data, self._fid = robot.model, robot.data, robot.frame_id
+        self._lwa = pin.LOCAL_WORLD_ALIGNED
+        self._jac, self._fk, self._upd = pin.computeFrameJacobian, pin.forwardKinematics, pin.updateFramePlacement
+        self._log3 = pin.log3
+        self._alloc(compile)
+        self.info = StageInfo()
+        self.n_steps = self.n_active = self.n_infeasible = self.n_segment = 0
+
+    def _alloc(self, compile):
+        n, z = self.n, np.zeros
+        F = lambda *s: np.zeros(s, order="F")  # noqa: E731
+        self._J, self._t, self._r, self._q, self._xp = F(6, n), z(6), z(6), z(n), z(n)
+        self._rb = F(n, 5)
+        for i, col in enumerate((self.home, self.qd_max, self.lo, self.hi,
+                                 np.zeros(n) if self.a_joint is None else self.a_joint)):
+            self._rb[:, i] = col
+        self._c = SOLVE_CONSTANTS.pack(damping=self.damping, posture_gain=self.k_post,
+                                       orientation_weight=self.w[3], dt=self.dt)
+        self._x, self._lb, self._ub, self._inbox, self._qn = z(n), z(n), z(n), z(1), z(n)
+        self._H, self._g = F(n, n), z(n)
+        f = compile_function(solve_function(n), compile=compile)
+        self._call_solve = f.bind([self._J, self._t, self._r, self._q, self._xp, self._rb, self._c],
+                                  [self._x, self._lb, self._ub, self._inbox, self._qn, self._H, self._g])
+        self.p, self.R, self.pn, self.Rn = z(3), F(3, 3), z(3), F(3, 3)
+        self.prev, self.dprev, self._rad = z(6), z(6), self.radii.copy()
+        self.y_pos, self.y_quat, self.q_now, self._idt = z(3), z(4), z(4), np.array([1.0 / self.dt])
+        self._s, self._viol, self.quat_next, self.dev = z(6), z(1), z(4), z(2)
+        c = compile_function(check_function(), compile=compile)
+        self._call_check = c.bind([self.p, self.R, self.pn, self.Rn, self.prev, self.dprev, self._rad,
+                                   self.y_pos, self.y_quat, self.q_now, self._idt],
+                                  [self._s, self._viol, self.quat_next, self.dev])
+
+    # ------------------------------------------------------------------ state
+    def reset(self, q0: np.ndarray) -> None:
+        """Start at rest at ``q0`` (within the limits; checked by the caller)."""
+        self.q = np.array(q0, dtype=float)
+        M = self._placement(self.q)
+        self.p[:], self.R[:] = M.translation, M.rotation
+        self.x_prev = np.zeros(self.n)
+        self._r[:] = 0.0
+        self.prev[:] = 0.0
+        self.dprev[:] = 0.0
+        self.x = np.zeros(self.n)
+        self.q_next = self.q.copy()
+        self.pn[:], self.Rn[:] = self.p, self.R
+        self.executed_twist = np.zeros(6)
+
+    def advance(self) -> None:
+        """Move to the configuration after the step (call once per step, after :meth:`step`):
+        the pose, and the executed secant as the previous twist of the next step."""
+        self.q = self.q_next
+        self.p[:], self.R[:] = self.pn, self.Rn
+        self.x_prev = self.x
+        s = self.executed_twist
+        np.subtract(s, self.prev, out=self.dprev)
+        self.prev[:] = s
+
+    def _placement(self, q):
+        self._fk(self._model, self._data, q)
+        return self._upd(self._model, self._data, self._fid)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The joint box ``(lb, ub)`` of the last step (module docstring); non-empty."""
+        return self._lb.copy(), self._ub.copy()
+
+    # ------------------------------------------------------------------ the exact secant and its check
+    def _evaluate(self, x: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        """Forward kinematics after joint velocities ``x``: ``(S(x) (6,), violation, q_next)``;
+        leaves the pose after the step in :attr:`pn`, :attr:`Rn` (and the quaternion, deviation)."""
+        qn = np.minimum(np.maximum(self.q + self.dt * x, self.lo), self.hi)
+        return self._check(qn)
+
+    def _check(self, qn):
+        M = self._placement(qn)
+        self.pn[:], self.Rn[:] = M.translation, M.rotation
+        self._call_check()
+        self.info.fk_calls += 1
+        return self._s.copy(), float(self._viol[0]), qn
+
+    def secant(self, x: np.ndarray) -> np.ndarray:
+        """The executed secant ``S(x)`` (6,) of joint velocities ``x`` from the current configuration."""
+        return self._evaluate(np.asarray(x, float))[0]
+
+    def violation(self, s: np.ndarray) -> float:
+        """Largest relative excess of a twist ``s`` (6,) over the Cartesian balls (<= 0: feasible)."""
+        worst = -1.0
+        for part in (0, 1):
+            u = s[3 * part:3 * part + 3]
+            c1 = self.prev[3 * part:3 * part + 3]
+            for k, d in enumerate((u, u - c1, u - c1 - self.dprev[3 * part:3 * part + 3])):
+                worst = max(worst, float(np.sqrt(d @ d)) / self.radii[3 * part + k] - 1.0)
+        return worst
+
+    # ------------------------------------------------------------------ one step
+    def step(self, t: np.ndarray) -> np.ndarray:
+        """Joint velocities (n,) for the target twist ``t`` (6,), given :attr:`prev` and
+        :attr:`dprev` (the previous executed secant and its change), :attr:`y_pos`,
+        :attr:`y_quat` (the DMP's pose after the step) and :attr:`q_now` (the current quaternion).
+        Sets :attr:`x`, :attr:`executed_twist`, :attr:`q_next`, :attr:`pn`, :attr:`Rn`,
+        :attr:`quat_next`, :attr:`dev` and :attr:`info`."""
+        info = self.info
+        info.qp_calls = info.fk_calls = 0
+        q = self.q
+        self._J[:] = self._jac(self._model, self._data, q, self._fid, self._lwa)
+        self._t[:] = t
+        self._q[:] = q
+        self._xp[:] = self.x_prev
+        self._call_solve()
+        self.n_steps += 1
+        status, joint_active = "free", False
+        x = self._x
+        if self._inbox[0] != 0.0 and np.isfinite(x).all():
+            s, viol, qn = self._check(self._qn.copy())
+            x = x.copy()
+        else:
+            joint_active, status = True, "box"
+            x = self._box(x)
+            s, viol, qn = self._evaluate(x)
+        feasible = True
+        if viol > CHECK_TOL and status == "free":
+            # one correction with this step's own second-order term r = S(x) - J x
+            J = self._J
+            x2 = np.linalg.solve(self._H, self._g - (J.T * self.w) @ (s - self._t))
+            if (x2 >= self._lb).all() and (x2 <= self._ub).all():
+                s2, v2, qn2 = self._evaluate(x2)
+                if v2 <= CHECK_TOL:
+                    x, s, viol, qn = x2, s2, v2, qn2
+                else:
+                    self._evaluate(x)          # (restore the pose buffers of x)
+        if viol > CHECK_TOL:
+            x, s, qn, status, feasible = self._constrained(x, s, viol, qn)
+        if status != "free":
+            self.n_active += 1
+        # the next step's prediction of S(x) - target: this step's whole miss when nothing bound
+        # (second-order term, damping and posture bias), else the second-order term alone
+        self._r[:] = s - self._t + self._r if status == "free" else s - self._J @ x
+        self.x, self.executed_twist, self.q_next = x, s, qn
+        info.status, info.joint_active, info.feasible = status, joint_active, feasible
+        return x
+
+    def _box(self, x):
+        """The box-constrained QP's minimiser (exact), clipped to the box."""
+        lb, ub = self._lb, self._ub
+        H, g = np.ascontiguousarray(self._H), self._g
+        xb = None
+        try:
+            if self.box_solver == "daqp":
+                xb, _, flag, _ = self._daqp.solve(H, -g, np.zeros((0, self.n)), ub.copy(), lb.copy(),
+                                                  np.zeros(self.n, dtype=np.intc))
+                xb = xb if flag > 0 else None
+            else:
+                xb = box_qp(H, g, lb, ub)
+        except Exception:  # noqa: BLE001 - clip the unconstrained point instead (feasible too)
+            xb = None
+        if xb is None or not np.isfinite(xb).all():
+            xb = x if np.isfinite(x).all() else np.zeros(self.n)
+        return np.minimum(np.maximum(xb, lb), ub)
+
+    def _constrained(self, x, s, viol, qn):
+        """Step 3 of the module docstring: the linearised QP, then the segment from a feasible anchor."""
+        self.n_segment += 1
+        lb, ub = self._lb, self._ub
+        cand, sc, vc, qc = x, s, viol, qn
+        if self.solver != "segment":
+            y = self._polytope_qp(x, s)
+            if y is not None:
+                y = np.minimum(np.maximum(y, lb), ub)
+                sy, vy, qy = self._evaluate(y)
+                if vy <= CHECK_TOL:
+                    return y, sy, qy, "segment", True
+                cand, sc, vc, qc = y, sy, vy, qy
+        best = (vc, cand, sc, qc)
+        for a in (np.minimum(np.maximum(self.x_prev, lb), ub), np.minimum(np.maximum(0.0, lb), ub)):
+            sa, va, qa = self._evaluate(a)
+            if va <= CHECK_TOL:
+                return (*self._segment(a, sa, qa, cand, sc), "segment", True)
+            if va < best[0]:
+                best = (va, a, sa, qa)
+        self.n_infeasible += 1
+        self._evaluate(best[1])
+        return (*best[1:], "infeasible", False)
+
+    def _segment(self, a, sa, qa, c, sc):
+        """The point of the segment ``a -> c`` farthest toward ``c`` whose exact secant meets the
+        balls (``a`` feasible): closed form on the interpolated secants, then checked."""
+        D = sc - sa
+        lam = 1.0
+        r = self.radii
+        for part in (0, 1):
+            sl = slice(3 * part, 3 * part + 3)
+            Dp = D[sl]
+            ap = float(Dp @ Dp)
+            if ap <= 0.0:
+                continue
+            for k in range(3):
+                rad = r[3 * part + k]
+                if rad >= _BIG:
+                    continue
+                ctr = 0.0 if k == 0 else (self.prev[sl] if k == 1 else self.prev[sl] + self.dprev[sl])
+                e0 = sa[sl] - ctr
+                b = float(e0 @ Dp)
+                disc = b * b - ap * (float(e0 @ e0) - rad * rad)
+                lam = min(lam, max(0.0, (-b + np.sqrt(max(disc, 0.0))) / ap))
+        lam *= 1.0 - 1e-9
+        for _ in range(SEGMENT_BISECTIONS + 1):      # the closed form, then halvings toward a
+            y = a + lam * (c - a)
+            sy, vy, qy = self._evaluate(y)
+            if vy <= CHECK_TOL:
+                return y, sy, qy
+            lam *= 0.5
+        sa, _, qa = self._evaluate(a)
+        return a, sa, qa
+
+    def _polytope_qp(self, x, s):
+        """The QP with the balls linearised at ``J x + r`` (``r = S(x) - J x``) as outer polytopes."""
+        J, H, g, lb, ub = self._J, np.ascontiguousarray(self._H), self._g, self._lb, self._ub
+        r = s - J @ x
+        D = self._D
+        rows, lo, hi = [], [], []
+        rad = self.radii
+        for part in (0, 1):
+            sl = slice(3 * part, 3 * part + 3)
+            DJ = D @ J[sl]
+            for k in range(3):
+                rk = rad[3 * part + k]
+                if rk >= _BIG:
+                    continue
+                ctr = np.zeros(3) if k == 0 else (self.prev[sl] if k == 1 else self.prev[sl] + self.dprev[sl])
+                off = D @ (ctr - r[sl])
+                rows.append(DJ)
+                lo.append(off - rk)
+                hi.append(off + rk)
+        if not rows:
+            return None
+        A = np.ascontiguousarray(np.vstack(rows))
+        bl, bu = np.concatenate([lb] + lo), np.concatenate([ub] + hi)
+        self.info.qp_calls += 1
+        try:
+            if self.solver == "daqp":
+                y, _, flag, _ = self._daqp.solve(H, -g, A, bu, bl, np.zeros(bu.size, dtype=np.intc),
+                                                 primal_tol=1e-10)
+                return y if flag > 0 and np.isfinite(y).all() else None
+            y = self._qps.solve_qp(H, -g, np.vstack([A, -A]), np.concatenate([bu[self.n:], -bl[self.n:]]),
+                                   lb=lb.copy(), ub=ub.copy(), solver=self.solver, initvals=x)
+        except Exception:  # noqa: BLE001 - a solver failure: the segment from the anchor still applies
+            return None
+        return None if y is None or not np.isfinite(y).all() else np.asarray(y, float)
