@@ -23,7 +23,8 @@ Each :meth:`RobotPlanner.step`
 Singularities: the QP is damped (``damping``), so ``q'`` stays bounded (and the box bounds it
 anyway): never a NaN. Unreachable goals (also a goal that leaves the workspace mid-run): the arm
 goes as far as its limits let it and stays there, every bound holding; when the arm has moved
-less than half of what the DMP asked for :data:`BLOCKED_AFTER` s in a row, ``ref.blocked`` is set
+less than a quarter of the change of twist the DMP asked for (the DMP follows the executed motion,
+so what it asks for is a change) for :data:`BLOCKED_AFTER` s in a row, ``ref.blocked`` is set
 (``planner.blocked_steps`` counts such steps). An unreachable *start* raises
 :class:`cdmp.UnreachableError` in :meth:`RobotPlanner.reset`.
 """
@@ -54,6 +55,8 @@ DEVIATION_TOL = 1e-10
 START_TOL = 1e-6
 #: s: the arm moving less than half of what the DMP asks for this long sets ``ref.blocked``.
 BLOCKED_AFTER = 0.1
+#: (m/s)²: a requested change of twist below this (squared) neither counts as stalled nor as moving.
+STALL_FLOOR = 1e-18
 #: The Cartesian filter aims this fraction inside each Cartesian radius, so that the joint
 #: stage's exact secant (second order in dt) rarely needs the correction of step 3.
 RADIUS_MARGIN = 1e-5
@@ -212,7 +215,8 @@ class RobotPlanner(Planner):
         js = self.joint_stage
         ref.joint_position, ref.joint_velocity = q_now.copy(), js.x.copy()
         ref.joint_acceleration = (js.x - js.x_prev) * (1.0 / self.dt)
-        self._stall = self._stall + 1 if not moved else 0
+        if moved is not None:
+            self._stall = 0 if moved else self._stall + 1
         ref.blocked = self._stall * self.dt >= BLOCKED_AFTER
         self.blocked_steps += ref.blocked
         dirty = info[_ACTIVE] != 0.0 or max(self.deviation) > DEVIATION_TOL
@@ -221,10 +225,11 @@ class RobotPlanner(Planner):
         js.advance()
         return ref
 
-    def _joint_step(self, info: list) -> bool:
+    def _joint_step(self, info: list) -> bool | None:
         """The joint QP on the Cartesian filter's twist; writes the executed secant, the pose
         after the step (FK) and the acceleration into the planner's buffers. Returns whether the
-        arm moved at least a quarter (in squared norm) of what was asked."""
+        arm made at least a quarter of the change of twist the DMP asked for (None: it asked for
+        none)."""
         js, t, dt = self.joint_stage, self._t6, self.dt
         t[:] = self._vw[:6]
         self._call_output()              # the DMP's pose after the step (y_next)
@@ -247,14 +252,16 @@ class RobotPlanner(Planner):
         ntw = self._ntw
         self._vw[:ntw] = s[:ntw]
         self._acc[:] = (s[:ntw] - js.prev[:ntw]) * (1.0 / dt)
-        if st.status == "free":
-            return True
-        info[_ACTIVE] = 1.0
-        if not st.feasible:
-            info[_FEASIBLE] = 0.0
-            self.joint_infeasible_steps += 1
-        want = float(t @ t)
-        return want < 1e-12 or float(s @ s) >= 0.25 * want
+        if st.status != "free":
+            info[_ACTIVE] = 1.0
+            if not st.feasible:
+                info[_FEASIBLE] = 0.0
+                self.joint_infeasible_steps += 1
+        asked = t - js.prev                # the change of the twist the DMP asked for, and what the arm did
+        aa = float(asked @ asked)
+        if aa <= STALL_FLOOR:
+            return None
+        return float(asked @ (s - js.prev)) >= 0.25 * aa
 
     # ------------------------------------------------------------------ conveniences
     @property

@@ -67,6 +67,9 @@ CHECK_TOL = 1e-12
 #: Bisection steps of the segment search when the closed-form step fails the exact check.
 SEGMENT_BISECTIONS = 30
 _BIG = 1e30
+#: The inner polytope: the slabs of the outer one scaled by the cosine of the directions'
+#: covering angle (every unit vector u has max_k |d_k . u| >= 0.886), minus a margin.
+INNER = 0.88
 
 
 @dataclass
@@ -213,13 +216,16 @@ class JointStage:
         """The executed secant ``S(x)`` (6,) of joint velocities ``x`` from the current configuration."""
         return self._evaluate(np.asarray(x, float))[0]
 
-    def violation(self, s: np.ndarray) -> float:
-        """Largest relative excess of a twist ``s`` (6,) over the Cartesian balls (<= 0: feasible)."""
+    def violation(self, s: np.ndarray, velocity_only: bool = False) -> float:
+        """Largest relative excess of a twist ``s`` (6,) over the Cartesian balls (<= 0: feasible);
+        ``velocity_only``: over the two speed balls only."""
         worst = -1.0
         for part in (0, 1):
             u = s[3 * part:3 * part + 3]
             c1 = self.prev[3 * part:3 * part + 3]
             for k, d in enumerate((u, u - c1, u - c1 - self.dprev[3 * part:3 * part + 3])):
+                if velocity_only and k:
+                    break
                 worst = max(worst, float(np.sqrt(d @ d)) / self.radii[3 * part + k] - 1.0)
         return worst
 
@@ -270,10 +276,11 @@ class JointStage:
         info.status, info.joint_active, info.feasible = status, joint_active, feasible
         return x
 
-    def _box(self, x):
-        """The box-constrained QP's minimiser (exact), clipped to the box."""
+    def _box(self, x, g=None):
+        """The box-constrained QP's minimiser (exact), clipped to the box (gradient ``g``, default
+        this step's)."""
         lb, ub = self._lb, self._ub
-        H, g = np.ascontiguousarray(self._H), self._g
+        H, g = np.ascontiguousarray(self._H), (self._g if g is None else g)
         xb = None
         try:
             if self.box_solver == "daqp":
@@ -293,26 +300,77 @@ class JointStage:
         self.n_segment += 1
         lb, ub = self._lb, self._ub
         cand, sc, vc, qc = x, s, viol, qn
+        anchors = []
         if self.solver != "segment":
-            y = self._polytope_qp(x, s)
+            y = self._polytope_qp(x, s, lb, ub, 1.0)
             if y is not None:
                 y = np.minimum(np.maximum(y, lb), ub)
                 sy, vy, qy = self._evaluate(y)
                 if vy <= CHECK_TOL:
                     return y, sy, qy, "segment", True
                 cand, sc, vc, qc = y, sy, vy, qy
-        best = (vc, cand, sc, qc)
-        for a in (np.minimum(np.maximum(self.x_prev, lb), ub), np.minimum(np.maximum(0.0, lb), ub)):
+            yi = self._polytope_qp(x, s, lb, ub, INNER)
+            if yi is not None:
+                anchors.append(np.minimum(np.maximum(yi, lb), ub))
+        xp = self.x_prev
+        anchors.insert(0, self._hold(x, s))
+        anchors.append(np.minimum(np.maximum(xp, lb), ub))
+        anchors.extend(np.minimum(np.maximum(sig * xp, lb), ub) for sig in self._slowdowns(xp))
+        anchors.append(np.minimum(np.maximum(0.0, lb), ub))
+        best, evaluated = (vc, cand, sc, qc), []
+        for a in anchors:
             sa, va, qa = self._evaluate(a)
             if va <= CHECK_TOL:
                 return (*self._segment(a, sa, qa, cand, sc), "segment", True)
+            evaluated.append((a, sa, qa))
             if va < best[0]:
                 best = (va, a, sa, qa)
         self.n_infeasible += 1
+        # no point meets every bound: the joint bounds hold, then the speed bounds if an anchor meets them
+        if self.violation(best[2], velocity_only=True) > CHECK_TOL:
+            for a, sa, qa in evaluated:
+                if self.violation(sa, velocity_only=True) <= CHECK_TOL:
+                    return (*self._segment(a, sa, qa, cand, sc, velocity_only=True), "infeasible", False)
         self._evaluate(best[1])
         return (*best[1:], "infeasible", False)
 
-    def _segment(self, a, sa, qa, c, sc):
+    def _hold(self, x, s):
+        """The anchor that keeps the previous executed twist (the centre of the acceleration balls):
+        the box QP toward ``prev - r``, ``r = S(x) - J x`` the second-order term of this step."""
+        J = self._J
+        JW = J.T * self.w
+        g = self._g + JW @ (self.prev - self._t + self._r - (s - J @ x))
+        try:
+            y = np.linalg.solve(self._H, g)
+        except np.linalg.LinAlgError:
+            return np.minimum(np.maximum(0.0, self._lb), self._ub)
+        if (y >= self._lb).all() and (y <= self._ub).all():
+            return y
+        return self._box(y, g)
+
+    def _slowdowns(self, xp):
+        """Factors ``sigma < 1`` for the anchors ``sigma x_prev``: the previous motion slowed by half
+        the Cartesian acceleration bound, and as far as the joint acceleration box allows."""
+        out = []
+        m = np.abs(xp) > 0
+        if not m.any():
+            return out
+        sig_j = 0.0
+        if self.a_joint is not None:
+            sig_j = max(0.0, 1.0 - float(np.min(self.a_joint[m] * self.dt / np.abs(xp[m]))))
+        cut = 1.0
+        for part in (0, 1):
+            sp = float(np.linalg.norm(self.prev[3 * part:3 * part + 3]))
+            rad = self.radii[3 * part + 1]
+            if rad < _BIG and sp > 0:
+                cut = min(cut, 0.5 * rad / sp)
+        if cut < 1.0:
+            out.append(max(1.0 - cut, sig_j))
+        if self.a_joint is not None:
+            out.append(sig_j)
+        return out
+
+    def _segment(self, a, sa, qa, c, sc, velocity_only=False):
         """The point of the segment ``a -> c`` farthest toward ``c`` whose exact secant meets the
         balls (``a`` feasible): closed form on the interpolated secants, then checked."""
         D = sc - sa
@@ -324,7 +382,7 @@ class JointStage:
             ap = float(Dp @ Dp)
             if ap <= 0.0:
                 continue
-            for k in range(3):
+            for k in range(1 if velocity_only else 3):
                 rad = r[3 * part + k]
                 if rad >= _BIG:
                     continue
@@ -337,15 +395,16 @@ class JointStage:
         for _ in range(SEGMENT_BISECTIONS + 1):      # the closed form, then halvings toward a
             y = a + lam * (c - a)
             sy, vy, qy = self._evaluate(y)
-            if vy <= CHECK_TOL:
+            if (self.violation(sy, True) if velocity_only else vy) <= CHECK_TOL:
                 return y, sy, qy
             lam *= 0.5
         sa, _, qa = self._evaluate(a)
         return a, sa, qa
 
-    def _polytope_qp(self, x, s):
-        """The QP with the balls linearised at ``J x + r`` (``r = S(x) - J x``) as outer polytopes."""
-        J, H, g, lb, ub = self._J, np.ascontiguousarray(self._H), self._g, self._lb, self._ub
+    def _polytope_qp(self, x, s, lb, ub, shrink=1.0):
+        """The QP with the balls linearised at ``J x + r`` (``r = S(x) - J x``) as polytopes: outer
+        (``shrink`` 1) or inner (``shrink`` :data:`INNER`, inside the balls); None if it fails."""
+        J, H, g = self._J, np.ascontiguousarray(self._H), self._g
         r = s - J @ x
         D = self._D
         rows, lo, hi = [], [], []
@@ -357,6 +416,7 @@ class JointStage:
                 rk = rad[3 * part + k]
                 if rk >= _BIG:
                     continue
+                rk = rk * shrink
                 ctr = np.zeros(3) if k == 0 else (self.prev[sl] if k == 1 else self.prev[sl] + self.dprev[sl])
                 off = D @ (ctr - r[sl])
                 rows.append(DJ)
