@@ -332,7 +332,9 @@ def _add_commands(sub, common: argparse.ArgumentParser) -> None:
     sp.add_argument("--out", "-o", metavar="DIR",
                     help="output folder (default: cdmp-output/<problem name>)")
     sp.add_argument("--no-plots", action="store_true", help="skip the figures")
-    sp.add_argument("--save-trajectory", action="store_true", help="also write DIR/trajectory.csv")
+    sp.add_argument("--save-trajectory", action="store_true",
+                    help="also write DIR/trajectory.csv; with [robot] also DIR/joint_trajectory.csv (t, q, qd) "
+                         "and DIR/joint_trajectory.json (a ROS JointTrajectory)")
     sp.add_argument("--strict", action="store_true",
                     help="exit 1 if the plan breaks a limit, misses the goal or is not certified")
 

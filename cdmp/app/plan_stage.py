@@ -48,6 +48,17 @@ class PlannedTrajectory(Trajectory):
     blocked: np.ndarray | None = None
     feasible: np.ndarray | None = None
     obstacles_enforced: bool = False
+    #: with ``robot=``: the joint reference (T, n) at each sample (rad, rad/s, rad/s²), the joint
+    #: position after the last step (n,), the arm's joint names, whether the joint QP was binding
+    #: at each step (T,), the step times (T,) s and the executed poses' deviation from the DMP's (T,) m
+    joint_position: np.ndarray | None = None
+    joint_velocity: np.ndarray | None = None
+    joint_acceleration: np.ndarray | None = None
+    joint_position_end: np.ndarray | None = None
+    joint_names: list | None = None
+    joint_active: np.ndarray | None = None
+    step_seconds: np.ndarray | None = None
+    deviation: np.ndarray | None = None
 
 
 def rollout_planner(model: CompositeDMP, problem: Problem, limits: Limits) -> Trajectory:
@@ -81,7 +92,8 @@ def goal_schedule(model: CompositeDMP, kw: dict) -> tuple[np.ndarray, np.ndarray
 
 
 def _step_through(planner, model: CompositeDMP, U: np.ndarray) -> dict[str, np.ndarray]:
-    """Step ``planner`` once per column of ``U``; the references stacked along axis 0."""
+    """Step ``planner`` once per column of ``U``; the references stacked along axis 0 (with a
+    robot planner also the joint reference, the joint QP's activity and the step times)."""
     G = model.structure.goal
     ori = model.has_orientation
     n = U.shape[1]
@@ -89,22 +101,38 @@ def _step_through(planner, model: CompositeDMP, U: np.ndarray) -> dict[str, np.n
            "phase": np.empty(n), "blocked": np.zeros(n, bool), "feasible": np.ones(n, bool)}
     if ori:
         out["orientation"], out["angular_velocity"] = np.empty((n, 4)), np.empty((n, 3))
+    stage = getattr(planner, "joint_stage", None)
+    if stage is not None:
+        nj = stage.n
+        for k in ("joint_position", "joint_velocity", "joint_acceleration"):
+            out[k] = np.empty((n, nj))
+        out["joint_active"], out["step_seconds"], out["deviation"] = np.zeros(n, bool), np.empty(n), np.empty(n)
+    clock = time.perf_counter
     for k in range(n):
         u = G.split(U[:, k])
+        c0 = clock()
         if ori:
             ref = planner.step(u["position"], u["orientation"], goal_velocity=u["velocity"],
                                goal_angular_velocity=u["angular_velocity"])
             out["orientation"][k], out["angular_velocity"][k] = ref.orientation, ref.angular_velocity
         else:
             ref = planner.step(u["position"], None, goal_velocity=u["velocity"])
+        if stage is not None:
+            out["step_seconds"][k] = clock() - c0
+            out["joint_position"][k], out["joint_velocity"][k] = ref.joint_position, ref.joint_velocity
+            out["joint_acceleration"][k] = ref.joint_acceleration
+            out["joint_active"][k] = stage.info.status != "free"
+            out["deviation"][k] = planner.deviation[0]
         out["position"][k], out["velocity"][k] = ref.position, ref.velocity
         out["tau"][k], out["phase"][k] = ref.tau, ref.phase
         out["blocked"][k], out["feasible"][k] = getattr(ref, "blocked", False), getattr(ref, "feasible", True)
+    if stage is not None:
+        out["joint_position_end"] = planner.joint_position
     return out
 
 
 def planner_planner(model: CompositeDMP, problem: Problem, limits: Limits, *,
-                    planner_class: type = Planner) -> Trajectory:
+                    planner_class: type = Planner, robot=None) -> Trajectory:
     """Plan ``[task]`` with :class:`cdmp.Planner` (the safety filter of ``task.filter``), step by step.
 
     The goal follows the same schedule as :meth:`cdmp.CompositeDMP.goal_sequence` (constant
@@ -115,6 +143,12 @@ def planner_planner(model: CompositeDMP, problem: Problem, limits: Limits, *,
     (``planner_class(model, limits=, dt=, filter=, time_scale=)``, ``reset``, ``step``; with
     ``[[obstacles]]`` also ``obstacles=``). The obstacles are given to the planner unless
     ``task.filter`` is ``"none"`` (then they are only measured, with a :class:`cdmp.CdmpWarning`).
+
+    ``robot`` (a :class:`cdmp.Robot`, the ``[robot]`` arm): the arm in the planner's loop
+    (``Planner(..., robot=robot)``, :mod:`cdmp.online.robot_planner`), started at the inverse
+    kinematics of the start pose; the final goal pose is checked by inverse kinematics first
+    (:class:`cdmp.UnreachableError`, like :func:`cdmp.execute`). The trajectory then also holds the
+    joint reference. With a robot, ``[[obstacles]]`` are measured only (a :class:`cdmp.CdmpWarning`).
     """
     kw = problem.rollout_kwargs(model)
     ori = model.has_orientation
@@ -122,7 +156,13 @@ def planner_planner(model: CompositeDMP, problem: Problem, limits: Limits, *,
     t, U = goal_schedule(model, kw)
     filt = problem.task.get("filter", "qp")
     extra = {}
-    if problem.obstacles and filt != "none":
+    if robot is not None:
+        extra["robot"] = robot
+        _check_goal(robot, model, U)
+        if problem.obstacles:
+            warnings.warn(f"{problem.source}: [[obstacles]] with [robot]: the arm in the loop does not "
+                          "avoid obstacles yet; they are measured only", CdmpWarning, stacklevel=2)
+    elif problem.obstacles and filt != "none":
         extra["obstacles"] = problem.make_obstacles()
     elif problem.obstacles:
         warnings.warn(f"{problem.source}: task.filter = 'none': the [[obstacles]] are measured but not "
@@ -133,7 +173,11 @@ def planner_planner(model: CompositeDMP, problem: Problem, limits: Limits, *,
                   kw.get("start_orientation", model.start_orientation) if ori else None)
     r = _step_through(planner, model, U)
     G = model.structure.goal
-    return PlannedTrajectory(t=t, position=r["position"], velocity=r["velocity"],
+    joints = {k: r.get(k) for k in ("joint_position", "joint_velocity", "joint_acceleration", "joint_position_end",
+                                    "joint_active", "step_seconds", "deviation")}
+    if robot is not None:
+        joints["joint_names"] = list(robot.joint_names)
+    return PlannedTrajectory(**joints, t=t, position=r["position"], velocity=r["velocity"],
                       acceleration=np.gradient(r["velocity"], dt, axis=0),
                       orientation=r.get("orientation"), angular_velocity=r.get("angular_velocity"),
                       angular_acceleration=np.gradient(r["angular_velocity"], dt, axis=0) if ori else None,
@@ -143,6 +187,16 @@ def planner_planner(model: CompositeDMP, problem: Problem, limits: Limits, *,
 
 
 planner_planner.method = "planner"
+
+
+def _check_goal(robot, model: CompositeDMP, U: np.ndarray) -> None:
+    """The final goal pose of the schedule ``U`` is reachable (else :class:`cdmp.UnreachableError`)."""
+    from ..errors import UnreachableError
+    G = model.structure.goal.split(U[:, -1])
+    try:
+        robot.inverse_kinematics(G["position"], G.get("orientation"), restarts=4)
+    except UnreachableError as e:
+        raise UnreachableError(f"goal pose: {e}", distance=e.distance) from e
 
 
 def planner_method(planner: PlannerFunction) -> str:

@@ -20,7 +20,9 @@ alone; they are re-exported here:
     :func:`library_certifier`: :func:`cdmp.certify` of the task and envelope with the task's
     filter, plus the unfiltered DMP's certificate under ``dmp``).
 ``robot_stage(robot, problem, trajectory, limits) -> (execution, section)``: :mod:`cdmp.app.robot_stage`
-    With ``[robot]``: the reference executed on the arm through the joint-space filter.
+    With ``[robot]`` the default planner runs the arm in its loop (``planner_planner(...,
+    robot=robot)``) and this stage measures the joint reference; a trajectory without one (e.g.
+    ``planner=rollout_planner``) is executed offline through the joint-space filter.
 
 Other planners and certifiers are passed to :func:`solve` (``planner=``, ``certifier=``), e.g.
 ``solve(problem, out, planner=rollout_planner, certifier=nominal_rollout_check)`` for the
@@ -29,6 +31,7 @@ open-loop rollout and the nominal-plan check.
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 import warnings
@@ -57,7 +60,7 @@ from .metrics import (
 from .plan_stage import PlannerFunction, plan_stage, planner_planner, rollout_planner
 from .plot import plot_execution, save_report_figures
 from .problem import Problem, no_progress
-from .robot_stage import load_robot, robot_stage
+from .robot_stage import load_robot, robot_stage, write_joint_trajectory
 from .sanity import unit_warnings
 
 __all__ = ["solve", "write_report", "fit_stage", "plan_stage", "certify_stage", "robot_stage", "load_robot",
@@ -78,6 +81,10 @@ def _write_files(report: dict, out_dir: str, problem: Problem, model: CompositeD
     if save_trajectory:
         traj.to_csv(os.path.join(out_dir, "trajectory.csv"))
         report["files"].append("trajectory.csv")
+        if getattr(traj, "joint_position", None) is not None:     # [robot]: what a driver needs
+            write_joint_trajectory(traj, os.path.join(out_dir, "joint_trajectory.csv"),
+                                   os.path.join(out_dir, "joint_trajectory.json"))
+            report["files"] += ["joint_trajectory.csv", "joint_trajectory.json"]
     if not plots:
         return
     progress("drawing figures")
@@ -102,7 +109,8 @@ def solve(problem: Problem, out_dir: str | os.PathLike | None = None, *, plots: 
     plots : draw the figures (needs matplotlib)
     planner, certifier : stage functions (default :func:`planner_planner`, :func:`library_certifier`)
     progress : callable taking one-line progress messages
-    save_model, save_trajectory : also write ``model.json`` / ``trajectory.csv``
+    save_model, save_trajectory : also write ``model.json`` / ``trajectory.csv`` (with ``[robot]``
+        also ``joint_trajectory.csv`` and ``joint_trajectory.json``, a ROS ``JointTrajectory``)
 
     Returns
     -------
@@ -121,6 +129,8 @@ def solve(problem: Problem, out_dir: str | os.PathLike | None = None, *, plots: 
     if problem.robot is not None:
         robot, demo = load_robot(problem, demo)
     model, fit_sec = fit_stage(problem, demo, progress)
+    if robot is not None and planner is None:        # the arm in the planner's loop
+        planner = functools.partial(planner_planner, robot=robot)
     traj, plan_sec = plan_stage(model, problem, limits, planner, progress)
     cert = certify_stage(model, problem, limits, envelope, traj, certifier, progress)
     report = {

@@ -113,6 +113,15 @@ def box(v: Any) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def joint_bound(v: Any) -> float | list[float]:
+    """A positive number, or a list of them (one per joint): ``limits.joint_acceleration``, rad/s²."""
+    if isinstance(v, (list, tuple)):
+        if not v:
+            raise FieldError("must be one number (rad/s^2) or a list of one per joint")
+        return [number(x, positive=True, strict=True, error=FieldError, unit="rad/s^2") for x in v]
+    return number(v, positive=True, strict=True, error=FieldError, unit="rad/s^2")
+
+
 def index_list(v: Any) -> list[int]:
     """A non-empty list of distinct integers >= 0 (demonstration indices)."""
     if not isinstance(v, list) or not v:
@@ -169,7 +178,8 @@ SCHEMA: dict[str, dict[str, Validator]] = {
                "linear_acceleration": num(positive=True, unit="m/s^2"),
                "angular_acceleration": num(positive=True, unit="rad/s^2"),
                "linear_jerk": num(positive=True, unit="m/s^3"),
-               "angular_jerk": num(positive=True, unit="rad/s^3")},
+               "angular_jerk": num(positive=True, unit="rad/s^3"),
+               "joint_acceleration": joint_bound},
     "task": {"start_position": vec3, "start_orientation": quaternion, "goal_position": vec3,
              "goal_orientation": quaternion, "goal_velocity": vec3, "goal_angular_velocity": vec3,
              "goal_motion_duration": num(nonneg=True, unit="s"),

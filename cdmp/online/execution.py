@@ -1,16 +1,19 @@
 """Kinematic execution of a DMP reference on a robot arm, and its report.
 
-:func:`execute` runs a :class:`~cdmp.online.joint_filter.JointFilter` along a
-:class:`cdmp.Trajectory` (kinematic simulation ``q <- q + q' dt``) and returns an
+:func:`execute` (the offline path) runs a :class:`~cdmp.online.joint_filter.JointFilter` along a
+precomputed :class:`cdmp.Trajectory` (kinematic simulation ``q <- q + q' dt``) and returns an
 :class:`ExecutionReport`: the joint path, its forward kinematics, the commanded twists, the
 tracking errors and the number of samples beyond each bound (``plot_execution`` in
-:mod:`cdmp.app.plot` draws it).
+:mod:`cdmp.app.plot` draws it). :func:`loop_report` builds the same report from the samples of
+the arm in the planner's loop (``cdmp.Planner(..., robot=robot)``, whose reference *is* the
+forward kinematics of its joint reference).
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -22,7 +25,7 @@ from ..model.trajectory import Trajectory
 from .joint_filter import TWIST, JointFilter
 from .robot import Robot
 
-__all__ = ["ExecutionReport", "execute", "VIOLATION_TOL"]
+__all__ = ["ExecutionReport", "execute", "loop_report", "VIOLATION_TOL"]
 
 #: Relative tolerance of the violation counters (floating-point rounding, not slack).
 VIOLATION_TOL = 1e-9
@@ -47,8 +50,15 @@ class ExecutionReport:
     joint_velocity_violations, joint_position_violations, cartesian_violations : int, samples
         (joint-samples for the joint counters) beyond a bound by more than ``VIOLATION_TOL``
     final_position_error, final_orientation_error : m, rad, FK at the end vs the final goal
-    fallbacks : int, steps where OSQP failed and the safe fallback was used
-    seconds : wall time of the run; step_seconds : (T,) per-step filter time
+    fallbacks : int, steps where OSQP failed and the safe fallback was used (in the loop: steps
+        where the bounds conflicted and the planner reported ``feasible = False``)
+    seconds : wall time of the run; step_seconds : (T,) per-step filter time (in the loop: the
+        whole planner step)
+    joint_acceleration_violations : int, joint-samples whose backward difference of ``q'`` (at rest
+        before) exceeds ``Limits(joint_acceleration=...)`` (0 when it is not set)
+    max_reference_fk_mismatch : m, ``max |reference_position - FK(q)|`` (in the loop: rounding;
+        offline: the tracking error)
+    in_loop : the report of the arm in the planner's loop (else of the offline :func:`execute`)
     """
 
     robot_name: str
@@ -77,6 +87,9 @@ class ExecutionReport:
     fallbacks: int
     seconds: float
     step_seconds: np.ndarray
+    joint_acceleration_violations: int = 0
+    max_reference_fk_mismatch: float = 0.0
+    in_loop: bool = False
 
     @property
     def linear_speed(self) -> np.ndarray:
@@ -112,6 +125,9 @@ class ExecutionReport:
             "robot.final_orientation_error": float(self.final_orientation_error),
             "robot.limit_active_steps": int(np.count_nonzero(self.limit_active)),
             "robot.solver_fallbacks": int(self.fallbacks),
+            "robot.joint_acceleration_violations": int(self.joint_acceleration_violations),
+            "robot.max_reference_fk_mismatch": float(self.max_reference_fk_mismatch),
+            "robot.in_loop": bool(self.in_loop),
         }
 
     def to_dict(self) -> dict:
@@ -218,6 +234,71 @@ def _violations(f, Qs, QD, TW, q_end):
     return jv, jp, cv
 
 
+def _joint_acceleration_violations(QD, a_joint, dt):
+    if a_joint is None:
+        return 0
+    acc = np.diff(np.vstack([np.zeros(QD.shape[1]), QD]), axis=0) / dt
+    return int(np.count_nonzero(np.abs(acc) > a_joint * (1 + VIOLATION_TOL) + 64 * np.finfo(float).eps / dt))
+
+
+def loop_report(robot: Robot, trajectory, limits: Limits | None = None, seconds: float = 0.0) -> ExecutionReport:
+    """The :class:`ExecutionReport` of the arm in the planner's loop.
+
+    Parameters
+    ----------
+    robot : the arm the planner ran (its limits are the ones checked)
+    trajectory : the planner's samples with ``joint_position`` (T, n), ``joint_velocity`` (T, n),
+        ``joint_position_end`` (n,), ``joint_active`` (T,), ``feasible`` (T,), ``step_seconds`` (T,)
+        (:class:`cdmp.app.plan_stage.PlannedTrajectory` of ``planner_planner(..., robot=robot)``)
+    limits : the Cartesian bounds (on the emitted twist) and ``joint_acceleration``
+
+    The poses are recomputed here as the forward kinematics of the joint reference, so
+    ``tracking_error_*`` and ``max_reference_fk_mismatch`` measure the emitted reference against
+    what the arm's kinematics give for its joint reference.
+    """
+    limits = Limits() if limits is None else limits
+    t = np.asarray(trajectory.t, float)
+    Qs, QD = np.asarray(trajectory.joint_position, float), np.asarray(trajectory.joint_velocity, float)
+    q_end = np.asarray(trajectory.joint_position_end, float)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
+    P = np.asarray(trajectory.position, float)
+    O = None if trajectory.orientation is None else np.asarray(trajectory.orientation, float)
+    pos, quat = robot.forward_kinematics_path(Qs)
+    TW = np.zeros((t.size, TWIST.size))
+    TW[:, TWIST["linear"]] = trajectory.velocity
+    if O is not None:
+        TW[:, TWIST["angular"]] = trajectory.angular_velocity
+    f = SimpleNamespace(qd_max=robot.velocity_limits, lo=robot.lower, hi=robot.upper,
+                        v_max=limits.linear_velocity, w_max=limits.angular_velocity)
+    jv, jp, cv = _violations(f, Qs, QD, TW, q_end)
+    ep = np.linalg.norm(P - pos, axis=1)
+    eo = Q.angle_between(O, quat) if O is not None else np.zeros(t.size)
+    p_end, o_end = robot.forward_kinematics(q_end)
+    gp = getattr(trajectory, "goal_position", None)
+    go = getattr(trajectory, "goal_orientation", None)
+    g_final = P[-1] if gp is None else np.asarray(gp, float)[-1]
+    feasible = getattr(trajectory, "feasible", None)
+    active = getattr(trajectory, "joint_active", None)
+    st = getattr(trajectory, "step_seconds", None)
+    return ExecutionReport(
+        robot_name=robot.name, t=t, q=Qs, qdot=QD, position=pos, orientation=quat,
+        reference_position=P.copy(), reference_orientation=(O if O is not None else quat).copy(), twist=TW,
+        tracking_error_position=ep, tracking_error_orientation=eo,
+        limit_active=np.zeros(t.size, bool) if active is None else np.asarray(active, bool),
+        velocity_limits=robot.velocity_limits.copy(), lower=robot.lower.copy(), upper=robot.upper.copy(),
+        linear_velocity_limit=limits.linear_velocity, angular_velocity_limit=limits.angular_velocity,
+        peak_joint_velocity_ratio=np.abs(QD).max(axis=0) / robot.velocity_limits,
+        joint_velocity_violations=jv, joint_position_violations=jp, cartesian_violations=cv,
+        final_position_error=float(np.linalg.norm(p_end - g_final)),
+        final_orientation_error=(float(Q.angle_between(o_end, np.asarray(go, float)[-1]))
+                                 if (O is not None and go is not None) else 0.0),
+        fallbacks=0 if feasible is None else int(np.count_nonzero(~np.asarray(feasible, bool))),
+        seconds=float(seconds), step_seconds=np.zeros(t.size) if st is None else np.asarray(st, float),
+        joint_acceleration_violations=_joint_acceleration_violations(
+            QD, limits.joint_acceleration_array(robot.n), dt),
+        max_reference_fk_mismatch=float(ep.max()), in_loop=True)
+
+
 def execute(robot: Robot, reference: Trajectory, dt: float | None = None, limits: Limits | None = None,
             q0: ArrayLike | None = None,
             joint_filter: JointFilter | None = None, check_goal: bool = True,
@@ -262,4 +343,7 @@ def execute(robot: Robot, reference: Trajectory, dt: float | None = None, limits
         joint_velocity_violations=jv, joint_position_violations=jp, cartesian_violations=cv,
         final_position_error=float(np.linalg.norm(p_end - g_final)),
         final_orientation_error=float(Q.angle_between(o_end, o_final)) if ori else 0.0,
-        fallbacks=f.n_fallbacks - fb0, seconds=seconds, step_seconds=st)
+        fallbacks=f.n_fallbacks - fb0, seconds=seconds, step_seconds=st,
+        joint_acceleration_violations=_joint_acceleration_violations(
+            QD, f.limits.joint_acceleration_array(robot.n), dt),
+        max_reference_fk_mismatch=float(np.linalg.norm(P - pos, axis=1).max()))

@@ -86,7 +86,9 @@ class RobotPlanner(Planner):
     ----------
     robot : cdmp.Robot (its joint velocity and position limits are enforced)
     damping : lambda of the joint QP, (rad/s)^-2
-    posture_gain : 1/s, null-space pull toward ``robot.home`` (redundant arms)
+    posture_gain : 1/s, null-space pull toward ``robot.home`` (redundant arms; default 0: the
+        minimum-norm joint velocities. A pull starts at full strength on the first step, so give
+        ``Limits(joint_acceleration=...)`` with it)
     orientation_weight : weight of rad/s against m/s in the twist error
     joint_solver : ``"daqp"`` (default), ``"proxqp"``, ``"osqp"`` (``qpsolvers``) or ``"segment"``
         (no QP) for steps where a Cartesian bound and the joint box bind together; ``box_solver``
@@ -103,7 +105,7 @@ class RobotPlanner(Planner):
                  time_scale: float = 1.0, phase_stopping: bool = False, phase_stop_gain: float = 1e4,
                  phase_stop_rho: float | None = None, compile: bool | None = None, obstacles=None,
                  qp_solver: str = "daqp", obstacle_escape: bool = True, obstacle_horizon: float | None = None,
-                 robot: Robot | None = None, damping: float = 1e-6, posture_gain: float = 1.0,
+                 robot: Robot | None = None, damping: float = 1e-6, posture_gain: float = 0.0,
                  orientation_weight: float = 1.0, joint_solver: str = "daqp",
                  box_solver: str = "active-set") -> None:
         if not isinstance(robot, Robot):
