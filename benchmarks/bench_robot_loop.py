@@ -1,0 +1,132 @@
+"""Step time of the planner with the arm in its loop (``cdmp.Planner(..., robot=panda)``) at 1 kHz.
+
+Targets (issue #15): p50 <= 40 us, p99 <= 100 us on the Panda, stated next to the plain planner's
+(the same model, limits and goal stream, in the same process). RoboTasks9 pouring demo 0 placed
+at the Panda's home pose (N = 30), goal on a conveyor (5 cm/s along x for 2 s), 20 s of 1 ms
+steps; every ``Planner.step`` call is timed with ``time.perf_counter_ns`` (gc disabled).
+
+Rows: the plain planner; the robot planner with the URDF limits; with the joint the plan drives
+fastest limited to half of what it needs (the joint box binds: ``box`` steps); and, to compare
+the solvers of the rare steps where a Cartesian bound and the joint box bind together (step 3 of
+:mod:`cdmp.online.robot_step`), tighter Cartesian bounds (0.15 m/s, 0.6 rad/s, 0.5 m/s², 2 rad/s²)
+with that joint limit, for each ``joint_solver`` (DAQP called directly, ProxQP and OSQP through
+``qpsolvers``, or no QP: the segment from an anchor) and ``box_solver`` (NumPy active set, DAQP).
+"miss" is the mean ``|S(q') - t|`` (m/s) on those steps: how far the exactly feasible answer is
+from the Cartesian filter's twist (lower is closer to the QP's optimum).
+
+Run from the repository root: ``python benchmarks/bench_robot_loop.py [--steps N]``.
+"""
+
+import argparse
+import gc
+import os
+import platform
+import time
+
+import numpy as np
+
+import cdmp
+from cdmp.online.robot import Robot, place_demonstration
+
+DATA = cdmp.io.data_dir() / "robotasks9" / "pouring.npy"
+DT = 0.001
+LIMITS = cdmp.Limits(linear_velocity=0.25, angular_velocity=1.0, linear_acceleration=1.0, angular_acceleration=5.0)
+TIGHT = cdmp.Limits(linear_velocity=0.15, angular_velocity=0.6, linear_acceleration=0.5, angular_acceleration=2.0)
+
+
+def goal_stream(model, steps):
+    t = np.arange(steps) * DT
+    U = model.goal_sequence(t, model.goal_position, model.goal_orientation, np.array([0.05, 0.0, 0.0]),
+                            np.zeros(3), 2.0, DT)
+    G = model.structure.goal
+    return [G.split(U[:, k]) for k in range(steps)]
+
+
+def run(model, goals, limits, robot=None, q0=None, **kw):
+    """Per-step times (s), statuses and twist misses of one run."""
+    p = cdmp.Planner(model, limits=limits, dt=DT, filter="qp", robot=robot, **kw)
+    if robot is None:
+        p.reset(model.start_position, model.start_orientation)
+    else:
+        p.reset(joint_position=q0)
+    n = len(goals)
+    out, status, miss, qd = np.empty(n), [], np.zeros(n), []
+    clock = time.perf_counter_ns
+    gc.disable()
+    try:
+        for k, u in enumerate(goals):
+            c = clock()
+            ref = p.step(u["position"], u["orientation"], u["velocity"], u["angular_velocity"])
+            out[k] = clock() - c
+            if robot is not None:
+                js = p.joint_stage
+                status.append(js.info.status)
+                miss[k] = float(np.linalg.norm(js.executed_twist - p._t6))
+                qd.append(ref.joint_velocity)
+    finally:
+        gc.enable()
+    final = float(np.linalg.norm(ref.position - goals[-1]["position"]))
+    return {"t": out * 1e-9, "status": np.array(status), "miss": miss, "qd": np.array(qd), "final": final,
+            "planner": p}
+
+
+def row(name, r, mask=None, note=""):
+    t = r["t"] if mask is None else r["t"][mask]
+    if t.size == 0:
+        return f"| {name} | - | - | - | 0 | {note} |"
+    return (f"| {name} | {np.percentile(t, 50) * 1e6:.1f} | {np.percentile(t, 99) * 1e6:.1f} | "
+            f"{t.max() * 1e6:.0f} | {t.size} | {note} |")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=20000)
+    args = ap.parse_args()
+    panda = Robot.load("panda")
+    demo = cdmp.Demonstration.from_robotasks(DATA, index=0)
+    model = cdmp.fit(place_demonstration(demo, panda), n_basis=30)
+    goals = goal_stream(model, args.steps)
+    q0 = panda.inverse_kinematics(model.start_position, model.start_orientation)
+    print(f"# bench_robot_loop: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"load {os.getloadavg()[0]:.2f}; {args.steps} steps of {DT * 1e3:g} ms, Panda, pouring (N = 30)")
+    run(model, goals[:2000], LIMITS)                  # warm-up: compile / load the functions
+    run(model, goals[:2000], LIMITS, panda, q0)
+    lines = ["| run | p50 µs | p99 µs | max µs | steps | note |", "|---|---:|---:|---:|---:|---|"]
+    plain = run(model, goals, LIMITS)
+    lines.append(row("plain Planner (no robot)", plain, note=f"filter acted {plain['planner'].filter_steps}"))
+    free = run(model, goals, LIMITS, panda, q0)
+    lines.append(row("Planner(robot=panda), URDF limits", free,
+                     note=f"joint QP binding on {np.count_nonzero(free['status'] != 'free')} steps; "
+                          f"final error {free['final']:.1e} m"))
+    ratio = np.abs(free["qd"]).max(axis=0) / panda.velocity_limits
+    j = int(np.argmax(ratio))
+    vl = panda.velocity_limits.copy()
+    vl[j] *= 0.5 * ratio[j]
+    slow = panda.with_limits(velocity_limits=vl)
+    half = run(model, goals, LIMITS, slow, q0)
+    box = half["status"] != "free"
+    lines.append(row(f"joint {j + 1} limit at half of the need: all steps", half,
+                     note=f"final error {half['final']:.1e} m"))
+    lines.append(row("... steps with the joint box binding", half, box))
+    print("\n".join(lines))
+    print("\nSolvers of the steps where a Cartesian bound and the joint box bind together "
+          f"(tighter Cartesian bounds, joint {j + 1} at half):\n")
+    lines = ["| joint_solver / box_solver | all p50 µs | all p99 µs | box steps | box p50 µs | step-3 steps | "
+             "step-3 p50 µs | step-3 p99 µs | infeasible | miss (m/s) | final error (m) |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for js, bs in (("daqp", "active-set"), ("daqp", "daqp"), ("proxqp", "active-set"), ("osqp", "active-set"),
+                   ("segment", "active-set")):
+        r = run(model, goals, TIGHT, slow, q0, joint_solver=js, box_solver=bs)
+        st = r["status"]
+        m3 = (st == "segment") | (st == "infeasible")
+        mb = st == "box"
+        p = lambda x, q: np.percentile(x, q) * 1e6 if x.size else float("nan")  # noqa: E731
+        lines.append(f"| {js} / {bs} | {p(r['t'], 50):.1f} | {p(r['t'], 99):.1f} | {mb.sum()} | "
+                     f"{p(r['t'][mb], 50):.1f} | {m3.sum()} | {p(r['t'][m3], 50):.1f} | {p(r['t'][m3], 99):.1f} | "
+                     f"{np.count_nonzero(st == 'infeasible')} | {r['miss'][m3].mean() if m3.any() else 0:.2e} | "
+                     f"{r['final']:.1e} |")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
