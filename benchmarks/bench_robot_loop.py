@@ -7,10 +7,11 @@ steps; every ``Planner.step`` call is timed with ``time.perf_counter_ns`` (gc di
 
 Rows: the plain planner; the robot planner with the URDF limits; with the joint the plan drives
 fastest limited to half of what it needs (the joint box binds: ``box`` steps); and, to compare
-the solvers of the rare steps where a Cartesian bound and the joint box bind together (step 3 of
-:mod:`cdmp.online.robot_step`), tighter Cartesian bounds (0.15 m/s, 0.6 rad/s, 0.5 m/s², 2 rad/s²)
-with that joint limit, for each ``joint_solver`` (DAQP called directly, ProxQP and OSQP through
-``qpsolvers``, or no QP: the segment from an anchor) and ``box_solver`` (NumPy active set, DAQP).
+the solvers, the UR5 (not redundant) with tighter Cartesian bounds (0.15 m/s, 0.6 rad/s,
+0.5 m/s², 2 rad/s²) and its fastest joint at half, where a Cartesian bound and the joint box
+bind together on some steps (step 3 of :mod:`cdmp.online.robot_step`), for each ``joint_solver``
+(DAQP called directly, ProxQP and OSQP through ``qpsolvers``, or no QP: the segment from an
+anchor) and ``box_solver`` (DAQP, or the NumPy active set :func:`cdmp.online.dense_qp.box_qp`).
 "miss" is the mean ``|S(q') - t|`` (m/s) on those steps: how far the exactly feasible answer is
 from the Cartesian filter's twist (lower is closer to the QP's optimum).
 
@@ -109,14 +110,26 @@ def main():
                      note=f"final error {half['final']:.1e} m"))
     lines.append(row("... steps with the joint box binding", half, box))
     print("\n".join(lines))
-    print("\nSolvers of the steps where a Cartesian bound and the joint box bind together "
-          f"(tighter Cartesian bounds, joint {j + 1} at half):\n")
+    # the solvers' comparison: the UR5 (not redundant: a bound joint cannot be compensated)
+    ur5 = Robot.load("ur5")
+    m5 = cdmp.fit(place_demonstration(demo, ur5, anchor="middle", orientation="home"), n_basis=30)
+    g5 = goal_stream(m5, args.steps)
+    q5 = ur5.inverse_kinematics(m5.start_position, m5.start_orientation)
+    f5 = run(m5, g5, TIGHT, ur5, q5)
+    r5 = np.abs(f5["qd"]).max(axis=0) / ur5.velocity_limits
+    j5 = int(np.argmax(r5))
+    vl5 = ur5.velocity_limits.copy()
+    vl5[j5] *= 0.5 * r5[j5]
+    slow5 = ur5.with_limits(velocity_limits=vl5)
+    print("\nSolvers of the joint QP: UR5 (same demo, middle at home, tool at the home orientation), "
+          f"tighter Cartesian bounds, joint {j5 + 1} at half of its need; step 3 = a Cartesian bound and "
+          "the joint box bind together:\n")
     lines = ["| joint_solver / box_solver | all p50 µs | all p99 µs | box steps | box p50 µs | step-3 steps | "
              "step-3 p50 µs | step-3 p99 µs | infeasible | miss (m/s) | final error (m) |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for js, bs in (("daqp", "active-set"), ("daqp", "daqp"), ("proxqp", "active-set"), ("osqp", "active-set"),
-                   ("segment", "active-set")):
-        r = run(model, goals, TIGHT, slow, q0, joint_solver=js, box_solver=bs)
+    for js, bs in (("daqp", "daqp"), ("daqp", "active-set"), ("proxqp", "daqp"), ("osqp", "daqp"),
+                   ("segment", "daqp")):
+        r = run(m5, g5, TIGHT, slow5, q5, joint_solver=js, box_solver=bs)
         st = r["status"]
         m3 = (st == "segment") | (st == "infeasible")
         mb = st == "box"

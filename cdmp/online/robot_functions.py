@@ -98,18 +98,21 @@ def _log_relative(M):
 
 @lru_cache(maxsize=2)
 def check_function() -> ca.Function:
-    """``(p, R, p_next, R_next, prev (6), dprev (6), radii (6), y_pos, y_quat, q_now, idt) ->
-    (s (6), violation, q_next (4), deviation (2))``.
+    """``(p, R, p_next, R_next, prev (6), dprev (6), radii (6), y_pos, y_quat, q_now, idt, t, r) ->
+    (s (6), violation, q_next (4), deviation (2), acceleration (6), r_next (6), stall (2))``.
 
     ``s = [(p_next - p) idt; log(R_next R^T) idt]``; ``radii = [v_max, a_max dt, j_max dt²,
     w_max, alpha_max dt, wj_max dt²]`` (1e30 for an absent bound); ``violation`` the largest
     ``|d| / radius - 1`` over the six balls; ``deviation`` = distance and angle of the pose after
-    the step from the DMP's (``y_pos``, ``y_quat``).
+    the step from the DMP's (``y_pos``, ``y_quat``); ``acceleration = (s - prev) idt``;
+    ``r_next = s - t + r`` (the next step's prediction of the miss, ``t`` the target and ``r`` this
+    step's prediction); ``stall = [|t - prev|², (t - prev) . (s - prev)]``.
     """
     p, pn, yp = ca.SX.sym("p", 3), ca.SX.sym("p_next", 3), ca.SX.sym("y_pos", 3)
     R, Rn = ca.SX.sym("R", 3, 3), ca.SX.sym("R_next", 3, 3)
     prev, dprev, rad = ca.SX.sym("prev", 6), ca.SX.sym("dprev", 6), ca.SX.sym("radii", 6)
     yq, qnow, idt = ca.SX.sym("y_quat", 4), ca.SX.sym("q_now", 4), ca.SX.sym("idt")
+    t, r = ca.SX.sym("t", 6), ca.SX.sym("r", 6)
     v = (pn - p) * idt
     w = _log_relative(Rn @ R.T) * idt
     s = ca.vertcat(v, w)
@@ -127,7 +130,10 @@ def check_function() -> ca.Function:
     vec = -aw * bv + bw * av - ca.cross(av, bv)
     ww = aw * bw + ca.dot(av, bv)
     dev = ca.vertcat(ca.norm_2(pn - yp), 2.0 * ca.atan2(ca.norm_2(vec), ca.fabs(ww)))
-    return ca.Function("cdmp_joint_check", [p, R, pn, Rn, prev, dprev, rad, yp, yq, qnow, idt],
-                       [s, viol, qn, dev],
-                       ["p", "R", "p_next", "R_next", "prev", "dprev", "radii", "y_pos", "y_quat", "q_now", "idt"],
-                       ["s", "violation", "q_next", "deviation"])
+    asked = t - prev
+    stall = ca.vertcat(ca.dot(asked, asked), ca.dot(asked, s - prev))
+    return ca.Function("cdmp_joint_check", [p, R, pn, Rn, prev, dprev, rad, yp, yq, qnow, idt, t, r],
+                       [s, viol, qn, dev, (s - prev) * idt, s - t + r, stall],
+                       ["p", "R", "p_next", "R_next", "prev", "dprev", "radii", "y_pos", "y_quat", "q_now", "idt",
+                        "t", "r"],
+                       ["s", "violation", "q_next", "deviation", "acceleration", "r_next", "stall"])

@@ -92,7 +92,8 @@ class RobotPlanner(Planner):
     orientation_weight : weight of rad/s against m/s in the twist error
     joint_solver : ``"daqp"`` (default), ``"proxqp"``, ``"osqp"`` (``qpsolvers``) or ``"segment"``
         (no QP) for steps where a Cartesian bound and the joint box bind together; ``box_solver``
-        ``"active-set"`` (default) or ``"daqp"`` for the box-only QP (benchmarks/bench_robot_loop.py)
+        ``"daqp"`` (default: ~2x faster here) or ``"active-set"`` for the box-only QP
+        (benchmarks/bench_robot_loop.py)
 
     With ``filter="none"`` the Cartesian bounds are not enforced, the joint limits still are.
     ``ref.joint_position``, ``ref.joint_velocity``, ``ref.joint_acceleration`` are ``q`` now, the
@@ -107,7 +108,7 @@ class RobotPlanner(Planner):
                  qp_solver: str = "daqp", obstacle_escape: bool = True, obstacle_horizon: float | None = None,
                  robot: Robot | None = None, damping: float = 1e-6, posture_gain: float = 0.0,
                  orientation_weight: float = 1.0, joint_solver: str = "daqp",
-                 box_solver: str = "active-set") -> None:
+                 box_solver: str = "daqp") -> None:
         if not isinstance(robot, Robot):
             raise InvalidParameterError(f"robot must be a cdmp.Robot (cdmp.Robot.load('panda')), got "
                                         f"{type(robot).__name__}")
@@ -252,18 +253,21 @@ class RobotPlanner(Planner):
         else:
             self.deviation = (float(js.dev[0]), 0.0)
         ntw = self._ntw
-        self._vw[:ntw] = s[:ntw]
-        self._acc[:] = (s[:ntw] - js.prev[:ntw]) * (1.0 / dt)
+        if ntw == 6:
+            self._vw[:] = s
+            self._acc[:] = js.acceleration
+        else:
+            self._vw[:3] = s[:3]
+            self._acc[:] = js.acceleration[:3]
         if st.status != "free":
             info[_ACTIVE] = 1.0
             if not st.feasible:
                 info[_FEASIBLE] = 0.0
                 self.joint_infeasible_steps += 1
-        asked = t - js.prev                # the change of the twist the DMP asked for, and what the arm did
-        aa = float(asked @ asked)
+        aa, ag = js.stall.tolist()           # |asked change of twist|², asked . realised
         if aa <= STALL_FLOOR:
             return None
-        return float(asked @ (s - js.prev)) >= 0.25 * aa
+        return ag >= 0.25 * aa
 
     # ------------------------------------------------------------------ conveniences
     @property

@@ -28,8 +28,8 @@ How it is solved, and why every bound holds *exactly* (to rounding):
 
 1. the unconstrained minimiser; when it lies in the box and its exact secant (one forward
    kinematics) meets ``C`` it is returned (``status "free"``: almost every step);
-2. the box-constrained QP (exact: the NumPy active set :func:`cdmp.online.dense_qp.box_qp`, or
-   DAQP with the box as simple bounds); if its secant meets ``C``: ``status "box"``;
+2. the box-constrained QP (exact: DAQP with the box as simple bounds, or the NumPy active set
+   :func:`cdmp.online.dense_qp.box_qp`); if its secant meets ``C``: ``status "box"``;
 3. otherwise the QP with each Cartesian ball linearised at ``J q' + r`` and replaced by its outer
    polytope (13 slab pairs, :func:`cdmp.online.dense_qp.sphere_directions`) is solved by
    ``solver`` (``"daqp"``, or a ``qpsolvers`` name; ``"segment"`` skips the QP and uses the box
@@ -94,13 +94,13 @@ class JointStage:
     damping : lambda, (rad/s)^-2: keeps the QP strictly convex and ``q'`` bounded at singularities
     posture_gain : k_post, 1/s (acts in the null space of a redundant arm)
     orientation_weight : w_o, weight of rad/s against m/s in the twist error
-    solver : one of :data:`JOINT_SOLVERS` (step 3); ``box_solver`` ``"active-set"`` or ``"daqp"`` (step 2)
+    solver : one of :data:`JOINT_SOLVERS` (step 3); ``box_solver`` ``"daqp"`` or ``"active-set"`` (step 2)
     compile : as :class:`cdmp.Planner` (None: compiled C unless ``CDMP_NO_COMPILE=1``)
     """
 
     def __init__(self, robot: Robot, dt: float, limits: Limits, damping: float = 1e-6,
                  posture_gain: float = 1.0, orientation_weight: float = 1.0, solver: str = "daqp",
-                 box_solver: str = "active-set", compile: bool | None = None) -> None:
+                 box_solver: str = "daqp", compile: bool | None = None) -> None:
         pin = pinocchio()
         self.robot, self.dt, self.n = robot, float(dt), robot.n
         n = self.n
@@ -160,10 +160,12 @@ class JointStage:
         self.prev, self.dprev, self._rad = z(6), z(6), self.radii.copy()
         self.y_pos, self.y_quat, self.q_now, self._idt = z(3), z(4), z(4), np.array([1.0 / self.dt])
         self._s, self._viol, self.quat_next, self.dev = z(6), z(1), z(4), z(2)
+        self.acceleration, self._r_next, self.stall = z(6), z(6), z(2)
         c = compile_function(check_function(), compile=compile)
         self._call_check = c.bind([self.p, self.R, self.pn, self.Rn, self.prev, self.dprev, self._rad,
-                                   self.y_pos, self.y_quat, self.q_now, self._idt],
-                                  [self._s, self._viol, self.quat_next, self.dev])
+                                   self.y_pos, self.y_quat, self.q_now, self._idt, self._t, self._r],
+                                  [self._s, self._viol, self.quat_next, self.dev, self.acceleration,
+                                   self._r_next, self.stall])
 
     # ------------------------------------------------------------------ state
     def reset(self, q0: np.ndarray) -> None:
@@ -247,7 +249,7 @@ class JointStage:
         self.n_steps += 1
         status, joint_active = "free", False
         x = self._x
-        if self._inbox[0] != 0.0 and np.isfinite(x).all():
+        if self._inbox[0] != 0.0:             # (NaN fails the box test)
             s, viol, qn = self._check(self._qn.copy())
             x = x.copy()
         else:
@@ -271,7 +273,10 @@ class JointStage:
             self.n_active += 1
         # the next step's prediction of S(x) - target: this step's whole miss when nothing bound
         # (second-order term, damping and posture bias), else the second-order term alone
-        self._r[:] = s - self._t + self._r if status == "free" else s - self._J @ x
+        if status == "free":
+            self._r[:] = self._r_next
+        else:       # (every path evaluates its answer last: pn, Rn and the check's outputs are x's)
+            self._r[:] = s - self._J @ x
         self.x, self.executed_twist, self.q_next = x, s, qn
         info.status, info.joint_active, info.feasible = status, joint_active, feasible
         return x
