@@ -7,9 +7,9 @@ steps; every ``Planner.step`` call is timed with ``time.perf_counter_ns`` (gc di
 
 Rows: the plain planner; the robot planner with the URDF limits; with the joint the plan drives
 fastest limited to half of what it needs (the joint box binds: ``box`` steps); and, to compare
-the solvers, the UR5 (not redundant) with tighter Cartesian bounds (0.15 m/s, 0.6 rad/s,
-0.5 m/s², 2 rad/s²) and its fastest joint at half, where a Cartesian bound and the joint box
-bind together on some steps (step 3 of :mod:`cdmp.online.robot_step`), for each ``joint_solver``
+the solvers, the UR5 (not redundant) replaying the demo 3.3x faster with its joint velocity
+limits at 0.3x (0.25 m/s, 1 rad/s, 1 m/s², 2 rad/s²), where a Cartesian bound and the joint box
+bind together on many steps (step 3 of :mod:`cdmp.online.robot_step`), for each ``joint_solver``
 (DAQP called directly, ProxQP and OSQP through ``qpsolvers``, or no QP: the segment from an
 anchor) and ``box_solver`` (DAQP, or the NumPy active set :func:`cdmp.online.dense_qp.box_qp`).
 "miss" is the mean ``|S(q') - t|`` (m/s) on those steps: how far the exactly feasible answer is
@@ -32,7 +32,7 @@ from cdmp.online.robot import Robot, place_demonstration
 DATA = cdmp.io.data_dir() / "robotasks9" / "pouring.npy"
 DT = 0.001
 LIMITS = cdmp.Limits(linear_velocity=0.25, angular_velocity=1.0, linear_acceleration=1.0, angular_acceleration=5.0)
-TIGHT = cdmp.Limits(linear_velocity=0.15, angular_velocity=0.6, linear_acceleration=0.5, angular_acceleration=2.0)
+TIGHT = cdmp.Limits(linear_velocity=0.25, angular_velocity=1.0, linear_acceleration=1.0, angular_acceleration=2.0)
 
 
 def goal_stream(model, steps):
@@ -110,20 +110,17 @@ def main():
                      note=f"final error {half['final']:.1e} m"))
     lines.append(row("... steps with the joint box binding", half, box))
     print("\n".join(lines))
-    # the solvers' comparison: the UR5 (not redundant: a bound joint cannot be compensated)
+    # the solvers' comparison: the UR5 (not redundant), the demo on a 3 s grid (peak 1.3 m/s asked),
+    # joint velocity limits at 0.3x, where a Cartesian bound and the joint box often bind together
     ur5 = Robot.load("ur5")
-    m5 = cdmp.fit(place_demonstration(demo, ur5, anchor="middle", orientation="home"), n_basis=30)
-    g5 = goal_stream(m5, args.steps)
+    fast = cdmp.Demonstration(demo.t * (3.0 / demo.duration), demo.position, demo.orientation)
+    m5 = cdmp.fit(place_demonstration(fast, ur5, anchor="middle", orientation="home"), n_basis=30)
+    g5 = goal_stream(m5, min(args.steps, 6000))
     q5 = ur5.inverse_kinematics(m5.start_position, m5.start_orientation)
-    f5 = run(m5, g5, TIGHT, ur5, q5)
-    r5 = np.abs(f5["qd"]).max(axis=0) / ur5.velocity_limits
-    j5 = int(np.argmax(r5))
-    vl5 = ur5.velocity_limits.copy()
-    vl5[j5] *= 0.5 * r5[j5]
-    slow5 = ur5.with_limits(velocity_limits=vl5)
-    print("\nSolvers of the joint QP: UR5 (same demo, middle at home, tool at the home orientation), "
-          f"tighter Cartesian bounds, joint {j5 + 1} at half of its need; step 3 = a Cartesian bound and "
-          "the joint box bind together:\n")
+    slow5 = ur5.with_limits(velocity_limits=0.3 * ur5.velocity_limits)
+    print("\nSolvers of the joint QP: UR5, pouring on a 3 s grid (middle at home, tool at the home "
+          f"orientation), joint velocity limits 0.3x, {TIGHT.to_dict()}, {len(g5)} steps; step 3 = a "
+          "Cartesian bound and the joint box bind together:\n")
     lines = ["| joint_solver / box_solver | all p50 µs | all p99 µs | box steps | box p50 µs | step-3 steps | "
              "step-3 p50 µs | step-3 p99 µs | infeasible | miss (m/s) | final error (m) |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]

@@ -408,7 +408,9 @@ class JointStage:
 
     def _polytope_qp(self, x, s, lb, ub, shrink=1.0):
         """The QP with the balls linearised at ``J x + r`` (``r = S(x) - J x``) as polytopes: outer
-        (``shrink`` 1) or inner (``shrink`` :data:`INNER`, inside the balls); None if it fails."""
+        (``shrink`` 1) or inner (``shrink`` :data:`INNER`, inside the balls; a speed ball that the
+        acceleration ball pokes out of is replaced by its tangent half-space along the previous
+        twist, moved in by ``v_max - sqrt(v_max² - (a_max dt)²)``); None if it fails."""
         J, H, g = self._J, np.ascontiguousarray(self._H), self._g
         r = s - J @ x
         D = self._D
@@ -417,12 +419,23 @@ class JointStage:
         for part in (0, 1):
             sl = slice(3 * part, 3 * part + 3)
             DJ = D @ J[sl]
+            pv = self.prev[sl]
+            ra = rad[3 * part + 1]
             for k in range(3):
                 rk = rad[3 * part + k]
                 if rk >= _BIG:
                     continue
+                npv = float(np.sqrt(pv @ pv))
+                if k == 0 and shrink < 1.0 and ra < _BIG and npv + ra > rk and npv > 0:
+                    # inner, near the speed bound: the tangent half-space along prev, moved in so
+                    # that its intersection with the acceleration ball lies in the speed ball
+                    d = pv / npv
+                    rows.append((d @ J[sl])[None])
+                    lo.append(np.array([-_BIG]))
+                    hi.append(np.array([np.sqrt(max(rk * rk - ra * ra, 0.0)) - d @ r[sl]]))
+                    continue
                 rk = rk * shrink
-                ctr = np.zeros(3) if k == 0 else (self.prev[sl] if k == 1 else self.prev[sl] + self.dprev[sl])
+                ctr = np.zeros(3) if k == 0 else (pv if k == 1 else pv + self.dprev[sl])
                 off = D @ (ctr - r[sl])
                 rows.append(DJ)
                 lo.append(off - rk)
