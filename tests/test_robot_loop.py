@@ -5,15 +5,20 @@ positions (velocity, acceleration; at rest before the first step) and of the emi
 (:func:`conftest.pose_differences`), with the rounding allowance of a difference of positions.
 """
 
+import json
+
 import numpy as np
 import pytest
 
 import cdmp
 from cdmp import quaternion as Q
+from cdmp.app.plan_stage import planner_planner
+from cdmp.app.problem import load_problem
+from cdmp.app.robot_stage import load_robot, robot_stage, write_joint_trajectory
 from cdmp.online.robot import Robot, place_demonstration
 from cdmp.online.robot_planner import RobotPlanner
 
-from conftest import pose_differences, robotasks_path
+from conftest import ROOT, pose_differences, robotasks_path
 
 DT = 0.001
 EPS = np.finfo(float).eps
@@ -337,3 +342,45 @@ def test_position_only_model_with_robot(robots, pouring):
     np.testing.assert_allclose(P, np.array([r.position for r in refs]), atol=FK_TOL)
     assert Q.angle_between(O, o0).max() < 1e-6
     assert refs[0].orientation is None
+
+
+# --------------------------------------------------------------------------- cdmp solve's robot stage and the export
+def test_problem_with_robot_runs_the_loop_reports_and_exports(tmp_path):
+    """``[robot]`` plans with the arm in the loop: the report section has its keys (and the new
+    ones), and the joint trajectory is written as CSV and as a ROS JointTrajectory whose points are
+    the planner's joint reference (their FK is the planned pose)."""
+    problem = load_problem(ROOT / "problems" / "panda_conveyor.toml",
+                           ["task.duration=4.0", "limits.joint_acceleration=[10, 10, 10, 10, 12, 12, 12]"])
+    robot, demo = load_robot(problem, problem.load_demonstration())
+    model = cdmp.fit(demo, n_basis=30)
+    limits = problem.make_limits()
+    traj = planner_planner(model, problem, limits, robot=robot)
+    ex, sec = robot_stage(robot, problem, traj, limits)
+    for k in ("name", "joint_velocity_violations", "joint_position_violations", "peak_joint_velocity_ratio",
+              "max_tracking_error_position", "max_tracking_error_orientation", "cartesian_violations",
+              "max_reference_fk_mismatch", "joint_acceleration_violations"):
+        assert k in sec, k
+    assert sec["in_loop"] and sec["mode"] == "loop"
+    assert sec["joint_velocity_violations"] == sec["joint_position_violations"] == 0
+    assert sec["joint_acceleration_violations"] == 0 and sec["cartesian_violations"] == 0
+    assert sec["max_reference_fk_mismatch"] <= FK_TOL
+    qdd = np.diff(np.vstack([np.zeros(robot.n), traj.joint_velocity]), axis=0) / problem.task["dt"]
+    assert np.abs(qdd).max() <= 12 * (1 + REL) + rounding(traj.joint_position, problem.task["dt"], 2)
+    csv_path, json_path = tmp_path / "j.csv", tmp_path / "j.json"
+    write_joint_trajectory(traj, csv_path, json_path)
+    rows = np.loadtxt(csv_path, delimiter=",", skiprows=1)
+    header = csv_path.read_text().splitlines()[0].split(",")
+    assert header == ["t"] + [f"q_{n}" for n in robot.joint_names] + [f"qd_{n}" for n in robot.joint_names]
+    assert rows.shape == (traj.t.size + 1, 1 + 2 * robot.n)
+    np.testing.assert_array_equal(rows[:-1, 1:1 + robot.n], traj.joint_position)
+    np.testing.assert_array_equal(rows[-1, 1:1 + robot.n], traj.joint_position_end)
+    msg = json.loads(json_path.read_text())
+    assert msg["joint_names"] == robot.joint_names and len(msg["points"]) == rows.shape[0]
+    k = 1234
+    pt = msg["points"][k]
+    assert pt["time_from_start"]["sec"] + 1e-9 * pt["time_from_start"]["nanosec"] == pytest.approx(rows[k, 0], abs=1e-9)
+    p, _ = robot.forward_kinematics(pt["positions"])
+    assert np.linalg.norm(p - traj.position[k]) <= FK_TOL
+    np.testing.assert_array_equal(pt["velocities"], traj.joint_velocity[k])
+    with pytest.raises(cdmp.InvalidInputError, match="no joint reference"):
+        write_joint_trajectory(model.rollout(duration=1.0), tmp_path / "x.csv")
