@@ -23,6 +23,7 @@ import gc
 import os
 import platform
 import time
+import warnings
 
 import numpy as np
 
@@ -83,6 +84,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000)
     args = ap.parse_args()
+    warnings.filterwarnings("ignore", module="qpsolvers")      # OSQP's sparse conversions, its statuses
     panda = Robot.load("panda")
     demo = cdmp.Demonstration.from_robotasks(DATA, index=0)
     model = cdmp.fit(place_demonstration(demo, panda), n_basis=30)
