@@ -305,7 +305,6 @@ class JointStage:
         self.n_segment += 1
         lb, ub = self._lb, self._ub
         cand, sc, vc, qc = x, s, viol, qn
-        anchors = []
         if self.solver != "segment":
             y = self._polytope_qp(x, s, lb, ub, 1.0)
             if y is not None:
@@ -314,16 +313,20 @@ class JointStage:
                 if vy <= CHECK_TOL:
                     return y, sy, qy, "segment", True
                 cand, sc, vc, qc = y, sy, vy, qy
-            yi = self._polytope_qp(x, s, lb, ub, INNER)
-            if yi is not None:
-                anchors.append(np.minimum(np.maximum(yi, lb), ub))
-        xp = self.x_prev
-        anchors.insert(0, self._hold(x, s))
-        anchors.append(np.minimum(np.maximum(xp, lb), ub))
-        anchors.extend(np.minimum(np.maximum(sig * xp, lb), ub) for sig in self._slowdowns(xp))
-        anchors.append(np.minimum(np.maximum(0.0, lb), ub))
+
+        def anchors():                  # built lazily, the likeliest first
+            if self.solver != "segment":
+                yi = self._polytope_qp(x, s, lb, ub, INNER)
+                if yi is not None:
+                    yield np.minimum(np.maximum(yi, lb), ub)
+            yield self._hold(x, s)
+            xp = self.x_prev
+            yield np.minimum(np.maximum(xp, lb), ub)
+            for sig in self._slowdowns(xp):
+                yield np.minimum(np.maximum(sig * xp, lb), ub)
+            yield np.minimum(np.maximum(0.0, lb), ub)
         best, evaluated = (vc, cand, sc, qc), []
-        for a in anchors:
+        for a in anchors():
             sa, va, qa = self._evaluate(a)
             if va <= CHECK_TOL:
                 return (*self._segment(a, sa, qa, cand, sc), "segment", True)
