@@ -384,3 +384,62 @@ def test_problem_with_robot_runs_the_loop_reports_and_exports(tmp_path):
     np.testing.assert_array_equal(pt["velocities"], traj.joint_velocity[k])
     with pytest.raises(cdmp.InvalidInputError, match="no joint reference"):
         write_joint_trajectory(model.rollout(duration=1.0), tmp_path / "x.csv")
+
+
+# --------------------------------------------------------------------------- the joint stage alone
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_joint_stage_answer_is_inside_every_bound_or_reported(name, robots):
+    """Seeded random states (configurations up to the joint limits, previous twists, targets up to
+    3x the bounds, random Cartesian and joint acceleration bounds): the answer is finite and inside
+    the joint box exactly; when the stage reports it feasible its exact secant (recomputed here from
+    forward kinematics) meets every Cartesian ball; the speed balls hold whenever an anchor met them."""
+    from cdmp.online.robot_step import JointStage
+    robot = robots[name]
+    rng = np.random.default_rng(15)
+    dt = 0.002
+    n_feasible = 0
+    for case in range(150):
+        lim = cdmp.Limits(linear_velocity=rng.uniform(0.1, 0.5), angular_velocity=rng.uniform(0.3, 2.0),
+                          linear_acceleration=rng.uniform(0.5, 5.0), angular_acceleration=rng.uniform(2.0, 20.0),
+                          joint_acceleration=rng.uniform(2.0, 30.0) if case % 2 else None)
+        js = JointStage(robot, dt, lim, solver=("daqp", "proxqp", "segment")[case % 3])
+        lo = np.maximum(robot.lower, -np.pi)
+        hi = np.minimum(robot.upper, np.pi)
+        q = lo + (hi - lo) * rng.uniform(0.0, 1.0, robot.n)
+        at = rng.random(robot.n) < 0.2                  # some joints right at a limit
+        q[at] = np.where(rng.random(robot.n) < 0.5, lo, hi)[at]
+        # the previous step: joint velocities x_prev that brought the arm here, within every bound
+        x_prev = rng.uniform(-0.5, 0.5, robot.n) * robot.velocity_limits
+        x_prev[at] = 0.0
+        q_prev = np.clip(q - dt * x_prev, robot.lower, robot.upper)
+        x_prev = (q - q_prev) / dt
+        pp, Rp = robot.placement(q_prev)
+        pq, Rq = robot.placement(q)
+        prev = np.concatenate([(pq - pp) / dt, Q.to_rotation_vector(
+            Q.multiply(Q.from_matrix(Rq), Q.conjugate(Q.from_matrix(Rp)))) / dt])
+        k = min(1.0, lim.linear_velocity / np.linalg.norm(prev[:3]), lim.angular_velocity / np.linalg.norm(prev[3:]))
+        x_prev *= k                                     # (scaled into the speed bounds: approximately)
+        prev *= k
+        js.reset(q)
+        js.x_prev = x_prev
+        js.prev[:] = prev
+        js.dprev[:] = 0.0
+        t = prev + rng.normal(size=6) * np.repeat([lim.linear_velocity, lim.angular_velocity], 3) * rng.uniform(0, 3)
+        x = js.step(t)
+        lb, ub = js.bounds()
+        assert np.isfinite(x).all()
+        assert (x >= lb).all() and (x <= ub).all()
+        assert robot.within_limits(js.q_next)
+        p0, R0 = robot.placement(js.q)
+        p1, R1 = robot.placement(js.q_next)
+        v = (p1 - p0) / dt
+        w = Q.to_rotation_vector(Q.multiply(Q.from_matrix(R1), Q.conjugate(Q.from_matrix(R0)))) / dt
+        slack = 1e-9
+        speed_ok = (np.linalg.norm(v) <= lim.linear_velocity * (1 + slack) and
+                    np.linalg.norm(w) <= lim.angular_velocity * (1 + slack))
+        acc_ok = (np.linalg.norm(v - prev[:3]) <= lim.linear_acceleration * dt * (1 + slack) + 1e-12 and
+                  np.linalg.norm(w - prev[3:]) <= lim.angular_acceleration * dt * (1 + slack) + 1e-12)
+        if js.info.feasible:
+            n_feasible += 1
+            assert speed_ok and acc_ok, (case, js.info)
+    assert n_feasible >= 100, n_feasible

@@ -70,6 +70,9 @@ _BIG = 1e30
 #: The inner polytope: the slabs of the outer one scaled by the cosine of the directions'
 #: covering angle (every unit vector u has max_k |d_k . u| >= 0.886), minus a margin.
 INNER = 0.88
+#: Iteration caps of the ``qpsolvers`` backends (an infeasible linearised QP must not stall the loop).
+QPSOLVERS_OPTIONS = {"proxqp": {"max_iter": 1000, "eps_abs": 1e-9, "eps_rel": 0.0},
+                     "osqp": {"max_iter": 4000, "eps_abs": 1e-9, "eps_rel": 1e-9}}
 
 
 @dataclass
@@ -454,7 +457,8 @@ class JointStage:
                                                  primal_tol=1e-10)
                 return y if flag > 0 and np.isfinite(y).all() else None
             y = self._qps.solve_qp(H, -g, np.vstack([A, -A]), np.concatenate([bu[self.n:], -bl[self.n:]]),
-                                   lb=lb.copy(), ub=ub.copy(), solver=self.solver, initvals=x)
+                                   lb=lb.copy(), ub=ub.copy(), solver=self.solver, initvals=x,
+                                   **QPSOLVERS_OPTIONS[self.solver])
         except Exception:  # noqa: BLE001 - a solver failure: the segment from the anchor still applies
             return None
         return None if y is None or not np.isfinite(y).all() else np.asarray(y, float)
