@@ -116,12 +116,12 @@ class Planner(InputHooks, ObstacleHooks):
         (the arm in the loop) and ``Planner(sequence, ...)`` :class:`cdmp.online.sequence.SequencePlanner`;
         both are subclasses, so ``isinstance(p, Planner)`` holds."""
         if cls is Planner:
-            if robot is not None:
-                from .robot_planner import RobotPlanner
-                cls = RobotPlanner
-            elif getattr(model, "is_sequence", False):
+            if getattr(model, "is_sequence", False):       # (it refuses robot= with a clear error)
                 from .sequence import SequencePlanner
                 cls = SequencePlanner
+            elif robot is not None:
+                from .robot_planner import RobotPlanner
+                cls = RobotPlanner
         return super().__new__(cls)
 
     def __init__(self, model: CompositeDMP, limits: Limits | None = None, dt: float = 0.001,
