@@ -135,3 +135,12 @@ def test_report_writes_every_figure_as_a_png(tmp_path):
     for n in rep["figures"]:
         assert (tmp_path / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert isinstance(Trajectory, type)
+
+
+def test_position_and_orientation_draw_the_demonstration_time_scaled(fig7):
+    _, _, demo, figs = fig7
+    for name in ("position.png", "orientation.png"):
+        ax = figs[name].axes[0]
+        line = next(ln for ln in ax.get_lines() if ln.get_label() == "demonstration")
+        assert line.get_xdata()[-1] == pytest.approx(2.0 * (demo.t[-1] - demo.t[0]))
+        assert "demonstration time ×2" in ax.get_title()

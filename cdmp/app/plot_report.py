@@ -19,6 +19,7 @@ Time plots mark the instant the goal stops (a dotted vertical line, "goal stops"
 from __future__ import annotations
 
 from collections.abc import Sequence
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -211,14 +212,18 @@ def report_figures(traj: Trajectory, demo: Demonstration | None, limits: Limits 
     planar = is_planar(traj, demo)
     t_stop = goal_stop_time(traj)
     figs = {"path.png": path_figure(traj, demo, pre, obstacles, planar)}
+    # the demonstration against time is drawn time-scaled by kappa, as in velocity.png
+    shown = None if demo is None else SimpleNamespace(t=(demo.t - demo.t[0]) * float(time_scale),
+                                                      position=demo.position, orientation=demo.orientation)
+    kappa_note = f" (demonstration time ×{time_scale:g})" if demo is not None and time_scale != 1.0 else ""
     fig, axs = new_figure(2 if planar else 3)
-    plot_positions(traj, demo, axes=axs, title=f"{pre}position and goal")     # 2 axes: x and y only
+    plot_positions(traj, shown, axes=axs, title=f"{pre}position and goal{kappa_note}")   # planar: x and y
     _mark_stop(axs, t_stop)
     figs["position.png"] = fig
     figs["velocity.png"] = velocity_figure(traj, demo, limits, pre, time_scale, planar)
     if traj.orientation is not None:
         fig, axs = new_figure(5)
-        plot_orientation(traj, demo, axes=axs[:4], title=f"{pre}orientation and goal")
+        plot_orientation(traj, shown, axes=axs[:4], title=f"{pre}orientation and goal{kappa_note}")
         plot_orientation_error(traj, ax=axs[4])
         _mark_stop(axs, t_stop)
         figs["orientation.png"] = fig
