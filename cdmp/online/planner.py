@@ -335,6 +335,18 @@ class Planner(InputHooks, ObstacleHooks):
         """
         if not self._reset_done:
             raise InvalidInputError("call reset(position, orientation) before step()")
+        sigma, info, held = self._prepare(goal_position, goal_orientation, goal_velocity, goal_angular_velocity,
+                                          measured_position, measured_orientation)
+        if self._obstacles is not None:
+            self._filter_obstacles(info)
+        ref = self._reference(sigma, info, held)
+        self._advance(sigma, info)
+        return ref
+
+    def _prepare(self, goal_position, goal_orientation, goal_velocity, goal_angular_velocity,
+                 measured_position, measured_orientation):
+        """Steps 1-4 of the module docstring (goal and measurement intake, the re-sync, the DMP
+        step, the time scaling and the filter): ``(sigma, info, held)``."""
         held, jump = self._take_goal(goal_position, goal_orientation, goal_velocity, goal_angular_velocity)
         if measured_position is None and measured_orientation is None:
             self._c[self._c_meas] = 0.0          # (the common case, without a call)
@@ -345,11 +357,7 @@ class Planner(InputHooks, ObstacleHooks):
             self._resync(jump)
         self._dmp_step(self._sigma)
         sigma, info = self._scale_and_filter(meas_q_ref)
-        if self._obstacles is not None:
-            self._filter_obstacles(info)
-        ref = self._reference(sigma, info, held)
-        self._advance(sigma, info)
-        return ref
+        return sigma, info, held
 
     def _resync(self, jump: float):
         """Set the DMP state: at the first step (from the reset pose and twist), after a

@@ -202,16 +202,8 @@ class RobotPlanner(Planner):
         reference also holds ``joint_position``, ``joint_velocity``, ``joint_acceleration``."""
         if not self._reset_done:
             raise InvalidInputError("call reset(position, orientation) or reset(joint_position=q0) before step()")
-        held, jump = self._take_goal(goal_position, goal_orientation, goal_velocity, goal_angular_velocity)
-        if measured_position is None and measured_orientation is None:
-            self._c[self._c_meas] = 0.0
-            meas_q_ref = False
-        else:
-            meas_q_ref = self._take_measurement(measured_position, measured_orientation)
-        if self._first or self._dirty or jump > self._jump_tol:
-            self._resync(jump)
-        self._dmp_step(self._sigma)
-        sigma, info = self._scale_and_filter(meas_q_ref)
+        sigma, info, held = self._prepare(goal_position, goal_orientation, goal_velocity, goal_angular_velocity,
+                                          measured_position, measured_orientation)
         q_now = self.joint_stage.q
         moved = self._joint_step(info)
         ref = self._reference(sigma, info, held)
