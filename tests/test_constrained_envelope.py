@@ -131,11 +131,10 @@ def test_fit_and_certificate_agree(demo, lstsq, peaks, case):
                             goal_speed=0.03)
         lim = cdmp.Limits(linear_velocity=0.9 * peaks["v"], angular_velocity=0.9 * peaks["w"])
     assert not cdmp.certify(lstsq, lim, env).holds
-    # diagonal scaling: with the rotation scaling (the default) and a moving goal the fit's envelope
-    # check (a search) misses a task that certify's stronger search finds, 0.4 % over the
-    # acceleration bound here (docs/constrained.md, "Known gaps")
-    model = cdmp.fit(demo, n_basis=N, method="nlp", time_scale=KAPPA, limits=lim, envelope=env,
-                     spatial_scaling="diagonal")
+    # the default preset (rotation spatial scaling): the peak acceleration of a moving goal is at
+    # t = 0 along a goal-velocity direction only a per-limit search finds
+    assert lstsq.params.spatial_scaling == "rotation"
+    model = cdmp.fit(demo, n_basis=N, method="nlp", time_scale=KAPPA, limits=lim, envelope=env)
     cert = cdmp.certify(model, lim, env)
     assert cert.holds, (cert.verdict, cert.peak)
     assert model.fit_info["envelope_check"]["worst_ratio"] <= 1 + 1e-9

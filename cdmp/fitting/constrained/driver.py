@@ -14,10 +14,11 @@ from ...progress import say
 from ..targets import reproduction_rmse, rmse
 from .infeasible import raise_infeasible
 from .ipopt import ipopt, norm_constraints, position_exprs
+from .probe import probe_envelope
 from .problem import Problem, build_problem, check_options
 from .qp import QPInfeasible, solve_position_qp
 from .scenarios import describe
-from .verify import VERIFY_RTOL, dense_peaks, probe_envelope, with_weights
+from .verify import VERIFY_RTOL, dense_peaks, with_weights
 
 __all__ = ["fit_constrained"]
 

@@ -10,7 +10,6 @@ times 2 (for the change of weights); :func:`dense_peaks` is the check that decid
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -19,11 +18,10 @@ from ...errors import InvalidParameterError
 from ...model.primitive import CompositeDMP
 from ...model.trajectory import Trajectory
 from ...validate import choice, vector
-from .rollout import AffineRollout, task_duration
-from .scenarios import LIMIT_OUTPUTS, NORMS, EnvelopeCube, goal_motion, on_grid, rollout_kwargs
+from .rollout import AffineRollout
+from .scenarios import LIMIT_OUTPUTS, NORMS, goal_motion, rollout_kwargs
 
-__all__ = ["VERIFY_RTOL", "with_weights", "dense_peaks", "grid_margins", "Probe", "probe_envelope",
-           "PROBE_STEP", "PROBE_STEP_MIN", "PROBE_STARTS", "PROBE_RECHECK"]
+__all__ = ["VERIFY_RTOL", "with_weights", "dense_peaks", "grid_margins"]
 
 #: Relative tolerance of the dense verification (a peak above ``bound * (1 + VERIFY_RTOL)`` fails).
 VERIFY_RTOL = 1e-9
@@ -145,89 +143,3 @@ def grid_margins(ar: AffineRollout, tr: Trajectory, names: Sequence[str], factor
         eps = np.linalg.norm(yg[:m] - y[::factor][:m], axis=1).max()
         out[name] = 2.0 * (h * h / 8.0 * float(np.linalg.norm(ypp, axis=1).max()) + float(eps))
     return out
-
-
-#: Initial and smallest step of the compass search of :func:`probe_envelope` (unit-cube units).
-PROBE_STEP = 0.25
-PROBE_STEP_MIN = 1.0 / 64
-#: Compass searches started from the worst sampled points, and the worst distinct points found
-#: that are rolled out again at ``verify_dt`` (only those decide).
-PROBE_STARTS = 4
-PROBE_RECHECK = 6
-
-
-@dataclass
-class Probe:
-    """What :func:`probe_envelope` found: the rechecked scenarios with their dense peaks, worst
-    first (``ratio``: the largest peak / limit), and the rollouts it spent."""
-
-    scenarios: list
-    peaks: list
-    ratios: list
-    n_sampled: int
-    n_searched: int
-    n_dense: int
-
-    @property
-    def worst(self) -> float:
-        return self.ratios[0] if self.ratios else 0.0
-
-
-def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: float, coarse_dt: float,
-                   dense_dt: float, samples: int, evals: int, seed: int = 0) -> Probe:
-    """Look for the worst task of the whole envelope for the weights of ``model``.
-
-    Points of :class:`~cdmp.fitting.constrained.scenarios.EnvelopeCube`: the box corners with
-    the goal moving along, and rotated about, the weights' own peak directions
-    (:meth:`~cdmp.fitting.constrained.scenarios.EnvelopeCube.aligned`), then ``samples`` seeded
-    ones (half at random box corners on the spheres, half uniform)
-    rolled out at ``coarse_dt``; a compass search from the :data:`PROBE_STARTS` worst spends
-    ``evals`` more; the :data:`PROBE_RECHECK` worst distinct points are rolled out at
-    ``dense_dt``, and only those decide.
-    """
-    cube = EnvelopeCube(model, env, horizon)
-    if cube.k == 0 or samples <= 0:
-        return Probe([], [], [], 0, 0, 0)
-    names = list(lim)
-
-    def ratio_at(u, dt):
-        sc = on_grid(model, cube.scenario(u), coarse_dt)
-        pk, _ = dense_peaks(model, sc, task_duration(model, sc, horizon), dt, names, norm, bounded=dt == dense_dt)
-        return max(pk[k] / lim[k] for k in names), sc, pk
-
-    rng = np.random.default_rng(seed)
-    X = cube.aligned(model) + cube.random(rng, samples)
-    F = [ratio_at(u, coarse_dt)[0] for u in X]
-    pts, vals = list(X), list(F)
-    starts = [int(i) for i in np.argsort(F)[::-1][:PROBE_STARTS]]
-    n_search = 0
-    for i in starts:
-        x, fx, h = X[i].copy(), F[i], PROBE_STEP
-        while h >= PROBE_STEP_MIN and n_search < evals:
-            best = None
-            for d in range(cube.k):
-                for sgn in (1.0, -1.0):
-                    c = x.copy()
-                    c[d] = min(1.0, max(0.0, c[d] + sgn * h))
-                    if c[d] == x[d] or n_search >= evals:
-                        continue
-                    fc = ratio_at(c, coarse_dt)[0]
-                    n_search += 1
-                    pts.append(c)
-                    vals.append(fc)
-                    if fc > fx * (1 + 1e-12) and (best is None or fc > best[1]):
-                        best = (c, fc)
-            if best is None:
-                h /= 2
-            else:
-                x, fx = best
-    chosen: list[np.ndarray] = []
-    for j in np.argsort(vals)[::-1]:
-        if all(np.linalg.norm(pts[j] - c) > 1e-9 for c in chosen):
-            chosen.append(pts[j])
-        if len(chosen) >= PROBE_RECHECK:
-            break
-    dense = sorted((ratio_at(c, dense_dt) for c in chosen), key=lambda r: -r[0])
-    for n, (_, sc, _) in enumerate(dense):
-        sc["name"] = f"probe{n}"
-    return Probe([d[1] for d in dense], [d[2] for d in dense], [d[0] for d in dense], len(X), n_search, len(dense))
