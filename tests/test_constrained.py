@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import cdmp
+from cdmp import quaternion as Q
 from cdmp.fitting import constrained as C
 
 from conftest import robotasks_path
@@ -93,6 +94,32 @@ def test_affine_rollout_is_the_model_rollout(lstsq):
     np.testing.assert_allclose(vals["angular_velocity"], tr.angular_speed, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(vals["angular_acceleration"],
                                np.linalg.norm(tr.angular_acceleration, axis=1), rtol=1e-9, atol=1e-12)
+
+
+def test_batched_affine_rollouts_are_the_model_rollouts(lstsq):
+    """The batched sensitivity recursion (scenarios of different lengths, a moving and a rotated
+    goal, rows restricted to the structurally sensitive ones) is each scenario's model rollout."""
+    rng = np.random.default_rng(4)
+    g = lstsq.goal_position
+    scens = [{"start_position": lstsq.start_position, "goal_position": g, "time_scale": 0.5},
+             {"start_position": lstsq.start_position, "goal_position": g + [0.03, 0.0, -0.02], "time_scale": 0.9,
+              "goal_velocity": np.array([0.0, 0.02, -0.01]), "goal_motion_duration": 3.0},
+             {"start_position": lstsq.start_position, "goal_position": g, "time_scale": 0.6,
+              "goal_orientation": Q.multiply(Q.from_rotation_vector([0.0, 0.2, 0.1]), lstsq.goal_orientation)}]
+    ars = C.affine_rollouts(lstsq, scens, 0.01, 1.5)
+    assert len({ar.K for ar in ars}) == 3
+    Wp = lstsq.weights_position * (1 + 0.3 * rng.standard_normal((3, N)))
+    Wo = lstsq.weights_orientation * (1 + 0.3 * rng.standard_normal((3, N)))
+    other = C.with_weights(lstsq, Wp, Wo)
+    for ar in ars:
+        tr = other.rollout(duration=ar.t[-1], dt=ar.dt, **C.rollout_kwargs(lstsq, ar.scenario))
+        y = ar.position_outputs(Wp.ravel())
+        for k in ("position", "velocity", "acceleration"):
+            ref = getattr(tr, k)
+            assert np.abs(y[:, ar.gp[k]] - ref).max() <= 1e-9 * (1 + np.abs(ref).max()), k
+        onlp = C.OrientationNLP(lstsq, [ar], ["angular_velocity"], None, None, "euclidean")
+        np.testing.assert_allclose(onlp.values(Wo.ravel())[0]["angular_velocity"], tr.angular_speed,
+                                   rtol=1e-9, atol=1e-12)
 
 
 def test_grid_bound_covers_what_happens_between_samples(lstsq):

@@ -55,11 +55,11 @@ This package loads scipy.sparse, OSQP and IPOPT; :func:`cdmp.fit` imports it onl
 from ..targets import reproduction_rmse
 from .driver import fit_constrained
 from .orientation import OrientationNLP
-from .rollout import AffineRollout, affine_rollout
+from .rollout import AffineRollout, affine_rollout, affine_rollouts
 from .scenarios import LIMIT_OUTPUTS, rollout_kwargs, scenarios
 from .structure import affine_structure
 from .verify import dense_peaks, grid_margins, with_weights
 
-__all__ = ["fit_constrained", "affine_structure", "AffineRollout", "affine_rollout", "scenarios",
+__all__ = ["fit_constrained", "affine_structure", "AffineRollout", "affine_rollout", "affine_rollouts", "scenarios",
            "dense_peaks", "LIMIT_OUTPUTS", "grid_margins", "reproduction_rmse", "with_weights",
            "rollout_kwargs", "OrientationNLP"]

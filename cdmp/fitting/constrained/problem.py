@@ -29,7 +29,7 @@ from .objective import (
 )
 from .orientation import OrientationNLP
 from .qp import PositionQP, position_blocks
-from .rollout import AffineRollout, affine_rollout
+from .rollout import AffineRollout, affine_rollouts
 from .scenarios import NORMS, ORIENTATION_LIMITS, POSITION_LIMITS, scenarios
 from .structure import affine_structure
 from .verify import dense_peaks, grid_margins
@@ -99,7 +99,7 @@ class Problem:
         affine rollouts join the position blocks and the orientation NLP; a larger grid margin
         tightens the imposed bound by the difference."""
         opts = self.opts
-        ars = [affine_rollout(self.model, s, opts.dt, opts.horizon) for s in new]
+        ars = affine_rollouts(self.model, new, opts.dt, opts.horizon)
         peaks_ls, margins = _warm_start_peaks(self.model, ars, self.names, opts)
         for k, m in margins.items():
             if m > self.margins[k]:
@@ -224,7 +224,7 @@ def build_problem(model: CompositeDMP, demo: Demonstration, lim: dict, time_scal
                           "needs phase and tau independent of the weights", status="structure")
     scen = scenarios(model, time_scale, envelope, opts.horizon)
     t0 = time.perf_counter()
-    ars = [affine_rollout(model, s, opts.dt, opts.horizon) for s in scen]
+    ars = affine_rollouts(model, scen, opts.dt, opts.horizon)
     t_build = time.perf_counter() - t0
     names = list(lim)
     peaks_ls, margins = _warm_start_peaks(model, ars, names, opts)

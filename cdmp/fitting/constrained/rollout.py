@@ -21,13 +21,14 @@ from .scenarios import goal_motion, on_grid, rollout_duration, scenario_inputs
 from .structure import (
     ORIENTATION_STATE,
     POSITION_OUTPUTS,
+    part_jacobians_chunk,
     rows,
-    step_jacobians_chunk,
+    sensitive_rows,
     sub_layout,
     weight_layout,
 )
 
-__all__ = ["AffineRollout", "affine_rollout", "task_duration"]
+__all__ = ["AffineRollout", "affine_rollout", "affine_rollouts", "task_duration"]
 
 
 @dataclass
@@ -85,21 +86,31 @@ class AffineRollout:
 
 def affine_rollout(model: CompositeDMP, scen: dict, dt: float, horizon: float) -> AffineRollout:
     """Grid rollout of ``scen`` over ``horizon * tau`` seconds (plus the goal's motion time) as an
-    affine map of the weights.
+    affine map of the weights (:func:`affine_rollouts` of one scenario)."""
+    return affine_rollouts(model, [scen], dt, horizon)[0]
+
+
+def affine_rollouts(model: CompositeDMP, scens: list[dict], dt: float, horizon: float) -> list[AffineRollout]:
+    """:func:`affine_rollout` of every scenario of ``scens``, the sensitivity recursions of all
+    of them batched.
 
     Uses the symbolic step: the states at ``W0`` from the compiled rollout, the step
-    Jacobians from one mapped CasADi call per chunk, the sensitivities by
-    ``A_{k+1} = M_k A_k + B_k``.
+    Jacobians from one mapped CasADi call per chunk and scenario, the sensitivities by
+    ``A_{k+1} = M_k A_k + B_k`` for all scenarios at once, restricted to the state rows that
+    depend on each part's weights (:func:`sensitive_rows`: the other rows of ``A`` are zero).
     """
     st = model.structure
-    scen = on_grid(model, scen, dt)
-    P, s0, t, U = _grid_task(model, scen, dt, horizon)
-    Y, _, S = model.roll(s0, U, dt, P, states=True)
-    M, B, C, D = _jacobians_along(st, S, U, dt, P)
-    Gp, Ao = _sensitivities(st, M, B, C, D)
     w0 = np.concatenate([model.weights_position.ravel()]
                         + ([model.weights_orientation.ravel()] if st.orientation else []))
-    return AffineRollout(dict(scen), t, float(dt), U, P, w0, S, Y, Gp, Ao, st)
+    tasks = []
+    for scen in scens:
+        scen = on_grid(model, scen, dt)
+        P, s0, t, U = _grid_task(model, scen, dt, horizon)
+        Y, _, S = model.roll(s0, U, dt, P, states=True)
+        tasks.append((dict(scen), t, U, P, S, Y))
+    Gp, Ao = _sensitivities(st, [(S, U, P) for _, _, U, P, S, _ in tasks], dt)
+    return [AffineRollout(scen, t, float(dt), U, P, w0, S, Y, g, a, st)
+            for (scen, t, U, P, S, Y), g, a in zip(tasks, Gp, Ao)]
 
 
 def task_duration(model: CompositeDMP, scen: dict, horizon: float) -> float:
@@ -133,42 +144,64 @@ def _grid_task(model, scen, dt, horizon):
     return P, s0, t, U
 
 
-def _jacobians_along(st, S, U, dt, P):
-    """Step Jacobians at every grid state: M (K, ns, ns), B (K, ns, nw), C (K, ny, ns), D (K, ny, nw)."""
+def _chunk_jacobians(jac, S, U, P, dt, a, shapes):
+    """:func:`~cdmp.fitting.constrained.structure.part_jacobians` at grid states ``a .. a +
+    CHUNK - 1`` (the last column repeated past the end), each as ``(CHUNK, rows, cols)``."""
     K = S.shape[1]
-    jac = step_jacobians_chunk(st)
-    parts = [[], [], [], []]
-    for a in range(0, K, CHUNK):
-        b = min(a + CHUNK, K)
-        Sc, Uc = S[:, a:b], U[:, a:b]
-        if b - a < CHUNK:
-            pad = CHUNK - (b - a)
-            Sc = np.concatenate([Sc, np.repeat(Sc[:, -1:], pad, axis=1)], axis=1)
-            Uc = np.concatenate([Uc, np.repeat(Uc[:, -1:], pad, axis=1)], axis=1)
-        for lst, v in zip(parts, jac(Sc, Uc, dt, P)):
-            w_ = v.shape[1] // CHUNK
-            lst.append(v[:, : (b - a) * w_])
-    M, B, C, D = (np.hstack(p) for p in parts)
-    ns, ny, nw = st.n_state, st.n_out, B.shape[1] // K
-    return (M.reshape(ns, K, ns).transpose(1, 0, 2), B.reshape(ns, K, nw).transpose(1, 0, 2),
-            C.reshape(ny, K, ns).transpose(1, 0, 2), D.reshape(ny, K, nw).transpose(1, 0, 2))
+    b = min(a + CHUNK, K)
+    Sc, Uc = S[:, a:b], U[:, a:b]
+    if b - a < CHUNK:
+        pad = CHUNK - (b - a)
+        Sc = np.concatenate([Sc, np.repeat(Sc[:, -1:], pad, axis=1)], axis=1)
+        Uc = np.concatenate([Uc, np.repeat(Uc[:, -1:], pad, axis=1)], axis=1)
+    return [v.reshape((r, c, CHUNK), order="F").transpose(2, 0, 1) for v, (r, c) in zip(jac(Sc, Uc, dt, P), shapes)]
 
 
-def _sensitivities(st, M, B, C, D):
-    """``Gp[k] = d[p; p'; p'']/dw_p`` and ``Ao[k] = d[e_o; z_o]/dw_o`` by ``A_{k+1} = M_k A_k + B_k``."""
-    K, ns, nw = B.shape
+def _sensitivities(st, tasks, dt):
+    """Per task ``(S, U, P)``: ``Gp[k] = d[p; p'; p'']/dw_p`` and ``Ao[k] = d[e_o; z_o]/dw_o`` by
+    ``A_{k+1} = M_k A_k + B_k`` on the rows :func:`sensitive_rows` (the others are zero), the
+    tasks batched chunk by chunk."""
     W = weight_layout(st)
-    wp = W["w_p"]
-    out_p = rows(st.output, POSITION_OUTPUTS)
-    Gp = np.empty((K, len(sub_layout(st.output, POSITION_OUTPUTS)), W.length("w_p")))
-    Ao = None
+    jac = part_jacobians_chunk(st)
+    R = sensitive_rows(st)
+    n_yp = len(sub_layout(st.output, POSITION_OUTPUTS))
+    n_p, Rp = W.length("w_p"), R["w_p"]
+    shapes = [(len(Rp), len(Rp)), (len(Rp), n_p), (n_yp, len(Rp)), (n_yp, n_p)]
+    Ks = [S.shape[1] for S, _, _ in tasks]
+    Gp = [np.zeros((K, n_yp, n_p)) for K in Ks]
+    Ao = [None] * len(tasks)
+    A = {"w_p": np.zeros((len(tasks), len(Rp), n_p))}
     if st.orientation:
-        wo, s_o = W["w_o"], rows(st.state, ORIENTATION_STATE)
-        Ao = np.empty((K, len(sub_layout(st.state, ORIENTATION_STATE)), W.length("w_o")))
-    A = np.zeros((ns, nw))
-    for i in range(K):
-        Gp[i] = C[i, out_p] @ A[:, wp] + D[i, out_p, wp]
-        if Ao is not None:
-            Ao[i] = A[s_o, wo]
-        A = M[i] @ A + B[i]
+        Ro, n_o = R["w_o"], W.length("w_o")
+        so = np.arange(st.n_state)[rows(st.state, ORIENTATION_STATE)]
+        o_at = [(q, Ro.index(int(r))) for q, r in enumerate(so) if int(r) in Ro]
+        shapes += [(len(Ro), len(Ro)), (len(Ro), n_o)]
+        Ao = [np.zeros((K, so.size, n_o)) for K in Ks]
+        A["w_o"] = np.zeros((len(tasks), len(Ro), n_o))
+    for a in range(0, max(Ks), CHUNK):
+        live = [i for i, K in enumerate(Ks) if K > a]
+        J = [_chunk_jacobians(jac, *tasks[i], dt, a, shapes) for i in live]
+        n = min(CHUNK, max(Ks) - a)
+        blocks = [np.ascontiguousarray(np.stack([j[q] for j in J], axis=1)) for q in range(len(shapes))]
+        Mp, Bp, Cp, Dp = blocks[:4]
+        Ap = A["w_p"][live]
+        G = np.empty((n, len(live), n_yp, n_p))
+        for k in range(n):
+            G[k] = Cp[k] @ Ap + Dp[k]
+            Ap = Mp[k] @ Ap + Bp[k]
+        A["w_p"][live] = Ap
+        if st.orientation:
+            Mo, Bo = blocks[4:]
+            Ax = A["w_o"][live]
+            H = np.empty((n, len(live)) + Ax.shape[1:])
+            for k in range(n):
+                H[k] = Ax
+                Ax = Mo[k] @ Ax + Bo[k]
+            A["w_o"][live] = Ax
+        for m, i in enumerate(live):
+            e = min(n, Ks[i] - a)
+            Gp[i][a:a + e] = G[:e, m]
+            if st.orientation:
+                for q, r in o_at:
+                    Ao[i][a:a + e, q] = H[:e, m, r]
     return Gp, Ao

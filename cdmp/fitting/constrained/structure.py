@@ -17,6 +17,7 @@ from collections.abc import Iterable
 from functools import lru_cache
 
 import casadi as ca
+import numpy as np
 
 from ...model.compiled import CompiledFunction, compile_function
 from ...model.layout import Layout, Structure
@@ -25,7 +26,8 @@ from ...model.symbolic import build
 
 __all__ = ["POSITION_STATE", "ORIENTATION_STATE", "CLOCK_STATE", "POSITION_OUTPUTS", "ORIENTATION_OUTPUTS",
            "WEIGHTS", "rows", "complement", "weight_layout", "sub_layout", "step_symbols", "weights_of",
-           "affine_structure", "step_jacobians", "step_jacobians_chunk"]
+           "affine_structure", "step_jacobians", "step_jacobians_chunk", "sensitive_rows", "part_jacobians",
+           "part_jacobians_chunk"]
 
 #: State entries of each part, and of the clock (phase and tau).
 POSITION_STATE = ("e_p", "z_p")
@@ -142,3 +144,52 @@ def step_jacobians_chunk(st: Structure) -> CompiledFunction:
     """:func:`step_jacobians` mapped over :data:`~cdmp.model.primitive.CHUNK` steps (one
     ``P`` and ``dt``), compiled and cached on disk."""
     return compile_function(step_jacobians(st).map("cdmp_step_jac_map", "serial", CHUNK, [2, 3], []))
+
+
+@lru_cache(maxsize=16)
+def sensitive_rows(st: Structure) -> dict[str, list[int]]:
+    """Per weight part (``"w_p"``, ``"w_o"``): the state rows whose sensitivity to those weights
+    can be nonzero, from the structural sparsity of the symbolic step (the rows ``ds'/dW`` reaches,
+    closed under ``ds'/ds``; the sensitivities of the other rows are identically zero)."""
+    s, u, dt, P = step_symbols(st)
+    s_next, _ = build(st).step(s, u, dt, P)
+    Ms = np.array(ca.DM(ca.jacobian(s_next, s).sparsity(), 1).full()) != 0
+    out = {}
+    for part in weight_layout(st):
+        Bs = np.array(ca.DM(ca.jacobian(s_next, P[st.params[part]]).sparsity(), 1).full()) != 0
+        R = set(np.flatnonzero(Bs.any(axis=1)).tolist())
+        while R:
+            more = set(np.flatnonzero(Ms[:, sorted(R)].any(axis=1)).tolist()) - R
+            if not more:
+                break
+            R |= more
+        out[part] = sorted(R)
+    return out
+
+
+@lru_cache(maxsize=16)
+def part_jacobians(st: Structure) -> ca.Function:
+    """The blocks of :func:`step_jacobians` the sensitivity recursion needs, per weight part
+    (rows :func:`sensitive_rows`): ``(s, u, dt, P) -> (Mp, Bp, Cp, Dp[, Mo, Bo])`` with
+    ``Mp = ds'[Rp]/ds[Rp]``, ``Bp = ds'[Rp]/dw_p``, ``Cp = dy_p/ds[Rp]``, ``Dp = dy_p/dw_p``
+    (``y_p`` the position outputs), ``Mo = ds'[Ro]/ds[Ro]``, ``Bo = ds'[Ro]/dw_o``."""
+    sym = build(st)
+    L = st.params
+    s, u, dt, P = step_symbols(st)
+    s_next, y = sym.step(s, u, dt, P)
+    R = sensitive_rows(st)
+    yp = y[rows(st.output, POSITION_OUTPUTS)]
+    d = lambda e, v: ca.densify(ca.jacobian(e, v))  # noqa: E731
+    n_p = ca.vertcat(*(s_next[i] for i in R["w_p"]))
+    out = [d(n_p, s)[:, R["w_p"]], d(n_p, P[L["w_p"]]), d(yp, s)[:, R["w_p"]], d(yp, P[L["w_p"]])]
+    if st.orientation:
+        no = ca.vertcat(*(s_next[i] for i in R["w_o"]))
+        out += [d(no, s)[:, R["w_o"]], d(no, P[L["w_o"]])]
+    return ca.Function("cdmp_part_jac", [s, u, dt, P], out)
+
+
+@lru_cache(maxsize=16)
+def part_jacobians_chunk(st: Structure) -> CompiledFunction:
+    """:func:`part_jacobians` mapped over :data:`~cdmp.model.primitive.CHUNK` steps (one ``P``
+    and ``dt``), compiled and cached on disk."""
+    return compile_function(part_jacobians(st).map("cdmp_part_jac_map", "serial", CHUNK, [2, 3], []))
