@@ -103,14 +103,19 @@ def _solve_exchanged(prob: Problem):
     opts, lim = prob.opts, prob.limits
     if prob.envelope is None:
         return (*_solve_verified(prob), None)
-    w = None
+    w = new = info_solver = pr = None
     t_solve, rounds = 0.0, []
     final = False
     for rnd in range(opts.exchange_rounds + 2):
-        say(f"nlp fit: {'final solve with dense verification' if final else f'round {rnd + 1}'}, "
+        say(f"nlp fit: {'dense verification' if final else f'round {rnd + 1}'}, "
             f"{len(prob.scenarios)} constraint task(s)")
+        record = None
         if final:
-            new, peaks, refinements, info_solver, ts = _solve_verified(prob, w)
+            # the problem is the one the passing check's weights solve: verify those densely (a
+            # re-solve only when the verification tightens a bound), and when they stand, the
+            # final check continues that check's record of the same weights
+            new, peaks, refinements, info_solver, ts = _solve_verified(prob, w, solved=(new, info_solver))
+            record = pr.record if refinements == 0 else None
         else:
             new, info_solver, ts = _solve_once(prob, w)
         t_solve += ts
@@ -118,7 +123,7 @@ def _solve_exchanged(prob: Problem):
         effort = 3 if final else 1
         say(f"nlp fit: solved in {ts:.2f} s; checking the envelope ({effort * opts.verify_samples} samples)")
         pr = probe_envelope(new, prob.envelope, lim, opts.norm, opts.horizon, opts.dt, opts.verify_dt,
-                            effort * opts.verify_samples, effort * opts.verify_evals, opts.seed + rnd)
+                            effort * opts.verify_samples, effort * opts.verify_evals, opts.seed + rnd, record)
         bad = [(r, sc) for r, sc in zip(pr.ratios, pr.scenarios) if r > 1 + VERIFY_RTOL]
         rounds.append({"worst_ratio": pr.worst, "violating": len(bad), "sampled": pr.n_sampled,
                        "searched": pr.n_searched, "rechecked": pr.n_dense, "final": final,
@@ -179,9 +184,10 @@ def _solve_once(prob: Problem, w_start: tuple | None):
     return new, info, time.perf_counter() - ts
 
 
-def _solve_verified(prob: Problem, w_start: tuple | None = None):
-    """Solve (from ``w_start = (w_p, w_o)``, default the lstsq weights), verify on dense
-    rollouts, tighten the violated bounds and re-solve.
+def _solve_verified(prob: Problem, w_start: tuple | None = None, solved: tuple | None = None):
+    """Solve (from ``w_start = (w_p, w_o)``, default the lstsq weights; ``solved = (model,
+    solver info)``: already solved on the current problem), verify on dense rollouts, tighten
+    the violated bounds and re-solve.
 
     Returns ``(model, dense peaks per scenario, refinements, solver info, solve seconds)``.
     """
@@ -189,9 +195,12 @@ def _solve_verified(prob: Problem, w_start: tuple | None = None):
     w = w_start
     t_solve = 0.0
     for refinements in range(opts.max_refinements + 1):
-        say(f"nlp fit: solving, {len(prob.scenarios)} constraint task(s)"
-            + (f", refinement {refinements} (bounds tightened)" if refinements else ""))
-        new, info_solver, ts = _solve_once(prob, w)
+        if refinements == 0 and solved is not None:
+            (new, info_solver), ts = solved, 0.0
+        else:
+            say(f"nlp fit: solving, {len(prob.scenarios)} constraint task(s)"
+                + (f", refinement {refinements} (bounds tightened)" if refinements else ""))
+            new, info_solver, ts = _solve_once(prob, w)
         t_solve += ts
         w = (new.weights_position.ravel().copy(),
              new.weights_orientation.ravel().copy() if new.has_orientation else None)

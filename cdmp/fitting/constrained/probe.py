@@ -35,7 +35,7 @@ import numpy as np
 
 from ... import quaternion as Q
 from ...model.primitive import CompositeDMP
-from .rollout import task_duration
+from .rollout import grid_peaks, task_duration
 from .scenarios import EnvelopeCube, on_grid, rollout_kwargs
 from .verify import dense_peaks
 
@@ -67,6 +67,7 @@ class Probe:
     n_sampled: int
     n_searched: int
     n_dense: int
+    record: _Record | None = None
 
     @property
     def worst(self) -> float:
@@ -146,6 +147,9 @@ class _Record:
     tags: list = field(default_factory=list)
     R: list = field(default_factory=list)        # (L,) peak / limit per rollout
     index: dict = field(default_factory=dict)
+    spent: dict = field(default_factory=dict)    # limit column -> compass rollouts so far
+    n_random: int = 0                            # seeded points so far
+    dense: dict = field(default_factory=dict)    # rollout index -> (ratio, scenario, peaks) at dense dt
 
     def column(self, j: int) -> np.ndarray:
         return np.array([r[j] for r in self.R])
@@ -193,16 +197,22 @@ def _combinations(cube: EnvelopeCube, rec: _Record, j: int, top: int = 2) -> lis
 
 
 def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: float, coarse_dt: float,
-                   dense_dt: float, samples: int, evals: int, seed: int = 0) -> Probe:
+                   dense_dt: float, samples: int, evals: int, seed: int = 0, record: _Record | None = None) -> Probe:
     """Look for the worst task of the whole envelope for the weights of ``model`` (see the
     module docstring): ``samples`` seeded points, ``evals`` compass rollouts per limit at
-    ``coarse_dt``; the decision from rollouts at ``dense_dt``."""
+    ``coarse_dt``; the decision from rollouts at ``dense_dt``.
+
+    ``record``: the :attr:`Probe.record` of an earlier check *of the same weights, envelope and
+    limits*; this check continues it (its rollouts are not repeated and count toward ``samples``
+    and ``evals``, the new seeded points come from ``seed``).
+    """
     cube = EnvelopeCube(model, env, horizon)
     if cube.k == 0 or samples <= 0:
         return Probe([], [], [], 0, 0, 0)
     names = list(lim)
     bl = np.array([lim[k] for k in names], float)
-    rec = _Record()
+    rec = _Record() if record is None else record
+    n_before = len(rec.U)
 
     def scen(u):
         return on_grid(model, cube.scenario(u), coarse_dt)
@@ -212,8 +222,7 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
         key = tuple(np.round(u, 12))
         if key in rec.index:
             return rec.index[key], False
-        sc = scen(u)
-        pk, _ = dense_peaks(model, sc, task_duration(model, sc, horizon), coarse_dt, names, norm)
+        pk = grid_peaks(model, scen(u), coarse_dt, horizon, names, norm)
         rec.index[key] = len(rec.U)
         rec.U.append(u)
         rec.tags.append(tag)
@@ -223,11 +232,13 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
     rng = np.random.default_rng(seed)
     sp, st = structured_points(cube, model)
     al = cube.aligned(model)
-    for u, tag in zip(al + sp + cube.random(rng, samples), ["corner"] * len(al) + st + ["random"] * samples):
+    n_new = max(0, samples - rec.n_random)
+    rec.n_random += n_new
+    for u, tag in zip(al + sp + cube.random(rng, n_new), ["corner"] * len(al) + st + ["random"] * n_new):
         run(u, tag)
-    n_sampled = len(rec.U)
+    n_sampled = len(rec.U) - n_before
     for j in range(len(names)):
-        spent = sum(run(u, "combined")[1] for u in _combinations(cube, rec, j))
+        spent = rec.spent.get(j, 0) + sum(run(u, "combined")[1] for u in _combinations(cube, rec, j))
         starts = _distinct_top(rec, rec.column(j), PROBE_STARTS, [], PROBE_STEP)
         for i in starts:
             x, fx, h = rec.U[i].copy(), rec.R[i][j], PROBE_STEP
@@ -249,18 +260,23 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
                     h /= 2
                 else:
                     x, fx = best[0].copy(), best[1]
+        rec.spent[j] = spent
     chosen: list[int] = []
     for j in range(len(names)):
         chosen += _distinct_top(rec, rec.column(j), PROBE_RECHECK_PER_LIMIT, [rec.U[q] for q in chosen], 1e-9)
     overall = np.array([r.max() for r in rec.R])
     chosen += _distinct_top(rec, overall, max(0, PROBE_RECHECK - len(chosen)), [rec.U[q] for q in chosen], 1e-9)
-    dense = []
+    dense, n_dense = [], 0
     for q in chosen:
-        sc = scen(rec.U[q])
-        pk, _ = dense_peaks(model, sc, task_duration(model, sc, horizon), dense_dt, names, norm, bounded=True)
-        dense.append((max(pk[k] / lim[k] for k in names), sc, pk))
+        if q not in rec.dense:        # (a continued check: the same weights, the same rollout)
+            sc = scen(rec.U[q])
+            pk, _ = dense_peaks(model, sc, task_duration(model, sc, horizon), dense_dt, names, norm, bounded=True)
+            rec.dense[q] = (max(pk[k] / lim[k] for k in names), sc, pk)
+            n_dense += 1
+        r, sc, pk = rec.dense[q]
+        dense.append((r, dict(sc), dict(pk)))
     dense.sort(key=lambda r: -r[0])
     for n, (_, sc, _) in enumerate(dense):
         sc["name"] = f"probe{n}"
     return Probe([d[1] for d in dense], [d[2] for d in dense], [d[0] for d in dense], n_sampled,
-                 len(rec.U) - n_sampled, len(dense))
+                 len(rec.U) - n_before - n_sampled, n_dense, rec)

@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike
 
 from ...model.layout import Layout, Structure
 from ...model.primitive import CHUNK, CompositeDMP
-from .scenarios import goal_motion, on_grid, rollout_duration, scenario_inputs
+from .scenarios import LIMIT_OUTPUTS, goal_motion, on_grid, rollout_duration, scenario_inputs
 from .structure import (
     ORIENTATION_STATE,
     POSITION_OUTPUTS,
@@ -28,7 +28,7 @@ from .structure import (
     weight_layout,
 )
 
-__all__ = ["AffineRollout", "affine_rollout", "affine_rollouts", "task_duration"]
+__all__ = ["AffineRollout", "affine_rollout", "affine_rollouts", "grid_peaks", "task_duration"]
 
 
 @dataclass
@@ -111,6 +111,24 @@ def affine_rollouts(model: CompositeDMP, scens: list[dict], dt: float, horizon: 
     Gp, Ao = _sensitivities(st, [(S, U, P) for _, _, U, P, S, _ in tasks], dt)
     return [AffineRollout(scen, t, float(dt), U, P, w0, S, Y, g, a, st)
             for (scen, t, U, P, S, Y), g, a in zip(tasks, Gp, Ao)]
+
+
+def grid_peaks(model: CompositeDMP, scen: dict, dt: float, horizon: float, names: list[str],
+               norm: str = "euclidean") -> dict:
+    """Sampled peaks of the limits ``names`` on the rollout of ``scen`` at spacing ``dt`` over
+    :func:`task_duration` (the grid task of :func:`affine_rollout`, from the compiled rollout
+    without building a trajectory): ``{limit name: peak}`` of ``|y|`` (``"box"``: of ``max_i |y_i|``)."""
+    P, s0, _, U = _grid_task(model, scen, dt, horizon)
+    Y, _ = model.roll(s0, U, dt, P)
+    O = model.structure.output
+    out = {}
+    for name in names:
+        key = LIMIT_OUTPUTS[name]
+        if key not in O:
+            continue
+        y = Y[O[key]]
+        out[name] = float(np.abs(y).max() if norm != "euclidean" else np.sqrt((y * y).sum(axis=0)).max())
+    return out
 
 
 def task_duration(model: CompositeDMP, scen: dict, horizon: float) -> float:
