@@ -122,6 +122,16 @@ def test_batched_affine_rollouts_are_the_model_rollouts(lstsq):
                                    rtol=1e-9, atol=1e-12)
 
 
+def test_goal_inputs_are_the_models_goal_sequence(lstsq):
+    """The constrained fit's shortcut for goals that move without rotating is goal_sequence."""
+    from cdmp.fitting.constrained.rollout import goal_inputs
+    t = np.arange(700) * 0.01
+    g, qg = lstsq.goal_position + 0.01, lstsq.goal_orientation
+    for gd, T in ((np.zeros(3), None), (np.array([0.01, -0.02, 0.03]), 3.004), (np.array([0.0, 0.01, 0.0]), 9.0)):
+        ref = lstsq.goal_sequence(t, g, qg, gd, np.zeros(3), T, 0.01)
+        np.testing.assert_array_equal(goal_inputs(lstsq, t, g, qg, gd, T, 0.01), ref)
+
+
 def test_grid_bound_covers_what_happens_between_samples(lstsq):
     """|v(t)| <= max_k |v_k| + h²/8 max|v''| + eps_rk4 (the margin without its safety factor 2)."""
     h, factor = 0.04, 40

@@ -28,7 +28,7 @@ from .structure import (
     weight_layout,
 )
 
-__all__ = ["AffineRollout", "affine_rollout", "affine_rollouts", "grid_peaks", "task_duration"]
+__all__ = ["AffineRollout", "affine_rollout", "affine_rollouts", "grid_peaks", "goal_inputs", "task_duration"]
 
 
 @dataclass
@@ -137,15 +137,29 @@ def task_duration(model: CompositeDMP, scen: dict, horizon: float) -> float:
     return rollout_duration(model, scen, _initial(model, scen, 1.0)[2], horizon)
 
 
-def _initial(model, scen, dt):
+def goal_inputs(model: CompositeDMP, t: np.ndarray, g: np.ndarray, qg: np.ndarray | None, gd: np.ndarray,
+                T: float | None, dt: float) -> np.ndarray:
+    """:meth:`CompositeDMP.goal_sequence` for a goal moving at ``gd`` for ``T`` s (None: still)
+    without rotating: the still goal's constant columns from the model, then the position and
+    velocity rows as ``goal_sequence`` sets them (it also rotates the orientation rows by a zero
+    angular velocity, sample by sample; tested equal)."""
+    z = np.zeros(3)
+    U = model.goal_sequence(t, g, qg, z, z if model.structure.orientation else None, None, dt)
+    if T is not None:
+        G = model.structure.goal
+        U[G["position"]] = g[:, None] + gd[:, None] * np.minimum(t, float(T))
+        U[G["velocity"]] = gd[:, None] * np.clip((float(T) - t) / dt, 0.0, 1.0)
+    return U
+
+
+def _initial(model, scen, dt, inputs=None):
     """Parameters, initial state (at rest) and initial tau of the scenario's task."""
     st = model.structure
-    ori = st.orientation
-    p0, g, q0, qg, k = scenario_inputs(model, scen)
+    p0, g, q0, qg, k = scenario_inputs(model, scen) if inputs is None else inputs
     gd, T = goal_motion(model, scen)
     P = model.param_vector(p0, q0, k)
-    pose0 = st.pose.pack(position=p0, orientation=q0) if ori else st.pose.pack(position=p0)
-    U1 = model.goal_sequence(np.zeros(1), g, qg, gd, np.zeros(3) if ori else None, T, dt)
+    pose0 = st.pose.pack(position=p0, orientation=q0) if st.orientation else st.pose.pack(position=p0)
+    U1 = goal_inputs(model, np.zeros(1), g, qg, gd, T, dt)
     (s0,) = model.compiled("init_state")(pose0, np.zeros(st.twist.size), U1[:, 0], P)
     return P, s0, float(np.ravel(s0)[st.state.index("tau")])
 
@@ -153,13 +167,12 @@ def _initial(model, scen, dt):
 def _grid_task(model, scen, dt, horizon):
     """Parameters, initial state, grid times and goal inputs of the scenario's grid rollout
     (``horizon * tau_0`` plus the goal's motion time, :func:`rollout_duration`)."""
-    P, s0, tau0 = _initial(model, scen, dt)
-    _, g, _, qg, _ = scenario_inputs(model, scen)
+    inputs = scenario_inputs(model, scen)
+    P, s0, tau0 = _initial(model, scen, dt, inputs)
     gd, T = goal_motion(model, scen)
     K = int(math.ceil(rollout_duration(model, scen, tau0, horizon) / dt - 1e-9)) + 1
     t = np.arange(K) * dt
-    U = model.goal_sequence(t, g, qg, gd, np.zeros(3) if model.structure.orientation else None, T, dt)
-    return P, s0, t, U
+    return P, s0, t, goal_inputs(model, t, inputs[1], inputs[3], gd, T, dt)
 
 
 def _chunk_jacobians(jac, S, U, P, dt, a, shapes):
