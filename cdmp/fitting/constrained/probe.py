@@ -150,6 +150,7 @@ class _Record:
     spent: dict = field(default_factory=dict)    # limit column -> compass rollouts so far
     n_random: int = 0                            # seeded points so far
     dense: dict = field(default_factory=dict)    # rollout index -> (ratio, scenario, peaks) at dense dt
+    starts: dict = field(default_factory=dict)   # limit column -> compass starts [x, f, h]
 
     def column(self, j: int) -> np.ndarray:
         return np.array([r[j] for r in self.R])
@@ -239,27 +240,37 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
     n_sampled = len(rec.U) - n_before
     for j in range(len(names)):
         spent = rec.spent.get(j, 0) + sum(run(u, "combined")[1] for u in _combinations(cube, rec, j))
-        starts = _distinct_top(rec, rec.column(j), PROBE_STARTS, [], PROBE_STEP)
-        for i in starts:
-            x, fx, h = rec.U[i].copy(), rec.R[i][j], PROBE_STEP
-            while h >= PROBE_STEP_MIN and spent < evals:
-                best = None
-                for d in range(cube.k):
-                    for sgn in (1.0, -1.0):
-                        c = x.copy()
-                        c[d] += sgn * h
-                        c = canonical(cube, c)
-                        if np.allclose(c, x) or spent >= evals:
-                            continue
-                        q, new = run(c)
-                        spent += new
-                        fc = rec.R[q][j]
-                        if fc > fx * (1 + 1e-12) and (best is None or fc > best[1]):
-                            best = (rec.U[q], fc)
-                if best is None:
-                    h /= 2
-                else:
-                    x, fx = best[0].copy(), best[1]
+        # the starts in use (x, f, h), resumed when a check is continued; a converged start is
+        # followed by the next highest distinct point while the budget lasts
+        starts = rec.starts.setdefault(j, [])
+        max_starts = PROBE_STARTS + evals // max(1, 2 * cube.k)
+        while spent < evals:
+            active = [st_ for st_ in starts if st_[2] >= PROBE_STEP_MIN]
+            if not active:
+                nxt = _distinct_top(rec, rec.column(j), 1, [st_[0] for st_ in starts], PROBE_STEP)
+                if len(starts) >= max(PROBE_STARTS, max_starts) or not nxt:
+                    break
+                starts.append([rec.U[nxt[0]].copy(), rec.R[nxt[0]][j], PROBE_STEP])
+                continue
+            cur = active[0]
+            x, fx, h = cur
+            best = None
+            for d in range(cube.k):
+                for sgn in (1.0, -1.0):
+                    c = x.copy()
+                    c[d] += sgn * h
+                    c = canonical(cube, c)
+                    if np.allclose(c, x) or spent >= evals:
+                        continue
+                    q, new = run(c)
+                    spent += new
+                    fc = rec.R[q][j]
+                    if fc > fx * (1 + 1e-12) and (best is None or fc > best[1]):
+                        best = (rec.U[q], fc)
+            if best is None:
+                cur[2] = h / 2
+            else:
+                cur[0], cur[1] = best[0].copy(), best[1]
         rec.spent[j] = spent
     chosen: list[int] = []
     for j in range(len(names)):
