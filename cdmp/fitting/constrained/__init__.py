@@ -21,8 +21,9 @@ Modules, along the seams of the method
   depend on the weights or the DMP errors and that the state update is *affine* in
   ``[e, z, W]``, position and orientation decoupled; the step Jacobians ``M_k = ds'/ds``,
   ``B_k = ds'/dW``.
-- :mod:`.rollout`: :func:`affine_rollout`, the grid rollout over ``horizon * tau`` seconds as
-  the exact affine map ``s_k(W) = s_k(W0) + A_k (W - W0)``, ``A_{k+1} = M_k A_k + B_k``.
+- :mod:`.rollout`: :func:`affine_rollout` / :func:`affine_rollouts`, the grid rollout over
+  ``horizon * tau`` seconds as the exact affine map ``s_k(W) = s_k(W0) + A_k (W - W0)``,
+  ``A_{k+1} = M_k A_k + B_k`` (batched over scenarios, on the structurally sensitive rows).
 - :mod:`.scenarios`: :func:`scenarios`, and which output each limit bounds (:data:`LIMIT_OUTPUTS`).
 - :mod:`.objective`: the forcing and trajectory terms.
 - :mod:`.qp`: the **position part is linear** in ``W_p`` (fixed or goal-driven tau alike): a
@@ -41,6 +42,9 @@ Modules, along the seams of the method
   (:func:`dense_peaks`); a bound exceeded anywhere tightens the imposed bound by the excess and
   the problem is solved again; after ``max_refinements`` tries :class:`~cdmp.SolverError` is
   raised. Weights that violate a bound are never returned.
+- :mod:`.probe`: the envelope check (:func:`probe_envelope`): the worst task of the whole
+  envelope per limit, as :func:`cdmp.certify` searches (structured starts, block combinations,
+  a compass search per limit); the tasks it finds over a limit join the constraints.
 - :mod:`.infeasible`: when a solver reports infeasibility, the smallest achievable peak of each
   limit and :class:`~cdmp.InfeasibleLimitsError` with the time scale at which the requested
   bound becomes feasible (velocities scale exactly as ``1/time_scale``, accelerations as

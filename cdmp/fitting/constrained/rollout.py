@@ -117,7 +117,8 @@ def grid_peaks(model: CompositeDMP, scen: dict, dt: float, horizon: float, names
                norm: str = "euclidean") -> dict:
     """Sampled peaks of the limits ``names`` on the rollout of ``scen`` at spacing ``dt`` over
     :func:`task_duration` (the grid task of :func:`affine_rollout`, from the compiled rollout
-    without building a trajectory): ``{limit name: peak}`` of ``|y|`` (``"box"``: of ``max_i |y_i|``)."""
+    without building a trajectory): ``{limit name: peak}`` of ``|y|`` (``"box"``: of ``max_i |y_i|``;
+    ``inf`` for a rollout that diverged)."""
     P, s0, _, U = _grid_task(model, scen, dt, horizon)
     Y, _ = model.roll(s0, U, dt, P)
     O = model.structure.output
@@ -127,7 +128,8 @@ def grid_peaks(model: CompositeDMP, scen: dict, dt: float, horizon: float, names
         if key not in O:
             continue
         y = Y[O[key]]
-        out[name] = float(np.abs(y).max() if norm != "euclidean" else np.sqrt((y * y).sum(axis=0)).max())
+        pk = float(np.abs(y).max() if norm != "euclidean" else np.sqrt((y * y).sum(axis=0)).max())
+        out[name] = pk if np.isfinite(pk) else np.inf       # (diverged: the worst, for the dense look)
     return out
 
 
