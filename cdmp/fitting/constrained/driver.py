@@ -58,9 +58,9 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
         caught by the dense verification, which tightens the bound and re-solves, or raises:
         weights that violate a limit are never returned.
     verify_samples, verify_evals : with an envelope, the seeded points of the whole envelope
-        the result is checked on, and the rollouts of the compass search from the worst of them
-        (:func:`~cdmp.fitting.constrained.verify.probe_envelope`); ``verify_samples=0`` switches
-        the check off (only the vertices, samples and derived scenarios are constrained)
+        the result is checked on, and the rollouts of the compass search per limit from the worst
+        of them (:func:`~cdmp.fitting.constrained.probe.probe_envelope`); ``verify_samples=0``
+        switches the check off (only the vertices, samples and derived scenarios are constrained)
     seed : seed of that check
     exchange_rounds : how often a task the check finds over a limit joins the constraint
         scenarios and the problem is solved again; then :class:`~cdmp.SolverError` names it
