@@ -228,8 +228,8 @@ class ObstacleFilter:
     def reset(self) -> None:
         """Clear the per-motion state (warm start, counters)."""
         self._x0 = None
-        W = max(1, int(round(self.blocked_after / self.dt)))
-        self._want, self._made = np.zeros(W), np.zeros(W)
+        self._W = W = max(1, int(round(self.blocked_after / self.dt)))
+        self._want, self._made = [0.0] * W, [0.0] * W
         self._w_n = 1
         self._clear_window()
         self.clearance = np.inf
@@ -471,16 +471,23 @@ class ObstacleFilter:
         goal). ``blocked`` when the window is full and the progress made is below
         ``BLOCKED_SPEED`` times the progress asked for -- a point that oscillates at a shape
         (e.g. under a tight jerk bound) is blocked as well as one held still."""
-        nvd = float(np.sqrt(vd @ vd))
+        dx, dy, dz = vd.tolist()                      # plain floats: this runs every step near a shape
+        nvd = math.sqrt(dx * dx + dy * dy + dz * dz)
         V = self.v_max if self.v_max is not None else max(nvd, 1e-9)
-        to = vd if goal is None else goal - p
-        nto = float(np.sqrt(to @ to))
+        if goal is None:
+            tx, ty, tz = dx, dy, dz
+        else:
+            (gx, gy, gz), (px, py, pz) = goal.tolist(), p.tolist()
+            tx, ty, tz = gx - px, gy - py, gz - pz
+        nto = math.sqrt(tx * tx + ty * ty + tz * tz)
         want = min(nvd, V) if (nvd > 1e-3 * V and nto > 0) else 0.0
-        made = float(v @ to) / nto if nto > 0 else 0.0
-        i, W = self._w_i, self._want.shape[0]
-        self._want_sum += want - self._want[i]
-        self._made_sum += made - self._made[i]
-        self._want[i], self._made[i] = want, made
+        vx, vy, vz = v.tolist()
+        made = (vx * tx + vy * ty + vz * tz) / nto if nto > 0 else 0.0
+        i, W = self._w_i, self._W
+        wl, ml = self._want, self._made
+        self._want_sum += want - wl[i]
+        self._made_sum += made - ml[i]
+        wl[i], ml[i] = want, made
         self._w_i, self._w_n = (i + 1) % W, min(self._w_n + 1, W)
         self.blocked = (self._w_n == W and self._want_sum > 1e-12 * W * V
                         and self._made_sum < BLOCKED_SPEED * self._want_sum)
@@ -490,7 +497,7 @@ class ObstacleFilter:
     def _clear_window(self) -> None:
         """Far from every shape: nothing holds the point."""
         if self._w_n:
-            self._want[:] = self._made[:] = 0.0
+            self._want, self._made = [0.0] * self._W, [0.0] * self._W
             self._want_sum = self._made_sum = 0.0
             self._w_i = self._w_n = 0
         self.blocked = False
