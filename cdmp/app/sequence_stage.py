@@ -398,6 +398,10 @@ def solve_sequence(problem, out_dir=None, *, plots: bool = True, planner=None, c
         if plots:
             progress("drawing figures")
             report["figures"] = save_report_figures(traj, None, limits, tmp, title=problem.name)
+            from .viewer import write_view
+            progress("writing view.html (interactive 3-D, self-contained)")
+            write_view(os.path.join(tmp, "view.html"), traj, title=problem.name)
+            report["files"].append("view.html")
         report["seconds"] = time.perf_counter() - t0
         write_report(report, os.path.join(tmp, "report.json"))
     return report
