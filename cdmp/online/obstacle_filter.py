@@ -277,7 +277,8 @@ class ObstacleFilter:
         if ok:
             self.level = 0
             if self.clearance < self._near:    # near a shape: is the point still making progress?
-                self._progress(p, v0, secant(), goal)
+                # (what the DMP asks for is v0 here, its secant through the balls: no secant call)
+                self._progress(p, v0, v0, goal)
             else:
                 self._clear_window()
             return v0, False, True
