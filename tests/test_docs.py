@@ -7,6 +7,7 @@ words and the same figures -- timings (``(0.75 s)``) are free, other numbers agr
 numbers below 1e-6 (rounding noise such as ``1.78e-12 mm``) only need to be below 1e-6 too.
 """
 
+import os
 import pathlib
 import re
 import shlex
@@ -18,11 +19,15 @@ from cdmp.app import cli
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 #: blocks not run, and why (each must still name a command that exists)
-NOT_RUN = {
-    "batch": "docs/batch.md's template p.toml is described in prose, not shipped",
-}
+NOT_RUN: dict = {}
 _NUM = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
 _TIMING = re.compile(r"\(\d+(?:\.\d+)? s\)|\[\s*\d+\.\d+ s\]")
+
+
+def _files(text):
+    """The ```toml blocks whose first line is ``# NAME.toml``: files the commands of that page use."""
+    return {m.group(1): m.group(0)[len("```toml\n"):-3]
+            for m in re.finditer(r"```toml\n# ([\w.-]+\.toml)\n.*?```", text, re.S)}
 
 
 def _blocks():
@@ -32,7 +37,7 @@ def _blocks():
         for m in re.finditer(r"```text\n(.*?)```", text, re.S):
             lines = m.group(1).rstrip("\n").split("\n")
             if lines and lines[0].startswith("$ cdmp"):
-                out.append(pytest.param(lines, id=f"{path.name}:{text[:m.start()].count(chr(10)) + 1}"))
+                out.append(pytest.param(lines, _files(text), id=f"{path.name}:{text[:m.start()].count(chr(10)) + 1}"))
     return out
 
 
@@ -60,9 +65,9 @@ def test_every_sample_block_is_found():
     assert any(i.startswith("README.md") for i in ids) and any(i.startswith("cli.md") for i in ids)
 
 
-@pytest.mark.parametrize("lines", _blocks())
-def test_sample_output_is_what_the_tool_prints(lines, tmp_path, capsys, monkeypatch):
-    args = shlex.split(lines[0][2:])[1:]
+@pytest.mark.parametrize(("lines", "files"), _blocks())
+def test_sample_output_is_what_the_tool_prints(lines, files, tmp_path, capsys, monkeypatch):
+    args = [os.path.expandvars(a) for a in shlex.split(lines[0][2:])[1:]]
     assert args and args[0] in {"solve", "fit", "plan", "certify", "plot", "check", "batch", "problems"}
     if args[0] in NOT_RUN:
         assert NOT_RUN[args[0]]
@@ -71,6 +76,8 @@ def test_sample_output_is_what_the_tool_prints(lines, tmp_path, capsys, monkeypa
     work.mkdir()
     home.mkdir()
     (work / "problems").symlink_to(ROOT / "problems")
+    for name, text in files.items():
+        (work / name).write_text(text)
     monkeypatch.chdir(work)
     monkeypatch.setenv("HOME", str(home))          # the default output folder is ~/cdmp-output
     monkeypatch.delenv("CDMP_OUTPUT", raising=False)
@@ -85,5 +92,6 @@ def test_sample_output_is_what_the_tool_prints(lines, tmp_path, capsys, monkeypa
         assert i < len(out), f"documented line not printed (or out of order):\n  {w}\nprinted:\n" + "\n".join(out)
         i += 1
     # nothing lands in the current folder unless asked: the default output is ~/cdmp-output/<name>
-    assert sorted(p.name for p in work.iterdir()) == ["problems"]
+    made = sorted(p.name for p in work.iterdir() if p.name != "problems" and p.name not in files)
+    assert made == [] or "--out" in args, made
     assert (home / "cdmp-output").is_dir() or "--out" in args

@@ -281,6 +281,7 @@ def _batch_lines(summary: dict, out_dir: str) -> list[str]:
 
 
 def cmd_batch(args: argparse.Namespace, out: Output) -> None:
+    set_listener(None)              # the jobs' own milestones would flood the progress line
     template, base, src = _batch_template(args)
     sweeps = dict(batch.parse_sweep(item) for item in args.sweep or ())
     for key, values in sweeps.items():             # a bad swept key or value: exit 1 before any job
