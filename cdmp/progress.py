@@ -1,7 +1,7 @@
-"""One-line progress messages from long library calls (the constrained fit, certification).
+"""One-line progress messages from long library calls (C compilation, the constrained fit, certification).
 
-The library calls :func:`say` at coarse milestones (an NLP round solved, an envelope checked,
-certification parts started); nothing is printed unless a listener is set with
+The library calls :func:`say` at coarse milestones (a model structure compiled to C, an NLP round
+solved, an envelope checked, certification parts started); nothing is printed unless a listener is set with
 :func:`set_listener` -- the ``cdmp`` command sets its progress printer (silent with ``--quiet``).
 A library user can do the same, e.g. ``cdmp.progress.set_listener(print)``, or use
 :func:`listening` as a context manager.
@@ -12,7 +12,10 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Callable, Iterator
 
-__all__ = ["say", "set_listener", "listening"]
+__all__ = ["say", "set_listener", "listening", "COMPILING"]
+
+#: How the one-time C compilation of a model structure is announced (cdmp.model.compiled).
+COMPILING = "compiling "
 
 _LISTENER: Callable[[str], None] | None = None
 

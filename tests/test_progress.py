@@ -3,6 +3,7 @@
 import casadi as ca
 import numpy as np
 
+from cdmp import progress
 from cdmp.app import cli
 from cdmp.model import compiled
 
@@ -16,7 +17,7 @@ def test_a_cache_miss_is_announced_once(tmp_path, monkeypatch):
     monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path))
     compiled.forget_loaded()
     said = []
-    old = compiled.set_compile_notice(said.append)
+    old = progress.set_listener(said.append)
     try:
         f = compiled.compile_function(_tiny("cdmp_test_notice"))
         assert f.backend == "compiled" or said == []          # no compiler: interpreted, nothing said
@@ -27,14 +28,14 @@ def test_a_cache_miss_is_announced_once(tmp_path, monkeypatch):
             assert len(said) == 1
         np.testing.assert_allclose(f(np.array([1.0, 2.0]))[0], 6.0)
     finally:
-        compiled.set_compile_notice(old)
+        progress.set_listener(old)
         compiled.forget_loaded()
 
 
-def test_the_cli_prints_it_on_stderr_and_restores_the_notice(tmp_path, monkeypatch, capsys):
+def test_the_cli_prints_it_on_stderr_and_restores_the_listener(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path / "cache"))
     compiled.forget_loaded()
-    before = compiled.set_compile_notice(None)
+    before = progress.set_listener(None)
     try:
         code = cli.main(["fit", "--builtin", "paper_fig4", "--out", str(tmp_path / "m.json"),
                          "--set", "dmp.n_basis=7"])
@@ -42,14 +43,14 @@ def test_the_cli_prints_it_on_stderr_and_restores_the_notice(tmp_path, monkeypat
         assert code == 0
         if compiled.compiler() is not None:
             assert "compiling cdmp_" in err and "once; cached in" in err
-        assert compiled.set_compile_notice(None) is None          # restored after the command
+        assert progress.set_listener(None) is None          # restored after the command
         compiled.forget_loaded()
         monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path / "cache2"))
         code = cli.main(["-q", "fit", "--builtin", "paper_fig4", "--out", str(tmp_path / "m2.json"),
                          "--set", "dmp.n_basis=7"])
         assert code == 0 and capsys.readouterr().err == ""
     finally:
-        compiled.set_compile_notice(before)
+        progress.set_listener(before)
         compiled.forget_loaded()
 
 

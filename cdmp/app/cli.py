@@ -28,10 +28,9 @@ from collections.abc import Sequence
 from .. import __version__
 from ..errors import CdmpError, CdmpWarning, ProblemError, one_line
 from ..io import atomic_write_json, check_output_file, jsonable
-from ..model.compiled import set_compile_notice
 from ..model.primitive import MODEL_MARKER, CompositeDMP
 from ..model.trajectory import TRAJECTORY_MARKER, Trajectory
-from ..progress import set_listener
+from ..progress import COMPILING, set_listener
 from . import batch
 from .builtin import DEFAULT_PROBLEM, PROBLEMS, problem_dict
 from .bundled import bundled_problem_path, cmd_problems
@@ -281,7 +280,8 @@ def _batch_lines(summary: dict, out_dir: str) -> list[str]:
 
 
 def cmd_batch(args: argparse.Namespace, out: Output) -> None:
-    set_listener(None)              # the jobs' own milestones would flood the progress line
+    # the jobs' own nlp/certify milestones would flood the progress line: keep the compilations only
+    set_listener(lambda msg: out.progress(msg) if msg.startswith(COMPILING) else None)
     template, base, src = _batch_template(args)
     sweeps = dict(batch.parse_sweep(item) for item in args.sweep or ())
     for key, values in sweeps.items():             # a bad swept key or value: exit 1 before any job
@@ -446,8 +446,7 @@ def _run(args: argparse.Namespace, out: Output) -> int:
 
     with warnings.catch_warnings():
         warnings.showwarning = show_warning
-        previous = set_compile_notice(out.progress)      # "compiling ... to C (once; cached in ...)"
-        previous_listener = set_listener(out.progress)   # the nlp fit's and certification's milestones
+        previous = set_listener(out.progress)   # C compilation, the nlp fit's and certification's milestones
         try:
             args.func(args, out)
         except _Usage as e:
@@ -463,8 +462,7 @@ def _run(args: argparse.Namespace, out: Output) -> int:
             return fail(EXIT_INTERNAL, f"internal error: {type(e).__name__}: {e} "
                         "(rerun with --debug for the traceback and please report it)")
         finally:
-            set_compile_notice(previous)
-            set_listener(previous_listener)
+            set_listener(previous)
     return EXIT_OK
 
 

@@ -38,8 +38,9 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import CdmpWarning, CompilationError, EvaluationError, InvalidInputError
+from ..progress import COMPILING, say
 
-__all__ = ["CompiledFunction", "compile_function", "cache_dir", "compiler", "forget_loaded", "set_compile_notice"]
+__all__ = ["CompiledFunction", "compile_function", "cache_dir", "compiler", "forget_loaded"]
 
 # Hidden visibility keeps CasADi's helpers (casadi_sq, casadi_fmin, ...) out of the PLT so
 # they inline; GCC_HASCLASSVISIBILITY makes CasADi mark its entry points visible.
@@ -240,19 +241,6 @@ def _truncate_exp(code: bytes) -> bytes:
     return code[:end] + _EXP_DEF + code[end:]
 
 
-#: Called with a one-line message before a library is compiled (a cache miss), e.g. the CLI's
-#: progress printer; None: silent. Set with :func:`set_compile_notice`.
-_NOTICE: Callable[[str], None] | None = None
-
-
-def set_compile_notice(notice: Callable[[str], None] | None) -> Callable[[str], None] | None:
-    """Say something before compiling C (seconds, once per model structure and machine); returns
-    the previous notice. ``cdmp`` sets its progress line here (silent with ``--quiet``)."""
-    global _NOTICE
-    old, _NOTICE = _NOTICE, notice
-    return old
-
-
 def _build_library(fn: ca.Function, cc: str) -> tuple[str, str, bool]:
     """``(library path, build key, freshly built)``: the cached library of ``fn``'s generated
     code for this compiler, flags and CPU, built when missing. The key (a hash of all of that)
@@ -274,8 +262,7 @@ def _build_library(fn: ca.Function, cc: str) -> tuple[str, str, bool]:
         lib = os.path.join(folder, f"{fn.name()}_{keyhex}.so")
         if os.path.exists(lib):
             return lib, keyhex, False
-        if _NOTICE is not None:
-            _NOTICE(f"compiling {fn.name()} to C with {os.path.basename(cc)} (once; cached in {folder})")
+        say(f"{COMPILING}{fn.name()} to C with {os.path.basename(cc)} (once; cached in {folder})")
         with open(src, "wb") as f:
             f.write(code + _KEY_FUNCTION % (fn.name().encode(), keyhex.encode()))
         os.makedirs(folder, exist_ok=True)
