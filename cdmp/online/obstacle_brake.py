@@ -31,7 +31,8 @@ import numpy as np
 from ..model.compiled import compile_function
 from .obstacles import Box, Capsule, HalfSpace, Sphere
 
-__all__ = ["BrakingCheck", "braking_function", "points_clearance", "DELTA", "BISECTIONS"]
+__all__ = ["BrakingCheck", "BrakingStage", "beta_function", "braking_function", "points_clearance", "DELTA",
+           "BISECTIONS"]
 
 #: clearance allowance (m) of the condition, covering the rounding of the positions summed twice
 DELTA = 1e-12
@@ -82,6 +83,12 @@ def _beta(v, d, r):
     return v + d2, d2
 
 
+def beta_function() -> ca.Function:
+    """``(v (3), d (3), r) -> v'``: one step of the braking law (the anchor)."""
+    v, d, r = ca.SX.sym("v", 3), ca.SX.sym("d", 3), ca.SX.sym("r", 3)
+    return ca.Function("cdmp_brake_beta", [v, d, r], [_beta(v, d, r)[0]], ["v", "d", "r"], ["v_next"])
+
+
 def braking_function(n: int) -> ca.Function:
     """``(v (3), d (3), r = [v_max, a_max dt, j_max dt²], dt) -> X (8, n)``: per step of the braking
     law from ``(v, d)`` the velocity, its change, the path length so far and the top speed so far
@@ -116,6 +123,9 @@ class BrakingCheck:
         self._sizes = [m for m in (2 ** k for k in range(6, 17)) if m < self.n] + [self.n]
         self._calls: dict = {}            # steps -> (bound call, its output buffer), built on first use
         self._P = np.zeros((self.n + 1, 3))
+        self._av, self._ad, self._a = np.zeros(3), np.zeros(3), np.zeros(3)
+        self._call_beta = compile_function(beta_function(), compile=compile).bind(
+            [self._av, self._ad, self.r], [self._a])
         #: beyond this clearance (m) the condition holds for any state: the longest braking path
         self.far = self.v_max * self.dt * (self.n + 1) + DELTA
 
@@ -161,11 +171,68 @@ class BrakingCheck:
         return X
 
     def anchor(self, prev: np.ndarray, dprev: np.ndarray) -> np.ndarray:
-        """The braking law's step from ``(prev, dprev)``: ``prev + beta(prev, dprev)``."""
-        s = math.sqrt(float(prev @ prev))
-        u = prev / max(s, _TINY)
-        allow = (math.sqrt(self._r3 ** 2 + 8.0 * self._r3 * s) - self._r3) / 2.0
-        target = -u * min(self._r2, allow, s)
-        e = target - dprev
-        ne = math.sqrt(float(e @ e))
-        return prev + dprev + e * min(1.0, self._r3 / max(ne, _TINY))
+        """The braking law's step from ``(prev, dprev)``: ``prev + beta(prev, dprev)`` (the same
+        compiled law as the simulation's first step)."""
+        self._av[:], self._ad[:] = prev, dprev
+        self._call_beta()
+        return self._a.copy()
+
+
+class BrakingStage:
+    """The braking-distance stage of :class:`cdmp.online.obstacle_filter.ObstacleFilter` (a mixin:
+    it uses the filter's limits, balls and shapes); :meth:`_braked` after the QP stage."""
+
+    def _coast_ok(self, v, prev) -> bool:
+        """The planner's braking-safe set: bringing the acceleration ``v - prev`` to zero at the
+        jerk bound ends within ``v_max`` (:func:`cdmp.online.filter.braking_end`)."""
+        dv = v - prev
+        ratio = math.sqrt(float(dv @ dv)) / self.r3
+        m = math.floor(ratio)
+        s = m - m * (m + 1) / (2.0 * ratio) if m >= 1 else 0.0
+        e = v + dv * s
+        return float(e @ e) <= (self.v_max * (1 + 1e-12)) ** 2
+
+    def _balls_hold(self, v, prev, dprev) -> bool:
+        """``v`` in the velocity, acceleration and jerk balls (1e-12 relative rounding allowance)."""
+        for c, r in self._balls(prev, dprev):
+            e = v - c
+            if float(e @ e) > (r * (1 + 1e-12)) ** 2:
+                return False
+        return True
+
+    def _braked(self, p, v, prev, dprev):
+        """With a jerk bound: ``v`` if it is in the balls and keeps the braking distance
+        (:mod:`cdmp.online.obstacle_brake`), else the point nearest it on the segment from the braking
+        law's step that does. The braking distance alone keeps every emitted pose outside the
+        shapes (``h(p_k+1) >= h(p_k) - dt |v_k| > 0``); the barrier rows then only shape the motion
+        (the QP's target). ``(v, feasible)``."""
+        bc, clr = self._brake, self._shapes_now()
+        if self._balls_hold(v, prev, dprev) and self._coast_ok(v, prev) and bc.slack(v, prev, p, clr) >= 0.0:
+            self.level = min(self.level, 1)      # (a step the QP stage relaxed that meets every bound after all)
+            return v, True
+        a = bc.anchor(prev, dprev)
+        if not self._balls_hold(a, prev, dprev) or bc.slack(a, prev, p, clr) < 0.0:
+            return v, False            # no braking-safe anchor (a moving shape, a start inside the zone)
+        coast = self._coast_ok(a, prev)        # keep the planner's own braking-safe set where the anchor is in it
+        ok = lambda u: bc.slack(u, prev, p, clr) >= 0.0 and (not coast or self._coast_ok(u, prev))  # noqa: E731
+        D = v - a
+        lam = 1.0
+        dd = max(float(D @ D), 1e-300)
+        for c, r in self._balls(prev, dprev):
+            e0 = a - c
+            b = float(e0 @ D)
+            disc = b * b - dd * (float(e0 @ e0) - r * r)
+            lam = min(lam, max(0.0, (-b + np.sqrt(max(disc, 0.0))) / dd))
+        lam *= 1.0 - 1e-12
+        if not ok(a + lam * D):
+            lo, hi = 0.0, lam
+            for _ in range(BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                if ok(a + mid * D):
+                    lo = mid
+                else:
+                    hi = mid
+            lam = lo
+        self.braked_steps += 1
+        self.level = 1
+        return a + lam * D, True

@@ -43,7 +43,7 @@ from ..errors import InvalidInputError, InvalidParameterError, SolverError
 from ..limits import Limits
 from ..model.compiled import compile_function
 from ..validate import number
-from .obstacle_brake import BISECTIONS as BRAKE_BISECTIONS, BrakingCheck, points_clearance
+from .obstacle_brake import BrakingCheck, BrakingStage, points_clearance
 from .obstacle_qp import (
     ABSENT,
     CHECK_TOL,
@@ -157,7 +157,7 @@ class QPBackend:
         return None if x is None else np.asarray(x, float)
 
 
-class ObstacleFilter:
+class ObstacleFilter(BrakingStage):
     """Barrier constraints of obstacles on the executed linear velocity (module docstring).
 
     Parameters
@@ -230,8 +230,9 @@ class ObstacleFilter:
         self._x0 = None
         self._W = W = max(1, int(round(self.blocked_after / self.dt)))
         self._want, self._made = [0.0] * W, [0.0] * W
-        self._w_n = 1
-        self._clear_window()
+        self._want_sum = self._made_sum = 0.0
+        self._w_i = self._w_n = 0
+        self.blocked = False
         self.clearance = np.inf
         self.level = 0            # 0 fast path, 1 QP, 2 jerk dropped, 3 barrier soft
         self.steps = self.qp_steps = self.relaxed_steps = self.infeasible_steps = self.blocked_steps = 0
@@ -291,12 +292,9 @@ class ObstacleFilter:
         self._call_prep()
         v, feasible = self._filtered(v0)
         if brake:
-            level = self.level
-            v, feasible = self._braked(p, v, prev, dprev, feasible)
-            if feasible and level == 2:          # the braking step met the jerk bound after all
-                self.relaxed_steps -= 1
-            elif feasible and level == 3:        # ... and the keep-out (the braking distance)
-                self.infeasible_steps -= 1
+            v, feasible = self._braked(p, v, prev, dprev)
+        self.relaxed_steps += self.level == 2
+        self.infeasible_steps += self.level == 3
         if self.warm_start:
             self._x0 = v.copy()
         self._progress(p, v, vd, goal)
@@ -311,60 +309,6 @@ class ObstacleFilter:
         if self._now_step != self.steps:
             self._now, self._now_step = self.set.current(), self.steps
         return self._now
-
-    def _coast_ok(self, v, prev) -> bool:
-        """The planner's braking-safe set: bringing the acceleration ``v - prev`` to zero at the
-        jerk bound ends within ``v_max`` (:func:`cdmp.online.filter.braking_end`)."""
-        dv = v - prev
-        ratio = math.sqrt(float(dv @ dv)) / self.r3
-        m = math.floor(ratio)
-        s = m - m * (m + 1) / (2.0 * ratio) if m >= 1 else 0.0
-        e = v + dv * s
-        return float(e @ e) <= (self.v_max * (1 + 1e-12)) ** 2
-
-    def _balls_hold(self, v, prev, dprev) -> bool:
-        """``v`` in the velocity, acceleration and jerk balls (1e-12 relative rounding allowance)."""
-        for c, r in self._balls(prev, dprev):
-            e = v - c
-            if float(e @ e) > (r * (1 + 1e-12)) ** 2:
-                return False
-        return True
-
-    def _braked(self, p, v, prev, dprev, feasible):
-        """With a jerk bound: ``v`` if it is in the balls and keeps the braking distance
-        (:mod:`cdmp.online.obstacle_brake`), else the point nearest it on the segment from the braking
-        law's step that does. The braking distance alone keeps every emitted pose outside the
-        shapes (``h(p_k+1) >= h(p_k) - dt |v_k| > 0``); the barrier rows then only shape the motion
-        (the QP's target). ``(v, feasible)``."""
-        bc, clr = self._brake, self._shapes_now()
-        if self._balls_hold(v, prev, dprev) and self._coast_ok(v, prev) and bc.slack(v, prev, p, clr) >= 0.0:
-            return v, True
-        a = bc.anchor(prev, dprev)
-        if not self._balls_hold(a, prev, dprev) or bc.slack(a, prev, p, clr) < 0.0:
-            return v, False            # no braking-safe anchor (a moving shape, a start inside the zone)
-        coast = self._coast_ok(a, prev)        # keep the planner's own braking-safe set where the anchor is in it
-        ok = lambda u: bc.slack(u, prev, p, clr) >= 0.0 and (not coast or self._coast_ok(u, prev))  # noqa: E731
-        D = v - a
-        lam = 1.0
-        dd = max(float(D @ D), 1e-300)
-        for c, r in self._balls(prev, dprev):
-            e0 = a - c
-            b = float(e0 @ D)
-            disc = b * b - dd * (float(e0 @ e0) - r * r)
-            lam = min(lam, max(0.0, (-b + np.sqrt(max(disc, 0.0))) / dd))
-        lam *= 1.0 - 1e-12
-        if not ok(a + lam * D):
-            lo, hi = 0.0, lam
-            for _ in range(BRAKE_BISECTIONS):
-                mid = 0.5 * (lo + hi)
-                if ok(a + mid * D):
-                    lo = mid
-                else:
-                    hi = mid
-            lam = lo
-        self.braked_steps += 1
-        self.level = 1
-        return a + lam * D, True
 
     def _qp(self) -> bool:
         """Cutting-plane rounds of the polyhedral QP; the answer in ``_vq``; False if none."""
@@ -400,12 +344,9 @@ class ObstacleFilter:
                 va_ok, vq_ok = self._segment(va, True, jerk)
                 if vq_ok or va_ok:
                     self.level = 1 if jerk else 2
-                    if not jerk:
-                        self.relaxed_steps += 1
                     return self._v.copy(), jerk
         # no anchor meets the barrier rows: the least-violating velocity within the v and a bounds
         self.level = 3
-        self.infeasible_steps += 1
         S = self.set
         vs = self._soft_qp(self._vesc, S.G, S.h, self._balls(self._prev, self._dprev, jerk=False))
         self._vq[:] = anchors[0] if vs is None else vs
