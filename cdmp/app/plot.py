@@ -261,8 +261,12 @@ def plot_tau(traj: Trajectory, axes: AxesArg = None, title: str = "Temporal scal
     axs[0].set_title(title)
     r = 1
     if rate:
-        td = np.gradient(traj.tau, traj.t)
-        axs[r].plot(traj.t[i], td[i], color="tab:cyan", lw=1.6, label="dτ/dt")
+        td = np.gradient(traj.tau, traj.t) if len(traj.t) > 1 else np.zeros(1)
+        if float(np.ptp(td)) < 1e-9 * max(1.0, float(np.abs(traj.tau).max())):    # a constant tau:
+            axs[r].axhline(0.0, color="tab:cyan", lw=1.6, label="dτ/dt = 0 (to rounding)")  # not noise
+            axs[r].set_ylim(-0.1, 0.1)
+        else:
+            axs[r].plot(traj.t[i], td[i], color="tab:cyan", lw=1.6, label="dτ/dt")
         axs[r].set_ylabel("dτ/dt [-]")
         r += 1
     if phase:

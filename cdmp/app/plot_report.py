@@ -42,7 +42,7 @@ from .plot import (
     plot_tau,
 )
 
-__all__ = ["report_figures", "is_planar", "goal_stop_time", "goal_angular_velocity", "FRAMES"]
+__all__ = ["report_figures", "is_planar", "goal_stop_time", "goal_angular_velocity", "frame_indices", "FRAMES"]
 
 #: Orientation frames drawn along a 3-D path.
 FRAMES = 7
@@ -91,32 +91,39 @@ def _mark_stop(axs, t_stop):
                     textcoords="offset points", fontsize="x-small", color="0.3")
 
 
+def frame_indices(P: np.ndarray, n: int) -> np.ndarray:
+    """Indices of (at most) ``n`` samples of the path ``P`` (T, 3) equally spaced in arc length."""
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
+    return np.unique(np.searchsorted(s, np.linspace(0.0, s[-1], n)).clip(0, len(P) - 1))
+
+
 def _demo_scaled(demo: Demonstration | None, time_scale: float):
-    """``(t, v, w)`` of the demonstration with its time stretched by κ (velocities divided by κ)."""
+    """The demonstration as drawn against the plan: its time (from 0) stretched by κ, its
+    velocities divided by κ (None without one); ``label`` says so."""
     if demo is None:
         return None
     k = float(time_scale)
-    t = (demo.t - demo.t[0]) * k
-    w = None if demo.angular_velocity is None else demo.angular_velocity / k
-    return t, demo.velocity / k, w
+    return SimpleNamespace(t=(demo.t - demo.t[0]) * k, position=demo.position, orientation=demo.orientation,
+                           velocity=demo.velocity / k,
+                           angular_velocity=None if demo.angular_velocity is None else demo.angular_velocity / k,
+                           label="demonstration" + (f" (time ×{k:g})" if k != 1.0 else ""))
 
 
-def _per_axis(axs, t, y, goal, demo_t, demo_y, name, unit, kappa):
+def _per_axis(axs, t, y, goal, ds, demo_y, name, unit):
     i = _idx(len(t))
     for k, ax in enumerate(axs):
         ax.plot(t[i], y[i, k], color=COLORS[k], lw=1.8, label=f"{name}{AXES[k]} (plan)")
         ax.plot(t[i], goal[i, k], "--", color="tab:orange", lw=1.3, label=f"goal {name}{AXES[k]}")
         if demo_y is not None:
-            j = _idx(len(demo_t))
-            lab = "demonstration" + (f" (time ×{kappa:g})" if kappa != 1.0 else "")
-            ax.plot(demo_t[j], demo_y[j, k], ":", color="k", lw=1.2, label=lab)
+            j = _idx(len(ds.t))
+            ax.plot(ds.t[j], demo_y[j, k], ":", color="k", lw=1.2, label=ds.label)
         ax.set_ylabel(f"{name}{AXES[k]} [{unit}]")
         _flat_ylim(ax, 0.01)
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize="x-small")
 
 
-def velocity_figure(traj, demo, limits, pre, time_scale=1.0, planar=False):
+def velocity_figure(traj, ds, limits, pre, planar=False):
     """|v|, |ω| against the limits; per-axis v and ω with the goal's and the demonstration's."""
     ori = traj.orientation is not None
     nv = 2 if planar else 3
@@ -124,19 +131,17 @@ def velocity_figure(traj, demo, limits, pre, time_scale=1.0, planar=False):
     fig, axs = new_figure(rows, figsize=(7.4, 1.9 * rows + 0.8))
     ns = 2 if ori else 1
     plot_speeds(traj, limits, axes=axs[:ns], title=f"{pre}speed against the limits")
-    ds = _demo_scaled(demo, time_scale)
     if ds is not None:                       # the demonstration's speeds, time-scaled, on the same axes
-        lab = "demonstration" + (f" (time ×{time_scale:g})" if time_scale != 1.0 else "")
-        for ax, y in zip(axs[:ns], (ds[1], ds[2])):
+        for ax, y in zip(axs[:ns], (ds.velocity, ds.angular_velocity)):
             if y is not None:
-                ax.plot(ds[0], np.linalg.norm(y, axis=1), ":", color="k", lw=1.2, label=lab)
+                ax.plot(ds.t, np.linalg.norm(y, axis=1), ":", color="k", lw=1.2, label=ds.label)
                 ax.legend(loc="best", fontsize="x-small")
-    _per_axis(axs[ns:ns + nv], traj.t, traj.velocity, _goal_velocity(traj), None if ds is None else ds[0],
-              None if ds is None else ds[1], "v", "m/s", float(time_scale))
+    _per_axis(axs[ns:ns + nv], traj.t, traj.velocity, _goal_velocity(traj), ds,
+              None if ds is None else ds.velocity, "v", "m/s")
     axs[ns].set_title("velocity: plan, goal, demonstration")
     if ori:
-        _per_axis(axs[ns + nv:], traj.t, traj.angular_velocity, goal_angular_velocity(traj),
-                  None if ds is None else ds[0], None if ds is None else ds[2], "ω", "rad/s", float(time_scale))
+        _per_axis(axs[ns + nv:], traj.t, traj.angular_velocity, goal_angular_velocity(traj), ds,
+                  None if ds is None else ds.angular_velocity, "ω", "rad/s")
         axs[ns + nv].set_title("angular velocity (world frame): plan, goal, demonstration")
     _mark_stop(axs, goal_stop_time(traj))
     axs[-1].set_xlabel("time [s]")
@@ -194,8 +199,7 @@ def path_figure(traj, demo, pre, obstacles=None, planar=False):
         r = float(np.ptp(traj.position, axis=0).max()) / 2 + 1e-3
     if traj.orientation is not None:
         L = 0.18 * r
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(traj.position, axis=0), axis=1))])
-        for k in np.unique(np.searchsorted(s, np.linspace(0.0, s[-1], FRAMES)).clip(0, len(s) - 1)):
+        for k in frame_indices(traj.position, FRAMES):
             R = Q.to_matrix(traj.orientation[k])
             for a in range(3):
                 ax.quiver(*traj.position[k], *(L * R[:, a]), color=COLORS[a], lw=1.2, arrow_length_ratio=0.15)
@@ -212,31 +216,20 @@ def report_figures(traj: Trajectory, demo: Demonstration | None, limits: Limits 
     planar = is_planar(traj, demo)
     t_stop = goal_stop_time(traj)
     figs = {"path.png": path_figure(traj, demo, pre, obstacles, planar)}
-    # the demonstration against time is drawn time-scaled by kappa, as in velocity.png
-    shown = None if demo is None else SimpleNamespace(t=(demo.t - demo.t[0]) * float(time_scale),
-                                                      position=demo.position, orientation=demo.orientation)
+    ds = _demo_scaled(demo, time_scale)      # every time plot draws the demonstration time-scaled by kappa
     kappa_note = f" (demonstration time ×{time_scale:g})" if demo is not None and time_scale != 1.0 else ""
     fig, axs = new_figure(2 if planar else 3)
-    plot_positions(traj, shown, axes=axs, title=f"{pre}position and goal{kappa_note}")   # planar: x and y
+    plot_positions(traj, ds, axes=axs, title=f"{pre}position and goal{kappa_note}")   # planar: x and y
     _mark_stop(axs, t_stop)
     figs["position.png"] = fig
-    figs["velocity.png"] = velocity_figure(traj, demo, limits, pre, time_scale, planar)
+    figs["velocity.png"] = velocity_figure(traj, ds, limits, pre, planar)
     if traj.orientation is not None:
         fig, axs = new_figure(5)
-        plot_orientation(traj, shown, axes=axs[:4], title=f"{pre}orientation and goal{kappa_note}")
+        plot_orientation(traj, ds, axes=axs[:4], title=f"{pre}orientation and goal{kappa_note}")
         plot_orientation_error(traj, ax=axs[4])
         _mark_stop(axs, t_stop)
         figs["orientation.png"] = fig
     fig = plot_tau(traj, title=f"{pre}temporal scaling and phase")
-    ax_rate = fig.axes[1]
-    rate = np.gradient(traj.tau, traj.t) if len(traj.t) > 1 else np.zeros(1)
-    if float(np.ptp(rate)) < 1e-9 * max(1.0, float(np.abs(traj.tau).max())):
-        ax_rate.cla()
-        ax_rate.axhline(0.0, color="tab:cyan", lw=1.6, label="dτ/dt = 0 (to rounding)")
-        ax_rate.set_ylim(-0.1, 0.1)
-        ax_rate.set_ylabel("dτ/dt [-]")
-        ax_rate.grid(alpha=0.3)
-        ax_rate.legend(loc="best", fontsize="small")
     _mark_stop(fig.axes, t_stop)
     figs["tau.png"] = fig
     if obstacles:

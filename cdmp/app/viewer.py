@@ -24,6 +24,7 @@ from ..io import atomic_write_bytes
 from ..model.trajectory import Trajectory
 from ..online.obstacles import Box, Capsule, HalfSpace, Shape, Sphere
 from .plot_obstacles import _box_faces, _capsule_meshes, _sphere_mesh, plane_polygon, scene_bounds
+from .plot_report import frame_indices
 
 __all__ = ["view_figure", "write_view", "arm_points", "ANIMATION_FRAMES", "PATH_FRAMES"]
 
@@ -126,8 +127,7 @@ def view_figure(traj: Trajectory, demo: Demonstration | None = None, obstacles: 
                                  marker=dict(size=5, color=color, symbol=sym), name=name))
     ori = traj.orientation is not None
     if ori:
-        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
-        idx = np.unique(np.searchsorted(s, np.linspace(0.0, s[-1], PATH_FRAMES)).clip(0, len(P) - 1))
+        idx = frame_indices(P, PATH_FRAMES)
         for a, (x, y, z) in enumerate(_triads(P[idx], traj.orientation[idx], L)):
             data.append(go.Scatter3d(x=x, y=y, z=z, mode="lines", line=dict(color=_AXIS_COLORS[a], width=4),
                                      name=f"frames: body {'xyz'[a]}", legendgroup="frames", showlegend=a == 0,
