@@ -117,12 +117,13 @@ def sampled_penetration(model: CompositeDMP, shapes: Sequence[Shape], env: Envel
     seeded random ones)."""
     space = EnvelopeSpace(model, env, nominal_task(model, kw.get("nominal")))
     points = [space.neutral()]
-    for u in space.corner_points(cap=16):
-        for k in (0.0, 1.0):
-            u = u.copy()
-            for i, (kind, _) in enumerate(space.dims):
-                if kind == "k":
-                    u[i] = k
+    ik = [i for i, (kind, _) in enumerate(space.dims) if kind == "k"]    # the time-scale coordinate, if a range
+    for corner in space.corner_points(cap=16):
+        if not ik:                      # no time-scale range: each corner once
+            points.append(corner)
+        for k in ((0.0, 1.0) if ik else ()):                # else at both ends of the time scale
+            u = corner.copy()
+            u[ik] = k
             points.append(u)
     rng = np.random.default_rng(seed)
     points += [space.canonical(rng.random(space.k)) for _ in range(int(samples))]

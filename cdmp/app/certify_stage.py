@@ -127,7 +127,7 @@ def library_certifier(model: CompositeDMP, limits: Limits, envelope: Envelope | 
     env, kw = task_envelope(problem, envelope)
     filt = problem.task.get("filter", "qp") if problem is not None else "qp"
     shapes = problem.make_obstacles() if problem is not None and problem.obstacles else []
-    if shapes:              # keep-out verdicts; linear_jerk is not by construction with obstacles
+    if shapes:              # the keep-out verdicts, and what obstacles do to the jerk bound's (certify_obstacles)
         plain = library_certifier(model, limits, envelope, trajectory=trajectory, certify_fn=certify_fn,
                                   problem=_without_obstacles(problem))
         return add_obstacle_verdicts(certificate_section(plain), model, limits, shapes, filt, env, kw,

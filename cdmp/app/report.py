@@ -74,8 +74,7 @@ __all__ = ["solve", "write_report", "fit_stage", "plan_stage", "certify_stage", 
 
 
 def _write_files(report: dict, out_dir: str, problem: Problem, model: CompositeDMP, traj: Trajectory,
-                 demo, limits, *, execution, robot_name: str | None, plots: bool, save_model: bool,
-                 robot=None,
+                 demo, limits, *, execution, robot, plots: bool, save_model: bool,
                  save_trajectory: bool, progress: Callable[[str], None]) -> None:
     """``model.json``, ``trajectory.csv`` and the figures into ``out_dir``; listed in the report."""
     os.makedirs(out_dir, exist_ok=True)
@@ -92,19 +91,19 @@ def _write_files(report: dict, out_dir: str, problem: Problem, model: CompositeD
     if not plots:
         return
     progress("drawing figures")
-    report["figures"] = save_report_figures(traj, demo, limits, out_dir, title=problem.name,
-                                            obstacles=problem.make_obstacles(),
+    shapes = problem.make_obstacles()
+    report["figures"] = save_report_figures(traj, demo, limits, out_dir, title=problem.name, obstacles=shapes,
                                             time_scale=float(problem.task.get("time_scale", 1.0)))
     if execution is not None:
         plot_execution(execution, traj.goal_position, os.path.join(out_dir, "robot.png"),
-                       title=f"{problem.name}: {robot_name}")
+                       title=f"{problem.name}: {robot.name}")
         report["figures"].append("robot.png")
     progress("writing view.html (interactive 3-D, self-contained)")
     arm = None
     if execution is not None and robot is not None:
         from .viewer import ANIMATION_FRAMES, arm_points
         arm = arm_points(robot, execution.q[np.linspace(0, len(execution.q) - 1, ANIMATION_FRAMES).astype(int)])
-    write_view(os.path.join(out_dir, "view.html"), traj, demo, problem.make_obstacles(), arm, title=problem.name)
+    write_view(os.path.join(out_dir, "view.html"), traj, demo, shapes, arm, title=problem.name)
     report["files"].append("view.html")
 
 
@@ -165,7 +164,7 @@ def solve(problem: Problem, out_dir: str | os.PathLike | None = None, *, plots: 
         return report
     with staged_dir(out_dir) as tmp:         # all or nothing: report.json with its files
         _write_files(report, tmp, problem, model, traj, demo, limits, execution=execution,
-                     robot_name=None if robot is None else robot.name, plots=plots, robot=robot,
+                     robot=robot, plots=plots,
                      save_model=save_model, save_trajectory=save_trajectory, progress=progress)
         report["seconds"] = time.perf_counter() - t0
         write_report(report, os.path.join(tmp, "report.json"))
