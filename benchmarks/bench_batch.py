@@ -67,15 +67,12 @@ def timed(jobs, runner, client):
 
 
 def main():
-    from distributed import Client, LocalCluster
-
     jobs = batch.jobs_from(TEMPLATE, [str(data_dir() / "robotasks9" / f"{t}.npy") for t in TASKS])
     for runner in KINDS.values():                    # warm the on-disk cache (compile once)
         batch.run(TEMPLATE, jobs[:1], runner=runner)
     rates = {k: {"serial": timed(jobs, r, None)} for k, r in KINDS.items()}
     for n in (1, 2):
-        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-                Client(cluster) as client:
+        with batch.local_client(n) as client:        # what `cdmp batch --workers N` starts
             for runner in KINDS.values():            # every worker loads its compiled functions
                 batch.run(TEMPLATE, jobs[:4 * n], client=client, runner=runner)
             for k, r in KINDS.items():
@@ -95,8 +92,6 @@ def main():
 
 def certify_main():
     """One envelope certified serially and over a 2-worker LocalCluster (the same certificate)."""
-    from distributed import Client, LocalCluster
-
     import cdmp
     from cdmp.app import builtin
     m = cdmp.fit(builtin.demonstration("paper_fig7"), n_basis=20)
@@ -108,8 +103,7 @@ def certify_main():
     t0 = time.perf_counter()
     serial = cdmp.certify(m, lim, env, **kw)
     ts = time.perf_counter() - t0
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
+    with batch.local_client(2) as client:
         cdmp.certify(m, lim, env, client=client, dt=0.002, samples=64, search_evals=4)   # workers warm up
         t0 = time.perf_counter()
         dist = cdmp.certify(m, lim, env, client=client, **kw)

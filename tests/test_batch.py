@@ -72,13 +72,20 @@ def killing_runner(template, job, *rest):
 
 @pytest.fixture(scope="module")
 def client():
-    from distributed import Client, LocalCluster
     cloudpickle.register_pickle_by_value(sys.modules[__name__])   # the runners above, by value
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
-    c = Client(cluster)
-    yield c
-    c.close()
-    cluster.close()
+    with batch.local_client(2) as c:                               # what `cdmp batch --workers 2` starts
+        yield c
+
+
+def test_local_client_workers_run_without_the_profiler(client):
+    import dask
+    import distributed
+    assert len(client.scheduler_info()["workers"]) == 2
+    got = client.run(lambda: dask.config.get("distributed.worker.profile.enabled"))
+    assert sorted(got.values()) == [False, False]
+    # the setting is the workers' only: this process keeps its own
+    assert dask.config.get("distributed.worker.profile.enabled") is not False
+    assert isinstance(client, distributed.Client)
 
 
 @pytest.fixture(scope="module")

@@ -42,7 +42,7 @@ from .problem import apply_overrides, problem_from_dict
 from .report import solve
 
 __all__ = ["run", "run_job", "jobs_from", "parse_sweep", "job_problem_dict", "job_id", "read_results",
-           "summarize", "local_client", "RESULTS_FILE", "SUMMARY_FILE", "SUMMARY_METRICS"]
+           "summarize", "local_client", "WORKER_CONFIG", "RESULTS_FILE", "SUMMARY_FILE", "SUMMARY_METRICS"]
 
 RESULTS_FILE = "results.jsonl"
 SUMMARY_FILE = "summary.json"
@@ -378,16 +378,27 @@ def run(template: Mapping, jobs: Iterable[Mapping], client: Any = None, out_dir:
     return out
 
 
+#: Dask settings of the workers :func:`local_client` starts: the statistical profiler of every worker
+#: (a stack sample each 10 ms) is off. On two busy cores it cost 9 % of the throughput of 2 workers on
+#: fit+plan+certify jobs (benchmarks/bench_batch.py: 1.60x -> 1.76x the serial loop). Workers of an
+#: existing scheduler keep their own settings (``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False``).
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
+
+
 @contextlib.contextmanager
 def local_client(workers: int | None = None, scheduler: str | None = None) -> Iterator[Any]:
     """A ``distributed.Client`` (context manager): on ``scheduler`` (an address), or on a new
-    ``LocalCluster`` of ``workers`` single-threaded processes (default: ``os.cpu_count()``), closed on exit."""
+    ``LocalCluster`` of ``workers`` single-threaded processes (default: ``os.cpu_count()``, with
+    :data:`WORKER_CONFIG`), closed on exit."""
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
         with Client(scheduler) as client:
             yield client
         return
-    with LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+    with dask.config.set(WORKER_CONFIG):      # the nannies hand this configuration to their workers
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+    with cluster, Client(cluster) as client:
         yield client
