@@ -159,10 +159,10 @@ def polyline_distance(points, line):
     return out
 
 
-#: Measured: 2.6-6.3 mm on these demos with the default preset (2.5-3 mm with preset="paper": the
-#: trajectory objective reproduces pouring's wrist twitches, which bind the acceleration bound more
-#: often). Issue #13 asks <= 1 mm; not met yet, see docs/planner.md.
-TEMPORAL_PATH_TOL = 7e-3
+#: Issue #13: within 1 mm of the unconstrained path. Measured with the look-ahead
+#: (cdmp.online.look_ahead): 0.000 mm on all three (2.6-6.3 mm with the per-step choice alone,
+#: look_ahead=False, which test_temporal_without_look_ahead_leaves_the_path keeps measured).
+TEMPORAL_PATH_TOL = 1e-3
 
 
 @pytest.mark.parametrize("task", TASKS)

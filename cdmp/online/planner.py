@@ -52,6 +52,7 @@ from ..model.compiled import compile_function
 from ..model.primitive import CompositeDMP
 from ..validate import choice, number, unit_quaternion, vector
 from .filter import NO_BOUND
+from .look_ahead import LookAhead
 from .planner_inputs import InputHooks
 from .planner_obstacles import ObstacleHooks
 from .reference import Reference
@@ -77,6 +78,9 @@ _SIG_NEW, _ACTIVE, _FINITE = POST_INFO.index("sigma_new"), POST_INFO.index("acti
 
 #: Largest time scaling ``sigma`` (τ raised by at most this factor) of ``filter="temporal"``.
 SIGMA_MAX = 100.0
+#: ``filter="temporal"`` plans the path ahead once the goal has been still (and without a stated
+#: velocity) for this long, s (and at the first step if it is still then)
+LOOK_AHEAD_STILL = 0.05
 #: RK4's stability limit on the negative real axis (``|h lambda|``), with a small margin.
 RK4_STABLE = 2.7
 
@@ -103,6 +107,9 @@ class Planner(InputHooks, ObstacleHooks):
     qp_solver : backend of the obstacle QP (``"daqp"``, or a ``qpsolvers`` name such as ``"proxqp"``)
     obstacle_escape, obstacle_horizon : the tangential term on/off; the barrier horizon (s, default v_max/a_max)
     robot : cdmp.Robot -- the arm inside the loop (joint limits in the filter; see ``RobotPlanner``)
+    look_ahead : ``filter="temporal"`` with a still goal: plan the speed along the path ahead
+        (:mod:`cdmp.online.look_ahead`; computed at the first step and whenever the goal has come
+        to rest, a few ms each time); False: the per-step choice only
 
     Examples
     --------
@@ -128,7 +135,8 @@ class Planner(InputHooks, ObstacleHooks):
                  filter: str = "qp", time_scale: float = 1.0, phase_stopping: bool = False,
                  phase_stop_gain: float = 1e4, phase_stop_rho: float | None = None,
                  compile: bool | None = None, obstacles=None, qp_solver: str = "daqp",
-                 obstacle_escape: bool = True, obstacle_horizon: float | None = None, robot=None) -> None:
+                 obstacle_escape: bool = True, obstacle_horizon: float | None = None, robot=None,
+                 look_ahead: bool = True) -> None:
         if not hasattr(model, "compiled") or not hasattr(model, "param_vector"):
             raise InvalidParameterError("model must be a cdmp.CompositeDMP (from cdmp.fit)")
         if limits is None:
@@ -148,6 +156,9 @@ class Planner(InputHooks, ObstacleHooks):
         self._set_bounds()
         self._build_functions(compile)
         self._alloc()
+        self._look = (LookAhead(model, self.dt, limits, self.orientation)
+                      if look_ahead and self.filter == "temporal" and self._has_bounds else None)
+        self._still_needed = max(1, int(round(LOOK_AHEAD_STILL / self.dt)))
         self._reset_done = False
         # --- obstacles (docs/obstacles.md): the barrier QP after the ball filter
         self._obstacle_options = {"qp_solver": qp_solver, "escape": obstacle_escape, "horizon": obstacle_horizon}
@@ -170,6 +181,7 @@ class Planner(InputHooks, ObstacleHooks):
             self._g_ori, self._g_w = G["orientation"], G["angular_velocity"]
             self._p_ori, self._t_ang = Pz["orientation"], T["angular"]
         self._c_sigma, self._c_meas = C.index("sigma"), C.index("use_measured")
+        self._c_look, self._c_sigma_min = C.index("look_ahead"), C.index("sigma_min")
 
     def _build_functions(self, compile):
         """The model's compiled step, sync, init and output, and the planner's own helpers."""
@@ -288,8 +300,12 @@ class Planner(InputHooks, ObstacleHooks):
              "rho": self.phase_stop_rho, **self._radii,
              "temporal": 1.0 if self.filter == "temporal" and self._has_bounds else 0.0,
              "filter_on": 1.0 if self._use_filter else 0.0, "dt": self.dt, "sigma_max": SIGMA_MAX,
-             "gamma": self.model.params.gamma if self.model.params.tau_adaptation else 0.0}
+             "gamma": self.model.params.gamma if self.model.params.tau_adaptation else 0.0,
+             "look_ahead": 0.0, "sigma_min": 1.0}
         self._c[:] = POST_CONSTANTS.pack(**c)
+        self._still = 0
+        if self._look is not None:
+            self._look.valid = False
         if self._obstacles is not None:
             self._obstacles.reset()
             self._obstacles.check_start(p)
@@ -353,11 +369,35 @@ class Planner(InputHooks, ObstacleHooks):
             meas_q_ref = False
         else:
             meas_q_ref = self._take_measurement(measured_position, measured_orientation)
+        first = self._first
         if self._first or self._dirty or jump > self._jump_tol:
             self._resync(jump)
+        if self._look is not None:
+            self._plan_ahead(jump, first)
         self._dmp_step(self._sigma)
         sigma, info = self._scale_and_filter(meas_q_ref)
         return sigma, info, held
+
+    def _plan_ahead(self, jump: float, first: bool):
+        """``filter="temporal"``: keep the plan of the path ahead while the goal is still, make one
+        when it has been still for :data:`LOOK_AHEAD_STILL` (or at the first step), and tell the
+        post function the plan's ``sigma_min`` at the current phase."""
+        look, u, c = self._look, self._u, self._c
+        still = (first or jump <= GOAL_JUMP_TOL) and not u[self._g_vel].any() and \
+            not (self.orientation and u[self._g_w].any())
+        if not still:
+            self._still = 0
+            look.valid = False
+            c[self._c_look] = 0.0
+            return
+        self._still += 1
+        if not look.valid and (first or self._still >= self._still_needed):
+            s = self._s.copy()
+            s[self._i_tau] = self._tau_nom
+            look.plan(s, u, self._P, self._tau_nom)
+        if look.valid:
+            c[self._c_look] = 1.0
+            c[self._c_sigma_min] = look.sigma_min(self._s[self._i_x])
 
     def _resync(self, jump: float):
         """Set the DMP state: at the first step (from the reset pose and twist), after a

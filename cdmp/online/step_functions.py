@@ -47,7 +47,7 @@ INTAKE_INFO = Layout([("valid", 1), ("qnorm", 1), ("jump", 1), ("trusted", 1)])
 #: :mod:`cdmp.online.filter`; ``NO_BOUND`` for an absent bound).
 POST_CONSTANTS = Layout([(n, 1) for n in (
     "sigma", "use_measured", "alpha_ps", "rho", "v_max", "a_max_dt", "j_max_dt2", "w_max", "alpha_max_dt",
-    "wj_max_dt2", "temporal", "filter_on", "dt", "sigma_max", "gamma")])
+    "wj_max_dt2", "temporal", "filter_on", "dt", "sigma_max", "gamma", "look_ahead", "sigma_min")])
 #: ``info`` output of :func:`post_function`.
 POST_INFO = Layout([(n, 1) for n in (
     "sigma_new", "sigma_ps", "lag", "angular_lag", "tracking_error", "active", "feasible", "finite")])
@@ -321,13 +321,17 @@ def post_function(st: Structure, jerk: bool = False, temporal: bool = False) -> 
         parts.append(_Part(sec_w, gap_q / dt, w, Y["angular_acceleration"], fixed_w, k["w_max"], k["alpha_max_dt"],
                            k["wj_max_dt2"], prev[T["angular"]], dprev[T["angular"]], sig_ps, jerk))
     if temporal:
-        # anticipation: keep the DMP's own acceleration at the new scale (about mu² |a|) within a
-        # fraction of the bound, so that braking toward the goal and curves stay feasible later
-        mu_a = mu_ps
-        for p in parts:
-            mu_a = ca.fmin(mu_a, ca.sqrt(TEMPORAL_ACCEL_SHARE * p.r2 / dt / ca.fmax(ca.norm_2(p.acc), 1e-300)))
         mu_lo = ca.fmin(mu_ps, k["sigma"] / k["sigma_max"])       # sigma_new <= sigma_max
-        mu_a = ca.fmax(mu_a, mu_lo)
+        # anticipation, without a plan (a moving goal): keep the DMP's own acceleration at the
+        # new scale (about mu² |a|) within a fraction of the bound, so that braking toward the
+        # goal and curves stay feasible later
+        mu_h = mu_ps
+        for p in parts:
+            mu_h = ca.fmin(mu_h, ca.sqrt(TEMPORAL_ACCEL_SHARE * p.r2 / dt / ca.fmax(ca.norm_2(p.acc), 1e-300)))
+        # with a plan of the path ahead (a still goal, :mod:`cdmp.online.look_ahead`): sigma no
+        # lower than the plan's sigma_min at this phase
+        mu_p = ca.fmin(mu_ps, k["sigma"] / ca.fmax(k["sigma_min"], 1.0))
+        mu_a = ca.fmax(ca.if_else(k["look_ahead"], mu_p, mu_h), mu_lo)
         # the search leaves a jerk bound to the exact filter behind it (a greedy per-step choice
         # of the scale under a jerk bound can drive itself into a corner; see docs/planner.md)
         mu_t = _temporal_mu([_without_jerk(p) for p in parts], mu_a, mu_lo, dt, k["gamma"])

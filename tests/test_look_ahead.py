@@ -1,0 +1,145 @@
+"""The look-ahead of ``filter="temporal"`` (cdmp.online.look_ahead, issue #13 item 2).
+
+The speed profile against closed forms (braking before a curve: ``μ² = X_end + 2 A s``), its
+defining property on real paths (every drop of the profile is a deceleration within the
+acceleration balls at both ends of the step; never above the velocity bound), and the planner's
+use of it: planned at the first step of a still goal, dropped while the goal moves, planned
+again once it has been still, and the path kept where the per-step choice alone leaves it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_executed_reference import check_contract, polyline_distance
+
+import cdmp
+from cdmp.online.look_ahead import _part_limits, _u_interval, speed_profile
+from cdmp.online.planner import LOOK_AHEAD_STILL, Planner
+
+from conftest import robotasks_path
+
+TASKS = ("openbox", "pouring", "bottle2shelf")
+
+
+@pytest.fixture(scope="module")
+def models():
+    return {t: cdmp.fit(cdmp.Demonstration.from_robotasks(robotasks_path(t), index=0), n_basis=50)
+            for t in TASKS}
+
+
+# --------------------------------------------------------------------------- the profile
+@pytest.mark.parametrize("A, x_end", [(0.5, 0.0), (2.0, 0.25), (0.05, 0.01)])
+def test_braking_before_a_sharp_curve_is_the_closed_form(A, x_end):
+    """A straight path at unit nominal speed ending in a curve that allows only ``μ² = x_end``:
+    going backwards the profile rises as ``x_end + 2 A (θ_c - θ)`` (v² = v_end² + 2 a s, exact
+    for this discretisation too) until it meets 1, where ``θ_c`` is the sample before the curve
+    (each step is planned within the balls of both its ends)."""
+    h, n = 0.004, 400
+    v = np.tile([1.0, 0.0, 0.0], (n, 1))
+    a = np.zeros((n, 3))
+    if x_end > 0:
+        a[-1] = [0.0, A / x_end, 0.0]             # the curve: |c x| = A at x = x_end
+    else:
+        v[-1] = 0.0
+        a[-1] = [0.0, 1e12, 0.0]                 # a stop: only x = A / 1e12 ~ 0 there
+    X = speed_profile(h, [(v, a, None, A)])
+    x_c = x_end if x_end > 0 else A / 1e12
+    theta_left = h * (n - 2 - np.arange(n - 1))
+    np.testing.assert_allclose(X[:-1], np.minimum(1.0, x_c + 2.0 * A * theta_left), rtol=1e-12, atol=1e-12)
+    assert X[-1] == pytest.approx(x_c, rel=1e-12)
+
+
+def test_velocity_bound_caps_the_profile():
+    h, n = 0.004, 50
+    rng = np.random.default_rng(3)
+    v = rng.normal(size=(n, 3))
+    X = speed_profile(h, [(v, np.zeros((n, 3)), 0.3, None)])
+    cap = np.minimum(1.0, 0.09 / np.sum(v * v, axis=1))
+    # no acceleration bound: the cap of both ends of each step, nothing else
+    np.testing.assert_allclose(X, np.minimum(cap, np.append(cap[1:], cap[-1])), rtol=1e-12)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_every_drop_of_the_profile_is_a_feasible_deceleration(models, task):
+    """On the real paths (linear and angular parts): where the profile falls from sample i to
+    i + 1, the rate change it asks for lies in the acceleration balls of both ends, and it never
+    exceeds the velocity bounds or 1."""
+    m, h = models[task], 0.004
+    free = m.rollout(duration=12.0, dt=h, time_scale=0.5)
+    parts = [(free.velocity, free.acceleration, 0.15, 0.5),
+             (free.angular_velocity, free.angular_acceleration, 1.0, 4.0)]
+    X = speed_profile(h, parts)
+    assert X.min() < 0.5                                   # the bounds do bind on this path
+    assert np.all(X <= 1.0 + 1e-15)
+    u = (X[1:] - X[:-1]) / (2 * h)
+    falling = u < 0
+    for v, a, V, A in parts:
+        assert np.all(X * np.sum(v * v, axis=1) <= V * V * (1 + 1e-12))
+        _, _, b = _part_limits(v, a, V, A)
+        for end in (slice(None, -1), slice(1, None)):
+            lo, hi = _u_interval(X[:-1], *[x[end] for x in b[:3]], b[3])
+            assert np.all(u[falling] >= lo[falling] - 1e-9 * np.abs(lo[falling]))
+
+
+# --------------------------------------------------------------------------- in the planner
+@pytest.mark.parametrize("task", ["pouring"])
+def test_the_plan_keeps_the_path_where_the_per_step_choice_leaves_it(models, task):
+    """Issue #13's pouring case: the per-step choice alone (look_ahead=False) leaves the path by
+    millimetres; with the plan the path is kept (<= 1e-6 m here) and the motion is faster."""
+    m, dt = models[task], 1e-3
+    free = m.rollout(duration=15.0, dt=dt, time_scale=0.5)
+    limits = cdmp.Limits(0.15, 1.0, 0.5, 4.0)
+    out = {}
+    for look in (False, True):
+        pl = Planner(m, limits, dt=dt, filter="temporal", time_scale=0.5, look_ahead=look)
+        pl.reset(m.start_position, m.start_orientation)
+        refs = [pl.step(m.goal_position, m.goal_orientation) for _ in range(int(20 / dt))]
+        check_contract(refs, dt, limits)
+        P = np.array([r.position for r in refs])
+        far = np.nonzero(np.linalg.norm(P - m.goal_position, axis=1) > 1e-4)[0]
+        out[look] = (polyline_distance(P, free.position).max(), far.max() * dt, pl.path_left)
+    assert out[False][0] > 1e-3                 # what the plan fixes
+    assert out[True][0] <= 1e-6 and out[True][2] == 0
+    assert out[True][1] < out[False][1]
+
+
+def test_plan_follows_the_goal_still_moving_still(models):
+    """Planned at the first step (still goal); dropped while the goal moves (a stated velocity);
+    planned again LOOK_AHEAD_STILL after it stops; a goal jump drops it too."""
+    m, dt = models["openbox"], 1e-3
+    pl = Planner(m, cdmp.Limits(0.15, 1.0, 0.5, 4.0), dt=dt, filter="temporal", time_scale=0.5)
+    look = pl._look
+    pl.reset(m.start_position, m.start_orientation)
+    g, qg = m.goal_position.copy(), m.goal_orientation
+    pl.step(g, qg)
+    assert look.valid and look.plans == 1
+    for _ in range(200):
+        pl.step(g, qg)
+    assert look.plans == 1
+    vel = np.array([0.02, 0.0, 0.0])
+    for _ in range(100):
+        g = g + dt * vel
+        pl.step(g, qg, goal_velocity=vel)
+        assert not look.valid
+    # the first still step differs from the goal extrapolated at its last stated velocity (a
+    # jump of dt |vel|): stillness counts from the step after it
+    wait = int(round(LOOK_AHEAD_STILL / dt)) + 1
+    for k in range(wait):
+        pl.step(g, qg)
+        assert look.valid == (k == wait - 1)
+    assert look.plans == 2
+    pl.step(g + np.array([0.0, 0.05, 0.0]), qg)           # a jump
+    assert not look.valid
+    for _ in range(3000):
+        r = pl.step(g + np.array([0.0, 0.05, 0.0]), qg)
+    assert look.plans == 3 and np.isfinite(r.position).all()
+
+
+def test_no_plan_without_bounds_or_with_qp_or_when_switched_off(models):
+    m = models["openbox"]
+    lim = cdmp.Limits(0.15, 1.0, 0.5, 4.0)
+    assert Planner(m, lim, filter="qp")._look is None
+    assert Planner(m, None, filter="temporal")._look is None
+    assert Planner(m, lim, filter="temporal", look_ahead=False)._look is None
+    assert Planner(m, lim, filter="temporal")._look is not None
