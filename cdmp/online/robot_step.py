@@ -70,6 +70,10 @@ _BIG = 1e30
 #: The inner polytope: the slabs of the outer one scaled by the cosine of the directions'
 #: covering angle (every unit vector u has max_k |d_k . u| >= 0.886), minus a margin.
 INNER = 0.88
+#: Solves of the inner QP per hard step: the first linearised at the box answer, each further one
+#: at the previous answer's exact secant (an SQP step: the linearisation error of the first answer
+#: can exceed the inner polytope's margin near a singularity).
+INNER_ITERATIONS = 3
 #: Iteration caps of the ``qpsolvers`` backends (an infeasible linearised QP must not stall the loop).
 QPSOLVERS_OPTIONS = {"proxqp": {"max_iter": 1000, "eps_abs": 1e-9, "eps_rel": 0.0},
                      "osqp": {"max_iter": 4000, "eps_abs": 1e-9, "eps_rel": 1e-9}}
@@ -317,11 +321,17 @@ class JointStage:
                     return y, sy, qy, "segment", True
                 cand, sc, vc, qc = y, sy, vy, qy
 
+        last = []                       # the anchor evaluated last and its exact secant
+
         def anchors():                  # built lazily, the likeliest first
             if self.solver != "segment":
-                yi = self._polytope_qp(x, s, lb, ub, INNER)
-                if yi is not None:
+                xl, sl = x, s
+                for _ in range(INNER_ITERATIONS):   # the inner QP, re-linearised at its own answer
+                    yi = self._polytope_qp(xl, sl, lb, ub, INNER)
+                    if yi is None:
+                        break
                     yield np.minimum(np.maximum(yi, lb), ub)
+                    xl, sl = last
             yield self._hold(x, s)
             xp = self.x_prev
             yield np.minimum(np.maximum(xp, lb), ub)
@@ -333,6 +343,7 @@ class JointStage:
             sa, va, qa = self._evaluate(a)
             if va <= CHECK_TOL:
                 return (*self._segment(a, sa, qa, cand, sc), "segment", True)
+            last[:] = a, sa
             evaluated.append((a, sa, qa))
             if va < best[0]:
                 best = (va, a, sa, qa)
@@ -412,11 +423,22 @@ class JointStage:
         sa, _, qa = self._evaluate(a)
         return a, sa, qa
 
+    @staticmethod
+    def _perpendicular_reach(Jp, rp, d, dJ, lb, ub):
+        """Largest ``|P (Jp y + rp)|`` over the box ``lb <= y <= ub``, ``P = I - d dᵀ`` (an upper bound:
+        the centre's value plus each joint's half-width times its column's norm)."""
+        c, h = 0.5 * (lb + ub), 0.5 * (ub - lb)
+        PJ = Jp - np.outer(d, dJ)
+        u0 = PJ @ c + rp - d * (d @ rp)
+        return float(np.sqrt(u0 @ u0) + np.sqrt((PJ * PJ).sum(axis=0)) @ h)
+
     def _polytope_qp(self, x, s, lb, ub, shrink=1.0):
         """The QP with the balls linearised at ``J x + r`` (``r = S(x) - J x``) as polytopes: outer
-        (``shrink`` 1) or inner (``shrink`` :data:`INNER`, inside the balls; a speed ball that the
-        acceleration ball pokes out of is replaced by its tangent half-space along the previous
-        twist, moved in by ``v_max - sqrt(v_max² - (a_max dt)²)``); None if it fails."""
+        (``shrink`` 1) or inner (``shrink`` :data:`INNER`, inside the balls; a speed ball near which
+        the previous twist lies, so that the feasible set pokes out of its inner polytope, is
+        replaced by the slab along the previous twist ``|d . u| <= sqrt(v_max² - rho²)``, ``rho``
+        the acceleration ball's radius or the joint box's reach orthogonal to ``d``, whichever is
+        smaller); None if it fails."""
         J, H, g = self._J, np.ascontiguousarray(self._H), self._g
         r = s - J @ x
         D = self._D
@@ -432,14 +454,20 @@ class JointStage:
                 if rk >= _BIG:
                     continue
                 npv = float(np.sqrt(pv @ pv))
-                if k == 0 and shrink < 1.0 and ra < _BIG and npv + ra > rk and npv > 0:
-                    # inner, near the speed bound: the tangent half-space along prev, moved in so
-                    # that its intersection with the acceleration ball lies in the speed ball
+                if k == 0 and shrink < 1.0 and npv > 0:
+                    # inner, near the speed bound: the slab |d . u| <= sqrt(rk² - rho²) along
+                    # d = prev/|prev|, rho a bound on the part of u = J y + r orthogonal to d over
+                    # the feasible set (the acceleration ball: its radius; the joint box: its
+                    # image), so that |u|² <= (d . u)² + rho² <= rk²
                     d = pv / npv
-                    rows.append((d @ J[sl])[None])
-                    lo.append(np.array([-_BIG]))
-                    hi.append(np.array([np.sqrt(max(rk * rk - ra * ra, 0.0)) - d @ r[sl]]))
-                    continue
+                    dJ = d @ J[sl]
+                    rho = min(ra, self._perpendicular_reach(J[sl], r[sl], d, dJ, lb, ub))
+                    if npv + rho > shrink * rk and rho < rk:
+                        c = np.sqrt(rk * rk - rho * rho)
+                        rows.append(dJ[None])
+                        lo.append(np.array([-c - d @ r[sl]]))
+                        hi.append(np.array([c - d @ r[sl]]))
+                        continue
                 rk = rk * shrink
                 ctr = np.zeros(3) if k == 0 else (pv if k == 1 else pv + self.dprev[sl])
                 off = D @ (ctr - r[sl])
