@@ -15,15 +15,22 @@ anchor) and ``box_solver`` (DAQP, or the NumPy active set :func:`cdmp.online.den
 "miss" is the mean ``|S(q') - t|`` (m/s) on those steps: how far the exactly feasible answer is
 from the Cartesian filter's twist (lower is closer to the QP's optimum).
 
-Run from the repository root: ``python benchmarks/bench_robot_loop.py [--steps N]``.
+``--trials N`` runs the first N seeded trials of issue #15's item 3 instead (the generator of
+tests/test_robot_loop.py: both arms, moving and turning goals, random Cartesian, joint velocity
+and joint acceleration bounds; the first 100 are the test's) and counts the samples over each
+bound, the steps reported infeasible and the trials with either.
+
+Run from the repository root: ``python benchmarks/bench_robot_loop.py [--steps N] [--trials N]``.
 """
 
 import argparse
 import gc
 import os
 import platform
+import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -80,10 +87,37 @@ def row(name, r, mask=None, note=""):
             f"{t.max() * 1e6:.0f} | {t.size} | {note} |")
 
 
+def trials(n):
+    """The first ``n`` seeded trials of tests/test_robot_loop.py: violations and reported steps."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_robot_loop import FK_TOL, check_trial, seeded_trials, trial_models
+    robots = {k: Robot.load(k) for k in ("panda", "ur5")}
+    models = trial_models(robots)
+    total, bad, reported, unfinite, mismatch, c = {}, [], 0, 0, 0, time.perf_counter()
+    for i, model, robot, limits, U, kw in seeded_trials(robots, models, n):
+        v, n_rep, finite, (ep, eo), _ = check_trial(model, robot, limits, U, **kw)
+        for k, m in v.items():
+            total[k] = total.get(k, 0) + m
+        reported += n_rep
+        unfinite += not finite
+        mismatch += ep > FK_TOL or eo > FK_TOL
+        if sum(v.values()) or n_rep:
+            bad.append(i)
+            print(f"trial {i} ({robot.name}): {dict((k, m) for k, m in v.items() if m)}, {n_rep} steps reported; "
+                  f"{limits}", flush=True)
+    print(f"\n{n} seeded trials in {time.perf_counter() - c:.0f} s: samples over a bound {sum(total.values())} "
+          f"({total}), steps reported infeasible {reported}, trials with either {len(bad)} {bad}, "
+          f"non-finite {unfinite}, FK mismatch > {FK_TOL:g}: {mismatch}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=20000)
+    ap.add_argument("--trials", type=int, default=0, help="run N seeded trials of item 3 instead")
     args = ap.parse_args()
+    if args.trials:
+        trials(args.trials)
+        return
     warnings.filterwarnings("ignore", module="qpsolvers")      # OSQP's sparse conversions, its statuses
     panda = Robot.load("panda")
     demo = cdmp.Demonstration.from_robotasks(DATA, index=0)

@@ -201,17 +201,14 @@ def test_joint_position_limit_is_not_crossed(name, robots, free_runs):
 
 # --------------------------------------------------------------------------- issue item 3
 TRIALS = 100
+TRIAL_SEED = 2026
 TASKS = ("pouring", "openbox", "bottle2shelf")
 TRIAL_DT = 0.002
 DEMO_SECONDS = 3.0            # the demonstrations laid on a 3 s grid: short trials, limits bind
-#: trials allowed to report a conflict of a Cartesian acceleration bound with the joint bounds
-#: (measured: 1 of 100, a UR5 with joint velocity limits cut to 0.2-1x, joint acceleration 17
-#: rad/s² and an angular acceleration bound of 2.1 rad/s²: 2 samples over it, 32 steps reported)
-MAX_CONFLICT_TRIALS = 3
 
 
-@pytest.fixture(scope="module")
 def trial_models(robots):
+    """The fitted models of the seeded trials, keyed ``(task, robot name)``."""
     out = {}
     for task in TASKS:
         d = cdmp.Demonstration.from_robotasks(robotasks_path(task), index=0)
@@ -221,16 +218,13 @@ def trial_models(robots):
     return out
 
 
-def test_seeded_trials_moving_goals_never_violate(robots, trial_models):
-    """Item 3: 100 seeded trials on both arms: goal offsets, moving and turning goals, random
-    Cartesian, joint velocity and joint acceleration limits: 0 violations of the joint and speed
-    bounds, finite outputs; a Cartesian acceleration bound gives way only on reported steps (where
-    it conflicts with the joint bounds), in at most MAX_CONFLICT_TRIALS trials."""
-    rng = np.random.default_rng(2026)
-    active = total_bad = conflicts = 0
-    for i in range(TRIALS):
+def seeded_trials(robots, models, n, seed=TRIAL_SEED):
+    """The seeded trials of item 3 (also run by benchmarks/bench_robot_loop.py ``--trials``): yields
+    ``(i, model, robot, limits, U, planner keywords)``; trial ``i`` is the same for every ``n > i``."""
+    rng = np.random.default_rng(seed)
+    for i in range(n):
         name = ("panda", "ur5")[i % 2]
-        model = trial_models[TASKS[(i // 2) % 3], name]
+        model = models[TASKS[(i // 2) % 3], name]
         robot = robots[name]
         robot = robot.with_limits(velocity_limits=robot.velocity_limits * rng.uniform(0.2, 1.0, robot.n))
         kw = dict(linear_velocity=rng.uniform(0.1, 0.3), angular_velocity=rng.uniform(0.5, 1.5))
@@ -248,24 +242,34 @@ def test_seeded_trials_moving_goals_never_violate(robots, trial_models):
         t = np.arange(int(round(dur / TRIAL_DT))) * TRIAL_DT
         g0 = model.goal_position + rng.uniform(-0.05, 0.05, 3)
         U = model.goal_sequence(t, g0, model.goal_orientation, gv, wg, rng.uniform(0.2, 1.0), TRIAL_DT)
-        planner_kw = {"time_scale": kappa}
-        r = run(model, robot, limits, U, dt=TRIAL_DT, **planner_kw)
-        v = violations(r, robot, limits, TRIAL_DT)
-        hard = {k: n for k, n in v.items() if k in HARD}
-        assert sum(hard.values()) == 0, (i, name, v, limits)
-        n_reported = int(np.count_nonzero(~r["feasible"]))
-        soft = sum(v.values()) - sum(hard.values())
-        # a Cartesian acceleration bound that conflicts with the joint bounds is the only thing
-        # that may give way, and only on steps the planner reports as infeasible
-        assert soft <= n_reported, (i, name, v, n_reported, limits)
-        conflicts += n_reported > 0
-        total_bad += soft
-        assert np.isfinite(r["q"]).all() and np.isfinite(r["position"]).all()
-        assert np.isfinite(r["velocity"]).all() and np.isfinite(r["angular_velocity"]).all()
-        ep, eo = fk_mismatch(r, robot)
-        assert ep <= FK_TOL and eo <= FK_TOL
+        yield i, model, robot, limits, U, {"time_scale": kappa}
+
+
+def check_trial(model, robot, limits, U, **planner_kw):
+    """Run one trial: ``(violations per bound, reported steps, finite, FK mismatch (m, rad), the run)``."""
+    r = run(model, robot, limits, U, dt=TRIAL_DT, **planner_kw)
+    v = violations(r, robot, limits, TRIAL_DT)
+    finite = all(np.isfinite(r[k]).all() for k in ("q", "position", "velocity", "angular_velocity"))
+    return v, int(np.count_nonzero(~r["feasible"])), finite, fk_mismatch(r, robot), r
+
+
+@pytest.fixture(scope="module")
+def models(robots):
+    return trial_models(robots)
+
+
+def test_seeded_trials_moving_goals_never_violate(robots, models):
+    """Item 3: 100 seeded trials on both arms: goal offsets, moving and turning goals, random
+    Cartesian, joint velocity and joint acceleration limits: 0 samples over any bound (joint and
+    Cartesian, speeds and accelerations), no step reported infeasible, finite outputs, the
+    reference FK(q)."""
+    active = 0
+    for i, model, robot, limits, U, kw in seeded_trials(robots, models, TRIALS):
+        v, n_reported, finite, (ep, eo), r = check_trial(model, robot, limits, U, **kw)
+        assert sum(v.values()) == 0 and n_reported == 0, (i, robot.name, v, n_reported, limits)
+        assert finite, i
+        assert ep <= FK_TOL and eo <= FK_TOL, (i, ep, eo)
         active += r["planner"].joint_stage.n_active > 0
-    assert conflicts <= MAX_CONFLICT_TRIALS, (conflicts, total_bad)
     assert active >= TRIALS // 4, active        # the joint stage did bind in many trials
 
 
