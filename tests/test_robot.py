@@ -136,6 +136,28 @@ def test_jacobian_is_world_twist_at_frame_origin(name):
 
 
 @pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_column_bounds_hold_at_every_configuration_and_set_the_braking_rates(name):
+    """``column_bounds`` bounds every Jacobian column's linear and angular norm (1000 seeded
+    configurations), and the braking rates keep each joint's own Cartesian effect within the
+    Cartesian acceleration bounds."""
+    from cdmp.online.robot_functions import braking_rates
+    r = Robot.load(name)
+    lin, ang = r.column_bounds()
+    rng = np.random.default_rng(7)
+    peak = np.zeros((2, r.n))
+    for _ in range(1000):
+        J = r.jacobian(random_q(r, rng))
+        peak = np.maximum(peak, [np.linalg.norm(J[:3], axis=0), np.linalg.norm(J[3:], axis=0)])
+    assert (peak[0] <= lin * (1 + 1e-12)).all() and (peak[1] <= ang * (1 + 1e-12)).all(), (peak, lin, ang)
+    lim = cdmp.Limits(linear_velocity=0.25, linear_acceleration=1.5, angular_acceleration=4.0, joint_acceleration=20.0)
+    b = braking_rates(r, lim)
+    assert (b > 0).all() and (b <= 20.0).all()
+    assert (b * lin <= 1.5 * (1 + 1e-12)).all() and (b * ang <= 4.0 * (1 + 1e-12)).all()
+    assert np.isclose(b, np.minimum.reduce([np.full(r.n, 20.0), 1.5 / lin, 4.0 / ang])).all()
+    assert braking_rates(r, cdmp.Limits(linear_velocity=0.25)) is None
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
 def test_ik_round_trip(name):
     r = Robot.load(name)
     rng = np.random.default_rng(3)

@@ -199,6 +199,32 @@ def test_joint_position_limit_is_not_crossed(name, robots, free_runs):
     assert reached or r["blocked"][-1]
 
 
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_joint_position_limits_keep_the_cartesian_acceleration_bounds(name, robots, free_runs):
+    """Item 2 with the Cartesian acceleration bounds (1 m/s², 4 rad/s²) and no joint acceleration
+    bound: for every joint that the plan moves by > 0.05 rad, a limit halfway along its excursion.
+    The braking bound (a joint decelerates for its limit at a rate whose Cartesian effect is within
+    those bounds) keeps every bound on every sample, no step is reported, the limit is not crossed."""
+    robot = robots[name]
+    model, U, free = free_runs[name]
+    q = free["q"]
+    exc_up, exc_dn = q.max(0) - q[0], q[0] - q.min(0)
+    tested = 0
+    for j in np.nonzero(np.maximum(exc_up, exc_dn) > 0.05)[0]:
+        lo, hi = robot.lower.copy(), robot.upper.copy()
+        if exc_up[j] >= exc_dn[j]:
+            hi[j] = q[0, j] + 0.5 * exc_up[j]
+        else:
+            lo[j] = q[0, j] - 0.5 * exc_dn[j]
+        tight = robot.with_limits(lower=lo, upper=hi)
+        r = run(model, tight, LIMITS, U[:, :8000], q0=q[0])
+        assert_safe(r, tight, LIMITS)
+        assert r["feasible"].all(), (j, np.count_nonzero(~r["feasible"]))
+        assert (r["q"][:, j] <= hi[j]).all() and (r["q"][:, j] >= lo[j]).all()
+        tested += 1
+    assert tested >= 4, tested
+
+
 # --------------------------------------------------------------------------- issue item 3
 TRIALS = 100
 TRIAL_SEED = 2026

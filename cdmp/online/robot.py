@@ -242,6 +242,33 @@ class Robot:
         q = self.check_configuration(q)
         return pin.computeFrameJacobian(self.model, self.data, q, self.frame_id, self._ref).copy()
 
+    def column_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(linear (n,), angular (n,))``: bounds on ``|J_v[:, i]|`` (m/rad, or 1 for a prismatic
+        joint) and ``|J_w[:, i]|`` (1 for a revolute joint, 0 for a prismatic one) that hold at every
+        configuration: a revolute column is ``[z_i x (p - o_i); z_i]``, and ``|p - o_i|`` is at
+        most the sum of the lengths of the joint placements after joint ``i`` on the frame's chain
+        plus the frame's offset (triangle inequality). A joint off the chain has a zero column;
+        one of another type gets ``inf`` (no bound known)."""
+        m = self.model
+        chain, j = [], m.frames[self.frame_id].parentJoint
+        while j > 0:
+            chain.append(j)
+            j = m.parents[j]
+        chain.reverse()
+        norm = lambda t: float(np.sqrt(np.dot(t, t)))  # noqa: E731
+        lin, ang = np.zeros(self.n), np.zeros(self.n)
+        after = norm(m.frames[self.frame_id].placement.translation)
+        for j in reversed(chain):          # after: the reach from joint j's origin to the frame
+            kind, iv = m.joints[j].shortname(), m.joints[j].idx_v
+            if kind.startswith("JointModelR"):
+                lin[iv], ang[iv] = after, 1.0
+            elif kind.startswith("JointModelP"):
+                lin[iv], ang[iv] = 1.0, 0.0
+            else:
+                lin[iv], ang[iv] = np.inf, np.inf
+            after += norm(m.jointPlacements[j].translation)
+        return lin, ang
+
     def kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(p (3,), R (3, 3), J (6, n))`` in one pass (the filter's hot path; no input checks).
 

@@ -4,8 +4,9 @@ Built once per number of joints and compiled to C like the planner's other helpe
 arithmetic in NumPy cost ~70 µs per step, mostly call overhead on 7-vectors):
 
 - :func:`solve_function`: the joint box (velocity, position over the next step, joint
-  acceleration with the braking bound), the QP's Hessian and gradient, its unconstrained
+  acceleration, the braking bound), the QP's Hessian and gradient, its unconstrained
   minimiser, whether that lies in the box, and the joint position after the step;
+- :func:`braking_rates` (NumPy, once per planner): the deceleration of each joint's braking bound;
 - :func:`check_function`: the executed secant of a step from the forward kinematics before and
   after it, its largest relative excess over the Cartesian balls, the orientation after the step
   as a quaternion in the hemisphere of the current one, and the deviation from the DMP's pose.
@@ -16,27 +17,30 @@ from __future__ import annotations
 from functools import lru_cache
 
 import casadi as ca
+import numpy as np
 
 from ..model.layout import Layout
 
-__all__ = ["solve_function", "check_function", "ROBOT_COLUMNS", "SOLVE_CONSTANTS"]
+__all__ = ["solve_function", "check_function", "braking_rates", "ROBOT_COLUMNS", "SOLVE_CONSTANTS"]
 
 #: Columns of the ``rb`` input of :func:`solve_function` (one row per joint).
-ROBOT_COLUMNS = ("home", "qd_max", "lower", "upper", "a_joint")
+ROBOT_COLUMNS = ("home", "qd_max", "lower", "upper", "a_joint", "brake")
 #: ``c`` input of :func:`solve_function`.
 SOLVE_CONSTANTS = Layout([("damping", 1), ("posture_gain", 1), ("orientation_weight", 1), ("dt", 1)])
 
 
 @lru_cache(maxsize=8)
 def solve_function(n: int) -> ca.Function:
-    """``(J (6, n), t (6), r (6), q (n), x_prev (n), rb (n, 5), c) -> (x, lb, ub, in_box, q_next, H, g)``.
+    """``(J (6, n), t (6), r (6), q (n), x_prev (n), rb (n, 6), c) -> (x, lb, ub, in_box, q_next, H, g)``.
 
     ``H = J^T W J + lambda I``, ``g = J^T W (t - r) + lambda k_post (home - q)``, ``x = H^-1 g``;
-    ``a_joint`` 0 means no joint acceleration bound; ``q_next = clip(q + dt x, lower, upper)``.
+    ``a_joint`` 0 means no joint acceleration bound (``|x - x_prev| <= a_joint dt``), ``brake`` 0
+    no braking bound (``dt x + x² / (2 brake) <= upper - q`` and its mirror; ``brake <= a_joint``);
+    ``q_next = clip(q + dt x, lower, upper)``.
     """
     J, t, r = ca.SX.sym("J", 6, n), ca.SX.sym("t", 6), ca.SX.sym("r", 6)
-    q, xp, rb, c = ca.SX.sym("q", n), ca.SX.sym("x_prev", n), ca.SX.sym("rb", n, 5), ca.SX.sym("c", 4)
-    home, qd, lo, hi, a = (rb[:, i] for i in range(5))
+    q, xp, rb, c = ca.SX.sym("q", n), ca.SX.sym("x_prev", n), ca.SX.sym("rb", n, 6), ca.SX.sym("c", 4)
+    home, qd, lo, hi, a, b = (rb[:, i] for i in range(6))
     C = SOLVE_CONSTANTS.split(c)
     lam, kp, wo, dt = C["damping"], C["posture_gain"], C["orientation_weight"], C["dt"]
     w = ca.vertcat(1.0, 1.0, 1.0, wo, wo, wo)
@@ -47,21 +51,42 @@ def solve_function(n: int) -> ca.Function:
     lb = ca.fmax(-qd, (lo - q) / dt)
     ub = ca.fmin(qd, (hi - q) / dt)
     lb0, ub0 = ca.fmin(lb, 0.0), ca.fmax(ub, 0.0)
-    aa = ca.fmax(a, 1e-300)
-    up = a * (ca.sqrt(dt * dt + 2.0 * ca.fmax(hi - q, 0.0) / aa) - dt)
-    dn = a * (ca.sqrt(dt * dt + 2.0 * ca.fmax(q - lo, 0.0) / aa) - dt)
-    lb2 = ca.fmax(ca.fmax(lb, -dn), xp - a * dt)
-    ub2 = ca.fmin(ca.fmin(ub, up), xp + a * dt)
+    bb = ca.fmax(b, 1e-300)
+    up = b * (ca.sqrt(dt * dt + 2.0 * ca.fmax(hi - q, 0.0) / bb) - dt)
+    dn = b * (ca.sqrt(dt * dt + 2.0 * ca.fmax(q - lo, 0.0) / bb) - dt)
+    big = 1e300
+    has_a, has_b = a > 0, b > 0
+    lb2 = ca.fmax(ca.fmax(lb, ca.if_else(has_b, -dn, -big)), ca.if_else(has_a, xp - a * dt, -big))
+    ub2 = ca.fmin(ca.fmin(ub, ca.if_else(has_b, up, big)), ca.if_else(has_a, xp + a * dt, big))
     bad = lb2 > ub2                 # only from a start outside the braking set: position, velocity
-    has = a > 0
-    lbf = ca.if_else(has, ca.if_else(bad, lb0, lb2), lb0)
-    ubf = ca.if_else(has, ca.if_else(bad, ub0, ub2), ub0)
+    lbf = ca.if_else(bad, lb0, lb2)
+    ubf = ca.if_else(bad, ub0, ub2)
     inside = 1
     for i in range(n):
         inside = ca.logic_and(inside, ca.logic_and(x[i] >= lbf[i], x[i] <= ubf[i]))
     qn = ca.fmin(ca.fmax(q + dt * x, lo), hi)
     return ca.Function(f"cdmp_joint_solve_{n}", [J, t, r, q, xp, rb, c], [x, lbf, ubf, inside, qn, H, g],
                        ["J", "t", "r", "q", "x_prev", "rb", "c"], ["x", "lb", "ub", "in_box", "q_next", "H", "g"])
+
+
+def braking_rates(robot, limits) -> np.ndarray | None:
+    """Per joint, the deceleration ``b_i`` (rad/s²) of the braking bound near its position limits:
+    the joint acceleration bound, and with a Cartesian acceleration bound also
+    ``a_lin / l_i`` and ``alpha / w_i`` (``l_i``, ``w_i`` of :meth:`cdmp.Robot.column_bounds`:
+    bounds on the column norms at every configuration), whichever is smallest; None if no bound
+    is set. So a joint that brakes for its position limit at ``b_i`` moves the tool by at most
+    ``a_lin`` / ``alpha`` of Cartesian acceleration on its own, at every configuration."""
+    n = robot.n
+    a = limits.joint_acceleration_array(n)
+    b = np.full(n, np.inf) if a is None else a.astype(float).copy()
+    lin, ang = robot.column_bounds()
+    for bound, col in ((limits.linear_acceleration, lin), (limits.angular_acceleration, ang)):
+        if bound is not None:
+            with np.errstate(divide="ignore"):
+                b = np.minimum(b, np.where(col > 0, bound / np.where(col > 0, col, 1.0), np.inf))
+    if not np.isfinite(b).any():
+        return None
+    return np.where(np.isfinite(b), b, 0.0)      # 0: no braking bound on that joint
 
 
 def _quaternion(R):

@@ -10,10 +10,14 @@ bounds) and returns joint velocities ``q'`` solving
     \\quad\\text{s.t.}\\quad lb \\le q' \\le ub, \\qquad S(q') \\in \\mathcal{C}
 
 - ``lb, ub`` (:meth:`JointStage.bounds`): the joint velocity limits, the joint position limits
-  over the next step (``q + dt q'`` in ``[lo, hi]``) and, with ``Limits(joint_acceleration=a)``,
-  ``|q' - q'_prev| <= a dt`` and the braking bound ``dt q' + q'^2 / (2a) <= hi - q`` (and its
-  mirror), which keeps the box non-empty at every later step (a joint can always brake before its
-  position limit: by induction from rest);
+  over the next step (``q + dt q'`` in ``[lo, hi]``), with ``Limits(joint_acceleration=a)``
+  ``|q' - q'_prev| <= a dt``, and, with a joint or a Cartesian acceleration bound, the braking
+  bound ``dt q' + q'^2 / (2b) <= hi - q`` (and its mirror), ``b`` of :func:`cdmp.online.robot_functions.braking_rates`
+  (``<= a``; its Cartesian effect ``|J_i| b_i`` within the Cartesian acceleration bounds at every
+  configuration). Exact in discrete time: if ``q'_k`` meets the braking bound at ``q_k``, then
+  ``q'_k - b dt`` meets it at ``q_{k+1} = q_k + dt q'_k`` (so the box is never empty, by
+  induction from rest, and a position limit never asks a joint for more than ``b`` of
+  deceleration);
 - ``S(q') = [(p(q + dt q') - p(q)) / dt; log(R(q + dt q') R(q)^T) / dt]`` is the *executed secant*:
   the twist whose integration gives the forward kinematics of the next joint position exactly (the
   executed-reference contract of :class:`cdmp.Planner` with ``FK(q)`` as the pose);
@@ -39,9 +43,10 @@ How it is solved, and why every bound holds *exactly* (to rounding):
    bisection if the check fails): ``status "segment"``.
 
 The joint box is never violated (every candidate is clipped to it). If no anchor meets ``C``
-(the bounds conflict: e.g. a joint limit that forces a faster braking than the Cartesian
-acceleration bound allows, without a joint acceleration bound), the joint bounds win, the
-candidate nearest to ``C`` is used and ``feasible`` is False (``status "infeasible"``).
+(the bounds conflict: e.g. on a non-redundant arm a joint held at its velocity limit while the
+Jacobian turns the twist faster than a low Cartesian acceleration bound allows; a one-step filter
+cannot slow down ahead of that), the joint bounds win, the candidate nearest to ``C`` is used and
+``feasible`` is False (``status "infeasible"``).
 """
 
 from __future__ import annotations
@@ -56,7 +61,7 @@ from ..model.compiled import compile_function
 from ..validate import number
 from .dense_qp import box_qp, sphere_directions
 from .robot import Robot, pinocchio
-from .robot_functions import SOLVE_CONSTANTS, check_function, solve_function
+from .robot_functions import SOLVE_CONSTANTS, braking_rates, check_function, solve_function
 
 __all__ = ["JointStage", "StageInfo", "JOINT_SOLVERS", "CHECK_TOL", "SEGMENT_BISECTIONS"]
 
@@ -133,6 +138,7 @@ class JointStage:
         self.lo, self.hi = robot.lower.copy(), robot.upper.copy()
         self.home = robot.home.copy()
         self.a_joint = limits.joint_acceleration_array(n)
+        self.brake = braking_rates(robot, limits)
         L, big = limits, _BIG
         self.radii = np.array([b if b is not None else big for b in (
             L.linear_velocity, None if L.linear_acceleration is None else L.linear_acceleration * dt,
@@ -152,9 +158,10 @@ class JointStage:
         n, z = self.n, np.zeros
         F = lambda *s: np.zeros(s, order="F")  # noqa: E731
         self._J, self._t, self._r, self._q, self._xp = F(6, n), z(6), z(6), z(n), z(n)
-        self._rb = F(n, 5)
+        self._rb = F(n, 6)
         for i, col in enumerate((self.home, self.qd_max, self.lo, self.hi,
-                                 np.zeros(n) if self.a_joint is None else self.a_joint)):
+                                 np.zeros(n) if self.a_joint is None else self.a_joint,
+                                 np.zeros(n) if self.brake is None else self.brake)):
             self._rb[:, i] = col
         self._c = SOLVE_CONSTANTS.pack(damping=self.damping, posture_gain=self.k_post,
                                        orientation_weight=self.w[3], dt=self.dt)
