@@ -132,6 +132,33 @@ def test_goal_inputs_are_the_models_goal_sequence(lstsq):
         np.testing.assert_array_equal(goal_inputs(lstsq, t, g, qg, gd, T, 0.01), ref)
 
 
+def test_prefix_rolls_give_the_models_rollouts_with_fewer_steps(lstsq):
+    """Rollouts continued from an earlier one with the same beginning (tasks that differ only in
+    when the goal stops) are the model's rollouts bit for bit, dense and on the grid, and take
+    fewer steps; a task with another beginning takes none from it."""
+    from cdmp.fitting.constrained.rollout import PrefixRolls, dense_rollout, grid_peaks
+    from cdmp.model.primitive import CHUNK
+    g = lstsq.goal_position + [0.01, -0.02, 0.0]
+    base = {"start_position": lstsq.start_position, "goal_position": g, "time_scale": 0.5,
+            "goal_velocity": np.array([0.02, 0.0, -0.03]), "name": "t"}
+    scens = [{**base, "goal_motion_duration": T} for T in (7.5, 2.56, 5.12, 7.5)]
+    scens.append({**base, "goal_velocity": np.array([0.0, 0.03, 0.0]), "goal_motion_duration": 5.12})
+    dense, coarse = PrefixRolls(4), PrefixRolls(4)
+    names = ["linear_velocity", "angular_velocity"]
+    for sc in scens:
+        ref = lstsq.rollout(duration=9.0, dt=1e-3, **C.rollout_kwargs(lstsq, sc))
+        tr = dense_rollout(lstsq, sc, 9.0, 1e-3, dense)
+        for k in ("position", "velocity", "acceleration", "orientation", "angular_velocity", "tau"):
+            np.testing.assert_array_equal(getattr(tr, k), getattr(ref, k), err_msg=k)
+        assert grid_peaks(lstsq, sc, 0.01, 1.5, names, cache=coarse) == grid_peaks(lstsq, sc, 0.01, 1.5, names)
+    # dense: the second and third continue the first for 2.56 s and 5.12 s (whole chunks of
+    # identical inputs: up to one chunk less each), the fourth is the first again; the fifth
+    # (another goal velocity) continues none
+    n = round(9.0 / 1e-3) + 1
+    assert dense.steps == 5 * n
+    assert 2560 + 5120 + n - 2 * CHUNK <= dense.reused <= 2560 + 5120 + n
+    assert 0 < coarse.reused < coarse.steps
+
 def test_grid_bound_covers_what_happens_between_samples(lstsq):
     """|v(t)| <= max_k |v_k| + h²/8 max|v''| + eps_rk4 (the margin without its safety factor 2)."""
     h, factor = 0.04, 40

@@ -204,8 +204,8 @@ def _solve_verified(prob: Problem, w_start: tuple | None = None, solved: tuple |
         t_solve += ts
         w = (new.weights_position.ravel().copy(),
              new.weights_orientation.ravel().copy() if new.has_orientation else None)
-        peaks = [dense_peaks(new, ar.scenario, ar.t[-1], opts.verify_dt, names, opts.norm, bounded=True)[0]
-                 for ar in prob.ars]
+        peaks = [dense_peaks(new, ar.scenario, ar.t[-1], opts.verify_dt, names, opts.norm, bounded=True,
+                             cache=prob.dense)[0] for ar in prob.ars]
         worst = {k: max(p[k] for p in peaks) for k in names}
         bad = {k: v for k, v in worst.items() if v > lim[k] * (1 + VERIFY_RTOL)}
         if not bad:

@@ -35,7 +35,7 @@ import numpy as np
 
 from ... import quaternion as Q
 from ...model.primitive import CompositeDMP
-from .rollout import grid_peaks, task_duration
+from .rollout import PrefixRolls, grid_peaks, task_duration
 from .scenarios import EnvelopeCube, on_grid, rollout_kwargs
 from .verify import dense_peaks
 
@@ -151,6 +151,10 @@ class _Record:
     n_random: int = 0                            # seeded points so far
     dense: dict = field(default_factory=dict)    # rollout index -> (ratio, scenario, peaks) at dense dt
     starts: dict = field(default_factory=dict)   # limit column -> compass starts [x, f, h]
+    # rollouts continued from an earlier one of the same beginning (points that differ only in
+    # the goal's motion time): coarse peaks and dense rollouts
+    coarse: PrefixRolls = field(default_factory=lambda: PrefixRolls(64))
+    fine: PrefixRolls = field(default_factory=lambda: PrefixRolls(8))
 
     def column(self, j: int) -> np.ndarray:
         return np.array([r[j] for r in self.R])
@@ -223,7 +227,7 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
         key = tuple(np.round(u, 12))
         if key in rec.index:
             return rec.index[key], False
-        pk = grid_peaks(model, scen(u), coarse_dt, horizon, names, norm)
+        pk = grid_peaks(model, scen(u), coarse_dt, horizon, names, norm, rec.coarse)
         rec.index[key] = len(rec.U)
         rec.U.append(u)
         rec.tags.append(tag)
@@ -281,7 +285,8 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
     for q in chosen:
         if q not in rec.dense:        # (a continued check: the same weights, the same rollout)
             sc = scen(rec.U[q])
-            pk, _ = dense_peaks(model, sc, task_duration(model, sc, horizon), dense_dt, names, norm, bounded=True)
+            pk, _ = dense_peaks(model, sc, task_duration(model, sc, horizon), dense_dt, names, norm, bounded=True,
+                                cache=rec.fine)
             rec.dense[q] = (max(pk[k] / lim[k] for k in names), sc, pk)
             n_dense += 1
         r, sc, pk = rec.dense[q]

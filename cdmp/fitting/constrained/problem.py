@@ -8,7 +8,7 @@ assembles what the solvers need (:class:`Problem`).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 
@@ -29,7 +29,7 @@ from .objective import (
 )
 from .orientation import OrientationNLP
 from .qp import PositionQP, position_blocks
-from .rollout import AffineRollout, affine_rollouts
+from .rollout import AffineRollout, PrefixRolls, affine_rollouts
 from .scenarios import NORMS, ORIENTATION_LIMITS, POSITION_LIMITS, scenarios
 from .structure import affine_structure
 from .verify import dense_peaks, grid_margins
@@ -93,6 +93,9 @@ class Problem:
     position: PositionQP
     orientation: OrientationNLP | None
     n_initial: int = 0
+    #: dense rollouts continued from an earlier one of the same beginning (scenarios that
+    #: differ only in when the goal stops)
+    dense: PrefixRolls = field(default_factory=lambda: PrefixRolls(8))
 
     def add_scenarios(self, new: list[dict]) -> None:
         """Constrain the scenarios ``new`` too (found violated by the envelope probe): their
@@ -100,7 +103,7 @@ class Problem:
         tightens the imposed bound by the difference."""
         opts = self.opts
         ars = affine_rollouts(self.model, new, opts.dt, opts.horizon)
-        peaks_ls, margins = _warm_start_peaks(self.model, ars, self.names, opts)
+        peaks_ls, margins = _warm_start_peaks(self.model, ars, self.names, opts, self.dense)
         for k, m in margins.items():
             if m > self.margins[k]:
                 self.bounds[k] -= m - self.margins[k]
@@ -227,7 +230,8 @@ def build_problem(model: CompositeDMP, demo: Demonstration, lim: dict, time_scal
     ars = affine_rollouts(model, scen, opts.dt, opts.horizon)
     t_build = time.perf_counter() - t0
     names = list(lim)
-    peaks_ls, margins = _warm_start_peaks(model, ars, names, opts)
+    dense = PrefixRolls(8)
+    peaks_ls, margins = _warm_start_peaks(model, ars, names, opts, dense)
     bounds = {k: lim[k] - margins[k] for k in names}
     for k in names:
         if bounds[k] <= 0:
@@ -245,15 +249,15 @@ def build_problem(model: CompositeDMP, demo: Demonstration, lim: dict, time_scal
                                                                               opts.mu), opts.norm)
         onlp.quad = orientation_quadratic(objs["orientation"], ars[0], eod, opts.mu)
     return Problem(model, demo, lim, time_scale, envelope, opts, dict(aff), scen, ars, t_build, names, margins,
-                   bounds, peaks_ls, targets, position, onlp, len(scen))
+                   bounds, peaks_ls, targets, position, onlp, len(scen), dense)
 
 
-def _warm_start_peaks(model, ars, names, opts):
+def _warm_start_peaks(model, ars, names, opts, cache=None):
     """Dense peaks of the warm start per scenario, and the grid margin per limit (the largest
     over the scenarios; ``opts.margins`` replaces the estimate of the limits it names)."""
     peaks_ls, margins = [], {k: 0.0 for k in names}
     for ar in ars:
-        pk, tr = dense_peaks(model, ar.scenario, ar.t[-1], opts.verify_dt, names, opts.norm)
+        pk, tr = dense_peaks(model, ar.scenario, ar.t[-1], opts.verify_dt, names, opts.norm, cache=cache)
         peaks_ls.append(pk)
         for k, m in grid_margins(ar, tr, names, opts.factor).items():
             margins[k] = max(margins[k], m)

@@ -10,14 +10,18 @@ recursion.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ...errors import InvalidInputError
 from ...model.layout import Layout, Structure
 from ...model.primitive import CHUNK, CompositeDMP
-from .scenarios import LIMIT_OUTPUTS, goal_motion, on_grid, rollout_duration, scenario_inputs
+from ...model.trajectory import Trajectory
+from ...validate import unit_quaternion
+from .scenarios import LIMIT_OUTPUTS, goal_motion, on_grid, rollout_duration, rollout_kwargs, scenario_inputs
 from .structure import (
     ORIENTATION_STATE,
     POSITION_OUTPUTS,
@@ -28,7 +32,8 @@ from .structure import (
     weight_layout,
 )
 
-__all__ = ["AffineRollout", "affine_rollout", "affine_rollouts", "grid_peaks", "goal_inputs", "task_duration"]
+__all__ = ["AffineRollout", "affine_rollout", "affine_rollouts", "grid_peaks", "goal_inputs", "task_duration",
+           "PrefixRolls", "dense_rollout"]
 
 
 @dataclass
@@ -114,23 +119,126 @@ def affine_rollouts(model: CompositeDMP, scens: list[dict], dt: float, horizon: 
 
 
 def grid_peaks(model: CompositeDMP, scen: dict, dt: float, horizon: float, names: list[str],
-               norm: str = "euclidean") -> dict:
+               norm: str = "euclidean", cache: PrefixRolls | None = None) -> dict:
     """Sampled peaks of the limits ``names`` on the rollout of ``scen`` at spacing ``dt`` over
     :func:`task_duration` (the grid task of :func:`affine_rollout`, from the compiled rollout
     without building a trajectory): ``{limit name: peak}`` of ``|y|`` (``"box"``: of ``max_i |y_i|``;
-    ``inf`` for a rollout that diverged)."""
+    ``inf`` for a rollout that diverged). ``cache``: continue an earlier rollout of the same
+    task's identical beginning (:class:`PrefixRolls`; the same numbers, fewer steps)."""
     P, s0, _, U = _grid_task(model, scen, dt, horizon)
-    Y, _ = model.roll(s0, U, dt, P)
     O = model.structure.output
-    out = {}
-    for name in names:
-        key = LIMIT_OUTPUTS[name]
-        if key not in O:
-            continue
-        y = Y[O[key]]
-        pk = float(np.abs(y).max() if norm != "euclidean" else np.sqrt((y * y).sum(axis=0)).max())
-        out[name] = pk if np.isfinite(pk) else np.inf       # (diverged: the worst, for the dense look)
-    return out
+    rows = {name: O[LIMIT_OUTPUTS[name]] for name in names if LIMIT_OUTPUTS[name] in O}
+
+    def peaks(Y):                                        # (per chunk with a cache)
+        y2 = {name: Y[r] for name, r in rows.items()}
+        return np.array([np.abs(y).max() if norm != "euclidean" else np.sqrt((y * y).sum(axis=0)).max()
+                         for y in y2.values()])
+    pk = peaks(model.roll(s0, U, dt, P)[0]) if cache is None else cache.summary(model, s0, U, dt, P, peaks)
+    return {name: float(v) if np.isfinite(v) else np.inf    # (diverged: the worst, for the dense look)
+            for name, v in zip(rows, pk)}
+
+
+class PrefixRolls:
+    """Compiled rollouts that continue an earlier rollout with the same beginning.
+
+    Two tasks that differ only in when the goal stops (the goal-motion coordinate of the
+    envelope check, the derived scenarios moving for ``kappa tau_d`` and for ``horizon kappa
+    tau_d``) have the same parameters, initial state and goal inputs up to the earlier stop,
+    hence the same compiled chunks (:data:`~cdmp.model.primitive.CHUNK` steps each, the same
+    calls on the same inputs as :meth:`CompositeDMP.roll`: bit for bit the same numbers). A new
+    rollout starts at the first chunk whose inputs differ from those of the most similar of the
+    last ``size`` rollouts kept. :meth:`summary` keeps a per-chunk summary (peaks), :meth:`roll`
+    the outputs. ``steps`` / ``reused``: steps asked for and steps taken from earlier rollouts.
+    """
+
+    def __init__(self, size: int = 64) -> None:
+        self.size = int(size)
+        self._kept: OrderedDict = OrderedDict()         # key -> list of [U, chunk start states, parts]
+        self.steps = self.reused = 0
+
+    def _run(self, model: CompositeDMP, s0, U: np.ndarray, dt: float, P, part):
+        n = U.shape[1]
+        n_chunks = -(-n // CHUNK)
+        P = np.ascontiguousarray(P, dtype=float)
+        s0 = np.array(s0, dtype=float).ravel()
+        key = (P.tobytes(), s0.tobytes(), float(dt), U[:, 0].tobytes())
+        entries = self._kept.get(key, [])
+        start, base = 0, None
+        for e in entries:
+            m = min(n, e[0].shape[1])
+            d = np.flatnonzero((U[:, :m] != e[0][:, :m]).any(axis=0))
+            c = n_chunks if (d.size == 0 and n == e[0].shape[1]) else (m if d.size == 0 else int(d[0])) // CHUNK
+            if c > start:
+                start, base = c, e
+        st = model.structure
+        X = np.empty((n_chunks + 1, st.n_state))
+        parts = [None] * n_chunks
+        if base is not None:
+            X[:start + 1] = base[1][:start + 1]
+            parts[:start] = base[2][:start]
+        else:
+            X[0] = s0
+        roll = model.compiled("roll")
+        dtv = np.array([float(dt)])
+        Ub = np.empty((st.n_goal, CHUNK), order="F")
+        Sn = np.empty((st.n_state, CHUNK), order="F")
+        for c in range(start, n_chunks):
+            a, b = c * CHUNK, min(n, (c + 1) * CHUNK)
+            Ub[:, :b - a] = U[:, a:b]
+            Ub[:, b - a:] = U[:, -1:]
+            Y = np.empty((st.n_out, CHUNK), order="F")
+            roll.call_into((X[c], Ub, dtv, P), (Sn, Y))
+            X[c + 1] = Sn[:, CHUNK - 1]
+            parts[c] = part(Y[:, :b - a])
+        self.steps += n
+        self.reused += min(n, start * CHUNK)
+        if base is None or start < n_chunks:
+            entries = self._kept.pop(key, entries)
+            entries.append([U, X, parts])
+            self._kept[key] = entries
+            while sum(len(v) for v in self._kept.values()) > self.size:
+                k0 = next(iter(self._kept))
+                self._kept[k0].pop(0)
+                if not self._kept[k0]:
+                    del self._kept[k0]
+        return parts
+
+    def summary(self, model: CompositeDMP, s0, U: np.ndarray, dt: float, P, peaks) -> np.ndarray:
+        """Elementwise maximum over the chunks of ``peaks(Y_chunk)`` (a vector per chunk, the same
+        function for every call of this cache) for the rollout of :meth:`CompositeDMP.roll`."""
+        return np.max(self._run(model, s0, U, dt, P, peaks), axis=0)
+
+    def roll(self, model: CompositeDMP, s0, U: np.ndarray, dt: float, P) -> np.ndarray:
+        """The outputs ``Y`` (n_out, T) of :meth:`CompositeDMP.roll` (the same numbers)."""
+        return np.concatenate(self._run(model, s0, U, dt, P, lambda y: y), axis=1)
+
+
+def dense_rollout(model: CompositeDMP, scen: dict, duration: float, dt: float,
+                  cache: PrefixRolls | None = None) -> Trajectory:
+    """``model.rollout(duration=duration, dt=dt, **rollout_kwargs(model, scen))``, the same
+    numbers; with ``cache`` (:meth:`PrefixRolls.roll`) continuing an earlier rollout of the
+    same beginning."""
+    kw = rollout_kwargs(model, scen)
+    if cache is None:
+        return model.rollout(duration=duration, dt=dt, **kw)
+    ori = model.has_orientation
+    # the inputs exactly as CompositeDMP.rollout prepares them (the same validators)
+    q0 = unit_quaternion(kw["start_orientation"]) if ori else None
+    qg = unit_quaternion(kw["goal_orientation"]) if ori else None
+    gd = np.array(kw.get("goal_velocity", np.zeros(3)), dtype=float)
+    T = kw.get("goal_motion_duration")
+    T = None if T is None else float(T)
+    n = int(round(duration / dt)) + 1
+    t = np.arange(n) * dt
+    P = model.param_vector(kw["start_position"], q0, kw["time_scale"])
+    U = model.goal_sequence(t, kw["goal_position"], qg, gd, np.zeros(3) if ori else None, T, dt)
+    st = model.structure
+    pose0 = kw["start_position"] if not ori else np.concatenate([kw["start_position"], q0])
+    (s0,) = model.compiled("init_state")(pose0, np.zeros(st.twist.size), U[:, 0], P)
+    Y = cache.roll(model, s0, U, dt, P)
+    if not np.isfinite(Y).all():
+        raise InvalidInputError("the rollout diverged (non-finite values); check dt and the gains")
+    return model._trajectory(t, Y, U)
 
 
 def task_duration(model: CompositeDMP, scen: dict, horizon: float) -> float:

@@ -18,8 +18,8 @@ from ...errors import InvalidParameterError
 from ...model.primitive import CompositeDMP
 from ...model.trajectory import Trajectory
 from ...validate import choice, vector
-from .rollout import AffineRollout
-from .scenarios import LIMIT_OUTPUTS, NORMS, goal_motion, rollout_kwargs
+from .rollout import AffineRollout, PrefixRolls, dense_rollout
+from .scenarios import LIMIT_OUTPUTS, NORMS, goal_motion
 
 __all__ = ["VERIFY_RTOL", "with_weights", "dense_peaks", "grid_margins"]
 
@@ -49,7 +49,8 @@ DERIVATIVE = {"linear_velocity": "acceleration", "angular_velocity": "angular_ac
 
 
 def dense_peaks(model: CompositeDMP, scen: dict, duration: float, dt: float, names: Sequence[str] | None = None,
-                norm: str = "euclidean", bounded: bool = False) -> tuple[dict, Trajectory]:
+                norm: str = "euclidean", bounded: bool = False, cache: PrefixRolls | None = None
+                ) -> tuple[dict, Trajectory]:
     """Peaks of the bounded quantities on a rollout of ``scen`` at spacing ``dt``.
 
     Parameters
@@ -63,6 +64,8 @@ def dense_peaks(model: CompositeDMP, scen: dict, duration: float, dt: float, nam
         dt²/8 J)`` with ``A``, ``J`` the larger of ``|a|`` and ``|a'|`` at the two ends,
         accelerations ``max(|a_k|, |a_k+1|) + dt/2 J``; ``a'`` by finite differences (the
         larger of the two adjacent ones)
+    cache : :class:`~cdmp.fitting.constrained.rollout.PrefixRolls` continuing an earlier
+        rollout of the same beginning (the same numbers, fewer steps)
 
     Returns
     -------
@@ -70,7 +73,7 @@ def dense_peaks(model: CompositeDMP, scen: dict, duration: float, dt: float, nam
     """
     choice(norm, NORMS, "norm")
     names = [choice(k, tuple(LIMIT_OUTPUTS), "limit name") for k in (names or LIMIT_OUTPUTS)]
-    tr = model.rollout(duration=duration, dt=dt, **rollout_kwargs(model, scen))
+    tr = dense_rollout(model, scen, duration, dt, cache)
     _, T = goal_motion(model, scen)
     out = {}
     for name in names:
