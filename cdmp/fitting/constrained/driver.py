@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import casadi as ca
+import numpy as np
 
 from ...demonstration import Demonstration
 from ...errors import SolverError
@@ -123,7 +124,8 @@ def _solve_exchanged(prob: Problem):
         effort = 3 if final else 1
         say(f"nlp fit: solved in {ts:.2f} s; checking the envelope ({effort * opts.verify_samples} samples)")
         pr = probe_envelope(new, prob.envelope, lim, opts.norm, opts.horizon, opts.dt, opts.verify_dt,
-                            effort * opts.verify_samples, effort * opts.verify_evals, opts.seed + rnd, record)
+                            effort * opts.verify_samples, effort * opts.verify_evals, opts.seed + rnd, record,
+                            early=not final)
         bad = [(r, sc) for r, sc in zip(pr.ratios, pr.scenarios) if r > 1 + VERIFY_RTOL]
         rounds.append({"worst_ratio": pr.worst, "violating": len(bad), "sampled": pr.n_sampled,
                        "searched": pr.n_searched, "rechecked": pr.n_dense, "final": final,
@@ -145,12 +147,34 @@ def _solve_exchanged(prob: Problem):
                 f"the constrained weights exceed a limit by {100 * (r - 1):.3g} % on a task inside the envelope "
                 f"after {opts.exchange_rounds} rounds of adding such tasks to the constraints ({describe(sc)}); "
                 "raise exchange_rounds, use a finer dt, or narrow the envelope", status="envelope_check_failed")
-        for i, (_, sc) in enumerate(bad[:6]):
+        add = _distinct(bad, pr)
+        for i, sc in enumerate(add[:6]):
             sc["name"] = f"probe{rnd}.{i}"
-        prob.add_scenarios([sc for _, sc in bad[:6]])
+        prob.add_scenarios(add[:6])
         _tighten(prob, pr)
         final = False
     raise AssertionError("unreachable")
+
+
+def _same_but_stop(a: dict, b: dict) -> bool:
+    """The scenarios ``a`` and ``b`` are the same task but for when the goal stops."""
+    keys = (set(a) | set(b)) - {"name", "goal_motion_duration"}
+    return all(k in a and k in b and np.array_equal(np.asarray(a[k]), np.asarray(b[k])) for k in keys)
+
+
+def _distinct(bad: list, pr) -> list[dict]:
+    """The violating scenarios of the check ``pr`` without the repeats: a task that differs from
+    one already taken only in when the goal stops, with the same dense peaks (to 1e-12 relative:
+    the peak comes before either stop, where the two rollouts are the same), is the same
+    constraint where it binds."""
+    peaks = {id(sc): pk for sc, pk in zip(pr.scenarios, pr.peaks)}
+    kept: list[dict] = []
+    for _, sc in bad:
+        pk = peaks[id(sc)]
+        if not any(_same_but_stop(sc, k) and all(abs(pk[n] - peaks[id(k)][n]) <= 1e-12 * abs(pk[n]) for n in pk)
+                   for k in kept):
+            kept.append(sc)
+    return kept
 
 
 #: An envelope check that finds a limit exceeded by less than this (relative) also tightens

@@ -91,6 +91,7 @@ class OrientationNLP:
                           [yo, ca.densify(ca.jacobian(yo, yo_s)), ca.densify(ca.jacobian(yo, wv))])
         #: the bounded outputs and their Jacobians at :data:`CHUNK` samples per call, compiled
         self.fo_jac = compile_function(jac.map("cdmp_ori_out_jac_map", "serial", CHUNK, [3, 4], []))
+        self._memo: dict = {}
 
     def _P(self, ar: AffineRollout, w) -> np.ndarray:
         P = ar.P.copy()
@@ -105,7 +106,21 @@ class OrientationNLP:
 
     def _outputs(self, ar: AffineRollout, w: np.ndarray, jac: bool):
         """The bounded outputs (K, nb) at the grid samples of ``ar`` at ``w``, and (``jac``)
-        their Jacobians (K, nb, 6) and (K, nb, 3N) in the lifted states and ``w``."""
+        their Jacobians (K, nb, 6) and (K, nb, 3N) in the lifted states and ``w``.
+
+        The compiled function returns the Jacobians with the outputs, so both are kept for the
+        last ``w`` of each scenario (sequential convex programming asks for the values at a new
+        ``w``, then linearises at it)."""
+        w = np.asarray(w, float)
+        key = w.tobytes()
+        memo = self._memo.get(id(ar))
+        if memo is not None and memo[0] == key and memo[1] is ar:
+            return memo[2]
+        out = self._evaluate(ar, w)
+        self._memo[id(ar)] = (key, ar, out)
+        return out
+
+    def _evaluate(self, ar: AffineRollout, w: np.ndarray):
         S = self._states(ar, w)
         K, nb, n, CH = ar.K, self.bounded.size, self.n, CHUNK
         y, Jy, Jw = np.empty((K, nb)), np.empty((K, nb, self.n_o)), np.empty((K, nb, n))
@@ -116,9 +131,8 @@ class OrientationNLP:
             yo, jy, jw = self.fo_jac(*(np.asfortranarray(A[:, cols]) for A in (S[self.s_o], S[self.s_rest], ar.U)),
                                      w, Pr)
             y[a:a + m] = np.asarray(yo).T[:m]
-            if jac:
-                Jy[a:a + m] = np.asarray(jy).reshape(nb, CH, self.n_o).transpose(1, 0, 2)[:m]
-                Jw[a:a + m] = np.asarray(jw).reshape(nb, CH, n).transpose(1, 0, 2)[:m]
+            Jy[a:a + m] = np.asarray(jy).reshape(nb, CH, self.n_o).transpose(1, 0, 2)[:m]
+            Jw[a:a + m] = np.asarray(jw).reshape(nb, CH, n).transpose(1, 0, 2)[:m]
         return y, Jy, Jw
 
     def values(self, w: np.ndarray) -> list[dict]:

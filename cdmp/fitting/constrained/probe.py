@@ -75,7 +75,15 @@ class Probe:
 
 
 def _dims(cube: EnvelopeCube, kinds: str) -> list[int]:
-    return [j for j, (kd, _) in enumerate(cube.dims) if kd in kinds]
+    memo = cube.__dict__.setdefault("_dims_of", {})      # (asked for every rollout of the search)
+    if kinds not in memo:
+        memo[kinds] = [j for j, (kd, _) in enumerate(cube.dims) if kd in kinds]
+    return memo[kinds]
+
+
+def _close(a: np.ndarray, b: np.ndarray) -> bool:
+    """``np.allclose(a, b)`` (default tolerances) of finite vectors, without its overhead."""
+    return bool((np.abs(a - b) <= 1e-8 + 1e-5 * np.abs(b)).all())
 
 
 def canonical(cube: EnvelopeCube, u: np.ndarray) -> np.ndarray:
@@ -184,7 +192,7 @@ def _combinations(cube: EnvelopeCube, rec: _Record, j: int, top: int = 2) -> lis
         vals: list[np.ndarray] = []
         for i in sorted((i for i, t in enumerate(rec.tags) if t == tag), key=lambda i: -col[i]):
             v = rec.U[i][dims]
-            if not any(np.allclose(v, w) for w in vals):
+            if not any(_close(v, w) for w in vals):
                 vals.append(v)
             if len(vals) >= top:
                 break
@@ -202,7 +210,8 @@ def _combinations(cube: EnvelopeCube, rec: _Record, j: int, top: int = 2) -> lis
 
 
 def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: float, coarse_dt: float,
-                   dense_dt: float, samples: int, evals: int, seed: int = 0, record: _Record | None = None) -> Probe:
+                   dense_dt: float, samples: int, evals: int, seed: int = 0, record: _Record | None = None,
+                   early: bool = False) -> Probe:
     """Look for the worst task of the whole envelope for the weights of ``model`` (see the
     module docstring): ``samples`` seeded points, ``evals`` compass rollouts per limit at
     ``coarse_dt``; the decision from rollouts at ``dense_dt``.
@@ -210,6 +219,9 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
     ``record``: the :attr:`Probe.record` of an earlier check *of the same weights, envelope and
     limits*; this check continues it (its rollouts are not repeated and count toward ``samples``
     and ``evals``, the new seeded points come from ``seed``).
+
+    ``early``: a check that looks for tasks to constrain (not the one that decides) ends a
+    limit's compass search once one of its starts has converged at a point over that limit.
     """
     cube = EnvelopeCube(model, env, horizon)
     if cube.k == 0 or samples <= 0:
@@ -250,6 +262,8 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
         max_starts = PROBE_STARTS + evals // max(1, 2 * cube.k)
         while spent < evals:
             active = [st_ for st_ in starts if st_[2] >= PROBE_STEP_MIN]
+            if early and any(st_[2] < PROBE_STEP_MIN and st_[1] > 1.0 for st_ in starts):
+                break
             if not active:
                 nxt = _distinct_top(rec, rec.column(j), 1, [st_[0] for st_ in starts], PROBE_STEP)
                 if len(starts) >= max(PROBE_STARTS, max_starts) or not nxt:
@@ -264,7 +278,7 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
                     c = x.copy()
                     c[d] += sgn * h
                     c = canonical(cube, c)
-                    if np.allclose(c, x) or spent >= evals:
+                    if _close(c, x) or spent >= evals:
                         continue
                     q, new = run(c)
                     spent += new

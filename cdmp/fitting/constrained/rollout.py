@@ -270,8 +270,10 @@ def _initial(model, scen, dt, inputs=None):
     P = model.param_vector(p0, q0, k)
     pose0 = st.pose.pack(position=p0, orientation=q0) if st.orientation else st.pose.pack(position=p0)
     U1 = goal_inputs(model, np.zeros(1), g, qg, gd, T, dt)
-    (s0,) = model.compiled("init_state")(pose0, np.zeros(st.twist.size), U1[:, 0], P)
-    return P, s0, float(np.ravel(s0)[st.state.index("tau")])
+    s0 = np.empty(st.n_state)
+    model.compiled("init_state").call_into((np.ascontiguousarray(pose0, dtype=float), np.zeros(st.twist.size),
+                                            np.ascontiguousarray(U1[:, 0]), P), (s0,))
+    return P, s0, float(s0[st.state.index("tau")])
 
 
 def _grid_task(model, scen, dt, horizon):
