@@ -167,3 +167,34 @@ def test_weights_that_fail_the_envelope_check_are_refused(demo, peaks):
         cdmp.fit(demo, n_basis=N, method="nlp", time_scale=KAPPA, limits=lim, envelope=env,
                  nlp_options={"exchange_rounds": 0}, spatial_scaling="diagonal")
     assert ei.value.status == "envelope_check_failed"
+
+
+def test_a_check_that_looks_for_tasks_stops_early_and_still_finds_them(lstsq, peaks):
+    """``early`` (the exchange rounds before the deciding check) ends a limit's search once a start
+    converged over the limit: fewer rollouts, the same verdict, a violating task to add."""
+    from cdmp.fitting.constrained.probe import probe_envelope
+    env = cdmp.Envelope(goal_speed=SPEED, time_scale=KAPPA)
+    lim = {"linear_velocity": 0.93 * peaks["v"]}
+    # (a budget in which the first start converges: 120 rollouts are not enough this far over)
+    full = probe_envelope(lstsq, env, lim, "euclidean", 1.5, 0.01, DENSE_DT, 32, 400)
+    early = probe_envelope(lstsq, env, lim, "euclidean", 1.5, 0.01, DENSE_DT, 32, 400, early=True)
+    assert full.worst > 1 + 1e-6 and early.worst > 1 + 1e-6
+    assert early.n_searched < full.n_searched / 2
+    assert early.n_sampled == full.n_sampled
+
+
+def test_violating_tasks_that_differ_only_in_when_the_goal_stops_are_added_once():
+    """The same task up to its peak (the same dense peaks, only the goal's stop differs) is one
+    constraint where it binds; another goal velocity, or other peaks, are kept."""
+    from cdmp.fitting.constrained.driver import _distinct
+    from cdmp.fitting.constrained.probe import Probe
+    base = {"start_position": np.zeros(3), "goal_position": np.ones(3), "time_scale": 0.5,
+            "goal_velocity": np.array([0.0, 0.05, 0.0])}
+    sc = [{**base, "goal_motion_duration": 7.5, "name": "a"}, {**base, "goal_motion_duration": 6.0, "name": "b"},
+          {**base, "goal_motion_duration": 5.0, "name": "c"},
+          {**base, "goal_velocity": np.array([0.05, 0.0, 0.0]), "goal_motion_duration": 7.5, "name": "d"}]
+    pk = [{"linear_velocity": 0.3}, {"linear_velocity": 0.3}, {"linear_velocity": 0.3 * (1 + 1e-9)},
+          {"linear_velocity": 0.3}]
+    pr = Probe(sc, pk, [1.01] * 4, 0, 0, 0)
+    kept = _distinct(list(zip(pr.ratios, pr.scenarios)), pr)
+    assert [s["name"] for s in kept] == ["a", "c", "d"]

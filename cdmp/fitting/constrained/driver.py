@@ -125,7 +125,7 @@ def _solve_exchanged(prob: Problem):
         say(f"nlp fit: solved in {ts:.2f} s; checking the envelope ({effort * opts.verify_samples} samples)")
         pr = probe_envelope(new, prob.envelope, lim, opts.norm, opts.horizon, opts.dt, opts.verify_dt,
                             effort * opts.verify_samples, effort * opts.verify_evals, opts.seed + rnd, record,
-                            early=not final)
+                            early=not final, dense_cache=prob.dense)
         bad = [(r, sc) for r, sc in zip(pr.ratios, pr.scenarios) if r > 1 + VERIFY_RTOL]
         rounds.append({"worst_ratio": pr.worst, "violating": len(bad), "sampled": pr.n_sampled,
                        "searched": pr.n_searched, "rechecked": pr.n_dense, "final": final,
@@ -228,8 +228,10 @@ def _solve_verified(prob: Problem, w_start: tuple | None = None, solved: tuple |
         t_solve += ts
         w = (new.weights_position.ravel().copy(),
              new.weights_orientation.ravel().copy() if new.has_orientation else None)
+        # the tasks the envelope check added last first: the check's dense rechecks of the same
+        # weights are the most recent rollouts kept (prob.dense), often of the same tasks
         peaks = [dense_peaks(new, ar.scenario, ar.t[-1], opts.verify_dt, names, opts.norm, bounded=True,
-                             cache=prob.dense)[0] for ar in prob.ars]
+                             cache=prob.dense)[0] for ar in prob.ars[::-1]][::-1]
         worst = {k: max(p[k] for p in peaks) for k in names}
         bad = {k: v for k, v in worst.items() if v > lim[k] * (1 + VERIFY_RTOL)}
         if not bad:

@@ -159,10 +159,9 @@ class _Record:
     n_random: int = 0                            # seeded points so far
     dense: dict = field(default_factory=dict)    # rollout index -> (ratio, scenario, peaks) at dense dt
     starts: dict = field(default_factory=dict)   # limit column -> compass starts [x, f, h]
-    # rollouts continued from an earlier one of the same beginning (points that differ only in
-    # the goal's motion time): coarse peaks and dense rollouts
+    # coarse rollouts continued from an earlier one of the same beginning (points that differ
+    # only in the goal's motion time)
     coarse: PrefixRolls = field(default_factory=lambda: PrefixRolls(64))
-    fine: PrefixRolls = field(default_factory=lambda: PrefixRolls(8))
 
     def column(self, j: int) -> np.ndarray:
         return np.array([r[j] for r in self.R])
@@ -211,7 +210,7 @@ def _combinations(cube: EnvelopeCube, rec: _Record, j: int, top: int = 2) -> lis
 
 def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: float, coarse_dt: float,
                    dense_dt: float, samples: int, evals: int, seed: int = 0, record: _Record | None = None,
-                   early: bool = False) -> Probe:
+                   early: bool = False, dense_cache: PrefixRolls | None = None) -> Probe:
     """Look for the worst task of the whole envelope for the weights of ``model`` (see the
     module docstring): ``samples`` seeded points, ``evals`` compass rollouts per limit at
     ``coarse_dt``; the decision from rollouts at ``dense_dt``.
@@ -222,6 +221,8 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
 
     ``early``: a check that looks for tasks to constrain (not the one that decides) ends a
     limit's compass search once one of its starts has converged at a point over that limit.
+    ``dense_cache``: where the rechecks at ``dense_dt`` are continued from and kept
+    (:class:`~cdmp.fitting.constrained.rollout.PrefixRolls`; default one of this check).
     """
     cube = EnvelopeCube(model, env, horizon)
     if cube.k == 0 or samples <= 0:
@@ -229,6 +230,7 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
     names = list(lim)
     bl = np.array([lim[k] for k in names], float)
     rec = _Record() if record is None else record
+    fine = PrefixRolls(8) if dense_cache is None else dense_cache
     n_before = len(rec.U)
 
     def scen(u):
@@ -300,7 +302,7 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
         if q not in rec.dense:        # (a continued check: the same weights, the same rollout)
             sc = scen(rec.U[q])
             pk, _ = dense_peaks(model, sc, task_duration(model, sc, horizon), dense_dt, names, norm, bounded=True,
-                                cache=rec.fine)
+                                cache=fine)
             rec.dense[q] = (max(pk[k] / lim[k] for k in names), sc, pk)
             n_dense += 1
         r, sc, pk = rec.dense[q]

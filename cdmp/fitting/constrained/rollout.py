@@ -125,17 +125,23 @@ def grid_peaks(model: CompositeDMP, scen: dict, dt: float, horizon: float, names
     without building a trajectory): ``{limit name: peak}`` of ``|y|`` (``"box"``: of ``max_i |y_i|``;
     ``inf`` for a rollout that diverged). ``cache``: continue an earlier rollout of the same
     task's identical beginning (:class:`PrefixRolls`; the same numbers, fewer steps)."""
-    P, s0, _, U = _grid_task(model, scen, dt, horizon)
+    P, s0, _, U = _grid_task(model, scen, dt, horizon, None if cache is None else cache.params)
     O = model.structure.output
-    rows = {name: O[LIMIT_OUTPUTS[name]] for name in names if LIMIT_OUTPUTS[name] in O}
+    have = [name for name in names if LIMIT_OUTPUTS[name] in O]
+    idx = np.concatenate([np.arange(O.size)[O[LIMIT_OUTPUTS[name]]] for name in have]) if have else np.zeros(0, int)
+    n3 = [O.length(LIMIT_OUTPUTS[name]) for name in have]
 
     def peaks(Y):                                        # (per chunk with a cache)
-        y2 = {name: Y[r] for name, r in rows.items()}
-        return np.array([np.abs(y).max() if norm != "euclidean" else np.sqrt((y * y).sum(axis=0)).max()
-                         for y in y2.values()])
+        if not have:
+            return np.zeros(0)
+        y = Y[idx]                                       # every bounded output, 3 rows each
+        if norm != "euclidean":
+            return np.abs(y).reshape(len(have), n3[0], -1).max(axis=(1, 2))
+        y = y * y
+        return np.sqrt(y.reshape(len(have), n3[0], -1).sum(axis=1).max(axis=1))   # (sqrt is monotone)
     pk = peaks(model.roll(s0, U, dt, P)[0]) if cache is None else cache.summary(model, s0, U, dt, P, peaks)
     return {name: float(v) if np.isfinite(v) else np.inf    # (diverged: the worst, for the dense look)
-            for name, v in zip(rows, pk)}
+            for name, v in zip(have, pk)}
 
 
 class PrefixRolls:
@@ -155,6 +161,7 @@ class PrefixRolls:
         self.size = int(size)
         self._kept: OrderedDict = OrderedDict()         # key -> list of [U, chunk start states, parts]
         self.steps = self.reused = 0
+        self.params: dict = {}       # parameter vectors by model, start pose and time scale
 
     def _run(self, model: CompositeDMP, s0, U: np.ndarray, dt: float, P, part):
         n = U.shape[1]
@@ -262,25 +269,39 @@ def goal_inputs(model: CompositeDMP, t: np.ndarray, g: np.ndarray, qg: np.ndarra
     return U
 
 
-def _initial(model, scen, dt, inputs=None):
-    """Parameters, initial state (at rest) and initial tau of the scenario's task."""
+def _initial(model, scen, dt, inputs=None, memo=None):
+    """Parameters, initial state (at rest) and initial tau of the scenario's task (``memo``: a
+    dict that keeps the parameter vectors of one model by start pose and time scale)."""
     st = model.structure
     p0, g, q0, qg, k = scenario_inputs(model, scen) if inputs is None else inputs
     gd, T = goal_motion(model, scen)
-    P = model.param_vector(p0, q0, k)
+    if memo is None:
+        P = model.param_vector(p0, q0, k)
+    else:
+        key = (id(model), p0.tobytes(), None if q0 is None else q0.tobytes(), float(k))
+        if key not in memo or memo[key][0] is not model:
+            memo[key] = (model, model.param_vector(p0, q0, k))
+        P = memo[key][1]
     pose0 = st.pose.pack(position=p0, orientation=q0) if st.orientation else st.pose.pack(position=p0)
-    U1 = goal_inputs(model, np.zeros(1), g, qg, gd, T, dt)
+    # the goal input at t = 0 (goal_inputs of one sample)
+    G = st.goal
+    u0 = np.zeros(G.size)
+    u0[G["position"]] = g + gd * 0.0 if T is not None else g
+    if T is not None:
+        u0[G["velocity"]] = gd * np.clip(float(T) / dt, 0.0, 1.0)
+    if st.orientation:
+        u0[G["orientation"]] = qg
     s0 = np.empty(st.n_state)
     model.compiled("init_state").call_into((np.ascontiguousarray(pose0, dtype=float), np.zeros(st.twist.size),
-                                            np.ascontiguousarray(U1[:, 0]), P), (s0,))
+                                            u0, P), (s0,))
     return P, s0, float(s0[st.state.index("tau")])
 
 
-def _grid_task(model, scen, dt, horizon):
+def _grid_task(model, scen, dt, horizon, memo=None):
     """Parameters, initial state, grid times and goal inputs of the scenario's grid rollout
     (``horizon * tau_0`` plus the goal's motion time, :func:`rollout_duration`)."""
     inputs = scenario_inputs(model, scen)
-    P, s0, tau0 = _initial(model, scen, dt, inputs)
+    P, s0, tau0 = _initial(model, scen, dt, inputs, memo)
     gd, T = goal_motion(model, scen)
     K = int(math.ceil(rollout_duration(model, scen, tau0, horizon) / dt - 1e-9)) + 1
     t = np.arange(K) * dt
