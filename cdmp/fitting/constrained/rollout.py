@@ -160,7 +160,7 @@ class PrefixRolls:
     def __init__(self, size: int = 64) -> None:
         self.size = int(size)
         self._kept: OrderedDict = OrderedDict()         # key -> list of [U, chunk start states, parts]
-        self.steps = self.reused = 0
+        self.steps = self.reused = self._n = 0
         self.params: dict = {}       # parameter vectors by model, start pose and time scale
 
     def _run(self, model: CompositeDMP, s0, U: np.ndarray, dt: float, P, part):
@@ -203,9 +203,11 @@ class PrefixRolls:
             entries = self._kept.pop(key, entries)
             entries.append([U, X, parts])
             self._kept[key] = entries
-            while sum(len(v) for v in self._kept.values()) > self.size:
+            self._n += 1
+            while self._n > self.size:
                 k0 = next(iter(self._kept))
                 self._kept[k0].pop(0)
+                self._n -= 1
                 if not self._kept[k0]:
                     del self._kept[k0]
         return parts
