@@ -20,7 +20,9 @@ Second table (issue #14): envelopes with moving and rotating goals, composite fi
 omega limits at 90-93 % of the lstsq peak, N = 10): fit time, exchange rounds and scenarios the
 envelope check added, the dense check of the result (40 seeded goal directions / rotations at
 dt = 1 ms: peak / limit), what ``cdmp.certify`` says of the result (and of the lstsq weights),
-the RMSE cost of the limit; and the time to report an infeasible angular limit.
+the RMSE cost of the limit; and the time to report an infeasible angular limit. ``fit s`` is
+wall-clock, ``cpu s`` this process's CPU time (``time.process_time``), which the other jobs of a
+shared machine disturb less.
 
 Run from the repository root:  python benchmarks/bench_constrained.py [--envelope-only]
 """
@@ -113,9 +115,9 @@ def envelope_rows():
     cdmp.fit(demo, n_basis=10, method="nlp", time_scale=KAPPA, limits=cases[0][2], envelope=cases[0][1])  # warm-up
     rows = []
     for name, env, lim in cases:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         m = cdmp.fit(demo, n_basis=10, method="nlp", time_scale=KAPPA, limits=lim, envelope=env)
-        t_fit = time.perf_counter() - t0
+        t_fit, c_fit = time.perf_counter() - t0, time.process_time() - c0
         fi = m.fit_info
         ec = fi["envelope_check"]
         dense = _dense_check(m, env, lim, np.random.default_rng(0))
@@ -125,30 +127,30 @@ def envelope_rows():
         t_cert = time.perf_counter() - t0
         cert_ls = cdmp.certify(lc, lim, env)
         ro = fi["rmse_orientation"]
-        rows.append((name, t_fit, len(ec["rounds"]), ec["added_scenarios"], fi["n_scenarios"], dense, dense_ls,
+        rows.append((name, t_fit, c_fit, len(ec["rounds"]), ec["added_scenarios"], fi["n_scenarios"], dense, dense_ls,
                      "holds" if cert.holds else "FAILS", t_cert, "holds" if cert_ls.holds else "fails",
                      fi["rmse_position"] * 1e3, fi["rmse_position_lstsq"] * 1e3,
                      None if ro is None else ro * 1e3, None if ro is None else fi["rmse_orientation_lstsq"] * 1e3))
     lim = cdmp.Limits(angular_velocity=0.1 * w)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         cdmp.fit(demo, n_basis=10, method="nlp", time_scale=KAPPA, limits=lim)
         infeasible = "no error (defect)"
     except cdmp.InfeasibleLimitsError as e:
         infeasible = (f"InfeasibleLimitsError, smallest {e.smallest_feasible['angular_velocity']:.4f} rad/s, "
                       f"time_scale >= {e.feasible_time_scale:.3f}")
-    t_inf = time.perf_counter() - t0
+    t_inf, c_inf = time.perf_counter() - t0, time.process_time() - c0
     print(f"\npouring demo 0, N = 10, time_scale {KAPPA}; v = 90-93 % and omega = 90 % of the lstsq peaks "
           f"({v:.4f} m/s, {w:.4f} rad/s)")
-    hdr = (f"{'envelope':<20}{'fit s':>7}{'rounds':>7}{'added':>6}{'scen':>5}{'dense/lim':>10}{'lstsq':>7}"
-           f"{'certify':>8}{'s':>6}{'lstsq':>7}{'rmse mm':>8}{'lstsq':>7}{'mrad':>7}{'lstsq':>7}")
+    hdr = (f"{'envelope':<20}{'fit s':>7}{'cpu s':>7}{'rounds':>7}{'added':>6}{'scen':>5}{'dense/lim':>10}"
+           f"{'lstsq':>7}{'certify':>8}{'s':>6}{'lstsq':>7}{'rmse mm':>8}{'lstsq':>7}{'mrad':>7}{'lstsq':>7}")
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
-        ro = "" if r[12] is None else f"{r[12]:7.2f}{r[13]:7.2f}"
-        print(f"{r[0]:<20}{r[1]:7.2f}{r[2]:7d}{r[3]:6d}{r[4]:5d}{r[5]:10.5f}{r[6]:7.3f}{r[7]:>8}{r[8]:6.2f}{r[9]:>7}"
-              f"{r[10]:8.2f}{r[11]:7.2f}{ro}")
-    print(f"infeasible omega (10 % of the lstsq peak): {t_inf:.2f} s to {infeasible}")
+        ro = "" if r[13] is None else f"{r[13]:7.2f}{r[14]:7.2f}"
+        print(f"{r[0]:<20}{r[1]:7.2f}{r[2]:7.2f}{r[3]:7d}{r[4]:6d}{r[5]:5d}{r[6]:10.5f}{r[7]:7.3f}{r[8]:>8}{r[9]:6.2f}"
+              f"{r[10]:>7}{r[11]:8.2f}{r[12]:7.2f}{ro}")
+    print(f"infeasible omega (10 % of the lstsq peak): {t_inf:.2f} s ({c_inf:.2f} s cpu) to {infeasible}")
 
 
 def main():
