@@ -35,7 +35,7 @@ import numpy as np
 
 from ... import quaternion as Q
 from ...model.primitive import CompositeDMP
-from .rollout import grid_peaks, task_duration
+from .rollout import PrefixRolls, grid_peaks, task_duration
 from .scenarios import EnvelopeCube, on_grid, rollout_kwargs
 from .verify import dense_peaks
 
@@ -75,7 +75,15 @@ class Probe:
 
 
 def _dims(cube: EnvelopeCube, kinds: str) -> list[int]:
-    return [j for j, (kd, _) in enumerate(cube.dims) if kd in kinds]
+    memo = cube.__dict__.setdefault("_dims_of", {})      # (asked for every rollout of the search)
+    if kinds not in memo:
+        memo[kinds] = [j for j, (kd, _) in enumerate(cube.dims) if kd in kinds]
+    return memo[kinds]
+
+
+def _close(a: np.ndarray, b: np.ndarray) -> bool:
+    """``np.allclose(a, b)`` (default tolerances) of finite vectors, without its overhead."""
+    return bool((np.abs(a - b) <= 1e-8 + 1e-5 * np.abs(b)).all())
 
 
 def canonical(cube: EnvelopeCube, u: np.ndarray) -> np.ndarray:
@@ -151,6 +159,9 @@ class _Record:
     n_random: int = 0                            # seeded points so far
     dense: dict = field(default_factory=dict)    # rollout index -> (ratio, scenario, peaks) at dense dt
     starts: dict = field(default_factory=dict)   # limit column -> compass starts [x, f, h]
+    # coarse rollouts continued from an earlier one of the same beginning (points that differ
+    # only in the goal's motion time)
+    coarse: PrefixRolls = field(default_factory=lambda: PrefixRolls(64))
 
     def column(self, j: int) -> np.ndarray:
         return np.array([r[j] for r in self.R])
@@ -180,7 +191,7 @@ def _combinations(cube: EnvelopeCube, rec: _Record, j: int, top: int = 2) -> lis
         vals: list[np.ndarray] = []
         for i in sorted((i for i, t in enumerate(rec.tags) if t == tag), key=lambda i: -col[i]):
             v = rec.U[i][dims]
-            if not any(np.allclose(v, w) for w in vals):
+            if not any(_close(v, w) for w in vals):
                 vals.append(v)
             if len(vals) >= top:
                 break
@@ -198,7 +209,8 @@ def _combinations(cube: EnvelopeCube, rec: _Record, j: int, top: int = 2) -> lis
 
 
 def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: float, coarse_dt: float,
-                   dense_dt: float, samples: int, evals: int, seed: int = 0, record: _Record | None = None) -> Probe:
+                   dense_dt: float, samples: int, evals: int, seed: int = 0, record: _Record | None = None,
+                   early: bool = False, dense_cache: PrefixRolls | None = None) -> Probe:
     """Look for the worst task of the whole envelope for the weights of ``model`` (see the
     module docstring): ``samples`` seeded points, ``evals`` compass rollouts per limit at
     ``coarse_dt``; the decision from rollouts at ``dense_dt``.
@@ -206,6 +218,11 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
     ``record``: the :attr:`Probe.record` of an earlier check *of the same weights, envelope and
     limits*; this check continues it (its rollouts are not repeated and count toward ``samples``
     and ``evals``, the new seeded points come from ``seed``).
+
+    ``early``: a check that looks for tasks to constrain (not the one that decides) ends a
+    limit's compass search once one of its starts has converged at a point over that limit.
+    ``dense_cache``: where the rechecks at ``dense_dt`` are continued from and kept
+    (:class:`~cdmp.fitting.constrained.rollout.PrefixRolls`; default one of this check).
     """
     cube = EnvelopeCube(model, env, horizon)
     if cube.k == 0 or samples <= 0:
@@ -213,6 +230,7 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
     names = list(lim)
     bl = np.array([lim[k] for k in names], float)
     rec = _Record() if record is None else record
+    fine = PrefixRolls(8) if dense_cache is None else dense_cache
     n_before = len(rec.U)
 
     def scen(u):
@@ -223,7 +241,7 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
         key = tuple(np.round(u, 12))
         if key in rec.index:
             return rec.index[key], False
-        pk = grid_peaks(model, scen(u), coarse_dt, horizon, names, norm)
+        pk = grid_peaks(model, scen(u), coarse_dt, horizon, names, norm, rec.coarse)
         rec.index[key] = len(rec.U)
         rec.U.append(u)
         rec.tags.append(tag)
@@ -246,6 +264,8 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
         max_starts = PROBE_STARTS + evals // max(1, 2 * cube.k)
         while spent < evals:
             active = [st_ for st_ in starts if st_[2] >= PROBE_STEP_MIN]
+            if early and any(st_[2] < PROBE_STEP_MIN and st_[1] > 1.0 for st_ in starts):
+                break
             if not active:
                 nxt = _distinct_top(rec, rec.column(j), 1, [st_[0] for st_ in starts], PROBE_STEP)
                 if len(starts) >= max(PROBE_STARTS, max_starts) or not nxt:
@@ -260,7 +280,7 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
                     c = x.copy()
                     c[d] += sgn * h
                     c = canonical(cube, c)
-                    if np.allclose(c, x) or spent >= evals:
+                    if _close(c, x) or spent >= evals:
                         continue
                     q, new = run(c)
                     spent += new
@@ -281,7 +301,8 @@ def probe_envelope(model: CompositeDMP, env, lim: dict, norm: str, horizon: floa
     for q in chosen:
         if q not in rec.dense:        # (a continued check: the same weights, the same rollout)
             sc = scen(rec.U[q])
-            pk, _ = dense_peaks(model, sc, task_duration(model, sc, horizon), dense_dt, names, norm, bounded=True)
+            pk, _ = dense_peaks(model, sc, task_duration(model, sc, horizon), dense_dt, names, norm, bounded=True,
+                                cache=fine)
             rec.dense[q] = (max(pk[k] / lim[k] for k in names), sc, pk)
             n_dense += 1
         r, sc, pk = rec.dense[q]

@@ -10,14 +10,18 @@ recursion.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ...errors import InvalidInputError
 from ...model.layout import Layout, Structure
 from ...model.primitive import CHUNK, CompositeDMP
-from .scenarios import LIMIT_OUTPUTS, goal_motion, on_grid, rollout_duration, scenario_inputs
+from ...model.trajectory import Trajectory
+from ...validate import unit_quaternion
+from .scenarios import LIMIT_OUTPUTS, goal_motion, on_grid, rollout_duration, rollout_kwargs, scenario_inputs
 from .structure import (
     ORIENTATION_STATE,
     POSITION_OUTPUTS,
@@ -28,7 +32,8 @@ from .structure import (
     weight_layout,
 )
 
-__all__ = ["AffineRollout", "affine_rollout", "affine_rollouts", "grid_peaks", "goal_inputs", "task_duration"]
+__all__ = ["AffineRollout", "affine_rollout", "affine_rollouts", "grid_peaks", "goal_inputs", "task_duration",
+           "PrefixRolls", "dense_rollout"]
 
 
 @dataclass
@@ -114,23 +119,135 @@ def affine_rollouts(model: CompositeDMP, scens: list[dict], dt: float, horizon: 
 
 
 def grid_peaks(model: CompositeDMP, scen: dict, dt: float, horizon: float, names: list[str],
-               norm: str = "euclidean") -> dict:
+               norm: str = "euclidean", cache: PrefixRolls | None = None) -> dict:
     """Sampled peaks of the limits ``names`` on the rollout of ``scen`` at spacing ``dt`` over
     :func:`task_duration` (the grid task of :func:`affine_rollout`, from the compiled rollout
     without building a trajectory): ``{limit name: peak}`` of ``|y|`` (``"box"``: of ``max_i |y_i|``;
-    ``inf`` for a rollout that diverged)."""
-    P, s0, _, U = _grid_task(model, scen, dt, horizon)
-    Y, _ = model.roll(s0, U, dt, P)
+    ``inf`` for a rollout that diverged). ``cache``: continue an earlier rollout of the same
+    task's identical beginning (:class:`PrefixRolls`; the same numbers, fewer steps)."""
+    P, s0, _, U = _grid_task(model, scen, dt, horizon, None if cache is None else cache.params)
     O = model.structure.output
-    out = {}
-    for name in names:
-        key = LIMIT_OUTPUTS[name]
-        if key not in O:
-            continue
-        y = Y[O[key]]
-        pk = float(np.abs(y).max() if norm != "euclidean" else np.sqrt((y * y).sum(axis=0)).max())
-        out[name] = pk if np.isfinite(pk) else np.inf       # (diverged: the worst, for the dense look)
-    return out
+    have = [name for name in names if LIMIT_OUTPUTS[name] in O]
+    idx = np.concatenate([np.arange(O.size)[O[LIMIT_OUTPUTS[name]]] for name in have]) if have else np.zeros(0, int)
+    n3 = [O.length(LIMIT_OUTPUTS[name]) for name in have]
+
+    def peaks(Y):                                        # (per chunk with a cache)
+        if not have:
+            return np.zeros(0)
+        y = Y[idx]                                       # every bounded output, 3 rows each
+        if norm != "euclidean":
+            return np.abs(y).reshape(len(have), n3[0], -1).max(axis=(1, 2))
+        y = y * y
+        return np.sqrt(y.reshape(len(have), n3[0], -1).sum(axis=1).max(axis=1))   # (sqrt is monotone)
+    pk = peaks(model.roll(s0, U, dt, P)[0]) if cache is None else cache.summary(model, s0, U, dt, P, peaks)
+    return {name: float(v) if np.isfinite(v) else np.inf    # (diverged: the worst, for the dense look)
+            for name, v in zip(have, pk)}
+
+
+class PrefixRolls:
+    """Compiled rollouts that continue an earlier rollout with the same beginning.
+
+    Two tasks that differ only in when the goal stops (the goal-motion coordinate of the
+    envelope check, the derived scenarios moving for ``kappa tau_d`` and for ``horizon kappa
+    tau_d``) have the same parameters, initial state and goal inputs up to the earlier stop,
+    hence the same compiled chunks (:data:`~cdmp.model.primitive.CHUNK` steps each, the same
+    calls on the same inputs as :meth:`CompositeDMP.roll`: bit for bit the same numbers). A new
+    rollout starts at the first chunk whose inputs differ from those of the most similar of the
+    last ``size`` rollouts kept. :meth:`summary` keeps a per-chunk summary (peaks), :meth:`roll`
+    the outputs. ``steps`` / ``reused``: steps asked for and steps taken from earlier rollouts.
+    """
+
+    def __init__(self, size: int = 64) -> None:
+        self.size = int(size)
+        self._kept: OrderedDict = OrderedDict()         # key -> list of [U, chunk start states, parts]
+        self.steps = self.reused = self._n = 0
+        self.params: dict = {}       # parameter vectors by model, start pose and time scale
+
+    def _run(self, model: CompositeDMP, s0, U: np.ndarray, dt: float, P, part):
+        n = U.shape[1]
+        n_chunks = -(-n // CHUNK)
+        P = np.ascontiguousarray(P, dtype=float)
+        s0 = np.array(s0, dtype=float).ravel()
+        key = (P.tobytes(), s0.tobytes(), float(dt), U[:, 0].tobytes())
+        entries = self._kept.get(key, [])
+        start, base = 0, None
+        for e in entries:
+            m = min(n, e[0].shape[1])
+            d = np.flatnonzero((U[:, :m] != e[0][:, :m]).any(axis=0))
+            c = n_chunks if (d.size == 0 and n == e[0].shape[1]) else (m if d.size == 0 else int(d[0])) // CHUNK
+            if c > start:
+                start, base = c, e
+        st = model.structure
+        X = np.empty((n_chunks + 1, st.n_state))
+        parts = [None] * n_chunks
+        if base is not None:
+            X[:start + 1] = base[1][:start + 1]
+            parts[:start] = base[2][:start]
+        else:
+            X[0] = s0
+        roll = model.compiled("roll")
+        dtv = np.array([float(dt)])
+        Ub = np.empty((st.n_goal, CHUNK), order="F")
+        Sn = np.empty((st.n_state, CHUNK), order="F")
+        for c in range(start, n_chunks):
+            a, b = c * CHUNK, min(n, (c + 1) * CHUNK)
+            Ub[:, :b - a] = U[:, a:b]
+            Ub[:, b - a:] = U[:, -1:]
+            Y = np.empty((st.n_out, CHUNK), order="F")
+            roll.call_into((X[c], Ub, dtv, P), (Sn, Y))
+            X[c + 1] = Sn[:, CHUNK - 1]
+            parts[c] = part(Y[:, :b - a])
+        self.steps += n
+        self.reused += min(n, start * CHUNK)
+        if base is None or start < n_chunks:
+            entries = self._kept.pop(key, entries)
+            entries.append([U, X, parts])
+            self._kept[key] = entries
+            self._n += 1
+            while self._n > self.size:
+                k0 = next(iter(self._kept))
+                self._kept[k0].pop(0)
+                self._n -= 1
+                if not self._kept[k0]:
+                    del self._kept[k0]
+        return parts
+
+    def summary(self, model: CompositeDMP, s0, U: np.ndarray, dt: float, P, peaks) -> np.ndarray:
+        """Elementwise maximum over the chunks of ``peaks(Y_chunk)`` (a vector per chunk, the same
+        function for every call of this cache) for the rollout of :meth:`CompositeDMP.roll`."""
+        return np.max(self._run(model, s0, U, dt, P, peaks), axis=0)
+
+    def roll(self, model: CompositeDMP, s0, U: np.ndarray, dt: float, P) -> np.ndarray:
+        """The outputs ``Y`` (n_out, T) of :meth:`CompositeDMP.roll` (the same numbers)."""
+        return np.concatenate(self._run(model, s0, U, dt, P, lambda y: y), axis=1)
+
+
+def dense_rollout(model: CompositeDMP, scen: dict, duration: float, dt: float,
+                  cache: PrefixRolls | None = None) -> Trajectory:
+    """``model.rollout(duration=duration, dt=dt, **rollout_kwargs(model, scen))``, the same
+    numbers; with ``cache`` (:meth:`PrefixRolls.roll`) continuing an earlier rollout of the
+    same beginning."""
+    kw = rollout_kwargs(model, scen)
+    if cache is None:
+        return model.rollout(duration=duration, dt=dt, **kw)
+    ori = model.has_orientation
+    # the inputs exactly as CompositeDMP.rollout prepares them (the same validators)
+    q0 = unit_quaternion(kw["start_orientation"]) if ori else None
+    qg = unit_quaternion(kw["goal_orientation"]) if ori else None
+    gd = np.array(kw.get("goal_velocity", np.zeros(3)), dtype=float)
+    T = kw.get("goal_motion_duration")
+    T = None if T is None else float(T)
+    n = int(round(duration / dt)) + 1
+    t = np.arange(n) * dt
+    P = model.param_vector(kw["start_position"], q0, kw["time_scale"])
+    U = model.goal_sequence(t, kw["goal_position"], qg, gd, np.zeros(3) if ori else None, T, dt)
+    st = model.structure
+    pose0 = kw["start_position"] if not ori else np.concatenate([kw["start_position"], q0])
+    (s0,) = model.compiled("init_state")(pose0, np.zeros(st.twist.size), U[:, 0], P)
+    Y = cache.roll(model, s0, U, dt, P)
+    if not np.isfinite(Y).all():
+        raise InvalidInputError("the rollout diverged (non-finite values); check dt and the gains")
+    return model._trajectory(t, Y, U)
 
 
 def task_duration(model: CompositeDMP, scen: dict, horizon: float) -> float:
@@ -154,23 +271,39 @@ def goal_inputs(model: CompositeDMP, t: np.ndarray, g: np.ndarray, qg: np.ndarra
     return U
 
 
-def _initial(model, scen, dt, inputs=None):
-    """Parameters, initial state (at rest) and initial tau of the scenario's task."""
+def _initial(model, scen, dt, inputs=None, memo=None):
+    """Parameters, initial state (at rest) and initial tau of the scenario's task (``memo``: a
+    dict that keeps the parameter vectors of one model by start pose and time scale)."""
     st = model.structure
     p0, g, q0, qg, k = scenario_inputs(model, scen) if inputs is None else inputs
     gd, T = goal_motion(model, scen)
-    P = model.param_vector(p0, q0, k)
+    if memo is None:
+        P = model.param_vector(p0, q0, k)
+    else:
+        key = (id(model), p0.tobytes(), None if q0 is None else q0.tobytes(), float(k))
+        if key not in memo or memo[key][0] is not model:
+            memo[key] = (model, model.param_vector(p0, q0, k))
+        P = memo[key][1]
     pose0 = st.pose.pack(position=p0, orientation=q0) if st.orientation else st.pose.pack(position=p0)
-    U1 = goal_inputs(model, np.zeros(1), g, qg, gd, T, dt)
-    (s0,) = model.compiled("init_state")(pose0, np.zeros(st.twist.size), U1[:, 0], P)
-    return P, s0, float(np.ravel(s0)[st.state.index("tau")])
+    # the goal input at t = 0 (goal_inputs of one sample)
+    G = st.goal
+    u0 = np.zeros(G.size)
+    u0[G["position"]] = g + gd * 0.0 if T is not None else g
+    if T is not None:
+        u0[G["velocity"]] = gd * np.clip(float(T) / dt, 0.0, 1.0)
+    if st.orientation:
+        u0[G["orientation"]] = qg
+    s0 = np.empty(st.n_state)
+    model.compiled("init_state").call_into((np.ascontiguousarray(pose0, dtype=float), np.zeros(st.twist.size),
+                                            u0, P), (s0,))
+    return P, s0, float(s0[st.state.index("tau")])
 
 
-def _grid_task(model, scen, dt, horizon):
+def _grid_task(model, scen, dt, horizon, memo=None):
     """Parameters, initial state, grid times and goal inputs of the scenario's grid rollout
     (``horizon * tau_0`` plus the goal's motion time, :func:`rollout_duration`)."""
     inputs = scenario_inputs(model, scen)
-    P, s0, tau0 = _initial(model, scen, dt, inputs)
+    P, s0, tau0 = _initial(model, scen, dt, inputs, memo)
     gd, T = goal_motion(model, scen)
     K = int(math.ceil(rollout_duration(model, scen, tau0, horizon) / dt - 1e-9)) + 1
     t = np.arange(K) * dt
