@@ -15,7 +15,9 @@ Methods:
 
 - ``cdmp temporal`` / ``cdmp qp``: ``cdmp.Planner(model, Limits(linear_velocity=V,
   linear_acceleration=A[, linear_jerk=J]), dt, filter=..., time_scale=0.5)``, stepped
-  toward the goal (``linear_jerk`` only if this cdmp's ``Limits`` has it);
+  toward the goal (``linear_jerk`` only if this cdmp's ``Limits`` has it); ``cdmp temporal x10``:
+  the temporal mode with ``speed_up=10`` (it may run up to 10x faster than the time scale where
+  the bounds leave room: the time-optimal motion along the DMP's path, planned ahead);
 - ``TC-DMP (ours)``: Dahlin & Karayiannidis' temporal coupling, OUR IMPLEMENTATION FROM THE
   PAPER (``baselines/temporal_coupling.py``), on a plain DMP with the cdmp model's position
   weights, per-axis box ``V/sqrt(3)``, ``A/sqrt(3)`` (the box inscribed in the ball). Its DMP is
@@ -71,9 +73,9 @@ def has_jerk() -> bool:
     return "linear_jerk" in cdmp.Limits.__dataclass_fields__
 
 
-def run_planner(model, limits, filt, n_max, hold):
+def run_planner(model, limits, filt, n_max, hold, **kw):
     """Step ``cdmp.Planner`` toward the still demonstration goal: ``(positions, per-step ns)``."""
-    pl = cdmp.Planner(model, limits, dt=DT, filter=filt, time_scale=KAPPA)
+    pl = cdmp.Planner(model, limits, dt=DT, filter=filt, time_scale=KAPPA, **kw)
     g, qg = model.goal_position, model.goal_orientation
     pl.reset(model.start_position, model.start_orientation)
     P, ns = np.empty((n_max, 3)), np.empty(n_max, dtype=np.int64)
@@ -109,10 +111,11 @@ def run_task(task, a):
     runs, info = {}, dict(task=task, tc_check_m=check, path_end_s=k_path * DT, limits=kw)
     k_ref = completion_index(ref.position, g, TOL)
     runs["unconstrained"] = (ref.position[: (k_ref or 0) + hold + 1], None)
-    for filt in ("temporal", "qp"):
-        run_planner(model, limits, filt, 600, 10 ** 9)                        # warm-up (compilation)
+    for name, filt, kw in (("cdmp temporal", "temporal", {}), ("cdmp temporal x10", "temporal", {"speed_up": 10.0}),
+                           ("cdmp qp", "qp", {})):
+        run_planner(model, limits, filt, 600, 10 ** 9, **kw)                  # warm-up (compilation)
         gc.disable()
-        runs[f"cdmp {filt}"] = run_planner(model, limits, filt, n_max, hold)
+        runs[name] = run_planner(model, limits, filt, n_max, hold, **kw)
         gc.enable()
     gc.disable()
     P, tau, ns = run_coupled(PositionDMP(model, time_scale=KAPPA), TemporalCoupling(V / S3, A / S3), DT, n_max,

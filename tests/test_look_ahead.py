@@ -143,3 +143,43 @@ def test_no_plan_without_bounds_or_with_qp_or_when_switched_off(models):
     assert Planner(m, None, filter="temporal")._look is None
     assert Planner(m, lim, filter="temporal", look_ahead=False)._look is None
     assert Planner(m, lim, filter="temporal")._look is not None
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_speed_up_runs_the_path_near_time_optimally_within_every_bound(models, task):
+    """speed_up=10: where the bounds leave room the temporal mode runs faster than its time scale
+    (sigma < 1), still on the unconstrained path (<= 1 mm, issue #13; measured <= 0.07 mm), every
+    bound held on the poses, the
+    goal reached -- and sooner than with speed_up=1 (issue #13's completion-time target; the
+    ratio to TOPP-RA is measured in benchmarks/bench_executed.py)."""
+    m, dt = models[task], 1e-3
+    free = m.rollout(duration=15.0, dt=dt, time_scale=0.5)
+    limits = cdmp.Limits(0.15, 1.0, 0.5, 4.0)
+    T = {}
+    for su in (1.0, 10.0):
+        pl = Planner(m, limits, dt=dt, filter="temporal", time_scale=0.5, speed_up=su)
+        pl.reset(m.start_position, m.start_orientation)
+        refs = [pl.step(m.goal_position, m.goal_orientation) for _ in range(int(14 / dt))]
+        check_contract(refs, dt, limits)
+        P = np.array([r.position for r in refs])
+        assert polyline_distance(P, free.position).max() <= 1e-3
+        far = np.nonzero(np.linalg.norm(P - m.goal_position, axis=1) > 1e-4)[0]
+        assert far.max() < len(P) - 1000                     # reached, and it stays
+        T[su] = far.max() * dt
+        sig = np.array([r.time_scaling for r in refs])
+        assert sig.min() >= 1.0 / su - 1e-12
+        if su > 1:
+            assert sig.min() < 0.5
+    assert T[10.0] <= T[1.0]      # measured 5.69 -> 4.99 s (openbox), 7.15 -> 7.13 s (pouring: bounds bind)
+
+
+def test_speed_up_refused_where_it_cannot_be_safe(models):
+    m = models["openbox"]
+    lim = cdmp.Limits(0.15, 1.0, 0.5, 4.0)
+    with pytest.raises(cdmp.CdmpError, match="speed_up must be >= 1"):
+        Planner(m, lim, filter="temporal", speed_up=0.5)
+    for kw in ({"filter": "qp"}, {"filter": "temporal", "look_ahead": False}):
+        with pytest.raises(cdmp.CdmpError, match="needs filter='temporal'"):
+            Planner(m, lim, speed_up=2.0, **kw)
+    with pytest.raises(cdmp.CdmpError, match="needs filter='temporal'"):
+        Planner(m, None, filter="temporal", speed_up=2.0)

@@ -2,7 +2,8 @@
 
 With a still goal the DMP's motion from its current state is known in advance: it is the path
 ``p(θ)``, ``q(θ)`` the model traces in its own time ``θ`` (one rollout at ``sigma = 1``).
-``filter="temporal"`` moves along that path at the rate ``μ = dθ/dt = 1/sigma <= 1``: the
+``filter="temporal"`` moves along that path at the rate ``μ = dθ/dt = 1/sigma <= 1`` (up to
+the planner's ``speed_up`` when it may run faster than its time scale): the
 executed velocity is ``v(θ) μ`` and the acceleration ``a(θ) μ² + v(θ) μ dμ/dθ`` (``v``, ``a`` the
 DMP's own, likewise ``ω``, ``α``). A rate chosen one step at a time cannot see a curve or the
 braking toward the goal coming, and when the bounds can no longer all be met by slowing down the
@@ -94,12 +95,12 @@ def _joint_curve_limit(cap: np.ndarray, brakes, iters: int = 40) -> np.ndarray:
     return np.where(good, cap, a)
 
 
-def speed_profile(h: float, parts) -> np.ndarray:
-    """``X_i`` (the largest ``μ² <= 1``) on samples ``h`` apart; ``parts``: ``(v, a, V, A)`` per
-    part with ``v``, ``a`` (n, 3) the DMP's own velocity and acceleration at ``sigma = 1`` and
-    ``V``, ``A`` the bounds (None: absent), already reduced by the margins."""
+def speed_profile(h: float, parts, x_max: float = 1.0) -> np.ndarray:
+    """``X_i`` (the largest ``μ² <= x_max``) on samples ``h`` apart; ``parts``: ``(v, a, V, A)``
+    per part with ``v``, ``a`` (n, 3) the DMP's own velocity and acceleration at ``sigma = 1``
+    and ``V``, ``A`` the bounds (None: absent), already reduced by the margins."""
     n = len(parts[0][0])
-    cap = np.ones(n)
+    cap = np.full(n, float(x_max))
     brakes = []
     for v, a, V, A in parts:
         x_v, x_c, brake = _part_limits(v, a, V, A)
@@ -138,8 +139,9 @@ class LookAhead:
     ``sigma = 1`` toward the still goal ``u`` and computes the profile; :meth:`sigma_min` looks
     the current phase up (``bisect``, linear interpolation)."""
 
-    def __init__(self, model, dt: float, limits, orientation: bool):
+    def __init__(self, model, dt: float, limits, orientation: bool, speed_up: float = 1.0):
         self.model, self.orientation = model, orientation
+        self.speed_up = float(speed_up)
         self.stride = max(1, int(round(SAMPLE / dt)))
         self.h = self.stride * dt
         s = lambda b, m: None if b is None else b * (1.0 - m)  # noqa: E731
@@ -162,7 +164,7 @@ class LookAhead:
         parts = [(Y[O["velocity"]].T, Y[O["acceleration"]].T) + self.bounds[0]]
         if self.orientation:
             parts.append((Y[O["angular_velocity"]].T, Y[O["angular_acceleration"]].T) + self.bounds[1])
-        X = speed_profile(self.h, parts)
+        X = speed_profile(self.h, parts, self.speed_up ** 2)
         self._neg_phase = (-Y[O.index("phase")]).tolist()
         self._x = np.maximum(X, 1e-12).tolist()
         self.valid = True
@@ -171,13 +173,13 @@ class LookAhead:
     def sigma_min(self, phase: float) -> float:
         """The smallest ``sigma`` the plan allows at this phase: ``1/sqrt(X)`` with ``X``
         interpolated linearly between the samples (a step in it would ask for a change of
-        speed faster than the bounds allow), 1 after the plan's end."""
+        speed faster than the bounds allow), ``1 / speed_up`` after the plan's end."""
         neg, X, p = self._neg_phase, self._x, -phase
         i = bisect.bisect_right(neg, p) - 1
         if i < 0:
             return 1.0 / math.sqrt(X[0])
         if i >= len(X) - 1:
-            return 1.0
+            return 1.0 / self.speed_up
         a, b = neg[i], neg[i + 1]
         x = X[i] + (X[i + 1] - X[i]) * ((p - a) / (b - a) if b > a else 0.0)
         return 1.0 / math.sqrt(x)

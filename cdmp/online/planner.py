@@ -110,6 +110,9 @@ class Planner(InputHooks, ObstacleHooks):
     look_ahead : ``filter="temporal"`` with a still goal: plan the speed along the path ahead
         (:mod:`cdmp.online.look_ahead`; computed at the first step and whenever the goal has come
         to rest, a few ms each time); False: the per-step choice only
+    speed_up : with the look-ahead, how much faster than ``time_scale`` the temporal mode may run
+        where the bounds leave room (sigma >= 1 / speed_up; default 1: only ever slower). Above 1
+        the motion approaches the time-optimal one along the DMP's path.
 
     Examples
     --------
@@ -136,7 +139,7 @@ class Planner(InputHooks, ObstacleHooks):
                  phase_stop_gain: float = 1e4, phase_stop_rho: float | None = None,
                  compile: bool | None = None, obstacles=None, qp_solver: str = "daqp",
                  obstacle_escape: bool = True, obstacle_horizon: float | None = None, robot=None,
-                 look_ahead: bool = True) -> None:
+                 look_ahead: bool = True, speed_up: float = 1.0) -> None:
         if not hasattr(model, "compiled") or not hasattr(model, "param_vector"):
             raise InvalidParameterError("model must be a cdmp.CompositeDMP (from cdmp.fit)")
         if limits is None:
@@ -156,8 +159,15 @@ class Planner(InputHooks, ObstacleHooks):
         self._set_bounds()
         self._build_functions(compile)
         self._alloc()
-        self._look = (LookAhead(model, self.dt, limits, self.orientation)
+        self.speed_up = number(speed_up, "speed_up", positive=True)
+        if self.speed_up < 1.0:
+            raise InvalidParameterError(f"speed_up must be >= 1 (1: never faster than time_scale), got {speed_up!r}; "
+                                        f"to slow the motion down raise time_scale instead")
+        self._look = (LookAhead(model, self.dt, limits, self.orientation, self.speed_up)
                       if look_ahead and self.filter == "temporal" and self._has_bounds else None)
+        if self.speed_up > 1.0 and self._look is None:
+            raise InvalidParameterError("speed_up > 1 needs filter='temporal' with bounds and look_ahead=True "
+                                        "(the plan of the path ahead is what makes running faster safe)")
         self._still_needed = max(1, int(round(LOOK_AHEAD_STILL / self.dt)))
         self._reset_done = False
         # --- obstacles (docs/obstacles.md): the barrier QP after the ball filter
@@ -181,7 +191,8 @@ class Planner(InputHooks, ObstacleHooks):
             self._g_ori, self._g_w = G["orientation"], G["angular_velocity"]
             self._p_ori, self._t_ang = Pz["orientation"], T["angular"]
         self._c_sigma, self._c_meas = C.index("sigma"), C.index("use_measured")
-        self._c_look, self._c_sigma_min = C.index("look_ahead"), C.index("sigma_min")
+        self._c_look, self._c_sigma_min, self._c_floor = C.index("look_ahead"), C.index("sigma_min"), \
+            C.index("sigma_floor")
 
     def _build_functions(self, compile):
         """The model's compiled step, sync, init and output, and the planner's own helpers."""
@@ -301,7 +312,7 @@ class Planner(InputHooks, ObstacleHooks):
              "temporal": 1.0 if self.filter == "temporal" and self._has_bounds else 0.0,
              "filter_on": 1.0 if self._use_filter else 0.0, "dt": self.dt, "sigma_max": SIGMA_MAX,
              "gamma": self.model.params.gamma if self.model.params.tau_adaptation else 0.0,
-             "look_ahead": 0.0, "sigma_min": 1.0}
+             "look_ahead": 0.0, "sigma_min": 1.0, "sigma_floor": 1.0}
         self._c[:] = POST_CONSTANTS.pack(**c)
         self._still = 0
         if self._look is not None:
@@ -314,7 +325,7 @@ class Planner(InputHooks, ObstacleHooks):
         """Refuse a ``dt`` at which one RK4 step of the DMP's spring (double eigenvalue
         ``-alpha_z / (2 τ)`` at the nominal ``τ = time_scale τ_d``) is unstable."""
         pr = self.model.params
-        tau = self.time_scale * self.model.tau_d
+        tau = self.time_scale * self.model.tau_d / self.speed_up        # the shortest τ it may run at
         h = self.dt * pr.alpha_z / (2.0 * tau)
         if h > RK4_STABLE:
             raise InvalidParameterError(
@@ -389,6 +400,7 @@ class Planner(InputHooks, ObstacleHooks):
             self._still = 0
             look.valid = False
             c[self._c_look] = 0.0
+            c[self._c_floor] = 1.0
             return
         self._still += 1
         if not look.valid and (first or self._still >= self._still_needed):
@@ -397,6 +409,7 @@ class Planner(InputHooks, ObstacleHooks):
             look.plan(s, u, self._P, self._tau_nom)
         if look.valid:
             c[self._c_look] = 1.0
+            c[self._c_floor] = 1.0 / look.speed_up
             c[self._c_sigma_min] = look.sigma_min(self._s[self._i_x])
 
     def _resync(self, jump: float):

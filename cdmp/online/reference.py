@@ -22,7 +22,8 @@ class Reference:
     tau : the DMP's temporal scaling used in this step (s), including any slow-down
     phase : x
     filter_active : the filter changed the DMP's twist, or slowed its time (temporal)
-    time_scaling : sigma >= 1, the factor by which τ was raised (temporal, phase stopping)
+    time_scaling : sigma, the factor by which τ was raised (temporal, phase stopping); >= 1, except
+        below 1 where ``Planner(speed_up=...)`` lets the temporal mode run faster than its time scale
     lag : m, distance from the reference to the goal; angular_lag : rad
     tracking_error : m (+ rho rad), measured pose vs reference (0 without a measurement)
     goal_held : the given goal was not finite, the last valid one was used

@@ -47,7 +47,8 @@ INTAKE_INFO = Layout([("valid", 1), ("qnorm", 1), ("jump", 1), ("trusted", 1)])
 #: :mod:`cdmp.online.filter`; ``NO_BOUND`` for an absent bound).
 POST_CONSTANTS = Layout([(n, 1) for n in (
     "sigma", "use_measured", "alpha_ps", "rho", "v_max", "a_max_dt", "j_max_dt2", "w_max", "alpha_max_dt",
-    "wj_max_dt2", "temporal", "filter_on", "dt", "sigma_max", "gamma", "look_ahead", "sigma_min")])
+    "wj_max_dt2", "temporal", "filter_on", "dt", "sigma_max", "gamma", "look_ahead", "sigma_min",
+    "sigma_floor")])
 #: ``info`` output of :func:`post_function`.
 POST_INFO = Layout([(n, 1) for n in (
     "sigma_new", "sigma_ps", "lag", "angular_lag", "tracking_error", "active", "feasible", "finite")])
@@ -330,7 +331,8 @@ def post_function(st: Structure, jerk: bool = False, temporal: bool = False) -> 
             mu_h = ca.fmin(mu_h, ca.sqrt(TEMPORAL_ACCEL_SHARE * p.r2 / dt / ca.fmax(ca.norm_2(p.acc), 1e-300)))
         # with a plan of the path ahead (a still goal, :mod:`cdmp.online.look_ahead`): sigma no
         # lower than the plan's sigma_min at this phase
-        mu_p = ca.fmin(mu_ps, k["sigma"] / ca.fmax(k["sigma_min"], 1.0))
+        # lower than 1 (faster than the time scale) only with the planner's speed_up > 1
+        mu_p = k["sigma"] / ca.fmax(k["sigma_min"], k["sigma_floor"] * sig_ps)
         mu_a = ca.fmax(ca.if_else(k["look_ahead"], mu_p, mu_h), mu_lo)
         # the search leaves a jerk bound to the exact filter behind it (a greedy per-step choice
         # of the scale under a jerk bound can drive itself into a corner; see docs/planner.md)
