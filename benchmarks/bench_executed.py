@@ -15,9 +15,10 @@ Methods:
 
 - ``cdmp temporal`` / ``cdmp qp``: ``cdmp.Planner(model, Limits(linear_velocity=V,
   linear_acceleration=A[, linear_jerk=J]), dt, filter=..., time_scale=0.5)``, stepped
-  toward the goal (``linear_jerk`` only if this cdmp's ``Limits`` has it); ``cdmp temporal x10``:
+  toward the goal (``linear_jerk`` only if this cdmp's ``Limits`` has it); ``cdmp speed_up 10``:
   the temporal mode with ``speed_up=10`` (it may run up to 10x faster than the time scale where
-  the bounds leave room: the time-optimal motion along the DMP's path, planned ahead);
+  the bounds leave room: the time-optimal motion along the DMP's path, planned ahead; without a
+  jerk bound only, as cdmp refuses it with one);
 - ``TC-DMP (ours)``: Dahlin & Karayiannidis' temporal coupling, OUR IMPLEMENTATION FROM THE
   PAPER (``baselines/temporal_coupling.py``), on a plain DMP with the cdmp model's position
   weights, per-axis box ``V/sqrt(3)``, ``A/sqrt(3)`` (the box inscribed in the ball). Its DMP is
@@ -111,11 +112,13 @@ def run_task(task, a):
     runs, info = {}, dict(task=task, tc_check_m=check, path_end_s=k_path * DT, limits=kw)
     k_ref = completion_index(ref.position, g, TOL)
     runs["unconstrained"] = (ref.position[: (k_ref or 0) + hold + 1], None)
-    for name, filt, kw in (("cdmp temporal", "temporal", {}), ("cdmp temporal x10", "temporal", {"speed_up": 10.0}),
-                           ("cdmp qp", "qp", {})):
-        run_planner(model, limits, filt, 600, 10 ** 9, **kw)                  # warm-up (compilation)
+    variants = [("cdmp temporal", "temporal", {}), ("cdmp qp", "qp", {})]
+    if "linear_jerk" not in kw:                  # speed_up is refused with a jerk bound
+        variants.insert(1, ("cdmp speed_up 10", "temporal", {"speed_up": 10.0}))
+    for name, filt, opts in variants:
+        run_planner(model, limits, filt, 600, 10 ** 9, **opts)                # warm-up (compilation)
         gc.disable()
-        runs[name] = run_planner(model, limits, filt, n_max, hold, **kw)
+        runs[name] = run_planner(model, limits, filt, n_max, hold, **opts)
         gc.enable()
     gc.disable()
     P, tau, ns = run_coupled(PositionDMP(model, time_scale=KAPPA), TemporalCoupling(V / S3, A / S3), DT, n_max,

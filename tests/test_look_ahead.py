@@ -183,3 +183,5 @@ def test_speed_up_refused_where_it_cannot_be_safe(models):
             Planner(m, lim, speed_up=2.0, **kw)
     with pytest.raises(cdmp.CdmpError, match="needs filter='temporal'"):
         Planner(m, None, filter="temporal", speed_up=2.0)
+    with pytest.raises(cdmp.CdmpError, match="with a jerk bound is not supported"):
+        Planner(m, cdmp.Limits(0.15, 1.0, 0.5, 4.0, linear_jerk=50.0), filter="temporal", speed_up=2.0)

@@ -112,7 +112,7 @@ class Planner(InputHooks, ObstacleHooks):
         to rest, a few ms each time); False: the per-step choice only
     speed_up : with the look-ahead, how much faster than ``time_scale`` the temporal mode may run
         where the bounds leave room (sigma >= 1 / speed_up; default 1: only ever slower). Above 1
-        the motion approaches the time-optimal one along the DMP's path.
+        the motion approaches the time-optimal one along the DMP's path. Not with jerk bounds.
 
     Examples
     --------
@@ -168,6 +168,11 @@ class Planner(InputHooks, ObstacleHooks):
         if self.speed_up > 1.0 and self._look is None:
             raise InvalidParameterError("speed_up > 1 needs filter='temporal' with bounds and look_ahead=True "
                                         "(the plan of the path ahead is what makes running faster safe)")
+        if self.speed_up > 1.0 and self._has_jerk:
+            # measured: at the acceleration bounds the jerk filter cannot follow the plan and the
+            # motion leaves the path for good (benchmarks/bench_executed.py, 2026-12-20)
+            raise InvalidParameterError("speed_up > 1 with a jerk bound is not supported: the plan of the path "
+                                        "ahead has no jerk term; use speed_up=1 (the default) with jerk bounds")
         self._still_needed = max(1, int(round(LOOK_AHEAD_STILL / self.dt)))
         self._reset_done = False
         # --- obstacles (docs/obstacles.md): the barrier QP after the ball filter
