@@ -171,6 +171,18 @@ def test_joint_velocity_limit_at_half_binds_nothing_violated_no_jump(name, robot
 
 
 # --------------------------------------------------------------------------- issue item 2
+def halfway_limit(robot, q, j):
+    """``robot`` with joint ``j``'s limit halfway along the plan's larger excursion of it (from
+    ``q[0]``): ``(robot, lower, upper)``."""
+    exc_up, exc_dn = q[:, j].max() - q[0, j], q[0, j] - q[:, j].min()
+    lo, hi = robot.lower.copy(), robot.upper.copy()
+    if exc_up >= exc_dn:
+        hi[j] = q[0, j] + 0.5 * exc_up
+    else:
+        lo[j] = q[0, j] - 0.5 * exc_dn
+    return robot.with_limits(lower=lo, upper=hi), lo, hi
+
+
 @pytest.mark.parametrize("name", ["panda", "ur5"])
 def test_joint_position_limit_is_not_crossed(name, robots, free_runs):
     """Item 2: an upper/lower limit halfway along the largest joint excursion of the plan: never
@@ -181,12 +193,7 @@ def test_joint_position_limit_is_not_crossed(name, robots, free_runs):
     q = free["q"]
     exc_up, exc_dn = q.max(0) - q[0], q[0] - q.min(0)
     j = int(np.argmax(np.maximum(exc_up, exc_dn)))
-    lo, hi = robot.lower.copy(), robot.upper.copy()
-    if exc_up[j] >= exc_dn[j]:
-        hi[j] = q[0, j] + 0.5 * exc_up[j]
-    else:
-        lo[j] = q[0, j] - 0.5 * exc_dn[j]
-    tight = robot.with_limits(lower=lo, upper=hi)
+    tight, lo, hi = halfway_limit(robot, q, j)
     limits = cdmp.Limits(linear_velocity=0.25, angular_velocity=1.0, joint_acceleration=10.0)
     r = run(model, tight, limits, U, q0=q[0])
     assert_safe(r, tight, limits)
@@ -211,12 +218,7 @@ def test_joint_position_limits_keep_the_cartesian_acceleration_bounds(name, robo
     exc_up, exc_dn = q.max(0) - q[0], q[0] - q.min(0)
     tested = 0
     for j in np.nonzero(np.maximum(exc_up, exc_dn) > 0.05)[0]:
-        lo, hi = robot.lower.copy(), robot.upper.copy()
-        if exc_up[j] >= exc_dn[j]:
-            hi[j] = q[0, j] + 0.5 * exc_up[j]
-        else:
-            lo[j] = q[0, j] - 0.5 * exc_dn[j]
-        tight = robot.with_limits(lower=lo, upper=hi)
+        tight, lo, hi = halfway_limit(robot, q, j)
         r = run(model, tight, LIMITS, U[:, :8000], q0=q[0])
         assert_safe(r, tight, LIMITS)
         assert r["feasible"].all(), (j, np.count_nonzero(~r["feasible"]))
