@@ -146,17 +146,37 @@ def test_no_limit_reproduces_the_rollout_poses(models):
 
 
 # --------------------------------------------------------------------------- 2./3. temporal mode
-def polyline_distance(points, line):
-    """Distance of each point to the polyline ``line`` (exact, chunked)."""
-    a, b = line[:-1], line[1:]
-    ab = b - a
-    L2 = np.maximum(np.sum(ab * ab, axis=1), 1e-300)
-    out = np.empty(len(points))
-    for i in range(0, len(points), 512):
-        p = points[i:i + 512, None, :]
-        t = np.clip(np.sum((p - a) * ab, axis=-1) / L2, 0.0, 1.0)
-        out[i:i + 512] = np.linalg.norm(p - (a + t[..., None] * ab), axis=-1).min(axis=1)
+def polyline_distance(points, line, k=8):
+    """Distance of each point to the polyline ``line``: the nearest of the segments that touch
+    the ``k`` nearest vertices (scipy's KD-tree). Never below the exact distance (every candidate
+    is a real segment), equal to it on these densely sampled paths (checked against the brute force
+    in test_polyline_distance_is_the_brute_force)."""
+    from scipy.spatial import cKDTree
+    line = np.asarray(line, float)
+    k = min(k, len(line))
+    _, idx = cKDTree(line).query(points, k=k)
+    idx = np.asarray(idx).reshape(len(points), k)
+    out = np.full(len(points), np.inf)
+    for lo in (idx - 1, idx):                       # the segments before and after each vertex
+        lo = np.clip(lo, 0, len(line) - 2)
+        a, b = line[lo], line[lo + 1]
+        ab = b - a
+        t = np.clip(np.sum((points[:, None, :] - a) * ab, axis=-1) / np.maximum(np.sum(ab * ab, axis=-1), 1e-300),
+                    0.0, 1.0)
+        d = np.linalg.norm(points[:, None, :] - (a + t[..., None] * ab), axis=-1).min(axis=1)
+        out = np.minimum(out, d)
     return out
+
+
+def test_polyline_distance_is_the_brute_force():
+    rng = np.random.default_rng(5)
+    s = np.linspace(0.0, 1.0, 3001)[:, None]
+    line = np.hstack([np.cos(6 * s), np.sin(4 * s), s]) * 0.2          # a dense curved path
+    pts = line[rng.integers(0, len(line), 500)] + rng.normal(scale=0.01, size=(500, 3))
+    a, b = line[:-1], line[1:]
+    t = np.clip(np.sum((pts[:, None] - a) * (b - a), -1) / np.sum((b - a) ** 2, -1), 0, 1)
+    brute = np.linalg.norm(pts[:, None] - (a + t[..., None] * (b - a)), axis=-1).min(axis=1)
+    np.testing.assert_allclose(polyline_distance(pts, line), brute, rtol=0, atol=1e-15)
 
 
 #: Issue #13: within 1 mm of the unconstrained path. Measured with the look-ahead
