@@ -14,13 +14,17 @@ acceleration bounds (the backward pass of time-optimal path parameterisation, Bo
 never raises the rate above it: ``sigma >= 1 / μ_max(θ)`` at the current phase.
 
 The backward pass, on samples ``θ_i = i h`` with ``x = μ²`` and ``u = dx/dθ / 2`` (so that the
-acceleration is ``c x + d u`` with ``c = a(θ_i)``, ``d = v(θ_i)``): ``X_n = 1`` at the end and
-``X_i = min(1, (V/|d|)², |d| A / |c × d|, max{x : x + 2 h u_lo(x) <= X_{i+1}})`` per part
-(linear, angular), where ``u_lo(x)`` is the strongest deceleration within the ball
-``|c x + d u| <= A`` -- a quadratic in ``x`` with a closed-form largest root. The bounds used are
-inside the planner's by :data:`ACCEL_MARGIN` / :data:`VELOCITY_MARGIN` (the sampling of the path
-and the discrete steps); the exact filter stays behind the choice, so the bounds never depend on
-this module -- only how well the path is kept does.
+acceleration is ``c x + d u`` with ``c = a(θ_i)``, ``d = v(θ_i)``): first a cap per sample,
+``min(speed_up², (V/|d|)², |d| A / |c × d|)`` per part and the largest ``x`` at which one ``u``
+meets the linear and the angular ball together (a vectorised bisection); then, from the end,
+``X_i = min(cap_i, cap_{i+1}, max{x : x + 2 h u_lo(x) <= X_{i+1}})``, where ``u_lo(x)`` is the
+strongest deceleration within the ball ``|c x + d u| <= A`` -- a quadratic in ``x`` with a
+closed-form largest root -- taken with the ``c``, ``d`` of both ends of the step (the path's
+acceleration changes within a sample; with one end only, the exact filter had to act on pouring,
+measured). The bounds used are inside the planner's by :data:`ACCEL_MARGIN` /
+:data:`VELOCITY_MARGIN` (the sampling of the path and the discrete steps; 3 % and 5 % both kept
+the three RoboTasks9 paths exactly, 5 % is the default); the exact filter stays behind the
+choice, so the bounds never depend on this module -- only how well the path is kept does.
 
 Jerk bounds are not part of the plan (left to the exact filter, as before).
 """
