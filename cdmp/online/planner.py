@@ -11,7 +11,8 @@ caller gives anew at every step (it may move, jump or stop). Each :meth:`Planner
 3. optionally slows the DMP's time (raises τ by a factor ``sigma >= 1``):
    ``filter="temporal"`` picks the time scale at which the DMP's own secant meets the
    limits (after Dahlin & Karayiannidis, RA-L 2021: keep the path, slow down; see
-   :func:`cdmp.online.step_functions.post_function`), and phase stopping (Ijspeert et
+   :func:`cdmp.online.step_functions.post_function`; with a still goal never faster than its
+   plan of the path ahead, :mod:`cdmp.online.look_ahead`), and phase stopping (Ijspeert et
    al. 2013) uses ``sigma = 1 + alpha d²`` with ``d`` the tracking error of the measured pose;
 4. filters the DMP's *secant* -- the twist from the executed pose to the DMP's pose after the
    step -- (:mod:`cdmp.online.filter`: the exact projection onto ``|v| <= v_max``,
@@ -52,8 +53,8 @@ from ..model.compiled import compile_function
 from ..model.primitive import CompositeDMP
 from ..validate import choice, number, unit_quaternion, vector
 from .filter import NO_BOUND
-from .look_ahead import LookAhead
-from .planner_inputs import InputHooks
+from .planner_inputs import GOAL_JUMP_TOL, InputHooks
+from .planner_look_ahead import LOOK_AHEAD_STILL, LookAheadHooks
 from .planner_obstacles import ObstacleHooks
 from .reference import Reference
 from .step_functions import (
@@ -65,10 +66,8 @@ from .step_functions import (
     rk4_decay,
 )
 
-__all__ = ["Planner", "Reference", "GOAL_JUMP_TOL"]
+__all__ = ["Planner", "Reference", "GOAL_JUMP_TOL", "LOOK_AHEAD_STILL"]
 
-#: A goal differing from the previous one extrapolated by more than this (m, quaternion) is a jump.
-GOAL_JUMP_TOL = 1e-10
 
 # The helpers' info vectors are unpacked from one tolist() per call, in their layouts' order.
 assert tuple(INTAKE_INFO) == ("valid", "qnorm", "jump", "trusted")
@@ -78,13 +77,10 @@ _SIG_NEW, _ACTIVE, _FINITE = POST_INFO.index("sigma_new"), POST_INFO.index("acti
 
 #: Largest time scaling ``sigma`` (τ raised by at most this factor) of ``filter="temporal"``.
 SIGMA_MAX = 100.0
-#: ``filter="temporal"`` plans the path ahead once the goal has been still (and without a stated
-#: velocity) for this long, s (and at the first step if it is still then)
-LOOK_AHEAD_STILL = 0.05
 #: RK4's stability limit on the negative real axis (``|h lambda|``), with a small margin.
 RK4_STABLE = 2.7
 
-class Planner(InputHooks, ObstacleHooks):
+class Planner(InputHooks, ObstacleHooks, LookAheadHooks):
     """Online planner: a compiled 1 kHz DMP step with a velocity-limit safety filter.
 
     Parameters
@@ -159,21 +155,7 @@ class Planner(InputHooks, ObstacleHooks):
         self._set_bounds()
         self._build_functions(compile)
         self._alloc()
-        self.speed_up = number(speed_up, "speed_up", positive=True)
-        if self.speed_up < 1.0:
-            raise InvalidParameterError(f"speed_up must be >= 1 (1: never faster than time_scale), got {speed_up!r}; "
-                                        f"to slow the motion down raise time_scale instead")
-        self._look = (LookAhead(model, self.dt, limits, self.orientation, self.speed_up)
-                      if look_ahead and self.filter == "temporal" and self._has_bounds else None)
-        if self.speed_up > 1.0 and self._look is None:
-            raise InvalidParameterError("speed_up > 1 needs filter='temporal' with bounds and look_ahead=True "
-                                        "(the plan of the path ahead is what makes running faster safe)")
-        if self.speed_up > 1.0 and self._has_jerk:
-            # measured: at the acceleration bounds the jerk filter cannot follow the plan and the
-            # motion leaves the path for good (benchmarks/bench_executed.py, 2026-12-20)
-            raise InvalidParameterError("speed_up > 1 with a jerk bound is not supported: the plan of the path "
-                                        "ahead has no jerk term; use speed_up=1 (the default) with jerk bounds")
-        self._still_needed = max(1, int(round(LOOK_AHEAD_STILL / self.dt)))
+        self._init_look_ahead(look_ahead, speed_up)
         self._reset_done = False
         # --- obstacles (docs/obstacles.md): the barrier QP after the ball filter
         self._obstacle_options = {"qp_solver": qp_solver, "escape": obstacle_escape, "horizon": obstacle_horizon}
@@ -393,29 +375,6 @@ class Planner(InputHooks, ObstacleHooks):
         self._dmp_step(self._sigma)
         sigma, info = self._scale_and_filter(meas_q_ref)
         return sigma, info, held
-
-    def _plan_ahead(self, jump: float, first: bool):
-        """``filter="temporal"``: keep the plan of the path ahead while the goal is still, make one
-        when it has been still for :data:`LOOK_AHEAD_STILL` (or at the first step), and tell the
-        post function the plan's ``sigma_min`` at the current phase."""
-        look, u, c = self._look, self._u, self._c
-        still = (first or jump <= GOAL_JUMP_TOL) and not u[self._g_vel].any() and \
-            not (self.orientation and u[self._g_w].any())
-        if not still:
-            self._still = 0
-            look.valid = False
-            c[self._c_look] = 0.0
-            c[self._c_floor] = 1.0
-            return
-        self._still += 1
-        if not look.valid and (first or self._still >= self._still_needed):
-            s = self._s.copy()
-            s[self._i_tau] = self._tau_nom
-            look.plan(s, u, self._P, self._tau_nom)
-        if look.valid:
-            c[self._c_look] = 1.0
-            c[self._c_floor] = 1.0 / look.speed_up
-            c[self._c_sigma_min] = look.sigma_min(self._s[self._i_x])
 
     def _resync(self, jump: float):
         """Set the DMP state: at the first step (from the reset pose and twist), after a

@@ -12,7 +12,10 @@ from ..errors import InvalidInputError
 from ..validate import UNIT_TOL
 from .goal_filter import restart_goal_filter
 
-__all__ = ["InputHooks"]
+__all__ = ["InputHooks", "GOAL_JUMP_TOL"]
+
+#: A goal differing from the previous one extrapolated by more than this (m, quaternion) is a jump.
+GOAL_JUMP_TOL = 1e-10
 
 
 class InputHooks:

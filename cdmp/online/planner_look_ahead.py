@@ -1,0 +1,64 @@
+"""The look-ahead of :class:`cdmp.online.planner.Planner` (a mixin): when to plan the path ahead
+(:mod:`cdmp.online.look_ahead`) and what the post function is told of the plan.
+
+Kept apart from the step so that the planner module stays readable; the methods use the
+planner's buffers, set up in ``Planner._alloc``.
+"""
+
+from __future__ import annotations
+
+from ..errors import InvalidParameterError
+from ..validate import number
+from .look_ahead import LookAhead
+from .planner_inputs import GOAL_JUMP_TOL
+
+__all__ = ["LookAheadHooks", "LOOK_AHEAD_STILL"]
+
+#: ``filter="temporal"`` plans the path ahead once the goal has been still (and without a stated
+#: velocity) for this long, s (and at the first step if it is still then)
+LOOK_AHEAD_STILL = 0.05
+
+
+class LookAheadHooks:
+    """:meth:`_init_look_ahead` (construction) and :meth:`_plan_ahead` (each step) of the planner."""
+
+    def _init_look_ahead(self, look_ahead: bool, speed_up: float) -> None:
+        self.speed_up = number(speed_up, "speed_up", positive=True)
+        if self.speed_up < 1.0:
+            raise InvalidParameterError(f"speed_up must be >= 1 (1: never faster than time_scale), got {speed_up!r}; "
+                                        f"to slow the motion down raise time_scale instead")
+        self._look = (LookAhead(self.model, self.dt, self.limits, self.orientation, self.speed_up)
+                      if look_ahead and self.filter == "temporal" and self._has_bounds else None)
+        if self.speed_up > 1.0 and self._look is None:
+            raise InvalidParameterError("speed_up > 1 needs filter='temporal' with bounds and look_ahead=True "
+                                        "(the plan of the path ahead is what makes running faster safe)")
+        if self.speed_up > 1.0 and self._has_jerk:
+            # measured: at the acceleration bounds the jerk filter cannot follow the plan and the
+            # motion leaves the path for good (benchmarks/bench_executed.py, 2026-12-20)
+            raise InvalidParameterError("speed_up > 1 with a jerk bound is not supported: the plan of the path "
+                                        "ahead has no jerk term; use speed_up=1 (the default) with jerk bounds")
+        self._still_needed = max(1, int(round(LOOK_AHEAD_STILL / self.dt)))
+        self._still = 0
+
+    def _plan_ahead(self, jump: float, first: bool) -> None:
+        """``filter="temporal"``: keep the plan of the path ahead while the goal is still, make one
+        when it has been still for :data:`LOOK_AHEAD_STILL` (or at the first step), and tell the
+        post function the plan's ``sigma_min`` at the current phase."""
+        look, u, c = self._look, self._u, self._c
+        still = (first or jump <= GOAL_JUMP_TOL) and not u[self._g_vel].any() and \
+            not (self.orientation and u[self._g_w].any())
+        if not still:
+            self._still = 0
+            look.valid = False
+            c[self._c_look] = 0.0
+            c[self._c_floor] = 1.0
+            return
+        self._still += 1
+        if not look.valid and (first or self._still >= self._still_needed):
+            s = self._s.copy()
+            s[self._i_tau] = self._tau_nom
+            look.plan(s, u, self._P, self._tau_nom)
+        if look.valid:
+            c[self._c_look] = 1.0
+            c[self._c_floor] = 1.0 / look.speed_up
+            c[self._c_sigma_min] = look.sigma_min(self._s[self._i_x])
