@@ -198,29 +198,16 @@ class CompositeDMP:
             U[G["angular_velocity"]] = goal_angular_velocity[:, None] * frac
         return U
 
-    def rollout(self, start_position: npt.ArrayLike | None = None, start_orientation: npt.ArrayLike | None = None,
-                goal_position: npt.ArrayLike | None = None, goal_orientation: npt.ArrayLike | None = None,
-                time_scale: float = 1.0, goal_velocity: npt.ArrayLike | None = None,
-                goal_angular_velocity: npt.ArrayLike | None = None, goal_motion_duration: float | None = None,
-                duration: float | None = None, dt: float = 0.001, start_velocity: npt.ArrayLike | None = None,
-                start_angular_velocity: npt.ArrayLike | None = None) -> Trajectory:
-        """Roll the DMP out from a start pose toward a (possibly moving) goal.
-
-        Parameters
-        ----------
-        start_position, goal_position : (3,) m; default the demonstration's
-        start_orientation, goal_orientation : (4,) wxyz; default the demonstration's
-        time_scale : kappa (2 = twice as slow)
-        goal_velocity : (3,) m/s, goal_angular_velocity : (3,) rad/s (world frame): the goal
-            moves at these for ``goal_motion_duration`` s (None: the whole rollout), then stops
-        duration : s; default ``time_scale * tau_d`` plus ``goal_motion_duration`` when the goal moves
-        dt : s, integration step (RK4) and output spacing
-        start_velocity, start_angular_velocity : initial twist (None: at rest)
-
-        Returns
-        -------
-        Trajectory with ``round(duration/dt) + 1`` samples.
-        """
+    def rollout_task(self, start_position: npt.ArrayLike | None = None, start_orientation: npt.ArrayLike | None = None,
+                     goal_position: npt.ArrayLike | None = None, goal_orientation: npt.ArrayLike | None = None,
+                     time_scale: float = 1.0, goal_velocity: npt.ArrayLike | None = None,
+                     goal_angular_velocity: npt.ArrayLike | None = None, goal_motion_duration: float | None = None,
+                     duration: float | None = None, dt: float = 0.001, start_velocity: npt.ArrayLike | None = None,
+                     start_angular_velocity: npt.ArrayLike | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """What :meth:`rollout` rolls out, validated as it validates it: ``(t, P, U, s0)`` -- the
+        sample times, the parameter vector, the goal inputs and the initial state (for
+        :meth:`roll`, or a rollout that continues an earlier one of the same beginning)."""
         ori = self.has_orientation
         p0 = vector(start_position, 3, "start_position", self.start_position)
         g = vector(goal_position, 3, "goal_position", self.goal_position)
@@ -260,6 +247,34 @@ class CompositeDMP:
         pose0 = p0 if not ori else np.concatenate([p0, q0])
         twist0 = v0 if not ori else np.concatenate([v0, w0])
         (s,) = self.compiled("init_state")(pose0, twist0, U[:, 0], P)
+        return t, P, U, s
+
+    def rollout(self, start_position: npt.ArrayLike | None = None, start_orientation: npt.ArrayLike | None = None,
+                goal_position: npt.ArrayLike | None = None, goal_orientation: npt.ArrayLike | None = None,
+                time_scale: float = 1.0, goal_velocity: npt.ArrayLike | None = None,
+                goal_angular_velocity: npt.ArrayLike | None = None, goal_motion_duration: float | None = None,
+                duration: float | None = None, dt: float = 0.001, start_velocity: npt.ArrayLike | None = None,
+                start_angular_velocity: npt.ArrayLike | None = None) -> Trajectory:
+        """Roll the DMP out from a start pose toward a (possibly moving) goal.
+
+        Parameters
+        ----------
+        start_position, goal_position : (3,) m; default the demonstration's
+        start_orientation, goal_orientation : (4,) wxyz; default the demonstration's
+        time_scale : kappa (2 = twice as slow)
+        goal_velocity : (3,) m/s, goal_angular_velocity : (3,) rad/s (world frame): the goal
+            moves at these for ``goal_motion_duration`` s (None: the whole rollout), then stops
+        duration : s; default ``time_scale * tau_d`` plus ``goal_motion_duration`` when the goal moves
+        dt : s, integration step (RK4) and output spacing
+        start_velocity, start_angular_velocity : initial twist (None: at rest)
+
+        Returns
+        -------
+        Trajectory with ``round(duration/dt) + 1`` samples.
+        """
+        t, P, U, s = self.rollout_task(start_position, start_orientation, goal_position, goal_orientation,
+                                       time_scale, goal_velocity, goal_angular_velocity, goal_motion_duration,
+                                       duration, dt, start_velocity, start_angular_velocity)
         Y, _ = self.roll(s, U, dt, P)
         if not np.isfinite(Y).all():
             raise InvalidInputError("the rollout diverged (non-finite values); check dt and the gains")

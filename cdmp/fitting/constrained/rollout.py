@@ -20,7 +20,6 @@ from ...errors import InvalidInputError
 from ...model.layout import Layout, Structure
 from ...model.primitive import CHUNK, CompositeDMP
 from ...model.trajectory import Trajectory
-from ...validate import unit_quaternion
 from .scenarios import LIMIT_OUTPUTS, goal_motion, on_grid, rollout_duration, rollout_kwargs, scenario_inputs
 from .structure import (
     ORIENTATION_STATE,
@@ -230,20 +229,7 @@ def dense_rollout(model: CompositeDMP, scen: dict, duration: float, dt: float,
     kw = rollout_kwargs(model, scen)
     if cache is None:
         return model.rollout(duration=duration, dt=dt, **kw)
-    ori = model.has_orientation
-    # the inputs exactly as CompositeDMP.rollout prepares them (the same validators)
-    q0 = unit_quaternion(kw["start_orientation"]) if ori else None
-    qg = unit_quaternion(kw["goal_orientation"]) if ori else None
-    gd = np.array(kw.get("goal_velocity", np.zeros(3)), dtype=float)
-    T = kw.get("goal_motion_duration")
-    T = None if T is None else float(T)
-    n = int(round(duration / dt)) + 1
-    t = np.arange(n) * dt
-    P = model.param_vector(kw["start_position"], q0, kw["time_scale"])
-    U = model.goal_sequence(t, kw["goal_position"], qg, gd, np.zeros(3) if ori else None, T, dt)
-    st = model.structure
-    pose0 = kw["start_position"] if not ori else np.concatenate([kw["start_position"], q0])
-    (s0,) = model.compiled("init_state")(pose0, np.zeros(st.twist.size), U[:, 0], P)
+    t, P, U, s0 = model.rollout_task(duration=duration, dt=dt, **kw)      # validated as rollout does
     Y = cache.roll(model, s0, U, dt, P)
     if not np.isfinite(Y).all():
         raise InvalidInputError("the rollout diverged (non-finite values); check dt and the gains")
@@ -285,14 +271,7 @@ def _initial(model, scen, dt, inputs=None, memo=None):
             memo[key] = (model, model.param_vector(p0, q0, k))
         P = memo[key][1]
     pose0 = st.pose.pack(position=p0, orientation=q0) if st.orientation else st.pose.pack(position=p0)
-    # the goal input at t = 0 (goal_inputs of one sample)
-    G = st.goal
-    u0 = np.zeros(G.size)
-    u0[G["position"]] = g + gd * 0.0 if T is not None else g
-    if T is not None:
-        u0[G["velocity"]] = gd * np.clip(float(T) / dt, 0.0, 1.0)
-    if st.orientation:
-        u0[G["orientation"]] = qg
+    u0 = goal_inputs(model, np.zeros(1), g, qg, gd, T, dt)[:, 0]          # the goal input at t = 0
     s0 = np.empty(st.n_state)
     model.compiled("init_state").call_into((np.ascontiguousarray(pose0, dtype=float), np.zeros(st.twist.size),
                                             u0, P), (s0,))
