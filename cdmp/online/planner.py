@@ -178,8 +178,7 @@ class Planner(InputHooks, ObstacleHooks, LookAheadHooks):
             self._g_ori, self._g_w = G["orientation"], G["angular_velocity"]
             self._p_ori, self._t_ang = Pz["orientation"], T["angular"]
         self._c_sigma, self._c_meas = C.index("sigma"), C.index("use_measured")
-        self._c_look, self._c_sigma_min, self._c_floor = C.index("look_ahead"), C.index("sigma_min"), \
-            C.index("sigma_floor")
+        self._c_look, self._c_sigma_min = C.index("look_ahead"), C.index("sigma_min")
 
     def _build_functions(self, compile):
         """The model's compiled step, sync, init and output, and the planner's own helpers."""
@@ -299,7 +298,7 @@ class Planner(InputHooks, ObstacleHooks, LookAheadHooks):
              "temporal": 1.0 if self.filter == "temporal" and self._has_bounds else 0.0,
              "filter_on": 1.0 if self._use_filter else 0.0, "dt": self.dt, "sigma_max": SIGMA_MAX,
              "gamma": self.model.params.gamma if self.model.params.tau_adaptation else 0.0,
-             "look_ahead": 0.0, "sigma_min": 1.0, "sigma_floor": 1.0}
+             "look_ahead": 0.0, "sigma_min": 1.0, "sigma_floor": 1.0 / self.speed_up}
         self._c[:] = POST_CONSTANTS.pack(**c)
         self._still = 0
         if self._look is not None:

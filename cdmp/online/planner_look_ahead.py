@@ -51,7 +51,6 @@ class LookAheadHooks:
             self._still = 0
             look.valid = False
             c[self._c_look] = 0.0
-            c[self._c_floor] = 1.0
             return
         self._still += 1
         if not look.valid and (first or self._still >= self._still_needed):
@@ -60,5 +59,4 @@ class LookAheadHooks:
             look.plan(s, u, self._P, self._tau_nom)
         if look.valid:
             c[self._c_look] = 1.0
-            c[self._c_floor] = 1.0 / look.speed_up
             c[self._c_sigma_min] = look.sigma_min(self._s[self._i_x])

@@ -330,8 +330,8 @@ def post_function(st: Structure, jerk: bool = False, temporal: bool = False) -> 
         for p in parts:
             mu_h = ca.fmin(mu_h, ca.sqrt(TEMPORAL_ACCEL_SHARE * p.r2 / dt / ca.fmax(ca.norm_2(p.acc), 1e-300)))
         # with a plan of the path ahead (a still goal, :mod:`cdmp.online.look_ahead`): sigma no
-        # lower than the plan's sigma_min at this phase
-        # lower than 1 (faster than the time scale) only with the planner's speed_up > 1
+        # lower than the plan's sigma_min at this phase, nor than sigma_floor (1 / speed_up) times
+        # phase stopping's sigma; below 1 (faster than the time scale) only with speed_up > 1
         mu_p = k["sigma"] / ca.fmax(k["sigma_min"], k["sigma_floor"] * sig_ps)
         mu_a = ca.fmax(ca.if_else(k["look_ahead"], mu_p, mu_h), mu_lo)
         # the search leaves a jerk bound to the exact filter behind it (a greedy per-step choice
