@@ -82,8 +82,10 @@ def braking_rates(robot, limits) -> np.ndarray | None:
     lin, ang = robot.column_bounds()
     for bound, col in ((limits.linear_acceleration, lin), (limits.angular_acceleration, ang)):
         if bound is not None:
-            with np.errstate(divide="ignore"):
-                b = np.minimum(b, np.where(col > 0, bound / np.where(col > 0, col, 1.0), np.inf))
+            # a zero column moves nothing; an unknown one (inf: a joint type without a column
+            # bound) gives no Cartesian braking rate, and keeps its joint acceleration bound's
+            known = (col > 0) & np.isfinite(col)
+            b = np.minimum(b, np.where(known, bound / np.where(known, col, 1.0), np.inf))
     if not np.isfinite(b).any():
         return None
     return np.where(np.isfinite(b), b, 0.0)      # 0: no braking bound on that joint
