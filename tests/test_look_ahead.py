@@ -14,7 +14,8 @@ import pytest
 from test_executed_reference import check_contract, polyline_distance
 
 import cdmp
-from cdmp.online.look_ahead import _part_limits, _u_interval, speed_profile
+from cdmp.model.primitive import SHORT_CHUNK
+from cdmp.online.look_ahead import BACK_PER_STEP, _part_limits, _u_interval, speed_profile
 from cdmp.online.planner import LOOK_AHEAD_STILL, Planner
 
 from conftest import robotasks_path
@@ -124,16 +125,90 @@ def test_plan_follows_the_goal_still_moving_still(models):
         assert not look.valid
     # the first still step differs from the goal extrapolated at its last stated velocity (a
     # jump of dt |vel|): stillness counts from the step after it
+    # made inside the loop from then on, a bounded share per step (test_plan_made_in_shares_*)
     wait = int(round(LOOK_AHEAD_STILL / dt)) + 1
     for k in range(wait):
         pl.step(g, qg)
-        assert look.valid == (k == wait - 1)
-    assert look.plans == 2
+        assert not look.valid and look.pending == (k == wait - 1)
+    k = 0
+    while look.pending:
+        pl.step(g, qg)
+        k += 1
+    assert look.valid and look.plans == 2
+    n = look._samples(pl._tau_nom)
+    # rollout chunks, 2 parts' caps, 40 bisection rounds, the step's far ends, 4 brakes (2 parts x 2
+    # ends) made lists, the backward pass, the 4 lists freed, the end
+    assert k <= -(-n // SHORT_CHUNK) + 2 + 40 + 1 + 4 + -(-n // BACK_PER_STEP) + 4 + 1
     pl.step(g + np.array([0.0, 0.05, 0.0]), qg)           # a jump
     assert not look.valid
     for _ in range(3000):
         r = pl.step(g + np.array([0.0, 0.05, 0.0]), qg)
     assert look.plans == 3 and np.isfinite(r.position).all()
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_plan_made_in_shares_is_the_plan_made_at_once(models, task):
+    """A plan made inside the loop (LookAhead.start + one advance per step, after a goal comes to
+    rest) is the one-call plan: the same sigma_min at every phase (its rollout is model.roll's
+    RK4 steps in chunks of SHORT_CHUNK instead of CHUNK: equal to rounding)."""
+    m = models[task]
+    pl = Planner(m, cdmp.Limits(0.15, 1.0, 0.5, 4.0), dt=1e-3, filter="temporal", time_scale=0.5)
+    pl.reset(m.start_position, m.start_orientation)
+    for _ in range(700):                               # somewhere along the path
+        pl.step(m.goal_position, m.goal_orientation)
+    look, s = pl._look, pl._s.copy()
+    s[pl._i_tau] = pl._tau_nom
+    look.plan(s, pl._u, pl._P, pl._tau_nom)
+    at_once = (list(look._neg_phase), list(look._x))
+    look.start(s, pl._u, pl._P, pl._tau_nom)
+    assert look.pending and not look.valid
+    shares = 0
+    while look.pending:
+        look.advance()
+        shares += 1
+    assert look.valid and shares > 40
+    np.testing.assert_allclose(look._neg_phase, at_once[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(look._x, at_once[1], rtol=1e-9, atol=1e-15)
+    phases = -np.linspace(at_once[0][0], at_once[0][-1], 257)
+    assert max(abs(look.sigma_min(x) - 1.0 / np.sqrt(np.interp(-x, at_once[0], at_once[1])))
+               for x in phases) <= 1e-9
+    look.start(s, pl._u, pl._P, pl._tau_nom)
+    look.advance()
+    look.cancel()                                      # a goal that moves again drops it
+    assert not look.pending and not look.valid
+
+
+def test_reset_with_the_goal_makes_the_first_plan_before_the_loop(models):
+    """reset(..., goal_position=, goal_orientation=) makes the plan the first step from rest would
+    make (so that step costs no more than the others) and the motion is the same; a first step
+    toward another goal plans again; wrong goal arguments are refused at reset."""
+    m, dt = models["pouring"], 1e-3
+    lim = cdmp.Limits(0.15, 1.0, 0.5, 4.0)
+    runs = {}
+    for given in (False, True):
+        pl = Planner(m, lim, dt=dt, filter="temporal", time_scale=0.5)
+        kw = dict(goal_position=m.goal_position, goal_orientation=m.goal_orientation) if given else {}
+        pl.reset(m.start_position, m.start_orientation, **kw)
+        assert pl._look.valid == given and pl._look.plans == int(given)
+        refs = [pl.step(m.goal_position, m.goal_orientation) for _ in range(6000)]
+        assert pl._look.plans == 1
+        runs[given] = np.array([r.position for r in refs])
+    np.testing.assert_allclose(runs[True], runs[False], rtol=0, atol=1e-9)
+    pl.reset(m.start_position, m.start_orientation, goal_position=m.goal_position + 0.05,
+             goal_orientation=m.goal_orientation)
+    pl.step(m.goal_position, m.goal_orientation)                 # not the goal it was told
+    assert pl._look.valid and pl._look.plans == 3
+    with pytest.raises(cdmp.CdmpError, match="goal_orientation is required"):
+        pl.reset(m.start_position, m.start_orientation, goal_position=m.goal_position)
+    with pytest.raises(cdmp.CdmpError, match="goal_position"):
+        pl.reset(m.start_position, m.start_orientation, goal_position=[1.0, 2.0],
+                 goal_orientation=m.goal_orientation)
+    qp = Planner(m, lim, dt=dt)                                   # no plan to make: accepted, checked
+    qp.reset(m.start_position, m.start_orientation, goal_position=m.goal_position,
+             goal_orientation=m.goal_orientation)
+    with pytest.raises(cdmp.CdmpError, match="unit quaternion"):
+        qp.reset(m.start_position, m.start_orientation, goal_position=m.goal_position,
+                 goal_orientation=[1.0, 1.0, 0.0, 0.0])
 
 
 def test_no_plan_without_bounds_or_with_qp_or_when_switched_off(models):

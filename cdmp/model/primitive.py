@@ -31,6 +31,7 @@ VERSION = 1
 #: Bytes every model file written by :meth:`CompositeDMP.save` starts with (after ``{``).
 MODEL_MARKER = b'"format": "cdmp.CompositeDMP"'
 CHUNK = 256                 # steps per compiled rollout call
+SHORT_CHUNK = 32            # ... of the short one (a plan made a share per control step)
 MAX_ROLLOUT_STEPS = 20_000_000
 MAX_MODEL_BYTES = 16 * MiB
 _COMPILED: dict = {}        # (Structure, function name) -> CompiledFunction, per process
@@ -127,12 +128,14 @@ class CompositeDMP:
 
     def compiled(self, name: str) -> CompiledFunction:
         """Compiled (cached) callable of a symbolic function: ``"step"``, ``"init_state"``, ...
-        or ``"roll"`` for the rollout chunk."""
+        or ``"roll"`` for the rollout chunk (``"roll_short"``: :data:`SHORT_CHUNK` steps)."""
         key = (self.structure, name)
         if key not in _COMPILED:
             sym = self.symbolic
             if name == "roll":
                 fn = sym.rollout_chunk(CHUNK)
+            elif name == "roll_short":
+                fn = sym.rollout_chunk(SHORT_CHUNK)
             elif name == "basis_batch":
                 fn = sym.basis_chunk(CHUNK)
             else:

@@ -36,7 +36,9 @@ import math
 
 import numpy as np
 
-__all__ = ["speed_profile", "LookAhead", "ACCEL_MARGIN", "VELOCITY_MARGIN"]
+from ..model.primitive import SHORT_CHUNK
+
+__all__ = ["speed_profile", "LookAhead", "ACCEL_MARGIN", "VELOCITY_MARGIN", "BACK_PER_STEP"]
 
 #: the plan uses the acceleration bounds times ``1 - ACCEL_MARGIN`` ...
 ACCEL_MARGIN = 0.05
@@ -46,6 +48,10 @@ VELOCITY_MARGIN = 2e-3
 SAMPLE = 0.004
 #: ... over at most this many nominal τ (the DMP is at its goal long before)
 HORIZON_TAUS = 2.5
+#: a plan made inside the control loop (:meth:`LookAhead.advance`) does, per control step,
+#: ``SHORT_CHUNK`` samples of its rollout (one compiled call), one part of the caps, one round of
+#: the curve limit's bisection, or this many samples of the backward pass
+BACK_PER_STEP = 64
 
 
 def _part_limits(d: np.ndarray, c: np.ndarray, V: float | None, A: float | None):
@@ -77,11 +83,12 @@ def _u_interval(x, nd2, cd, k, A):
     return np.where(bad, np.inf, lo), np.where(bad, -np.inf, hi)
 
 
-def _joint_curve_limit(cap: np.ndarray, brakes, iters: int = 40) -> np.ndarray:
+def _joint_curve_limit(cap: np.ndarray, brakes, iters: int = 40):
     """Largest ``x <= cap`` (per sample) at which one rate ``u`` meets every part's acceleration
     ball at once (the parts' intervals intersect). The pairs ``(x, u)`` that meet a ball form a
     convex set containing ``(0, 0)``, so the ``x`` that have a common ``u`` form an interval
-    ``[0, x*]``: bisection, vectorised over the samples."""
+    ``[0, x*]``: bisection, vectorised over the samples. A generator that yields after each
+    round; its value is the limit."""
     if len(brakes) < 2:
         return cap
     def ok(x):
@@ -93,6 +100,7 @@ def _joint_curve_limit(cap: np.ndarray, brakes, iters: int = 40) -> np.ndarray:
     good = ok(cap)
     a, b = np.zeros_like(cap), cap.copy()
     for _ in range(iters):
+        yield
         m = 0.5 * (a + b)
         f = ok(m)
         a, b = np.where(f, m, a), np.where(f, b, m)
@@ -103,6 +111,17 @@ def speed_profile(h: float, parts, x_max: float = 1.0) -> np.ndarray:
     """``X_i`` (the largest ``μ² <= x_max``) on samples ``h`` apart; ``parts``: ``(v, a, V, A)``
     per part with ``v``, ``a`` (n, 3) the DMP's own velocity and acceleration at ``sigma = 1``
     and ``V``, ``A`` the bounds (None: absent), already reduced by the margins."""
+    job = _profile(h, parts, x_max, len(parts[0][0]))
+    while True:
+        try:
+            next(job)
+        except StopIteration as done:
+            return np.asarray(done.value)
+
+
+def _profile(h: float, parts, x_max: float, per_yield: int):
+    """:func:`speed_profile` as a generator: it yields after each round of the curve limit's
+    bisection and after every ``per_yield`` samples of the backward pass; its value is ``X`` (a list)."""
     n = len(parts[0][0])
     cap = np.full(n, float(x_max))
     brakes = []
@@ -111,12 +130,18 @@ def speed_profile(h: float, parts, x_max: float = 1.0) -> np.ndarray:
         cap = np.minimum(cap, np.minimum(x_v, x_c))
         if brake is not None:
             brakes.append(brake)
-    cap = _joint_curve_limit(cap, brakes)
+        yield
+    cap = yield from _joint_curve_limit(cap, brakes)
     cap = np.minimum(cap, np.append(cap[1:], cap[-1]))       # and the next sample's
     X = cap.tolist()
     # each step from sample i to i + 1 brakes within the balls of both ends
     ahead = [tuple(np.append(b[1:], b[-1:]) for b in brake[:3]) + (brake[3],) for brake in brakes]
-    brakes = [[b.tolist() if isinstance(b, np.ndarray) else b for b in brake] for brake in brakes + ahead]
+    yield
+    lists = []
+    for brake in brakes + ahead:               # plain floats for the loop below, one part per share
+        lists.append([b.tolist() if isinstance(b, np.ndarray) else b for b in brake])
+        yield
+    brakes, lists = lists, None
     nxt = X[-1]
     for i in range(n - 2, -1, -1):
         x = X[i]
@@ -133,15 +158,25 @@ def speed_profile(h: float, parts, x_max: float = 1.0) -> np.ndarray:
             if r < x:
                 x = r
         X[i] = nxt = x
-    return np.asarray(X)
+        if i % per_yield == 0:
+            yield
+    while brakes:                               # freeing ~10^4 floats takes ~0.1 ms: one part per share
+        brakes.pop()
+        yield
+    return X
 
 
 class LookAhead:
     """The plan of one still goal: ``sigma_min`` by phase (see the module docstring).
 
-    ``plan`` rolls the model out from a state (compiled, :meth:`CompositeDMP.roll`) at
-    ``sigma = 1`` toward the still goal ``u`` and computes the profile; :meth:`sigma_min` looks
-    the current phase up (``bisect``, linear interpolation)."""
+    :meth:`plan` rolls the model out from a state (compiled, :meth:`CompositeDMP.roll`) at
+    ``sigma = 1`` toward the still goal ``u`` and computes the profile in one call;
+    :meth:`start` begins the same plan and :meth:`advance` does one bounded share of it per
+    control step (``SHORT_CHUNK`` rollout samples, one bisection round or
+    :data:`BACK_PER_STEP` samples of the backward pass), so that a plan made inside the
+    control loop never costs one step more than a fraction of a millisecond (until it is
+    done the plan is not ``valid`` and the planner runs without it). :meth:`sigma_min`
+    looks the current phase up (``bisect``, linear interpolation)."""
 
     def __init__(self, model, dt: float, limits, orientation: bool, speed_up: float = 1.0):
         self.model, self.orientation = model, orientation
@@ -153,24 +188,68 @@ class LookAhead:
         if orientation:
             self.bounds.append((s(limits.angular_velocity, VELOCITY_MARGIN),
                                 s(limits.angular_acceleration, ACCEL_MARGIN)))
+        self._roll = model.compiled("roll_short")
         self.valid = False
+        self._job = None
         self._neg_phase: list = []
         self._x: list = []
         self.plans = 0
 
+    @property
+    def pending(self) -> bool:
+        """A plan begun by :meth:`start` is not finished yet."""
+        return self._job is not None
+
+    def _samples(self, tau: float) -> int:
+        return max(2, int(math.ceil(HORIZON_TAUS * tau / self.h)))
+
     def plan(self, s, u, P, tau: float) -> None:
         """Plan from the state ``s`` (τ at its nominal value ``tau``) toward the still goal ``u``."""
-        st = self.model.structure
-        n = max(2, int(math.ceil(HORIZON_TAUS * tau / self.h)))
-        U = np.repeat(np.asarray(u, float).reshape(-1, 1), n, axis=1)
+        self._job = None
+        U = np.repeat(np.asarray(u, float).reshape(-1, 1), self._samples(tau), axis=1)
         Y, _ = self.model.roll(s, U, self.h, P)
-        O = st.output
+        for _ in self._profile_of(Y, len(Y[0])):
+            pass
+
+    def start(self, s, u, P, tau: float) -> None:
+        """Begin the plan of :meth:`plan` (same arguments); :meth:`advance` carries it out."""
+        self.valid = False
+        self._job = self._planning(np.array(s, dtype=float), np.array(u, dtype=float),
+                                   np.array(P, dtype=float), self._samples(tau))
+
+    def advance(self) -> None:
+        """One share of the plan begun by :meth:`start` (nothing if none is pending)."""
+        if self._job is not None:
+            try:
+                next(self._job)
+            except StopIteration:
+                self._job = None
+
+    def cancel(self) -> None:
+        """Drop the plan and a pending one (the goal moved)."""
+        self.valid, self._job = False, None
+
+    def _planning(self, s, u, P, n: int):
+        st = self.model.structure
+        K = SHORT_CHUNK
+        U = np.repeat(u.reshape(-1, 1), K, axis=1).copy(order="F")
+        S, Yk = np.empty((st.n_state, K), order="F"), np.empty((st.n_out, K), order="F")
+        call = self._roll.bind([s, U, np.array([self.h]), P], [S, Yk])
+        Y = np.empty((st.n_out, -(-n // K) * K))
+        for a in range(0, n, K):               # model.roll's RK4 steps, K per control step
+            call()
+            Y[:, a:a + K] = Yk
+            s[:] = S[:, -1]
+            yield
+        yield from self._profile_of(Y[:, :n], BACK_PER_STEP)
+
+    def _profile_of(self, Y, per_yield: int):
+        O = self.model.structure.output
         parts = [(Y[O["velocity"]].T, Y[O["acceleration"]].T) + self.bounds[0]]
         if self.orientation:
             parts.append((Y[O["angular_velocity"]].T, Y[O["angular_acceleration"]].T) + self.bounds[1])
-        X = speed_profile(self.h, parts, self.speed_up ** 2)
+        self._x = yield from _profile(self.h, parts, self.speed_up ** 2, per_yield)
         self._neg_phase = (-Y[O.index("phase")]).tolist()
-        self._x = np.maximum(X, 1e-12).tolist()
         self.valid = True
         self.plans += 1
 
@@ -181,9 +260,9 @@ class LookAhead:
         neg, X, p = self._neg_phase, self._x, -phase
         i = bisect.bisect_right(neg, p) - 1
         if i < 0:
-            return 1.0 / math.sqrt(X[0])
+            return 1.0 / math.sqrt(max(X[0], 1e-12))
         if i >= len(X) - 1:
             return 1.0 / self.speed_up
         a, b = neg[i], neg[i + 1]
         x = X[i] + (X[i + 1] - X[i]) * ((p - a) / (b - a) if b > a else 0.0)
-        return 1.0 / math.sqrt(x)
+        return 1.0 / math.sqrt(max(x, 1e-12))

@@ -104,8 +104,9 @@ class Planner(InputHooks, ObstacleHooks, LookAheadHooks):
     obstacle_escape, obstacle_horizon : the tangential term on/off; the barrier horizon (s, default v_max/a_max)
     robot : cdmp.Robot -- the arm inside the loop (joint limits in the filter; see ``RobotPlanner``)
     look_ahead : ``filter="temporal"`` with a still goal: plan the speed along the path ahead
-        (:mod:`cdmp.online.look_ahead`; computed at the first step and whenever the goal has come
-        to rest, a few ms each time); False: the per-step choice only
+        (:mod:`cdmp.online.look_ahead`; made by ``reset`` when it is given the goal, else at the
+        first step (10-40 ms), and in shares of <= ~0.3 ms over ~0.2 s of steps whenever the goal
+        has come to rest); False: the per-step choice only
     speed_up : with the look-ahead, how much faster than ``time_scale`` the temporal mode may run
         where the bounds leave room (sigma >= 1 / speed_up; default 1: only ever slower). Above 1
         the motion approaches the time-optimal one along the DMP's path. Not with jerk bounds.
@@ -251,7 +252,8 @@ class Planner(InputHooks, ObstacleHooks, LookAheadHooks):
 
     # ------------------------------------------------------------------ reset
     def reset(self, position: ArrayLike, orientation: ArrayLike | None = None, velocity: ArrayLike | None = None,
-              angular_velocity: ArrayLike | None = None, time_scale: float | None = None) -> None:
+              angular_velocity: ArrayLike | None = None, time_scale: float | None = None,
+              goal_position: ArrayLike | None = None, goal_orientation: ArrayLike | None = None) -> None:
         """Start a new motion from a pose (and twist; default at rest).
 
         The DMP state is set at the first :meth:`step` (its τ law needs the goal), exactly
@@ -262,6 +264,9 @@ class Planner(InputHooks, ObstacleHooks, LookAheadHooks):
         position : (3,) m; orientation : (4,) wxyz (required for a composite model)
         velocity : (3,) m/s; angular_velocity : (3,) rad/s
         time_scale : κ for this motion (default: the planner's ``time_scale``, which is read here)
+        goal_position, goal_orientation : the first step's goal, if known (optional): with
+            ``filter="temporal"`` the plan of the path ahead, which the first step from rest
+            would make (10-40 ms), is made here, before the control loop starts
         """
         if time_scale is not None:
             self.time_scale = number(time_scale, "time_scale", positive=True)
@@ -302,7 +307,10 @@ class Planner(InputHooks, ObstacleHooks, LookAheadHooks):
         self._c[:] = POST_CONSTANTS.pack(**c)
         self._still = 0
         if self._look is not None:
-            self._look.valid = False
+            self._look.cancel()
+        self._planned_for = None
+        if goal_position is not None or goal_orientation is not None:
+            self._plan_before(goal_position, goal_orientation)
         if self._obstacles is not None:
             self._obstacles.reset()
             self._obstacles.check_start(p)

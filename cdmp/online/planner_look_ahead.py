@@ -7,8 +7,10 @@ planner's buffers, set up in ``Planner._alloc``.
 
 from __future__ import annotations
 
-from ..errors import InvalidParameterError
-from ..validate import number
+import numpy as np
+
+from ..errors import InvalidInputError, InvalidParameterError
+from ..validate import number, unit_quaternion, vector
 from .look_ahead import LookAhead
 from .planner_inputs import GOAL_JUMP_TOL
 
@@ -39,24 +41,59 @@ class LookAheadHooks:
                                         "ahead has no jerk term; use speed_up=1 (the default) with jerk bounds")
         self._still_needed = max(1, int(round(LOOK_AHEAD_STILL / self.dt)))
         self._still = 0
+        self._planned_for = None
+
+    def _plan_before(self, goal_position, goal_orientation) -> None:
+        """``reset(..., goal_position=...)``: make the first step's plan now, toward that goal held
+        still, from the state the first step will start from (kept there if the first step's goal
+        and state are these; otherwise that step plans again)."""
+        st = self.structure
+        g = vector(goal_position, 3, "goal_position")
+        parts = dict(position=g, velocity=np.zeros(3))
+        if self.orientation:
+            if goal_orientation is None:
+                raise InvalidInputError("goal_orientation is required with goal_position for a composite model")
+            q = unit_quaternion(goal_orientation, "goal_orientation")
+            parts.update(orientation=q / np.sqrt(q @ q), angular_velocity=np.zeros(3))
+        elif goal_orientation is not None:
+            raise InvalidInputError("goal_orientation given, but this is a position-only model")
+        if self._look is None:
+            return
+        u, s = st.goal.pack(**parts), np.empty(st.n_state)
+        self._f_init.call_into((self._pose, self._prev, u, self._P), (s,))
+        self._look.plan(s, u, self._P, float(s[self._i_tau]))
+        self._planned_for = u, s
 
     def _plan_ahead(self, jump: float, first: bool) -> None:
         """``filter="temporal"``: keep the plan of the path ahead while the goal is still, make one
-        when it has been still for :data:`LOOK_AHEAD_STILL` (or at the first step), and tell the
-        post function the plan's ``sigma_min`` at the current phase."""
+        when it has been still for :data:`LOOK_AHEAD_STILL` (a share per step, see
+        :meth:`LookAhead.advance`) or at the first step (from rest: at once, as the plan is needed
+        from the start, unless ``reset`` made it already; moving, e.g. a sequence's next segment:
+        in shares), and tell the post function the plan's ``sigma_min`` at the current phase."""
         look, u, c = self._look, self._u, self._c
         still = (first or jump <= GOAL_JUMP_TOL) and not u[self._g_vel].any() and \
             not (self.orientation and u[self._g_w].any())
         if not still:
             self._still = 0
-            look.valid = False
+            look.cancel()
             c[self._c_look] = 0.0
             return
         self._still += 1
-        if not look.valid and (first or self._still >= self._still_needed):
-            s = self._s.copy()
-            s[self._i_tau] = self._tau_nom
-            look.plan(s, u, self._P, self._tau_nom)
+        if first and self._planned_for is not None:        # made by reset: for this goal and state?
+            u0, s0 = self._planned_for
+            if np.abs(u0 - u).max() > 1e-12 or np.abs(s0 - self._s).max() > 1e-12:
+                look.cancel()
+        self._planned_for = None
+        if not look.valid:
+            if look.pending:
+                look.advance()
+            elif first or self._still >= self._still_needed:
+                s = self._s.copy()
+                s[self._i_tau] = self._tau_nom
+                if first and not self._prev.any():   # from rest it is needed from the start (measured)
+                    look.plan(s, u, self._P, self._tau_nom)
+                else:
+                    look.start(s, u, self._P, self._tau_nom)
         if look.valid:
             c[self._c_look] = 1.0
             c[self._c_sigma_min] = look.sigma_min(self._s[self._i_x])

@@ -191,10 +191,13 @@ class SequencePlanner(Planner):
     def reset(self, position: ArrayLike, orientation: ArrayLike | None = None, velocity: ArrayLike | None = None,
               angular_velocity: ArrayLike | None = None, time_scale: float | None = None) -> None:
         """Start segment 0 from a pose (and twist; default at rest); see :meth:`Planner.reset`.
-        ``time_scale`` sets the κ of the segments that have none of their own."""
+        ``time_scale`` sets the κ of the segments that have none of their own. Segment 0 is told
+        its goal from the sequence (``filter="temporal"`` plans its path here, before the loop)."""
         if time_scale is not None:
             self.time_scale = number(time_scale, "time_scale", positive=True)
-        self.segments[0].reset(position, orientation, velocity, angular_velocity, time_scale=self._kappa(0))
+        gp, gq = self.sequence.goals[0]
+        self.segments[0].reset(position, orientation, velocity, angular_velocity, time_scale=self._kappa(0),
+                               goal_position=gp, goal_orientation=gq)
         self._active, self._k, self.switches = 0, 0, []
         self._reset_done = True
 
