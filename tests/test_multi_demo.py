@@ -87,7 +87,8 @@ def test_the_strict_reading_is_out_of_reach_of_any_average_on_this_data(task):
     not met, and this is why (docs/multi.md): RoboTasks9 demonstrations come in near-duplicate
     pairs. On the raw recordings, without any DMP, the mean of the other 8 (same sample index)
     is closer to the held-out one than its nearest other demonstration on at most 3 of 9, so no
-    averaging model can win on >= 8 of 9."""
+    averaging model can win on >= 8 of 9; nor can one conditioned on the start and goal the
+    replay is given (they do not tell which other demonstration is the near-duplicate)."""
     P = np.stack([d.position for d in robotasks(task)])                    # (9, T, 3)
     wins = 0
     for i in range(9):
@@ -95,6 +96,21 @@ def test_the_strict_reading_is_out_of_reach_of_any_average_on_this_data(task):
         err = [rmse(np.linalg.norm(X - P[i], axis=-1)) for X in [others.mean(axis=0), *others]]
         wins += err[0] < min(err[1:])
     assert wins <= 3, (task, wins)
+    # nor an average conditioned on the task the replay is given (start and goal): weights
+    # exp(-|c_j - c_i|² / 2h²) on the other demonstrations' [start, goal] positions, each one
+    # shifted linearly onto the held-out start and goal, at bandwidths from 1 cm to 1 m
+    s = np.linspace(0.0, 1.0, P.shape[1])[:, None]
+    ctx = np.hstack([P[:, 0], P[:, -1]])
+    for h in (0.01, 0.02, 0.05, 0.1, 1.0):
+        wins = 0
+        for i in range(9):
+            o = [j for j in range(9) if j != i]
+            X = np.stack([P[j] + (P[i, 0] - P[j, 0]) * (1 - s) + (P[i, -1] - P[j, -1]) * s for j in o])
+            err = [rmse(np.linalg.norm(x - P[i], axis=-1)) for x in X]
+            w = np.exp(-np.sum((ctx[o] - ctx[i]) ** 2, axis=1) / (2 * h * h))
+            mean = np.tensordot(w / w.sum(), X, axes=1)
+            wins += rmse(np.linalg.norm(mean - P[i], axis=-1)) < min(err)
+        assert wins <= 3, (task, h, wins)
 
 
 @pytest.fixture(scope="module")
