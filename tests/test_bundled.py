@@ -66,6 +66,25 @@ def test_solve_a_bundled_problem_by_name(tmp_path, capsys):
     assert cli.main(["solve", "no_such_problem_file", "--no-plots"]) == 1
 
 
+def test_every_command_takes_problem_names(tmp_path, capsys):
+    """A PROBLEM argument may be a file, a bundled problem's name or a built-in one's (as the
+    output prints it: builtin:paper_fig4) -- for fit, plan, certify and plot alike; an unknown name
+    lists what exists and suggests the nearest."""
+    m, t = str(tmp_path / "m.json"), str(tmp_path / "t.csv")
+    assert cli.main(["fit", "paper_fig4", "--out", m, "--quiet"]) == 0
+    assert cli.main(["plan", m, "paper_fig4", "--out", t, "--quiet", "--set", "task.dt=0.005"]) == 0
+    assert cli.main(["certify", m, "paper_fig4_moving_goal", "--out", str(tmp_path / "c.json"), "--json",
+                     "--set", "task.dt=0.005"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert json.loads((tmp_path / "c.json").read_text()) == json.loads(json.dumps(out["certificate"]))
+    assert cli.main(["plot", t, "--problem", "paper_fig4", "--out", str(tmp_path / "f"), "--quiet"]) == 0
+    assert (tmp_path / "f" / "tau.png").is_file()
+    capsys.readouterr()
+    assert cli.main(["solve", "paper_fig77", "--no-plots"]) == 1
+    err = capsys.readouterr().err
+    assert "no such problem file" in err and "Did you mean 'paper_fig7" in err and "Built-in: paper_fig4" in err
+
+
 def test_the_wheel_carries_the_problems(tmp_path):
     """Built as pip builds it: the wheel has cdmp/_problems with every file and the format README."""
     r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q",

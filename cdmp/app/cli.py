@@ -83,14 +83,27 @@ def _problem(args) -> Problem:
     if getattr(args, "problem", None) and getattr(args, "builtin", None):
         raise _Usage("give a PROBLEM file or --builtin, not both")
     if getattr(args, "problem", None):
-        path = args.problem
-        if not os.path.exists(path) and os.sep not in path and "/" not in path:
-            try:                       # a bundled problem by name: cdmp solve paper_fig4_moving_goal
-                path = str(bundled_problem_path(path))
-            except CdmpError:
-                pass                   # load_problem says the file is missing
-        return load_problem(path, sets)
+        return _named_problem(args.problem, sets)
     return builtin_problem(getattr(args, "builtin", None), sets)
+
+
+def _named_problem(name: str, sets=None) -> Problem:
+    path = _problem_source(name)
+    return builtin_problem(name, sets) if path is None else load_problem(path, sets)
+
+
+def _problem_source(name: str) -> str | None:
+    """The file of a PROBLEM argument: a path, else a bundled problem's by name (``cdmp solve
+    paper_fig4_moving_goal``); None for a built-in problem's name as the output prints it
+    (``builtin:paper_fig7``)."""
+    if os.path.exists(name) or os.sep in name or "/" in name:
+        return name
+    if name in PROBLEMS:
+        return None
+    try:
+        return str(bundled_problem_path(name))
+    except CdmpError as e:             # neither: say what exists (and the nearest name)
+        raise ProblemError(f"{name}: no such problem file; {e} Built-in: {', '.join(PROBLEMS)}") from None
 
 
 def _strict(args, plan=None, cert=None):
@@ -166,7 +179,7 @@ def _plan_problem(args, model):
         if v is not None:
             sets.append(f"task.{key}={json.dumps(v)}")
     if args.problem:
-        return _single(load_problem(args.problem, sets), args.command)
+        return _single(_named_problem(args.problem, sets), args.command)
     data = apply_overrides({"demo": {"builtin": "paper_fig7"}}, sets, "command line")
     return problem_from_dict(data, source="command line")
 
@@ -207,7 +220,7 @@ def cmd_plot(args: argparse.Namespace, out: Output) -> None:
     limits, demo, title = None, None, os.path.splitext(os.path.basename(args.trajectory))[0]
     obstacles, kappa = None, 1.0
     if args.problem:
-        problem = load_problem(args.problem)
+        problem = _named_problem(args.problem)
         limits, demo, title = problem.make_limits(), problem.load_demonstration(), problem.name
         obstacles, kappa = problem.make_obstacles(), float(problem.task.get("time_scale", 1.0))
     out_dir = args.out or default_output(title, "figures")
@@ -254,14 +267,15 @@ def cmd_check(args: argparse.Namespace, out: Output) -> None:
 
 
 def _batch_template(args) -> tuple[dict, str | None, str]:
-    """The template of ``batch`` (a file or a built-in problem, with ``--set``), validated as is."""
+    """The template of ``batch`` (a file, a bundled or a built-in problem, with ``--set``), validated as is."""
     if args.problem and args.builtin:
         raise _Usage("give a PROBLEM file or --builtin, not both")
-    if args.problem:
-        data, base, src = read_problem_data(args.problem), os.path.dirname(os.path.abspath(args.problem)), args.problem
-    else:
-        name = args.builtin or DEFAULT_PROBLEM
+    path = _problem_source(args.problem) if args.problem else None
+    if path is None:
+        name = args.problem or args.builtin or DEFAULT_PROBLEM
         data, base, src = problem_dict(name), None, f"builtin:{name}"
+    else:
+        data, base, src = read_problem_data(path), os.path.dirname(os.path.abspath(path)), path
     data = apply_overrides(data, args.set, src)
     _single(problem_from_dict(data, source=src, base_dir=base), "batch")
     return data, base, src
