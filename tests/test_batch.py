@@ -221,3 +221,18 @@ def test_distributed_certification_is_the_serial_certificate(client):
     assert a == b
     assert serial.method["linear_velocity"] == "exact-vertex" and serial.method["angular_velocity"] == "search"
     assert serial.n_scenarios > 64        # more than one batch: the split really happened
+
+
+def test_summary_aggregates_obstacle_figures_only_when_there_are_obstacles():
+    """summarize: the obstacle figures of the rows' plans (worst clearance = the smallest, worst counts
+    = the largest), absent from summaries of batches without obstacles."""
+    rows = [{"plan": {"final_position_error": 0.0, "min_obstacle_distance": d, "obstacle_violations": v,
+                      "blocked_steps": b, "infeasible_steps": 0}, "certificate": {"holds": True}}
+            for d, v, b in ((0.02, 0, 0), (0.005, 0, 12), (0.011, 0, 3))]
+    m = batch.summarize(rows + [{"error": "x"}])["metrics"]
+    assert m["plan.min_obstacle_distance"] == {"median": 0.011, "worst": 0.005, "n": 3}
+    assert m["plan.blocked_steps"] == {"median": 3.0, "worst": 12.0, "n": 3}
+    assert m["plan.obstacle_violations"]["worst"] == 0.0
+    plain = batch.summarize([{"plan": {"final_position_error": 0.0}, "certificate": {"holds": True}}])
+    assert not set(batch.OBSTACLE_METRICS) & set(plain["metrics"])
+    assert set(batch.SUMMARY_METRICS) == set(plain["metrics"])

@@ -42,7 +42,8 @@ from .problem import apply_overrides, problem_from_dict
 from .report import solve
 
 __all__ = ["run", "run_job", "jobs_from", "parse_sweep", "job_problem_dict", "job_id", "read_results",
-           "summarize", "local_client", "WORKER_CONFIG", "RESULTS_FILE", "SUMMARY_FILE", "SUMMARY_METRICS"]
+           "summarize", "local_client", "WORKER_CONFIG", "RESULTS_FILE", "SUMMARY_FILE", "SUMMARY_METRICS",
+           "OBSTACLE_METRICS"]
 
 RESULTS_FILE = "results.jsonl"
 SUMMARY_FILE = "summary.json"
@@ -50,6 +51,9 @@ SUMMARY_FILE = "summary.json"
 SUMMARY_METRICS = ("fit.rmse_position", "fit.rmse_orientation", "plan.final_position_error",
                    "plan.final_orientation_error", "plan.max_linear_speed", "plan.max_angular_speed",
                    "plan.limit_violations")
+#: ... and, when the problems have obstacles, these (worst: the smallest distance, the most steps)
+OBSTACLE_METRICS = ("plan.min_obstacle_distance", "plan.obstacle_violations", "plan.blocked_steps",
+                    "plan.infeasible_steps")
 #: Options of the template's ``[demo]`` carried over to the demonstrations of :func:`jobs_from`,
 #: by the kind of source they apply to.
 _DEMO_OPTIONS = {".npy": ("position_scale", "duration", "window"), ".csv": ("position_scale", "window"),
@@ -246,13 +250,17 @@ def _get(row: Mapping, dotted: str) -> Any:
 
 def summarize(rows: Sequence[Mapping], jobs: int | None = None, skipped: int = 0) -> dict:
     """Counts (``jobs, done, failed, skipped``) and, per :data:`SUMMARY_METRICS`, ``median`` and ``worst``
-    (largest) over the successful rows, and ``certificate_holds`` (the share of them that holds)."""
+    (largest) over the successful rows -- per :data:`OBSTACLE_METRICS` too when any row has them (worst
+    clearance: the smallest) -- and ``certificate_holds`` (the share of them that holds)."""
     ok = [r for r in rows if "error" not in r]
     out: dict = {"jobs": len(rows) if jobs is None else jobs, "done": len(ok),
                  "failed": len(rows) - len(ok), "skipped": skipped, "metrics": {}}
-    for key in SUMMARY_METRICS:
+    for key in SUMMARY_METRICS + OBSTACLE_METRICS:
         vals = [float(v) for v in (_get(r, key) for r in ok) if isinstance(v, (int, float))]
-        out["metrics"][key] = ({"median": statistics.median(vals), "worst": max(vals), "n": len(vals)}
+        if key in OBSTACLE_METRICS and not vals:
+            continue
+        worst = min if key == "plan.min_obstacle_distance" else max
+        out["metrics"][key] = ({"median": statistics.median(vals), "worst": worst(vals), "n": len(vals)}
                                if vals else {"median": None, "worst": None, "n": 0})
     holds = [bool(_get(r, "certificate.holds")) for r in ok]
     out["certificate_holds"] = sum(holds) / len(holds) if holds else None
