@@ -181,8 +181,25 @@ def test_polyline_distance_is_the_brute_force():
 
 #: Issue #13: within 1 mm of the unconstrained path. Measured with the look-ahead
 #: (cdmp.online.look_ahead): 0.000 mm on all three (2.6-6.3 mm with the per-step choice alone,
-#: look_ahead=False, which test_temporal_without_look_ahead_leaves_the_path keeps measured).
+#: look_ahead=False, which test_look_ahead.py::test_the_plan_keeps_the_path_where_the_per_step_choice_leaves_it
+#: keeps measured).
 TEMPORAL_PATH_TOL = 1e-3
+#: ... and its orientation, compared with the unconstrained rollout's at the same phase (rad;
+#: measured with the look-ahead 0.7-1.8 µrad, without it 28-60 mrad)
+TEMPORAL_ANGLE_TOL = 1e-3
+
+
+def same_phase_deviation(refs, free):
+    """Largest position (m) and orientation (rad) distance of the emitted poses from the
+    unconstrained rollout ``free`` at the same DMP phase (where the phase is within its range)."""
+    x = np.array([r.phase for r in refs])
+    ok = x > free.phase[-1]
+    xf = free.phase[::-1]
+    Pf = np.column_stack([np.interp(x[ok], xf, free.position[::-1, k]) for k in range(3)])
+    Qf = Q.normalize(np.column_stack([np.interp(x[ok], xf, free.orientation[::-1, k]) for k in range(4)]))
+    P = np.array([r.position for r in refs])[ok]
+    Qe = np.array([r.orientation for r in refs])[ok]
+    return np.linalg.norm(P - Pf, axis=1).max(), Q.angle_between(Qe, Qf).max()
 
 
 @pytest.mark.parametrize("task", TASKS)
@@ -199,6 +216,8 @@ def test_temporal_keeps_the_path_and_converges(models, task):
     check_contract(refs, dt, limits)
     P = np.array([r.position for r in refs])
     assert polyline_distance(P, free.position).max() <= TEMPORAL_PATH_TOL
+    dp, da = same_phase_deviation(refs, free)              # the orientation kept along the path too
+    assert dp <= TEMPORAL_PATH_TOL and da <= TEMPORAL_ANGLE_TOL, (dp, da)
     assert np.linalg.norm(P[-1] - m.goal_position) <= 1e-4
     assert Q.angle_between(refs[-1].orientation, m.goal_orientation) <= 1e-4
     assert max(r.time_scaling for r in refs) > 1.2            # it did slow down

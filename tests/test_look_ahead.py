@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_executed_reference import check_contract, polyline_distance
+from test_executed_reference import check_contract, polyline_distance, same_phase_deviation
 
 import cdmp
 from cdmp.model.primitive import SHORT_CHUNK
@@ -87,7 +87,8 @@ def test_every_drop_of_the_profile_is_a_feasible_deceleration(models, task):
 @pytest.mark.parametrize("task", ["pouring"])
 def test_the_plan_keeps_the_path_where_the_per_step_choice_leaves_it(models, task):
     """Issue #13's pouring case: the per-step choice alone (look_ahead=False) leaves the path by
-    millimetres; with the plan the path is kept (<= 1e-6 m here) and the motion is faster."""
+    millimetres (and the orientation by tens of mrad at the same phase); with the plan both are
+    kept (<= 1e-6 m, <= 1e-5 rad here) and the motion is faster."""
     m, dt = models[task], 1e-3
     free = m.rollout(duration=15.0, dt=dt, time_scale=0.5)
     limits = cdmp.Limits(0.15, 1.0, 0.5, 4.0)
@@ -99,9 +100,10 @@ def test_the_plan_keeps_the_path_where_the_per_step_choice_leaves_it(models, tas
         check_contract(refs, dt, limits)
         P = np.array([r.position for r in refs])
         far = np.nonzero(np.linalg.norm(P - m.goal_position, axis=1) > 1e-4)[0]
-        out[look] = (polyline_distance(P, free.position).max(), far.max() * dt, pl.path_left)
-    assert out[False][0] > 1e-3                 # what the plan fixes
-    assert out[True][0] <= 1e-6 and out[True][2] == 0
+        out[look] = (polyline_distance(P, free.position).max(), far.max() * dt, pl.path_left,
+                     same_phase_deviation(refs, free)[1])
+    assert out[False][0] > 1e-3 and out[False][3] > 1e-2     # what the plan fixes (orientation too)
+    assert out[True][0] <= 1e-6 and out[True][2] == 0 and out[True][3] <= 1e-5
     assert out[True][1] < out[False][1]
 
 
