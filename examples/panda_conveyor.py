@@ -11,6 +11,11 @@ to |v| <= 0.25 m/s, |omega| <= 1 rad/s on the end effector.
 A second run halves joint 5's velocity limit below what the plan needs: the filter holds it, the
 other joints take over what they can, and the arm still reaches the goal.
 
+A third run puts the arm in the planner's loop (``cdmp.Planner(model, robot=...)``): the conveyor's
+goal is streamed to ``planner.step`` every 1 ms as it moves, each step emits joint positions (the
+joint QP inside the step), and the Cartesian bounds, with acceleration bounds too, are checked on the
+forward kinematics of what was emitted.
+
 Figures (PNG, into examples/output/ or $CDMP_EXAMPLES_OUT):
   panda_conveyor.png               the nominal run
   panda_conveyor_joint_limit.png   the run with one joint's velocity limit lowered
@@ -67,6 +72,33 @@ print(f"joint {j + 1} limited to {vl[j]:.3f} rad/s (the plan needs "
 cdmp.plot_execution(limited, reference.goal_position, OUT / "panda_conveyor_joint_limit.png",
                     title=f"Panda, joint {j + 1} velocity limit lowered to {vl[j]:.2f} rad/s")
 
+# --- the arm in the planner's loop: the goal streamed as the conveyor moves -----------------
+loop_limits = cdmp.Limits(linear_velocity=0.15, angular_velocity=0.4, linear_acceleration=0.5,
+                          angular_acceleration=2.0)                     # tighter: the filter acts
+planner = cdmp.Planner(model, limits=loop_limits, dt=0.001, robot=robot)
+planner.reset(model.start_position, model.start_orientation, joint_position=nominal.q[0])
+goal, belt = model.goal_position.copy(), np.array([0.05, 0.0, 0.0])
+qs, active = [nominal.q[0]], 0
+for k in range(20000):
+    moving = k < 2000                                   # the conveyor runs for 2 s, then stops
+    ref = planner.step(goal, model.goal_orientation, goal_velocity=belt if moving else None)
+    qs.append(ref.joint_position)
+    active += bool(ref.filter_active)
+    if moving:
+        goal = goal + 0.001 * belt
+qs = np.array(qs)
+P, Qo = robot.forward_kinematics_path(qs)               # what the arm is sent, as poses
+v = np.diff(P, axis=0) / 0.001
+w = cdmp.quaternion.to_rotation_vector(cdmp.quaternion.multiply(Qo[1:], cdmp.quaternion.conjugate(Qo[:-1]))) / 0.001
+a = np.diff(v, axis=0) / 0.001
+qd = np.diff(qs, axis=0) / 0.001
+loop_final = (np.linalg.norm(P[-1] - goal), float(cdmp.quaternion.angle_between(Qo[-1], model.goal_orientation)))
+print(f"in the loop (0.15 m/s, 0.4 rad/s, 0.5 m/s², 2 rad/s²): the filter acted on {active} of 20000 steps")
+print(f"  peak |v| {np.linalg.norm(v, axis=1).max():.4f} m/s, |w| {np.linalg.norm(w, axis=1).max():.4f} "
+      f"rad/s, |a| {np.linalg.norm(a, axis=1).max():.4f} m/s² (from FK of the joint positions); peak joint "
+      f"speed / limit {np.max(np.abs(qd) / robot.velocity_limits):.3f}; final error {loop_final[0] * 1e3:.4f} mm / "
+      f"{loop_final[1]:.2e} rad")
+
 # --- self-check ----------------------------------------------------------------------------
 for rep in (nominal, limited):
     assert rep.joint_velocity_violations == 0 and rep.joint_position_violations == 0
@@ -74,4 +106,9 @@ for rep in (nominal, limited):
     assert rep.final_position_error < 1e-3 and rep.final_orientation_error < 1e-2
 assert not nominal.limit_active.any() and nominal.max_tracking_error()[0] < 1e-3
 assert limited.limit_active.any() and limited.peak_joint_velocity_ratio[j] <= 1 + 1e-9
+assert np.linalg.norm(v, axis=1).max() <= 0.15 * (1 + 1e-6) and np.linalg.norm(a, axis=1).max() <= 0.5 * (1 + 1e-6)
+assert np.linalg.norm(w, axis=1).max() <= 0.4 * (1 + 1e-6) and np.all(np.abs(qd) <= robot.velocity_limits * (1 + 1e-9))
+assert active > 0
+assert robot.within_limits(qs.min(axis=0)) and robot.within_limits(qs.max(axis=0))
+assert loop_final[0] < 1e-3 and loop_final[1] < 1e-2
 print(f"ok: figures in {OUT}")
