@@ -25,11 +25,14 @@ EXPECTED = {
     "paper_fig7.py": ["paper_fig7_path.png", "paper_fig7_position.png",
                       "paper_fig7_orientation_error.png", "paper_fig7_tau.png"],
     "paper_fig7_obstacle.py": ["paper_fig7_obstacle_path.png", "paper_fig7_obstacle_clearance.png"],
+    "panda_conveyor.py": ["panda_conveyor.png", "panda_conveyor_joint_limit.png"],        # (shared data)
 }
 
 
 @pytest.mark.parametrize("script", sorted(EXPECTED))
 def test_example_runs_and_draws(tmp_path, script):
+    if script == "panda_conveyor.py" and cdmp.io.data_dir(required=False) is None:
+        pytest.skip("the RoboTasks9 data is not found (set CDMP_DATA)")
     env = dict(os.environ, CDMP_EXAMPLES_OUT=str(tmp_path),
                PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     r = subprocess.run([sys.executable, str(ROOT / "examples" / script)], capture_output=True,
