@@ -100,7 +100,8 @@ def check_emitted(refs, limits):
             n = np.linalg.norm(s, axis=1)
             peaks[name], norms[name] = n.max(), n
             slack = rounding(P, order) * (1.0 if part == "linear" else 4.0)
-            assert n.max() <= getattr(limits, name) * (1 + 1e-9) + slack, (name, n.max())
+            if getattr(limits, name) is not None:
+                assert n.max() <= getattr(limits, name) * (1 + 1e-9) + slack, (name, n.max())
     return peaks, norms
 
 
@@ -214,8 +215,48 @@ def test_mismatched_models_and_bad_sequences_are_refused(models):
     assert type(p) is SequencePlanner and isinstance(p, cdmp.Planner)
     with pytest.raises(cdmp.InvalidInputError, match="reset"):
         p.step()
-    with pytest.raises(cdmp.CdmpError):
-        cdmp.Planner(seq, limits=LIMITS, obstacles=[cdmp.Sphere([0.4, 0.0, 0.3], 0.05)])
+    with pytest.raises(cdmp.CdmpError, match="robot"):
+        cdmp.Planner(seq, limits=LIMITS, robot=object())
+    with pytest.raises(cdmp.CdmpError, match="safety filter"):
+        cdmp.Planner(seq, limits=LIMITS, filter="none", obstacles=[cdmp.Sphere([0.4, 0.0, 0.3], 0.05)])
+
+
+@pytest.mark.parametrize("jerk", [False, True])
+def test_obstacles_across_the_switch(models, jerk):
+    """Obstacles with a sequence: a sphere on each segment's unconstrained path, a sphere crossing
+    the second one's path at 2 cm/s and a floor under the motion. No emitted position enters a shape
+    (distance >= radius to 1e-9 relative, at every step, the switch included), every bound holds on
+    the poses, the moving sphere is handed over where it is at the switch (not where it started),
+    and the final goal is reached."""
+    limits = LIMITS if jerk else cdmp.Limits(0.25, 1.0, 1.0, 5.0)
+    goals = goals_of(models)
+    free, _, fp = run(models, goal_velocity=np.zeros(3), limits=limits)
+    P0, _, _, _, seg = arrays(free)
+    k0, k1 = np.flatnonzero(seg == 0), np.flatnonzero(seg == 1)
+    c0, c1 = P0[k0[len(k0) // 2]], P0[k1[len(k1) // 3]]
+    k2 = k1[2 * len(k1) // 3]
+    c2 = P0[k2] - np.array([0.0, 0.02 * k2 * DT, 0.0])      # crosses there as the arm passes
+    floor = P0[:, 2].min() - 0.01
+    shapes = [cdmp.Sphere(c0, 0.02), cdmp.Sphere(c1, 0.02), cdmp.Sphere(c2, 0.015, velocity=[0.0, 0.02, 0.0]),
+              cdmp.HalfSpace([0.0, 0.0, -1.0], -floor)]
+    seq = cdmp.Sequence(models, goals)
+    planner = cdmp.Planner(seq, limits=limits, dt=DT, obstacles=shapes)
+    planner.reset(models[0].start_position, models[0].start_orientation)
+    refs = [planner.step() for _ in range(int(30.0 / DT))]
+    P = np.array([r.position for r in refs])
+    t = np.arange(len(P)) * DT                              # the pose of step k, the shapes at step k
+    for shape in shapes[:3]:
+        centre = shape.center + np.outer(t, shape.velocity)
+        d = np.linalg.norm(P - centre, axis=1)
+        assert d.min() >= shape.radius * (1 - 1e-9), (shape, d.min())
+    assert P[:, 2].min() >= floor * (1 - 1e-9) - 1e-12
+    assert all(p.obstacle_filter.qp_steps > 0 for p in planner.segments)    # both had to go around
+    check_emitted(refs, limits)
+    sw = planner.switches[0]["t"]
+    moved = [o for o in planner.obstacles if isinstance(o, cdmp.Sphere) and np.any(o.velocity)][0]
+    np.testing.assert_allclose(moved.center, c2 + len(refs) * DT * np.array([0.0, 0.02, 0.0]), atol=1e-9)
+    assert sw > 0 and planner.segment == 1
+    total_time(refs, goals[1])
 
 
 def test_the_start_twist_is_carried_into_the_next_segment(models):

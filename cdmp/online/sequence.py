@@ -167,19 +167,17 @@ class SequencePlanner(Planner):
         if robot is not None:
             raise InvalidParameterError("a robot in the loop is not supported with a cdmp.Sequence yet; "
                                         "plan the sequence without robot= and execute it with cdmp.execute")
-        if obstacles:
-            raise InvalidParameterError("obstacles are not supported with a cdmp.Sequence yet; "
-                                        "plan each primitive with its own cdmp.Planner(model, obstacles=...)")
         self.sequence = model
         self.time_scale = number(time_scale, "time_scale", positive=True)
         kw = dict(limits=limits, dt=dt, filter=filter, phase_stopping=phase_stopping,
-                  phase_stop_gain=phase_stop_gain, phase_stop_rho=phase_stop_rho, compile=compile)
+                  phase_stop_gain=phase_stop_gain, phase_stop_rho=phase_stop_rho, compile=compile,
+                  obstacles=obstacles, qp_solver=qp_solver, obstacle_escape=obstacle_escape,
+                  obstacle_horizon=obstacle_horizon)
         self.segments = [Planner(m, time_scale=self._kappa(i), **kw) for i, m in enumerate(model.models)]
         first = self.segments[0]
         self.model, self.limits, self.filter, self.dt = first.model, first.limits, first.filter, first.dt
         self.structure, self.orientation, self.backend = first.structure, first.orientation, first.backend
         self.phase_stopping = first.phase_stopping
-        self._obstacles = None
         self._reset_done = False
         self._active, self._k, self.switches = 0, 0, []
 
@@ -260,6 +258,8 @@ class SequencePlanner(Planner):
         p, v = pose[old._p_pos].copy(), tw[old._t_lin].copy()
         q = pose[old._p_ori].copy() if self.orientation else None
         w = tw[old._t_ang].copy() if self.orientation else None
+        if old.obstacle_filter is not None:      # the shapes where they are now (moving ones moved on)
+            new.set_obstacles(old.obstacles)
         new.reset(p, q, v, w, time_scale=self._kappa(j))
         new._dprev[new._t_lin] = old._dprev[old._t_lin]
         if self.orientation:
@@ -294,9 +294,21 @@ class SequencePlanner(Planner):
     path_left = property(lambda self: self._count("path_left"))
 
     def set_obstacles(self, obstacles) -> None:
-        """Not supported with a sequence (raises unless ``obstacles`` is empty)."""
-        if obstacles:
-            raise InvalidParameterError("obstacles are not supported with a cdmp.Sequence yet")
+        """Replace the keep-out / keep-in shapes of every segment (from the next step on; see
+        :meth:`Planner.set_obstacles`). At a switch the next segment takes the shapes where they
+        are then."""
+        for planner in self.segments:
+            planner.set_obstacles(obstacles)
+
+    @property
+    def obstacles(self) -> list:
+        """The shapes where they are now (the active segment's)."""
+        return self.segments[self._active].obstacles
+
+    @property
+    def obstacle_filter(self):
+        """The active segment's obstacle stage (its counters count that segment's steps), or None."""
+        return self.segments[self._active].obstacle_filter
 
     def __repr__(self) -> str:
         return f"SequencePlanner({self.sequence!r}, dt={self.dt:g}, filter={self.filter!r}, segment={self._active})"
