@@ -307,6 +307,41 @@ def test_problem_file_solves_with_a_per_segment_report(tmp_path, capsys):
     assert sorted(report["files"]) == ["model_0.json", "model_1.json", "trajectory.csv"]
 
 
+def test_problem_file_with_obstacles_keeps_out_across_the_switch(tmp_path, capsys):
+    """[[obstacles]] with [[sequence]]: a sphere on the plain sequence's path, the filter keeps out
+    of it (the report's own geometry and the written trajectory agree), every bound and the final
+    goal as without it, and each segment's certificate carries the obstacle verdict."""
+    plain = tmp_path / "plain"
+    assert cli.main(["solve", str(PROBLEM), "--out", str(plain), "--save-trajectory", "--no-plots", "--quiet"]) == 0
+    tr = Trajectory.from_csv(plain / "trajectory.csv")
+    c = tr.position[int(0.3 * len(tr.t))]                     # on the reach, before the switch
+    text = PROBLEM.read_text() + f"""
+[[obstacles]]
+shape = "sphere"
+center = [{float(c[0])!r}, {float(c[1])!r}, {float(c[2])!r}]
+radius = 0.02
+"""
+    path = tmp_path / "seq_obstacle.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    assert cli.main(["solve", str(path), "--out", str(out), "--save-trajectory", "--quiet"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    plan = report["plan"]
+    tr2 = Trajectory.from_csv(out / "trajectory.csv")
+    d = np.linalg.norm(tr2.position - c, axis=1).min()
+    assert d >= 0.02 * (1 - 1e-9) and plan["obstacle_violations"] == 0
+    assert plan["min_obstacle_distance"] == pytest.approx(d - 0.02, abs=1e-9)
+    assert np.linalg.norm(tr.position - c, axis=1).min() < 0.02            # the plain one went through it
+    assert plan["limit_violations"] == 0 and plan["goal_reached"]
+    assert all(seg["verdict"]["obstacles"] == "by construction" for seg in report["certificate"]["segments"])
+    assert (out / "path.png").is_file()
+    capsys.readouterr()
+    assert cli.main(["check", str(path), "--json"]) == 0             # clearance of the *final* goal
+    final = report["problem"]["sequence"][-1]["goal_position"]
+    got = json.loads(capsys.readouterr().out)["demo"]["obstacles"]["goal_clearance"]
+    assert got == pytest.approx(np.linalg.norm(np.subtract(final, c)) - 0.02, abs=1e-12)
+
+
 def test_bad_sequence_problems_exit_1_with_one_line(tmp_path, capsys):
     text = PROBLEM.read_text()
     cases = {

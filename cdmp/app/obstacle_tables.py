@@ -230,9 +230,14 @@ def check_obstacle_task(problem, demo) -> tuple[dict, list[str]]:
         return out, []
     task = problem.task
     start = np.asarray(task.get("start_position", demo.position[0]), float)
-    goal = np.asarray(task.get("goal_position", demo.position[-1]), float)
-    if "goal_velocity" in task and "goal_motion_duration" in task:
-        goal = goal + np.asarray(task["goal_velocity"]) * task["goal_motion_duration"]
+    final = problem.sequence[-1] if problem.sequence else task   # a sequence: its last segment's goal
+    if problem.sequence and "goal_position" not in final:       # (its demonstration's goal)
+        from .sequence_stage import segment_problem
+        last = segment_problem(problem, len(problem.sequence) - 1).load_demonstration()
+        final = {**final, "goal_position": last.position[-1]}
+    goal = np.asarray(final.get("goal_position", demo.position[-1]), float)
+    if "goal_velocity" in final and "goal_motion_duration" in final:
+        goal = goal + np.asarray(final["goal_velocity"]) * final["goal_motion_duration"]
     d0, dg = signed_distances(shapes, start[None])[0], signed_distances(shapes, goal[None])[0]
     out["start_clearance"], out["goal_clearance"] = float(d0.min()), float(dg.min())
     i = int(np.argmin(d0))

@@ -63,7 +63,7 @@ MAX_SEGMENTS = 32
 #: Sections a sequence problem does not take (yet), and why.
 _REFUSED = {"demo": "give each segment's demonstration in its [[sequence]] table (demo = {file = ..., index = ...})",
             "envelope": "not supported with [[sequence]] yet (each segment is certified at its executed task)",
-            "robot": "not supported with [[sequence]] yet", "obstacles": "not supported with [[sequence]] yet"}
+            "robot": "not supported with [[sequence]] yet"}
 
 
 def _err(source: str, fld: str, msg: str) -> ProblemError:
@@ -94,7 +94,7 @@ def check_sequence(data: dict, source: str, base_dir: str | None) -> tuple[dict,
         raise _err(source, "sequence", f"{len(value)} segments; at most {MAX_SEGMENTS}")
     for k, why in _REFUSED.items():
         if k in data:
-            raise _err(source, f"[{k}]" if k != "obstacles" else "obstacles", f"with [[sequence]]: {why}")
+            raise _err(source, f"[{k}]", f"with [[sequence]]: {why}")
     task = data.get("task", {})
     if isinstance(task, dict):
         for k in task:
@@ -204,15 +204,18 @@ def plan_sequence(models, problem, limits) -> tuple:
                    stop=[s.get("stop", False) for s in segs], time_scale=kap,
                    switch_radius=[s.get("switch_radius", SWITCH_RADIUS) for s in segs],
                    switch_angle=[s.get("switch_angle", SWITCH_ANGLE) for s in segs])
-    planner = SequencePlanner(seq, limits=limits, dt=dt, filter=task.get("filter", "qp"),
-                              time_scale=task.get("time_scale", 1.0))
+    filt = task.get("filter", "qp")
+    shapes = problem.make_obstacles() if filt != "none" else []    # (with "none": measured only)
+    planner = SequencePlanner(seq, limits=limits, dt=dt, filter=filt, time_scale=task.get("time_scale", 1.0),
+                              obstacles=shapes or None)
     m0 = models[0]
     planner.reset(task.get("start_position", m0.start_position),
                   task.get("start_orientation", m0.start_orientation) if ori else None,
                   task.get("start_velocity"), task.get("start_angular_velocity") if ori else None)
     n = t.shape[0]
     r = {k: np.empty((n, 3)) for k in ("position", "velocity", "goal_position")}
-    r.update(tau=np.empty(n), phase=np.empty(n), segment=np.empty(n, int), feasible=np.ones(n, bool))
+    r.update(tau=np.empty(n), phase=np.empty(n), segment=np.empty(n, int), feasible=np.ones(n, bool),
+             blocked=np.zeros(n, bool))
     if ori:
         r.update(orientation=np.empty((n, 4)), angular_velocity=np.empty((n, 3)), goal_orientation=np.empty((n, 4)))
     for k in range(n):
@@ -223,6 +226,7 @@ def plan_sequence(models, problem, limits) -> tuple:
                            u[G["angular_velocity"]] if ori else None)
         r["position"][k], r["velocity"][k], r["goal_position"][k] = ref.position, ref.velocity, u[G["position"]]
         r["tau"][k], r["phase"][k], r["segment"][k], r["feasible"][k] = ref.tau, ref.phase, i, ref.feasible
+        r["blocked"][k] = ref.blocked
         if ori:
             r["orientation"][k], r["angular_velocity"][k] = ref.orientation, ref.angular_velocity
             r["goal_orientation"][k] = u[G["orientation"]]
@@ -231,8 +235,8 @@ def plan_sequence(models, problem, limits) -> tuple:
                              orientation=r.get("orientation"), angular_velocity=r.get("angular_velocity"),
                              angular_acceleration=grad(r["angular_velocity"]) if ori else None,
                              tau=r["tau"], phase=r["phase"], goal_position=r["goal_position"],
-                             goal_orientation=r.get("goal_orientation"), blocked=np.zeros(n, bool),
-                             feasible=r["feasible"])
+                             goal_orientation=r.get("goal_orientation"), blocked=r["blocked"],
+                             feasible=r["feasible"], obstacles_enforced=bool(shapes))
     return traj, r["segment"], planner, U
 
 
@@ -333,6 +337,7 @@ def solve_sequence(problem, out_dir=None, *, plots: bool = True, planner=None, c
     """
     from .fit_stage import fit_stage
     from .metrics import trajectory_metrics
+    from .obstacle_tables import obstacle_metrics
     from .plot import save_report_figures
     from .report import write_report
     from .sanity import unit_warnings
@@ -364,6 +369,8 @@ def solve_sequence(problem, out_dir=None, *, plots: bool = True, planner=None, c
     traj, seg, pl, U = plan_sequence(models, problem, limits)
     plan = {"method": "sequence", **trajectory_metrics(traj, limits), "seconds": time.perf_counter() - tp,
             "filter": pl.filter, "switch_times": [s["t"] for s in pl.switches]}
+    plan.update(obstacle_metrics(problem.make_obstacles(), traj.t - traj.t[0], traj.position, traj.blocked,
+                                 traj.feasible, traj.obstacles_enforced))
     if len(pl.switches) < len(models) - 1:
         warnings.warn(f"{problem.source}: sequence[{len(pl.switches) + 1}] never started within task.duration = "
                       f"{traj.t[-1]:g} s (segment {len(pl.switches)} did not come within its switch radius); "
@@ -397,7 +404,8 @@ def solve_sequence(problem, out_dir=None, *, plots: bool = True, planner=None, c
             report["files"].append("trajectory.csv")
         if plots:
             progress("drawing figures")
-            report["figures"] = save_report_figures(traj, None, limits, tmp, title=problem.name)
+            report["figures"] = save_report_figures(traj, None, limits, tmp, title=problem.name,
+                                                    obstacles=problem.make_obstacles())
             from .viewer import write_view
             progress("writing view.html (interactive 3-D, self-contained)")
             write_view(os.path.join(tmp, "view.html"), traj, title=problem.name)
