@@ -34,15 +34,15 @@ the obstacles hold still while the DMP pushes is reported ``blocked``.
 
 from __future__ import annotations
 
-import ctypes
 import math
 
 import numpy as np
 
-from ..errors import InvalidInputError, InvalidParameterError, SolverError
+from ..errors import InvalidInputError, InvalidParameterError
 from ..limits import Limits
 from ..model.compiled import compile_function
 from ..validate import number
+from .obstacle_active import active_function
 from .obstacle_brake import BrakingCheck, BrakingStage, points_clearance
 from .obstacle_qp import (
     ABSENT,
@@ -51,9 +51,9 @@ from .obstacle_qp import (
     ESCAPE_GAIN,
     QP_RADII,
     cut_function,
-    prepare_function,
     segment_function,
 )
+from .obstacle_solver import QPBackend
 from .obstacles import ObstacleSet, as_obstacles
 
 __all__ = ["ObstacleFilter", "QPBackend", "barrier_horizon", "MAX_CUTS", "MIN_HORIZON",
@@ -74,9 +74,6 @@ BLOCKED_SPEED = 0.1
 #: ... that window (s); a held point is ``blocked`` and the tangential term is off
 #: while blocked (a goal inside an obstacle is not circled forever)
 BLOCKED_AFTER = 0.3
-_BIG = 1e30
-#: DAQP's primal feasibility tolerance (its default 1e-6 lets constraints be violated by that much)
-DAQP_PRIMAL_TOL = 1e-12
 
 
 def barrier_horizon(limits: Limits, dt: float, horizon: float | None = None) -> float:
@@ -105,58 +102,6 @@ def barrier_horizon(limits: Limits, dt: float, horizon: float | None = None) -> 
     return dt + T
 
 
-class QPBackend:
-    """``min 1/2 x' diag(P) x + q' x  s.t.  A x <= b`` for small dense problems.
-
-    ``"daqp"`` calls DAQP's C interface directly (the default: 5 µs against 14 µs through
-    ``qpsolvers.solve_qp`` for the planner's problems, docs/obstacles.md); any other name is a
-    ``qpsolvers`` backend (``"proxqp"``, ``"osqp"``, ...), imported on first use.
-    """
-
-    def __init__(self, name: str = "daqp") -> None:
-        self.name = str(name)
-        if self.name == "daqp":
-            try:
-                import daqp
-            except ImportError as e:  # pragma: no cover - a declared dependency
-                raise InvalidParameterError("qp_solver='daqp' needs the daqp package: pip install daqp") from e
-            self._daqp = daqp
-            self._lo, self._sense = np.zeros(0), np.zeros(0, dtype=ctypes.c_int)
-            self._pkey, self._H = None, None
-        else:
-            import qpsolvers
-            if self.name not in qpsolvers.available_solvers:
-                raise InvalidParameterError(f"qp_solver {self.name!r} is not installed; available: "
-                                            f"{', '.join(qpsolvers.available_solvers)}")
-            self._qps = qpsolvers
-
-    def solve(self, P: np.ndarray, q: np.ndarray, A: np.ndarray, b: np.ndarray,
-              x0: np.ndarray | None = None) -> np.ndarray | None:
-        """The minimiser, or None when the solver reports no solution (infeasible, failure)."""
-        if self.name == "daqp":
-            m = b.shape[0]
-            if m > self._lo.shape[0]:
-                self._lo, self._sense = np.full(2 * m, -_BIG), np.zeros(2 * m, dtype=ctypes.c_int)
-            key = P.tobytes()
-            if key != self._pkey:
-                self._pkey, self._H = key, np.diag(P)
-            x, _, flag, _ = self._daqp.solve(self._H, q, A, b, self._lo[:m], self._sense[:m], primal_start=x0,
-                                             primal_tol=DAQP_PRIMAL_TOL)
-            return x if flag > 0 else None
-        kw = {}
-        if self.name in ("proxqp", "osqp"):
-            kw = {"eps_abs": 1e-14 if self.name == "proxqp" else 1e-10, "eps_rel": 0.0}
-        if self.name == "proxqp":
-            kw["max_iter"] = 10000
-        if self.name == "osqp":
-            kw.update(max_iter=100000, polish=True)
-        try:
-            x = self._qps.solve_qp(np.diag(P), q, A, b, solver=self.name, initvals=x0, **kw)
-        except Exception as e:  # noqa: BLE001 - any backend failure is a SolverError
-            raise SolverError(f"qpsolvers backend {self.name!r} failed: {e}") from e
-        return None if x is None else np.asarray(x, float)
-
-
 class ObstacleFilter(BrakingStage):
     """Barrier constraints of obstacles on the executed linear velocity (module docstring).
 
@@ -170,12 +115,14 @@ class ObstacleFilter(BrakingStage):
     horizon : barrier horizon beyond the step, s (default :func:`barrier_horizon`)
     blocked_after : s held still before ``blocked`` is reported
     warm_start : pass the previous step's answer to the solver as its start
+    active_set : try the closed-form active-set candidates first (:mod:`cdmp.online.obstacle_active`);
+        False runs the cutting-plane QP on every QP step (the reference the candidates are tested against)
     compile : passed to :func:`cdmp.model.compiled.compile_function`
     """
 
     def __init__(self, obstacles, limits: Limits, dt: float, qp_solver: str = "daqp", escape: bool = True,
                  horizon: float | None = None, blocked_after: float = BLOCKED_AFTER, warm_start: bool = False,
-                 compile: bool | None = None) -> None:
+                 active_set: bool = True, compile: bool | None = None) -> None:
         self.dt = number(dt, "dt", positive=True, unit="s")
         self.H = barrier_horizon(limits, self.dt, horizon)
         L = limits
@@ -184,6 +131,7 @@ class ObstacleFilter(BrakingStage):
         self.r3 = None if L.linear_jerk is None else L.linear_jerk * self.dt ** 2
         self.qp = QPBackend(qp_solver)
         self.escape, self.warm_start, self._compile = bool(escape), bool(warm_start), compile
+        self.active_set = bool(active_set)
         self.blocked_after = number(blocked_after, "blocked_after", nonneg=True, unit="s")
         # within this clearance the barrier can bind (h < H |v|): progress is watched (blocked)
         self._near = 2.0 * self.H * (self.v_max if self.v_max is not None else 1.0)
@@ -215,11 +163,16 @@ class ObstacleFilter(BrakingStage):
         self._A2 = self._A.reshape(nmax, 3)
         self._flags, self._v, self._va_ok, self._vq_ok = z(2), z(3), z(1), z(1)
         self._conv, self._cA, self._cb = z(1), z(9), z(3)
+        self._v0, self._guess, self._sel, self._vc, self._found, self._vc_ok = z(3), z(2), z(2), z(3), z(1), z(1)
+        self._guess[:] = -1.0
         Gt = S._G                                             # G row-major = Gt column-major
-        prep = compile_function(prepare_function(m), compile=self._compile)
+        act = compile_function(active_function(m), compile=self._compile)
         seg = compile_function(segment_function(m), compile=self._compile)
-        self._call_prep = prep.bind([Gt, S.h, self._keep, self._vd, self._prev, self._dprev, self._r],
-                                    [self._q, self._A[:3 * (m + 3)], self._b[:m + 3], self._vesc])
+        # the QP's data and the closed-form active-set candidates (cdmp.online.obstacle_active), one call
+        self._call_act = act.bind([Gt, S.h, self._keep, self._vd, self._prev, self._dprev, self._r, self._v0,
+                                   self._guess],
+                                  [self._q, self._A[:3 * (m + 3)], self._b[:m + 3], self._vesc, self._vc,
+                                   self._found, self._vc_ok, self._sel])
         self._call_seg = seg.bind([Gt, S.h, self._va, self._vq, self._prev, self._dprev, self._r, self._flags],
                                   [self._v, self._va_ok, self._vq_ok])
         self._call_cuts = self._cuts.bind([self._vq, self._prev, self._dprev, self._r],
@@ -238,6 +191,9 @@ class ObstacleFilter(BrakingStage):
         self.steps = self.qp_steps = self.relaxed_steps = self.infeasible_steps = self.blocked_steps = 0
         self.braked_steps = 0
         self.cut_rounds = 0
+        self.active_steps = 0         # QP steps answered by an active-set candidate (no QP solve)
+        if self.set.size:
+            self._guess[:] = -1.0
 
     def check_start(self, p: np.ndarray) -> None:
         """Raise :class:`InvalidInputError` if ``p`` is inside a shape (clearance < 0)."""
@@ -289,8 +245,17 @@ class ObstacleFilter(BrakingStage):
         # the tangential term: off while blocked if the goal is inside a shape (not circled forever)
         off = not self.escape or (self.blocked and (goal is None or self._goal_inside(goal)))
         self._r[self._i_esc] = 0.0 if off else ESCAPE_GAIN
-        self._call_prep()
-        v, feasible = self._filtered(v0)
+        self._v0[:] = v0
+        self._call_act()            # the QP's data and, when one qualifies, its exact minimiser
+        if self.active_set and self._found[0] != 0.0:
+            self.active_steps += 1
+            self._guess[:] = self._sel
+            if self._vc_ok[0] != 0.0:           # it passes the exact check: emitted as it is
+                self.level, v, feasible = 1, self._vc.copy(), True
+            else:
+                v, feasible = self._filtered(v0, self._vc)
+        else:
+            v, feasible = self._filtered(v0)
         if brake:
             v, feasible = self._braked(p, v, prev, dprev)
         self.relaxed_steps += self.level == 2
@@ -311,8 +276,13 @@ class ObstacleFilter(BrakingStage):
         return self._now
 
     def _qp(self) -> bool:
-        """Cutting-plane rounds of the polyhedral QP; the answer in ``_vq``; False if none."""
-        k = self.set.size + 3
+        """Cutting-plane rounds of the polyhedral QP; the answer in ``_vq``; False if none.
+
+        With DAQP's multipliers, the rows active in a round are the guess of the active-set
+        candidates (:mod:`cdmp.online.obstacle_active`): when one qualifies it is the conic
+        minimiser and the rounds stop."""
+        m = self.set.size
+        k = m + 3
         for _ in range(MAX_CUTS):
             x = self.qp.solve(np.ones(3), self._q, self._A2[:k], self._b[:k], self._x0)
             self.cut_rounds += 1
@@ -320,12 +290,31 @@ class ObstacleFilter(BrakingStage):
                 return False
             self._vq[:] = x
             self._call_cuts()
-            if self._conv[0] != 0.0:
+            lam = self.qp.lam
+            if self.active_set and lam is not None:
+                self._guess_from(lam[:m])
+                if self._conv[0] != 0.0:
+                    break
+                self._call_act()
+                if self._found[0] != 0.0:
+                    self._vq[:] = self._vc
+                    self._guess[:] = self._sel
+                    break
+            elif self._conv[0] != 0.0:
                 break
             self._A[3 * k:3 * k + 9] = self._cA
             self._b[k:k + 3] = self._cb
             k += 3
         return True
+
+    def _guess_from(self, lam) -> None:
+        """The next active-set guess: the (at most two) rows with the largest positive multipliers."""
+        g = self._guess
+        g[:] = -1.0
+        on = np.flatnonzero(lam > 0.0)
+        if on.size > 2:
+            on = on[np.argsort(lam[on])[-2:]]
+        g[:on.size] = on
 
     def _segment(self, va, rows, jerk) -> tuple[bool, bool]:
         self._va[:] = va
@@ -333,9 +322,13 @@ class ObstacleFilter(BrakingStage):
         self._call_seg()
         return self._va_ok[0] != 0.0, self._vq_ok[0] != 0.0
 
-    def _filtered(self, v0):
-        """Levels 1-3 of the module docstring: ``(v, feasible)``."""
-        solved = self._qp()
+    def _filtered(self, v0, vq=None):
+        """Levels 1-3 of the module docstring: ``(v, feasible)``; ``vq``: the QP's answer when known
+        (an active-set candidate), else the cutting-plane QP is solved."""
+        if vq is None:
+            solved = self._qp()
+        else:
+            solved, self._vq[:] = True, vq
         anchors = self._anchors(self._prev, self._dprev, v0)
         if not solved:
             self._vq[:] = anchors[0]

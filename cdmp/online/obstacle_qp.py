@@ -23,8 +23,8 @@ import casadi as ca
 from ..model.layout import Layout
 from .filter import braking_end
 
-__all__ = ["prepare_function", "cut_function", "segment_function", "QP_RADII", "ABSENT", "CUT_TOL",
-           "CHECK_TOL", "ESCAPE_GAIN", "N_BALLS", "SEGMENT_BISECTIONS"]
+__all__ = ["prepare_function", "prepare_sx", "feasible_sx", "balls_sx", "cut_function", "segment_function",
+           "QP_RADII", "ABSENT", "CUT_TOL", "CHECK_TOL", "ESCAPE_GAIN", "N_BALLS", "SEGMENT_BISECTIONS"]
 
 #: ``r`` input: velocity bound, ``a_max dt``, ``j_max dt²``, escape gain (0: no tangential term)
 QP_RADII = Layout([("v_max", 1), ("a_max_dt", 1), ("j_max_dt2", 1), ("escape", 1)])
@@ -51,7 +51,8 @@ def _unit(v, fallback):
     return ca.if_else(n > 1e-300, v / ca.fmax(n, 1e-300), fallback)
 
 
-def _balls(prev, dprev, r):
+def balls_sx(prev, dprev, r):
+    """The three balls ``[(centre, radius)]`` (SX): velocity, acceleration, jerk."""
     R = QP_RADII.split(r)
     return [(ca.SX.zeros(3), R["v_max"]), (prev, R["a_max_dt"]), (prev + dprev, R["j_max_dt2"])]
 
@@ -78,6 +79,14 @@ def prepare_function(m: int) -> ca.Function:
     """
     Gt, h, keep = ca.SX.sym("Gt", 3, m), ca.SX.sym("h", m), ca.SX.sym("keep", m)
     vd, prev, dprev, r = ca.SX.sym("vd", 3), ca.SX.sym("prev", 3), ca.SX.sym("dprev", 3), ca.SX.sym("r", QP_RADII.size)
+    return ca.Function(f"cdmp_obstacle_prepare_{m}", [Gt, h, keep, vd, prev, dprev, r],
+                       list(prepare_sx(Gt, h, keep, vd, prev, dprev, r)),
+                       ["Gt", "h", "keep", "vd", "prev", "dprev", "r"], ["q", "At", "b", "vd_esc"])
+
+
+def prepare_sx(Gt, h, keep, vd, prev, dprev, r) -> tuple:
+    """The expressions of :func:`prepare_function`: ``(q, At, b, vd_esc)``."""
+    m = Gt.shape[1]
     viol = Gt.T @ vd - h
     best, n = ca.SX(-1e300), ca.vertcat(0.0, 0.0, 1.0)
     for i in range(m):
@@ -93,10 +102,8 @@ def prepare_function(m: int) -> ca.Function:
     t = ca.if_else(_nrm(t) > 0.1 * nvd, t, ca.if_else(_nrm(tp) > 1e-9 * (nvd + 1e-300), tp, te))
     esc = QP_RADII.split(r)["escape"]
     vd_esc = vd + ca.if_else(best > 0, esc * best, 0.0) * _unit(t, te)
-    A, b = _planes(vd_esc, _balls(prev, dprev, r))
-    return ca.Function(f"cdmp_obstacle_prepare_{m}", [Gt, h, keep, vd, prev, dprev, r],
-                       [-vd_esc, ca.horzcat(Gt, A.T), ca.vertcat(h, b), vd_esc],
-                       ["Gt", "h", "keep", "vd", "prev", "dprev", "r"], ["q", "At", "b", "vd_esc"])
+    A, b = _planes(vd_esc, balls_sx(prev, dprev, r))
+    return -vd_esc, ca.horzcat(Gt, A.T), ca.vertcat(h, b), vd_esc
 
 
 @lru_cache(maxsize=2)
@@ -104,7 +111,7 @@ def cut_function() -> ca.Function:
     """``(v, prev, dprev, r) -> (At, b, converged)``: the balls' tangent planes at ``v`` (3 rows)
     and whether ``v`` meets every ball to :data:`CUT_TOL`."""
     v, prev, dprev, r = ca.SX.sym("v", 3), ca.SX.sym("prev", 3), ca.SX.sym("dprev", 3), ca.SX.sym("r", QP_RADII.size)
-    balls = _balls(prev, dprev, r)
+    balls = balls_sx(prev, dprev, r)
     A, b = _planes(v, balls)
     conv = 1
     for c, rad in balls:
@@ -113,7 +120,7 @@ def cut_function() -> ca.Function:
                        ["v", "prev", "dprev", "r"], ["At", "b", "converged"])
 
 
-def _feasible(v, Gt, h, balls, prev, r, rows_on, jerk_on):
+def feasible_sx(v, Gt, h, balls, prev, r, rows_on, jerk_on):
     """Every constraint in its exact form (rows when ``rows_on``, the jerk ball and the
     braking-safe set when ``jerk_on``), with the rounding allowance :data:`CHECK_TOL`."""
     g = Gt.T @ v
@@ -144,8 +151,8 @@ def segment_function(m: int) -> ca.Function:
     va, vq, prev, dprev = (ca.SX.sym(n, 3) for n in ("va", "vq", "prev", "dprev"))
     r, flags = ca.SX.sym("r", QP_RADII.size), ca.SX.sym("flags", 2)
     rows_on, jerk_on = flags[0], flags[1]
-    balls = _balls(prev, dprev, r)
-    ok = lambda v: _feasible(v, Gt, h, balls, prev, r, rows_on, jerk_on)  # noqa: E731
+    balls = balls_sx(prev, dprev, r)
+    ok = lambda v: feasible_sx(v, Gt, h, balls, prev, r, rows_on, jerk_on)  # noqa: E731
     D = vq - va
     lam = ca.SX(1.0)
     gD, slack = Gt.T @ D, h - Gt.T @ va

@@ -1,0 +1,165 @@
+"""The obstacle QP solved in closed form on guessed active sets, with a proof of optimality.
+
+The per-step problem of :mod:`cdmp.online.obstacle_filter` has three variables::
+
+    minimise |v - t|²  subject to  G v <= h (m barrier rows),  |v - c_k| <= r_k (k = 0, 1, 2: the
+                                   velocity, acceleration and jerk balls)
+
+with ``t`` the target (the DMP's secant plus the tangential term). It is strictly convex, so a
+point that is feasible and meets the KKT conditions is *the* minimiser. For an active set of at
+most two barrier rows (as equalities) and at most one ball (on its sphere) the KKT point is in
+closed form:
+
+- rows only: ``v`` = the projection of ``t`` onto the affine set ``L`` of the rows; the
+  multipliers are the projection's coefficients;
+- rows and ball ``k``: ``L`` meets the sphere in a circle (a plane), two points (a line) or a
+  sphere (no row): ``v = c_L + rho (t_L - c_L) / |t_L - c_L|`` with ``c_L, t_L`` the projections
+  of ``c_k, t`` onto ``L`` and ``rho² = r_k² - |c_k - c_L|²``; the multipliers solve
+  ``t - v = sum lam_i a_i + mu (v - c_k) / r_k`` (3 x 3).
+
+:func:`active_function` tries the subsets of size <= 2 of three row indices -- two guessed
+(the previous step's active rows) and the row ``v0`` violates most (why the fast path failed) --
+each with no ball and with each ball, 28 candidates in one compiled call, and returns the first
+that is feasible (every row and ball, with the exact checks' rounding allowance) and has
+nonnegative multipliers: the QP's exact minimiser, without the cutting-plane rounds (which
+converge linearly when the answer lies on a ball and a row: 4-8 DAQP rounds). When no candidate
+qualifies (three rows, two balls, a wrong guess) the filter runs the cutting-plane QP as before.
+Either way the emitted velocity passes the same exact check (:func:`cdmp.online.obstacle_qp.feasible_sx`)
+or goes through the exact segment step: nothing here weakens a bound.
+
+The same call computes the QP's data (:func:`cdmp.online.obstacle_qp.prepare_sx`) and the exact
+check of the candidate, so that the common QP step is one compiled call.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from itertools import combinations
+
+import casadi as ca
+
+from .obstacle_qp import ABSENT, CHECK_TOL, QP_RADII, balls_sx, feasible_sx, prepare_sx
+
+__all__ = ["active_function", "candidate_sx", "KKT_TOL", "N_GUESS"]
+
+#: a multiplier counts as nonnegative down to this fraction of ``|t - v|`` (rounding)
+KKT_TOL = 1e-12
+#: guessed row indices passed in (the previous step's active rows)
+N_GUESS = 2
+#: smallest determinant of the (unit-vector) Gram matrices: nearly parallel rows are left to the QP
+_DET_MIN = 1e-10
+_TINY = 1e-300
+
+
+def _pick(idx, Gt, h):
+    """Row ``idx`` of ``G v <= h`` as ``(a (3,), b, present)``; ``idx < 0``: absent (zeros)."""
+    a, b = ca.SX.zeros(3), ca.SX(0.0)
+    for i in range(Gt.shape[1]):
+        on = idx == i
+        a = a + on * Gt[:, i]
+        b = b + on * h[i]
+    return a, b, idx >= 0
+
+
+def _project(x, L):
+    """The projection of ``x`` onto the affine set ``L`` of two rows (absent: zero) and its
+    coefficients ``y1, y2`` (``x - proj = y1 a1 + y2 a2``)."""
+    a1, b1, a2, b2, m11, m22, m12, inv = L
+    r1, r2 = ca.dot(a1, x) - b1, ca.dot(a2, x) - b2
+    y1, y2 = (m22 * r1 - m12 * r2) * inv, (m11 * r2 - m12 * r1) * inv
+    return x - y1 * a1 - y2 * a2, y1, y2
+
+
+def candidate_sx(t, Gt, h, balls, rows):
+    """The KKT candidates of the active sets ``rows`` (each at most two ``(a, b, present)``)
+    with no ball and with each ball: a list of ``(v, kkt_ok, row_set_index, ball)`` (``ball`` -1:
+    none). ``kkt_ok``: the closed form exists and the multipliers are nonnegative (feasibility is
+    checked by the caller)."""
+    out = []
+    for s, ((a1, b1, f1), (a2, b2, f2)) in enumerate(rows):
+        m11 = ca.dot(a1, a1) + 1 - f1
+        m22 = ca.dot(a2, a2) + 1 - f2
+        m12 = ca.dot(a1, a2)
+        det = m11 * m22 - m12 * m12
+        good = det > _DET_MIN
+        L = (a1, b1, a2, b2, m11, m22, m12, 1.0 / ca.fmax(det, _TINY))
+        tL, y1, y2 = _project(t, L)
+        g = t - tL
+        tol = -KKT_TOL * ca.sqrt(ca.dot(g, g))
+        ok = ca.logic_and(good, ca.logic_and(ca.logic_or(1 - f1, y1 >= tol), ca.logic_or(1 - f2, y2 >= tol)))
+        out.append((tL, ok, s, -1))
+        for k, (c, rad) in enumerate(balls):
+            cL = _project(c, L)[0]
+            e = c - cL
+            rho2 = rad * rad - ca.dot(e, e)
+            w = tL - cL
+            nw = ca.sqrt(ca.dot(w, w))
+            v = cL + ca.sqrt(ca.fmax(rho2, 0.0)) / ca.fmax(nw, _TINY) * w
+            nb = (v - c) / rad
+            g = t - v
+            # t - v = lam1 a1 + lam2 a2 + mu nb (absent rows: zero columns, unit diagonal)
+            U = ca.horzcat(a1, a2, nb)
+            N = U.T @ U + ca.diag(ca.vertcat(1 - f1, 1 - f2, 0.0))
+            dN = ca.det(N)
+            y = ca.solve(N, U.T @ g)
+            res = g - U @ y
+            ng2 = ca.dot(g, g)
+            tol = -KKT_TOL * ca.sqrt(ng2)
+            ok = ca.logic_and(good, ca.logic_and(rad < 0.5 * ABSENT, ca.logic_and(rho2 > 0, nw > 1e-15 * rad)))
+            ok = ca.logic_and(ok, ca.logic_and(dN > _DET_MIN, ca.dot(res, res) <= 1e-16 * ng2 + _TINY))
+            ok = ca.logic_and(ok, ca.logic_and(ca.logic_or(1 - f1, y[0] >= tol), ca.logic_or(1 - f2, y[1] >= tol)))
+            ok = ca.logic_and(ok, y[2] >= tol)
+            out.append((v, ok, s, k))
+    return out
+
+
+def _qp_feasible(v, Gt, h, balls):
+    """``v`` meets every row and ball with the rounding allowance of the exact checks."""
+    gv = Gt.T @ v
+    ok = 1
+    for i in range(Gt.shape[1]):
+        ok = ca.logic_and(ok, gv[i] <= h[i] + CHECK_TOL * (ca.fabs(h[i]) + ca.fabs(gv[i])))
+    for c, rad in balls:
+        e = v - c
+        ok = ca.logic_and(ok, ca.dot(e, e) <= (rad * (1 + CHECK_TOL)) ** 2)
+    return ok
+
+
+@lru_cache(maxsize=16)
+def active_function(m: int) -> ca.Function:
+    """``(Gt, h, keep, vd, prev, dprev, r, v0, guess) -> (q, At, b, vd_esc, v, found, v_ok, sel)``.
+
+    The first four outputs are :func:`cdmp.online.obstacle_qp.prepare_function`'s. ``v``: the QP's
+    minimiser when ``found`` (module docstring), else ``v0``; ``v_ok``: ``v`` passes the exact check
+    of the segment step (rows, balls, braking-safe set: :func:`feasible_sx` with both flags on);
+    ``sel`` (2,): the rows of the active set found (-1: none), the next step's ``guess``.
+    """
+    Gt, h, keep = ca.SX.sym("Gt", 3, m), ca.SX.sym("h", m), ca.SX.sym("keep", m)
+    vd, prev, dprev = ca.SX.sym("vd", 3), ca.SX.sym("prev", 3), ca.SX.sym("dprev", 3)
+    r, v0, guess = ca.SX.sym("r", QP_RADII.size), ca.SX.sym("v0", 3), ca.SX.sym("guess", N_GUESS)
+    q, At, b, t = prepare_sx(Gt, h, keep, vd, prev, dprev, r)
+    balls = balls_sx(prev, dprev, r)
+    viol = Gt.T @ v0 - h                  # the row v0 violates most
+    best, worst = viol[0], ca.SX(0.0)
+    for i in range(1, m):
+        worse = viol[i] > best
+        worst = ca.if_else(worse, i, worst)
+        best = ca.fmax(best, viol[i])
+    idx = [guess[0], guess[1], ca.if_else(best > 0, worst, -1)]
+    picked = [_pick(i, Gt, h) for i in idx]
+    none = (ca.SX.zeros(3), ca.SX(0.0), ca.SX(0.0))
+    subsets = [()] + [(i,) for i in range(3)] + list(combinations(range(3), 2))
+    rows = [tuple(picked[i] for i in s) + (none,) * (2 - len(s)) for s in subsets]
+    found, v, sel = ca.SX(0.0), v0, ca.vertcat(-1.0, -1.0)
+    for c, ok, s, _ in candidate_sx(t, Gt, h, balls, rows):
+        take = ca.logic_and(1 - found, ca.logic_and(ok, _qp_feasible(c, Gt, h, balls)))
+        v = ca.if_else(take, c, v)
+        ids = [idx[i] for i in subsets[s]] + [-1.0] * (2 - len(subsets[s]))
+        sel = ca.if_else(take, ca.vertcat(*ids), sel)
+        found = ca.logic_or(found, take)
+    one = ca.SX(1.0)
+    v_ok = ca.logic_and(found, feasible_sx(v, Gt, h, balls, prev, r, one, one))
+    return ca.Function(f"cdmp_obstacle_active_{m}", [Gt, h, keep, vd, prev, dprev, r, v0, guess],
+                       [q, At, b, t, v, found, v_ok, sel],
+                       ["Gt", "h", "keep", "vd", "prev", "dprev", "r", "v0", "guess"],
+                       ["q", "At", "b", "vd_esc", "v", "found", "v_ok", "sel"])
