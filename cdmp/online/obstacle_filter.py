@@ -163,7 +163,8 @@ class ObstacleFilter(BrakingStage):
         self._A2 = self._A.reshape(nmax, 3)
         self._flags, self._v, self._va_ok, self._vq_ok = z(2), z(3), z(1), z(1)
         self._conv, self._cA, self._cb = z(1), z(9), z(3)
-        self._v0, self._guess, self._sel, self._vc, self._found, self._vc_ok = z(3), z(2), z(2), z(3), z(1), z(1)
+        self._guess, self._sel, self._vc, self._found, self._vc_ok = z(2), z(2), z(3), z(1), z(1)
+        self._v0 = S._v0                                      # v0, as S.evaluate left it
         self._guess[:] = -1.0
         Gt = S._G                                             # G row-major = Gt column-major
         act = compile_function(active_function(m), compile=self._compile)
@@ -227,7 +228,7 @@ class ObstacleFilter(BrakingStage):
             self.level, self.clearance = 0, np.inf
             return v0, False, True
         ok = S.evaluate(p, v0, self.H)
-        self.clearance = float(S.clr.min())
+        self.clearance = S.min_clearance
         brake = self._brake is not None and self.clearance < self._brake.far
         if ok and brake:       # with a jerk bound: the braking distance too (cdmp.online.obstacle_brake)
             ok = self._balls_hold(v0, prev, dprev) and self._brake.slack(v0, prev, p, self._shapes_now()) >= 0.0
@@ -245,7 +246,6 @@ class ObstacleFilter(BrakingStage):
         # the tangential term: off while blocked if the goal is inside a shape (not circled forever)
         off = not self.escape or (self.blocked and (goal is None or self._goal_inside(goal)))
         self._r[self._i_esc] = 0.0 if off else ESCAPE_GAIN
-        self._v0[:] = v0
         self._call_act()            # the QP's data and, when one qualifies, its exact minimiser
         if self.active_set and self._found[0] != 0.0:
             self.active_steps += 1
@@ -406,7 +406,7 @@ class ObstacleFilter(BrakingStage):
         goal). ``blocked`` when the window is full and the progress made is below
         ``BLOCKED_SPEED`` times the progress asked for -- a point that oscillates at a shape
         (e.g. under a tight jerk bound) is blocked as well as one held still."""
-        dx, dy, dz = vd.tolist()                      # plain floats: this runs every step near a shape
+        dx, dy, dz = d = vd.tolist()                  # plain floats: this runs every step near a shape
         nvd = math.sqrt(dx * dx + dy * dy + dz * dz)
         V = self.v_max if self.v_max is not None else max(nvd, 1e-9)
         if goal is None:
@@ -416,7 +416,7 @@ class ObstacleFilter(BrakingStage):
             tx, ty, tz = gx - px, gy - py, gz - pz
         nto = math.sqrt(tx * tx + ty * ty + tz * tz)
         want = min(nvd, V) if (nvd > 1e-3 * V and nto > 0) else 0.0
-        vx, vy, vz = v.tolist()
+        vx, vy, vz = d if v is vd else v.tolist()
         made = (vx * tx + vy * ty + vz * tz) / nto if nto > 0 else 0.0
         i, W = self._w_i, self._W
         wl, ml = self._want, self._made

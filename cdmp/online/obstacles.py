@@ -244,12 +244,13 @@ _FAR = 1e6
 
 @lru_cache(maxsize=16)
 def barrier_function(nc: int, nb: int, nh: int) -> ca.Function:
-    """``(p, v0, data, inv_h) -> (Gt, h, clr, ok)`` for ``nc`` capsules, ``nb`` keep-out boxes and
+    """``(p, v0, data, inv_h) -> (Gt, h, clr, ok, clr_min)`` for ``nc`` capsules, ``nb`` keep-out boxes and
     ``nh`` half-spaces packed in ``data`` (rows of :data:`_NCOL` columns, in that order).
 
     ``Gt`` (3, m) is ``G`` transposed (so that its column-major buffer is ``G`` row-major),
     ``h = clr inv_h + G u`` the barrier rows ``G v <= h``, ``clr`` the clearances (m) and ``ok``
-    whether ``G v0 <= h`` (the fast path). A point on a keep-out core gets the normal ``+z``.
+    whether ``G v0 <= h`` (the fast path), ``clr_min`` the smallest clearance. A point on a
+    keep-out core gets the normal ``+z``.
     """
     p, v0 = ca.SX.sym("p", 3), ca.SX.sym("v0", 3)
     n_data = nc * _NCOL[0] + nb * _NCOL[1] + nh * _NCOL[2]
@@ -286,8 +287,8 @@ def barrier_function(nc: int, nb: int, nh: int) -> ca.Function:
     ok = 1
     for i in range(viol.shape[0]):
         ok = ca.logic_and(ok, viol[i] <= 0)
-    return ca.Function(f"cdmp_barrier_{nc}_{nb}_{nh}", [p, v0, data, inv_h], [G.T, h, clr, ok],
-                       ["p", "v0", "data", "inv_h"], ["Gt", "h", "clr", "ok"])
+    return ca.Function(f"cdmp_barrier_{nc}_{nb}_{nh}", [p, v0, data, inv_h], [G.T, h, clr, ok, ca.mmin(clr)],
+                       ["p", "v0", "data", "inv_h"], ["Gt", "h", "clr", "ok", "clr_min"])
 
 
 def _capacity(n: int, step: int) -> int:
@@ -347,16 +348,23 @@ class ObstacleSet:
         self._p, self._v0, self._ih = np.zeros(3), np.zeros(3), np.zeros(1)
         self._G = np.zeros(3 * m)
         self.G = self._G.reshape(m, 3)
-        self.h, self.clr, self._ok = np.zeros(m), np.zeros(m), np.zeros(1)
+        self.h, self.clr, self._ok, self._cmin = np.zeros(m), np.zeros(m), np.zeros(1), np.full(1, np.inf)
         if m:
             self._fn = compile_function(barrier_function(*self.caps), compile=compile)
-            self._call = self._fn.bind([self._p, self._v0, self.data, self._ih], [self._G, self.h, self.clr, self._ok])
+            self._call = self._fn.bind([self._p, self._v0, self.data, self._ih],
+                                       [self._G, self.h, self.clr, self._ok, self._cmin])
 
     def __len__(self) -> int:
         return self.size
 
+    @property
+    def min_clearance(self) -> float:
+        """The smallest of :attr:`clr` at the last :meth:`evaluate` (inf without shapes)."""
+        return float(self._cmin[0])
+
     def evaluate(self, p: np.ndarray, v0: np.ndarray, horizon: float) -> bool:
-        """Fill :attr:`G`, :attr:`h`, :attr:`clr` at ``p``; returns whether ``G v0 <= h``."""
+        """Fill :attr:`G`, :attr:`h`, :attr:`clr` (and :attr:`min_clearance`) at ``p``; returns whether
+        ``G v0 <= h``."""
         self._p[:] = p
         self._v0[:] = v0
         self._ih[0] = 1.0 / horizon

@@ -34,6 +34,10 @@ class ObstacleHooks:
                                         "not 'none'")
         if self._obstacles is None:
             self._obstacles = ObstacleFilter(obstacles, self.limits, self.dt, **self._obstacle_options)
+            # views of the planner's buffers that the hook reads and writes every step (made once)
+            lin, pp = self._t_lin, self._p_pos
+            self._obstacle_views = (self._pose[pp], self._prev[lin], self._dprev[lin], self._u[self._g_pos],
+                                    self._pose_next[pp], self._acc[lin], self._y_next[self._o_pos], np.zeros(3))
         else:
             self._obstacles.set_obstacles(obstacles)
 
@@ -51,19 +55,20 @@ class ObstacleHooks:
     def _secant(self) -> np.ndarray:
         """The DMP's desired linear velocity: from the executed position to its position after the step."""
         self._call_output()
-        return (self._y_next[self._o_pos] - self._pose[self._p_pos]) / self.dt
+        p, y, out = self._obstacle_views[0], self._obstacle_views[6], self._obstacle_views[7]
+        np.subtract(y, p, out=out)
+        return np.divide(out, self.dt, out=out)
 
     def _filter_obstacles(self, info: list) -> None:
         """The obstacle QP on the linear velocity the ball filter returned; updates the executed
         velocity, the pose after the step and the reported acceleration in place."""
-        lin, pp = self._t_lin, self._p_pos
-        prev = self._prev[lin]
-        v, changed, feasible = self._obstacles.step(self._pose[pp], self._ve.copy(), prev, self._dprev[lin],
-                                                    self._secant, self._u[self._g_pos])
+        p, prev, dprev, goal, p_next, acc, _, _ = self._obstacle_views
+        # (the filter reads v0 = the executed velocity buffer and returns a new array when it changes it)
+        v, changed, feasible = self._obstacles.step(p, self._ve, prev, dprev, self._secant, goal)
         if changed:
             self._ve[:] = v
-            self._pose_next[pp] = self._pose[pp] + self.dt * v
-            self._acc[lin] = (v - prev) / self.dt
+            np.add(p, np.multiply(self.dt, v, out=p_next), out=p_next)      # p + dt v
+            np.divide(np.subtract(v, prev, out=acc), self.dt, out=acc)       # (v - prev) / dt
             info[_ACTIVE] = 1.0
         if not feasible:
             info[_FEASIBLE] = 0.0
