@@ -144,3 +144,31 @@ def test_lockstep_with_a_jerk_bound(model):
     assert f.infeasible_steps == 0
     for o in obs:
         assert o.clearance(P).min() >= -1e-9 * o.radius
+
+
+def test_clearance_at_matches_the_numpy_geometry_and_leaves_the_step_buffers():
+    """``ObstacleSet.clearance_at`` (the compiled barrier call into its own buffers, used for
+    "is the goal inside a shape") equals the NumPy geometry of every shape kind, moving shapes
+    included, and does not touch the step's G, h, clr."""
+    from cdmp.online.obstacle_brake import points_clearance
+    from cdmp.online.obstacles import ObstacleSet
+    rng = np.random.default_rng(5)
+    shapes = [cdmp.Sphere([0.1, 0.0, 0.2], 0.05, velocity=[0.01, 0, 0], margin=0.002),
+              cdmp.Capsule([0.0, 0.1, 0.1], [0.1, 0.2, 0.1], 0.03),
+              cdmp.Box([-0.1, -0.1, 0.0], [0.0, 0.0, 0.1], margin=0.001),
+              cdmp.Box([-0.5, -0.5, -0.5], [0.5, 0.5, 0.5], keep="in", margin=0.01),
+              cdmp.HalfSpace([0, 0, -1], 0.05)]
+    S = ObstacleSet(shapes)
+    for _ in range(5):
+        S.advance(0.1)
+    S.evaluate(np.zeros(3), np.zeros(3), 0.1)
+    G, h, clr = S.G.copy(), S.h.copy(), S.clr.copy()
+    P = rng.uniform(-0.3, 0.3, size=(200, 3))
+    ref = points_clearance(S.current(), P)
+    got = np.array([S.clearance_at(p) for p in P])
+    padded = np.array([S.clearance_at(p, padded=True) for p in P])
+    # inside a keep-out box the barrier row measures 0 (the NumPy geometry: minus the depth)
+    inside = ref < 0
+    assert np.allclose(got[~inside], ref[~inside], atol=1e-14, rtol=0) and (got[inside] <= 0).all()
+    assert (padded == got).all()
+    assert (S.G == G).all() and (S.h == h).all() and (S.clr == clr).all()
