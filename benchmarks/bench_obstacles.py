@@ -13,7 +13,10 @@ RoboTasks9 demo 0 of openbox / pouring / bottle2shelf (4 s, N = 10), dt = 1 ms, 
 
 Figures, from the emitted positions: collisions (samples inside a sphere), the smallest clearance
 (m, negative: inside), path deviation (largest distance to the unconstrained path, mm), completion
-time (from then on within 1 mm of the goal, s; "-" if never), and the per-step time p50 / p99 (µs).
+time (from then on within 1 mm of the goal, s; "-" if never), and the per-step time p50 / p99 (µs);
+for cdmp also the share of steps that ran the obstacle QP (the others took the fast path) and those
+steps' own p50 / p99, and how many of them the closed-form active-set candidates answered without a
+QP solve (``cdmp.online.obstacle_active``).
 """
 
 from __future__ import annotations
@@ -44,29 +47,34 @@ def scenarios(path):
     yield "8 spheres", [cdmp.Sphere(path[int((0.2 + 0.6 * j / 7) * n)], 0.01) for j in range(8)]
 
 
-def metrics(P, obs, ref, goal, dt, ts):
+def metrics(P, obs, ref, goal, dt, ts, qp=None):
     clr = np.min([o.clearance(P) for o in obs], axis=0)
     d = np.min(np.linalg.norm(P[:, None, :] - ref[None, ::10, :], axis=2), axis=1)
     e = np.linalg.norm(P - goal, axis=1)
     out = np.flatnonzero(e > 1e-3)
     done = None if e[-1] > 1e-3 else (0.0 if out.size == 0 else (out[-1] + 1) * dt)
     ts = np.asarray(ts) * 1e6
-    return {"collisions": int(np.count_nonzero(clr < 0)), "min_clearance": float(clr.min()),
-            "deviation_mm": float(d.max() * 1e3), "completion": done,
-            "p50": float(np.median(ts)), "p99": float(np.percentile(ts, 99))}
+    out = {"collisions": int(np.count_nonzero(clr < 0)), "min_clearance": float(clr.min()),
+           "deviation_mm": float(d.max() * 1e3), "completion": done,
+           "p50": float(np.median(ts)), "p99": float(np.percentile(ts, 99))}
+    if qp is not None and qp.any():
+        out.update(qp_share=float(qp.mean()), qp_p50=float(np.median(ts[qp])), qp_p99=float(np.percentile(ts[qp], 99)))
+    return out
 
 
 def run_cdmp(model, obs, n):
     pl = cdmp.Planner(model, LIMITS, dt=DT, obstacles=obs)
     pl.reset(model.start_position, model.start_orientation)
-    P, ts = np.empty((n, 3)), []
+    P, ts, qp = np.empty((n, 3)), [], np.zeros(n, bool)
     g, qg = model.goal_position, model.goal_orientation
+    of = pl.obstacle_filter
     for k in range(n):
+        q0 = of.qp_steps
         t0 = time.perf_counter()
         r = pl.step(g, qg)
         ts.append(time.perf_counter() - t0)
-        P[k] = r.position
-    return P, ts, pl
+        P[k], qp[k] = r.position, of.qp_steps > q0
+    return P, ts, qp, pl
 
 
 class _Sum:
@@ -109,20 +117,24 @@ def main(argv=None):
         n = int(round((model.tau_d + (1.0 if args.quick else 3.0)) / DT))
         ref = model.rollout(dt=DT).position
         for name, obs in scenarios(ref):
-            P, ts, pl = run_cdmp(model, obs, n)
-            rows.append((task, name, "cdmp qp", metrics(P, obs, ref, model.goal_position, DT, ts),
-                         pl.obstacle_filter.blocked_steps))
+            P, ts, qp, pl = run_cdmp(model, obs, n)
+            m = metrics(P, obs, ref, model.goal_position, DT, ts, qp)
+            of = pl.obstacle_filter
+            m["active"] = f"{of.active_steps} / {of.qp_steps}"
+            rows.append((task, name, "cdmp qp", m, of.blocked_steps))
             P, ts = run_mp(demo, obs, n, model.tau_d)
             rows.append((task, name, "mp coupling", metrics(P, obs, ref, demo.position[-1], DT, ts), None))
     print(f"# obstacles benchmark{' (quick)' if args.quick else ''}: {platform.processor() or platform.machine()}, "
           f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}, Python {sys.version.split()[0]}\n")
     print("| demo | obstacles | method | collisions | min clearance (mm) | deviation (mm) | completion (s) | "
-          "p50 / p99 µs | blocked steps |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "p50 / p99 µs | blocked steps | QP steps | QP steps p50 / p99 µs | closed form / QP steps |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for task, name, meth, m, blk in rows:
         c = "-" if m["completion"] is None else f"{m['completion']:.2f}"
+        q = (f"{m['qp_share'] * 100:.0f} % | {m['qp_p50']:.1f} / {m['qp_p99']:.1f} | {m['active']}" if "qp_share" in m
+             else " | | ")
         print(f"| {task} | {name} | {meth} | {m['collisions']} | {m['min_clearance'] * 1e3:.2f} | "
-              f"{m['deviation_mm']:.1f} | {c} | {m['p50']:.1f} / {m['p99']:.1f} | {'' if blk is None else blk} |")
+              f"{m['deviation_mm']:.1f} | {c} | {m['p50']:.1f} / {m['p99']:.1f} | {'' if blk is None else blk} | {q} |")
     return rows
 
 

@@ -43,7 +43,7 @@ from ..limits import Limits
 from ..model.compiled import compile_function
 from ..validate import number
 from .obstacle_active import active_function
-from .obstacle_brake import BrakingCheck, BrakingStage, points_clearance
+from .obstacle_brake import BrakingCheck, BrakingStage
 from .obstacle_qp import (
     ABSENT,
     CHECK_TOL,
@@ -267,7 +267,7 @@ class ObstacleFilter(BrakingStage):
 
     def _goal_inside(self, goal: np.ndarray) -> bool:
         """The goal is inside (or on) a shape, where the point cannot get."""
-        return bool(points_clearance(self._shapes_now(), np.asarray(goal, float).reshape(1, 3))[0] <= 0.0)
+        return self.set.clearance_at(goal, padded=True) <= 0.0
 
     def _shapes_now(self) -> list:
         """The shapes where they are at this step (cached per step)."""
@@ -309,12 +309,11 @@ class ObstacleFilter(BrakingStage):
 
     def _guess_from(self, lam) -> None:
         """The next active-set guess: the (at most two) rows with the largest positive multipliers."""
+        top = sorted(((x, i) for i, x in enumerate(lam.tolist()) if x > 0.0), reverse=True)[:2]
         g = self._guess
         g[:] = -1.0
-        on = np.flatnonzero(lam > 0.0)
-        if on.size > 2:
-            on = on[np.argsort(lam[on])[-2:]]
-        g[:on.size] = on
+        for j, (_, i) in enumerate(top):
+            g[j] = i
 
     def _segment(self, va, rows, jerk) -> tuple[bool, bool]:
         self._va[:] = va

@@ -353,6 +353,11 @@ class ObstacleSet:
             self._fn = compile_function(barrier_function(*self.caps), compile=compile)
             self._call = self._fn.bind([self._p, self._v0, self.data, self._ih],
                                        [self._G, self.h, self.clr, self._ok, self._cmin])
+            # the same compiled call at another point, into buffers of its own (clearance_at)
+            self._at_p, self._at_cmin = np.zeros(3), np.zeros(1)
+            self._at_clr = np.zeros(m)
+            self._call_at = self._fn.bind([self._at_p, np.zeros(3), self.data, np.ones(1)],
+                                          [np.zeros(3 * m), np.zeros(m), self._at_clr, np.zeros(1), self._at_cmin])
 
     def __len__(self) -> int:
         return self.size
@@ -389,8 +394,19 @@ class ObstacleSet:
         if not self.size:
             out = np.full(P.shape[0], np.inf)
         else:
-            out = np.array([self.constraints(p, 1.0)[2].min() for p in P])
+            out = np.array([self.clearance_at(p) for p in P])
         return float(out[0]) if one else out
+
+    def clearance_at(self, p: np.ndarray, padded: bool = False) -> float:
+        """Clearance (m) of the point ``p`` (3,) to its nearest shape, where the shapes are now
+        (one compiled call; the step's buffers :attr:`G`, :attr:`h`, :attr:`clr` are left alone).
+        ``padded``: the minimum over the padding rows too (1e6 m away: the same below that, and
+        no masking)."""
+        if not self.size:
+            return np.inf
+        self._at_p[:] = p
+        self._call_at()
+        return float(self._at_cmin[0]) if padded else float(self._at_clr[self.real].min())
 
     def advance(self, dt: float) -> None:
         """Move every moving shape by ``velocity dt`` (the packed data, in place)."""
