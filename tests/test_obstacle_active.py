@@ -79,6 +79,40 @@ def test_found_candidates_are_the_conic_minimiser(jerk):
     assert found >= 0.4 * n, (found, n)
 
 
+def test_two_ball_candidates():
+    """Answers on the velocity and the acceleration sphere at once (at full speed, turning), with
+    no row and with one row through the circle: found from the right guess, and IPOPT's answer."""
+    rng = np.random.default_rng(7)
+    m = 4
+    fn = compile_function(active_function(m))
+    vmax, r2 = 0.25, 0.004
+    r = QP_RADII.pack(v_max=vmax, a_max_dt=r2, j_max_dt2=ABSENT, escape=0.0)
+    cases = found = 0
+    for i in range(150):
+        u = rng.normal(size=3)
+        prev = u / np.linalg.norm(u) * vmax * rng.uniform(0.995, 1.0)
+        side = np.cross(prev, rng.normal(size=3))
+        t = prev * rng.uniform(1.05, 1.3) + side / np.linalg.norm(side) * rng.uniform(0.002, 0.02)
+        N = rng.normal(size=(m, 3))
+        N /= np.linalg.norm(N, axis=1, keepdims=True)
+        h = np.full(m, 1e6)
+        if i % 2:                                 # one row through the middle of the step's options
+            h[0] = N[0] @ (prev + 0.3 * r2 * rng.normal(size=3))
+        balls = [(np.zeros(3), vmax), (prev, r2)]
+        ref, ok = _ipopt(N, h, t, balls)
+        on = [np.linalg.norm(ref - c) >= rad * (1 - 1e-9) for c, rad in balls]
+        if not (ok and all(on)):
+            continue
+        cases += 1
+        active = np.flatnonzero(N @ ref >= h - 1e-9)
+        guess = np.r_[active[:2], [-1, -1]][:2].astype(float)
+        out = fn(N.T, h, np.zeros(m), t, prev, np.zeros(3), r, prev, guess)
+        if bool(out[5]):
+            found += 1
+            assert np.abs(np.ravel(out[4]) - ref).max() <= IPOPT_TOL
+    assert cases >= 10 and found == cases, (cases, found)
+
+
 @pytest.fixture(scope="module")
 def model():
     return cdmp.fit(cdmp.Demonstration.from_robotasks(robotasks_path("openbox"), index=0, duration=4.0), n_basis=10)
