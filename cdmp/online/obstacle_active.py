@@ -26,9 +26,10 @@ each with no ball and with each ball, and each subset of at most one row with ea
 balls: 40 candidates in one compiled call. It returns the first that is feasible (every row and
 ball, with the exact checks' rounding allowance) and has nonnegative multipliers: the QP's exact
 minimiser, without the cutting-plane rounds (which converge linearly when the answer lies on a
-ball and a row: 4-8 DAQP rounds). A point on active rows is moved inside them by ~1e-15 relative
-(a row at clearance ~0 has ``h`` ~ 0, and the exact checks' allowance is relative to
-``|h| + |g v|``: rounding alone would fail it). When no candidate qualifies (three rows, a wrong
+ball and a row: 4-8 DAQP rounds). On the rows it allows :data:`ROW_ROUNDING` ``|t|`` more (a row
+at clearance ~0 has ``h`` ~ 0, and the exact checks' allowance is relative to ``|h| + |g v|``:
+rounding alone would fail it); the emitted velocity still passes the strict exact check, or goes
+through the exact segment step (as the cutting-plane answer did there). When no candidate qualifies (three rows, a wrong
 guess) the filter runs the cutting-plane QP as before. Either way the emitted velocity passes the
 same exact check (:func:`cdmp.online.obstacle_qp.feasible_sx`) or goes through the exact segment
 step: nothing here weakens a bound.
@@ -46,7 +47,7 @@ import casadi as ca
 
 from .obstacle_qp import ABSENT, CHECK_TOL, QP_RADII, balls_sx, feasible_sx, prepare_sx
 
-__all__ = ["active_function", "candidate_sx", "two_ball_candidate_sx", "KKT_TOL", "N_GUESS"]
+__all__ = ["active_function", "candidate_sx", "two_ball_candidate_sx", "KKT_TOL", "N_GUESS", "ROW_ROUNDING"]
 
 #: a multiplier counts as nonnegative down to this fraction of ``|t - v|`` (rounding)
 KKT_TOL = 1e-12
@@ -54,8 +55,11 @@ KKT_TOL = 1e-12
 N_GUESS = 2
 #: smallest determinant of the (unit-vector) Gram matrices: nearly parallel rows are left to the QP
 _DET_MIN = 1e-10
-#: the inward move off the active rows, relative to |t| + |b| (about 5 rounding units)
-_NUDGE = 1e-15
+#: a candidate on a row is accepted as the minimiser with this much rounding, relative to |t|
+#: (a row at clearance ~0 has h ~ 0, and the exact checks' allowance is relative to |h| + |g v|:
+#: the exact check of the emitted velocity stays as strict, so such a candidate goes through the
+#: exact segment step, as the cutting-plane answer did)
+ROW_ROUNDING = 1e-15
 _TINY = 1e-300
 
 
@@ -120,18 +124,6 @@ def _kkt(g, cols, present):
     return ok
 
 
-def _inward(t, rows):
-    """A point on the active rows is moved inside them by a few rounding units (a row at
-    clearance ~0 has ``h`` ~ 0, and the exact checks' allowance is relative to ``|h| + |g v|``)."""
-    scale = ca.sqrt(ca.dot(t, t))
-    for _, b, _ in rows:
-        scale = scale + ca.fabs(b)
-    step = ca.SX.zeros(3)
-    for a, _, f in rows:
-        step = step + f * a
-    return -_NUDGE * scale * step
-
-
 def candidate_sx(t, Gt, h, balls, rows):
     """The KKT candidates of the active sets ``rows`` (each two ``(a, b, present)``) with no
     ball and with each ball: a list of ``(v, kkt_ok, row_set_index, ball)`` (``ball`` -1: none).
@@ -140,16 +132,15 @@ def candidate_sx(t, Gt, h, balls, rows):
     out = []
     for s, ((a1, b1, f1), (a2, b2, f2)) in enumerate(rows):
         L, good = _affine(a1, b1, f1, a2, b2, f2)
-        inward = _inward(t, rows[s])
         tL, y1, y2 = _project(t, L)
         tol = -KKT_TOL * _nrm(t - tL)
         ok = ca.logic_and(good, ca.logic_and(ca.logic_or(1 - f1, y1 >= tol), ca.logic_or(1 - f2, y2 >= tol)))
-        out.append((tL + inward, ok, s, -1))
+        out.append((tL, ok, s, -1))
         for k, (c, rad) in enumerate(balls):
             v, exists = _on_sphere(tL, L, c, rad)
             # t - v = lam1 a1 + lam2 a2 + mu (v - c) / rad
             ok = ca.logic_and(ca.logic_and(good, exists), _kkt(t - v, [a1, a2, (v - c) / rad], [f1, f2, 1.0]))
-            out.append((v + inward, ok, s, k))
+            out.append((v, ok, s, k))
     return out
 
 
@@ -171,16 +162,18 @@ def two_ball_candidate_sx(t, balls, rows):
             v, exists = _on_sphere(tL, L, ci, ri)
             ok = ca.logic_and(ca.logic_and(pair, ca.logic_and(good, exists)),
                               _kkt(t - v, [a1, (v - ci) / ri, (v - cj) / rj], [f1, 1.0, 1.0]))
-            out.append((v + _inward(t, [(a1, b1, f1)]), ok, s, (i, j)))
+            out.append((v, ok, s, (i, j)))
     return out
 
 
-def _qp_feasible(v, Gt, h, balls):
-    """``v`` meets every row and ball with the rounding allowance of the exact checks."""
+def _qp_feasible(v, Gt, h, balls, t):
+    """``v`` meets every row and ball with the rounding allowance of the exact checks, plus
+    :data:`ROW_ROUNDING` ``|t|`` on the rows (the closed form's own rounding on an active row)."""
     gv = Gt.T @ v
     ok = 1
+    extra = ROW_ROUNDING * ca.sqrt(ca.dot(t, t))
     for i in range(Gt.shape[1]):
-        ok = ca.logic_and(ok, gv[i] <= h[i] + CHECK_TOL * (ca.fabs(h[i]) + ca.fabs(gv[i])))
+        ok = ca.logic_and(ok, gv[i] <= h[i] + CHECK_TOL * (ca.fabs(h[i]) + ca.fabs(gv[i])) + extra)
     for c, rad in balls:
         e = v - c
         ok = ca.logic_and(ok, ca.dot(e, e) <= (rad * (1 + CHECK_TOL)) ** 2)
@@ -216,7 +209,7 @@ def active_function(m: int) -> ca.Function:
     # (the first four subsets hold at most one row: the two-ball candidates' rows)
     cands = candidate_sx(t, Gt, h, balls, rows) + two_ball_candidate_sx(t, balls, [r[0] for r in rows[:4]])
     for c, ok, s, _ in cands:
-        take = ca.logic_and(1 - found, ca.logic_and(ok, _qp_feasible(c, Gt, h, balls)))
+        take = ca.logic_and(1 - found, ca.logic_and(ok, _qp_feasible(c, Gt, h, balls, t)))
         v = ca.if_else(take, c, v)
         ids = [idx[i] for i in subsets[s]] + [-1.0] * (2 - len(subsets[s]))
         sel = ca.if_else(take, ca.vertcat(*ids), sel)
