@@ -194,13 +194,13 @@ def active_function(m: int) -> ca.Function:
     r, v0, guess = ca.SX.sym("r", QP_RADII.size), ca.SX.sym("v0", 3), ca.SX.sym("guess", N_GUESS)
     q, At, b, t = prepare_sx(Gt, h, keep, vd, prev, dprev, r)
     balls = balls_sx(prev, dprev, r)
-    viol = Gt.T @ v0 - h                  # the row v0 violates most
+    viol = Gt.T @ v0 - h                  # the row v0 violates most (or is nearest to: jerk bound)
     best, worst = viol[0], ca.SX(0.0)
     for i in range(1, m):
         worse = viol[i] > best
         worst = ca.if_else(worse, i, worst)
         best = ca.fmax(best, viol[i])
-    idx = [guess[0], guess[1], ca.if_else(best > 0, worst, -1)]
+    idx = [guess[0], guess[1], worst]
     picked = [_pick(i, Gt, h) for i in idx]
     none = (ca.SX.zeros(3), ca.SX(0.0), ca.SX(0.0))
     subsets = [()] + [(i,) for i in range(3)] + list(combinations(range(3), 2))
