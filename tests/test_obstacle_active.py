@@ -40,7 +40,7 @@ def test_found_candidates_are_the_conic_minimiser(jerk):
     IPOPT's minimiser to 1e-9; the guess of the true active rows finds most instances."""
     rng = np.random.default_rng(11 + jerk)
     m = 8
-    fn = compile_function(active_function(m))
+    fn = compile_function(active_function(m, jerk=jerk))
     vmax, r2 = 0.25, 0.004
     r3 = 0.0015 if jerk else ABSENT
     r = QP_RADII.pack(v_max=vmax, a_max_dt=r2, j_max_dt2=r3, escape=0.0)
@@ -84,7 +84,7 @@ def test_two_ball_candidates():
     no row and with one row through the circle: found from the right guess, and IPOPT's answer."""
     rng = np.random.default_rng(7)
     m = 4
-    fn = compile_function(active_function(m))
+    fn = compile_function(active_function(m, jerk=False))
     vmax, r2 = 0.25, 0.004
     r = QP_RADII.pack(v_max=vmax, a_max_dt=r2, j_max_dt2=ABSENT, escape=0.0)
     cases = found = 0

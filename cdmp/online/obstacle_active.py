@@ -21,18 +21,19 @@ closed form:
   with the radical plane as a row, and both balls' multipliers in the KKT system.
 
 :func:`active_function` tries the subsets of size <= 2 of three row indices -- two guessed
-(the previous step's active rows) and the row ``v0`` violates most (why the fast path failed) --
-each with no ball and with each ball, and each subset of at most one row with each pair of
-balls: 40 candidates in one compiled call. It returns the first that is feasible (every row and
-ball, with the exact checks' rounding allowance) and has nonnegative multipliers: the QP's exact
-minimiser, without the cutting-plane rounds (which converge linearly when the answer lies on a
-ball and a row: 4-8 DAQP rounds). On the rows it allows :data:`ROW_ROUNDING` ``|t|`` more (a row
-at clearance ~0 has ``h`` ~ 0, and the exact checks' allowance is relative to ``|h| + |g v|``:
-rounding alone would fail it); the emitted velocity still passes the strict exact check, or goes
-through the exact segment step (as the cutting-plane answer did there). When no candidate qualifies (three rows, a wrong
-guess) the filter runs the cutting-plane QP as before. Either way the emitted velocity passes the
-same exact check (:func:`cdmp.online.obstacle_qp.feasible_sx`) or goes through the exact segment
-step: nothing here weakens a bound.
+(the previous step's active rows) and the row ``v0`` violates most, or comes nearest to (why
+the fast path failed) -- each with no ball and with each ball, and each subset of at most one
+row with each pair of balls: 40 candidates in one compiled call (25 without the jerk ball). It
+returns the first that is feasible (every row and ball, with the exact checks' rounding
+allowance) and has nonnegative multipliers: the QP's exact minimiser, without the cutting-plane
+rounds (which converge linearly when the answer lies on a ball and a row: 4-8 DAQP rounds). On
+the rows it allows :data:`ROW_ROUNDING` ``|t|`` more (a row at clearance ~0 has ``h`` ~ 0, and
+the exact checks' allowance is relative to ``|h| + |g v|``: rounding alone would fail it); the
+emitted velocity still passes the strict exact check, or goes through the exact segment step (as
+the cutting-plane answer did there). When no candidate qualifies (three rows, a conic problem
+with no solution, a wrong guess) the filter runs the cutting-plane QP as before. Either way the
+emitted velocity passes the same exact check (:func:`cdmp.online.obstacle_qp.feasible_sx`) or
+goes through the exact segment step: nothing here weakens a bound.
 
 The same call computes the QP's data (:func:`cdmp.online.obstacle_qp.prepare_sx`) and the exact
 check of the candidate, so that the common QP step is one compiled call.
@@ -181,8 +182,11 @@ def _qp_feasible(v, Gt, h, balls, t):
 
 
 @lru_cache(maxsize=16)
-def active_function(m: int) -> ca.Function:
+def active_function(m: int, jerk: bool = True) -> ca.Function:
     """``(Gt, h, keep, vd, prev, dprev, r, v0, guess) -> (q, At, b, vd_esc, v, found, v_ok, sel)``.
+
+    ``jerk`` False: no candidates on the jerk ball (15 of 40; for limits without a jerk bound, where
+    its radius is :data:`ABSENT` and they never qualify).
 
     The first four outputs are :func:`cdmp.online.obstacle_qp.prepare_function`'s. ``v``: the QP's
     minimiser when ``found`` (module docstring), else ``v0``; ``v_ok``: ``v`` passes the exact check
@@ -194,6 +198,7 @@ def active_function(m: int) -> ca.Function:
     r, v0, guess = ca.SX.sym("r", QP_RADII.size), ca.SX.sym("v0", 3), ca.SX.sym("guess", N_GUESS)
     q, At, b, t = prepare_sx(Gt, h, keep, vd, prev, dprev, r)
     balls = balls_sx(prev, dprev, r)
+    on = balls if jerk else balls[:2]      # the balls candidates may lie on
     viol = Gt.T @ v0 - h                  # the row v0 violates most (or is nearest to: jerk bound)
     best, worst = viol[0], ca.SX(0.0)
     for i in range(1, m):
@@ -207,16 +212,16 @@ def active_function(m: int) -> ca.Function:
     rows = [tuple(picked[i] for i in s) + (none,) * (2 - len(s)) for s in subsets]
     found, v, sel = ca.SX(0.0), v0, ca.vertcat(-1.0, -1.0)
     # (the first four subsets hold at most one row: the two-ball candidates' rows)
-    cands = candidate_sx(t, Gt, h, balls, rows) + two_ball_candidate_sx(t, balls, [r[0] for r in rows[:4]])
+    cands = candidate_sx(t, Gt, h, on, rows) + two_ball_candidate_sx(t, on, [r[0] for r in rows[:4]])
     for c, ok, s, _ in cands:
-        take = ca.logic_and(1 - found, ca.logic_and(ok, _qp_feasible(c, Gt, h, balls, t)))
+        take = ca.logic_and(1 - found, ca.logic_and(ok, _qp_feasible(c, Gt, h, on, t)))
         v = ca.if_else(take, c, v)
         ids = [idx[i] for i in subsets[s]] + [-1.0] * (2 - len(subsets[s]))
         sel = ca.if_else(take, ca.vertcat(*ids), sel)
         found = ca.logic_or(found, take)
     one = ca.SX(1.0)
     v_ok = ca.logic_and(found, feasible_sx(v, Gt, h, balls, prev, r, one, one))
-    return ca.Function(f"cdmp_obstacle_active_{m}", [Gt, h, keep, vd, prev, dprev, r, v0, guess],
+    return ca.Function(f"cdmp_obstacle_active_{m}{'' if jerk else '_nj'}", [Gt, h, keep, vd, prev, dprev, r, v0, guess],
                        [q, At, b, t, v, found, v_ok, sel],
                        ["Gt", "h", "keep", "vd", "prev", "dprev", "r", "v0", "guess"],
                        ["q", "At", "b", "vd_esc", "v", "found", "v_ok", "sel"])

@@ -167,7 +167,7 @@ class ObstacleFilter(BrakingStage):
         self._v0 = S._v0                                      # v0, as S.evaluate left it
         self._guess[:] = -1.0
         Gt = S._G                                             # G row-major = Gt column-major
-        act = compile_function(active_function(m), compile=self._compile)
+        act = compile_function(active_function(m, jerk=self.r3 is not None), compile=self._compile)
         seg = compile_function(segment_function(m), compile=self._compile)
         # the QP's data and the closed-form active-set candidates (cdmp.online.obstacle_active), one call
         self._call_act = act.bind([Gt, S.h, self._keep, self._vd, self._prev, self._dprev, self._r, self._v0,
