@@ -28,6 +28,7 @@ class QPBackend:
 
     def __init__(self, name: str = "daqp") -> None:
         self.name = str(name)
+        self.lam = None          # the multipliers of the last solve (DAQP only)
         if self.name == "daqp":
             try:
                 import daqp
@@ -37,7 +38,6 @@ class QPBackend:
             self._lo, self._sense = np.zeros(0), np.zeros(0, dtype=ctypes.c_int)
             self._pkey, self._H = None, None
         else:
-            self.lam = None          # the multipliers (DAQP only)
             import qpsolvers
             if self.name not in qpsolvers.available_solvers:
                 raise InvalidParameterError(f"qp_solver {self.name!r} is not installed; available: "
