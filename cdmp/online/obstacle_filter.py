@@ -12,18 +12,22 @@ velocity ``v`` of the problem (docs/obstacles.md)::
 1. **Fast path.** The planner's exact two-ball filter already returned ``v0``, the projection of
    ``v_d`` onto the ball constraints. If ``G v0 <= h`` it is also the projection onto the
    intersection with the barrier half-spaces: it is returned unchanged (no QP).
-2. **QP.** Otherwise the balls (second-order cones) are replaced by tangent half-spaces, added
+2. **Closed form.** Otherwise one compiled call (:mod:`cdmp.online.obstacle_active`) builds the
+   QP's data and tries the KKT points of guessed small active sets (<= 2 rows with <= 1 ball, or
+   two balls with <= 1 row): one that is feasible with nonnegative multipliers is the minimiser,
+   and when it passes the exact check of 4 it is emitted without a QP solve (almost every QP step).
+3. **QP.** Otherwise the balls (second-order cones) are replaced by tangent half-spaces, added
    where the iterate leaves them (a cutting-plane / outer polyhedral approximation that converges
    to the conic problem): the polyhedral QP is solved by DAQP (dual active set, warm-started from
    the previous step's solution) or another backend of ``qpsolvers``, up to :data:`MAX_CUTS` times.
-3. **Exact step.** The QP's answer is checked against every constraint in its exact form. If it
+4. **Exact step.** The QP's answer is checked against every constraint in its exact form. If it
    fails any (solver tolerance, unconverged cuts), the answer is the point nearest it on the
    segment from a known-feasible *anchor* that stays feasible (closed form for half-spaces and
    balls, bisection for the braking-safe set). The anchor is the braking step
    ``v_b = v_prev (1 - a_max dt / |v_prev|)^+`` (or the planner's jerk-braking step): with the
    barrier horizon ``H >= v_max / a_max`` it meets every static barrier row whenever the previous
    step met them (proof in docs/obstacles.md), so the feasible set is never empty for static shapes.
-4. **Fallbacks.** If no anchor meets every constraint (moving shapes, shapes set onto the point, a
+5. **Fallbacks.** If no anchor meets every constraint (moving shapes, shapes set onto the point, a
    jerk bound), the jerk bound is dropped first (the keep-out and the velocity and acceleration
    bounds kept exactly), then the barrier rows become soft: the least-violating velocity within
    the velocity and acceleration bounds (``feasible`` False; never NaN).
