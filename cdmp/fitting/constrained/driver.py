@@ -31,7 +31,7 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
                     tol: float = 1e-9, max_refinements: int = 4, max_iter: int = 500,
                     ipopt_options: dict | None = None, margins: dict | None = None, verify_samples: int = 32,
                     verify_evals: int = 120, seed: int = 0, exchange_rounds: int = 10,
-                    **unknown: object) -> CompositeDMP:
+                    check_dt: float | None = None, **unknown: object) -> CompositeDMP:
     """Constrained weights for a model fitted by lstsq (``cdmp.fit(..., method="nlp")``).
 
     Parameters
@@ -65,6 +65,8 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
     seed : seed of that check
     exchange_rounds : how often a task the check finds over a limit joins the constraint
         scenarios and the problem is solved again; then :class:`~cdmp.SolverError` names it
+    check_dt : s, spacing of the check's rollouts that rank its points (default ``2 dt``, an
+        integer multiple of ``dt``); its rechecks at ``verify_dt`` decide
 
     Returns
     -------
@@ -83,7 +85,7 @@ def fit_constrained(model: CompositeDMP, demo: Demonstration, limits: Limits | d
         model, demo, limits, time_scale, envelope, unknown, dt=dt, horizon=horizon, trajectory_weight=trajectory_weight,
         ridge=ridge, norm=norm, solver=solver, verify_dt=verify_dt, tol=tol, max_refinements=max_refinements,
         max_iter=max_iter, ipopt_options=ipopt_options, margins=margins, verify_samples=verify_samples,
-        verify_evals=verify_evals, seed=seed, exchange_rounds=exchange_rounds)
+        verify_evals=verify_evals, seed=seed, exchange_rounds=exchange_rounds, check_dt=check_dt)
     say("nlp fit: building the constraint tasks (vertices, samples; their affine rollouts)")
     prob = build_problem(model, demo, lim, time_scale, envelope, opts)
     say(f"nlp fit: {len(prob.scenarios)} constraint task(s) built in {time.perf_counter() - t_start:.2f} s")
@@ -123,7 +125,7 @@ def _solve_exchanged(prob: Problem):
         tp = time.perf_counter()
         effort = 3 if final else 1
         say(f"nlp fit: solved in {ts:.2f} s; checking the envelope ({effort * opts.verify_samples} samples)")
-        pr = probe_envelope(new, prob.envelope, lim, opts.norm, opts.horizon, opts.dt, opts.verify_dt,
+        pr = probe_envelope(new, prob.envelope, lim, opts.norm, opts.horizon, opts.check_dt, opts.verify_dt,
                             effort * opts.verify_samples, effort * opts.verify_evals, opts.seed + rnd, record,
                             early=not final, dense_cache=prob.dense)
         bad = [(r, sc) for r, sc in zip(pr.ratios, pr.scenarios) if r > 1 + VERIFY_RTOL]

@@ -41,15 +41,21 @@ SOLVERS = NLP_SOLVERS
 #: The keyword options of ``fit_constrained`` (``cdmp.fit(..., nlp_options=...)``).
 OPTIONS = ("dt", "horizon", "trajectory_weight", "ridge", "norm", "solver", "verify_dt", "tol",
            "max_refinements", "max_iter", "ipopt_options", "margins", "verify_samples", "verify_evals", "seed",
-           "exchange_rounds")
-#: s, the coarsest constraint grid accepted.
+           "exchange_rounds", "check_dt")
+#: s, the coarsest constraint grid accepted (and the coarsest envelope-check grid).
 MAX_GRID_DT = 0.05
+#: The envelope check's rollouts are ``CHECK_FACTOR`` times coarser than the constraint grid
+#: by default (``check_dt``): their sampled peaks are within ~1.5e-4 relative of the dense
+#: bounded ones on the pouring envelopes (3.7e-5 at ``dt``), and they only rank the points;
+#: the rechecks at ``verify_dt`` decide.
+CHECK_FACTOR = 2
 
 
 @dataclass
 class Options:
     """Validated options of the constrained fit (see ``fit_constrained``); ``factor`` is
-    ``dt / verify_dt`` (an integer), ``mu`` the trajectory weight."""
+    ``dt / verify_dt`` (an integer), ``mu`` the trajectory weight, ``check_dt`` the spacing of
+    the envelope check's rollouts (an integer multiple of ``dt``)."""
 
     dt: float
     horizon: float
@@ -68,6 +74,7 @@ class Options:
     verify_evals: int = 120
     seed: int = 0
     exchange_rounds: int = 10
+    check_dt: float = 0.0
 
 
 @dataclass
@@ -130,7 +137,7 @@ def check_options(model: CompositeDMP, demo: Demonstration, limits: Limits | dic
                   trajectory_weight: float, ridge: float | None, norm: str, solver: str, verify_dt: float | None,
                   tol: float, max_refinements: int, max_iter: int, ipopt_options: dict | None,
                   margins: dict | None, verify_samples: int = 32, verify_evals: int = 120, seed: int = 0,
-                  exchange_rounds: int = 10) -> tuple[dict, float, Options]:
+                  exchange_rounds: int = 10, check_dt: float | None = None) -> tuple[dict, float, Options]:
     """The limits (name -> bound), the time scale and the :class:`Options`, validated.
 
     Raises
@@ -169,10 +176,25 @@ def check_options(model: CompositeDMP, demo: Demonstration, limits: Limits | dic
                    verify_samples=number(verify_samples, "verify_samples", integer=True, nonneg=True),
                    verify_evals=number(verify_evals, "verify_evals", integer=True, nonneg=True),
                    seed=number(seed, "seed", integer=True, nonneg=True),
-                   exchange_rounds=number(exchange_rounds, "exchange_rounds", integer=True, nonneg=True))
+                   exchange_rounds=number(exchange_rounds, "exchange_rounds", integer=True, nonneg=True),
+                   check_dt=_check_dt(check_dt, dt))
     if envelope is not None:
         _check_goal_speed(envelope, lim)
     return lim, time_scale, opts
+
+
+def _check_dt(check_dt: float | None, dt: float) -> float:
+    """The envelope check's spacing: default ``CHECK_FACTOR * dt`` (``dt`` where that exceeds
+    :data:`MAX_GRID_DT`); given, an integer multiple of ``dt`` up to :data:`MAX_GRID_DT` (the
+    goal's stop of a task it finds is on its grid, hence on the constraint grid too)."""
+    if check_dt is None:
+        return CHECK_FACTOR * dt if CHECK_FACTOR * dt <= MAX_GRID_DT * (1 + 1e-12) else dt
+    c = number(check_dt, "check_dt", positive=True, unit="s")
+    k = round(c / dt)
+    if k < 1 or abs(c / dt - k) > 1e-9 * k or c > MAX_GRID_DT * (1 + 1e-12):
+        raise InvalidParameterError(f"check_dt = {c:g} s must be an integer multiple of dt = {dt:g} s "
+                                    f"and at most {MAX_GRID_DT} s")
+    return k * dt
 
 
 def _check_goal_speed(env: Envelope, lim: dict) -> None:
