@@ -34,6 +34,7 @@ CHUNK = 256                 # steps per compiled rollout call
 MAX_ROLLOUT_STEPS = 20_000_000
 MAX_MODEL_BYTES = 16 * MiB
 _COMPILED: dict = {}        # (Structure, function name) -> CompiledFunction, per process
+_STRUCTURES: dict = {}      # its fields -> one Structure (whose layouts are cached per instance)
 
 
 class CompositeDMP:
@@ -84,8 +85,12 @@ class CompositeDMP:
 
     @property
     def structure(self) -> Structure:
-        return Structure(self.params.n_basis, self.has_orientation, self.params.spatial_scaling,
-                         self.params.basis, self.params.goal_filter > 0)
+        pr = self.params
+        key = (pr.n_basis, self.has_orientation, pr.spatial_scaling, pr.basis, bool(pr.goal_filter > 0))
+        st = _STRUCTURES.get(key)
+        if st is None:          # (one instance per structure: its layouts are built once, not per call)
+            st = _STRUCTURES[key] = Structure(*key)
+        return st
 
     @property
     def symbolic(self) -> SymbolicModel:
