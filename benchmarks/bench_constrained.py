@@ -113,13 +113,14 @@ def envelope_rows():
          cdmp.Limits(linear_velocity=0.9 * v, angular_velocity=0.9 * w)),
     ]
     cdmp.fit(demo, n_basis=10, method="nlp", time_scale=KAPPA, limits=cases[0][2], envelope=cases[0][1])  # warm-up
-    rows = []
+    rows, check_dt = [], None
     for name, env, lim in cases:
         t0, c0 = time.perf_counter(), time.process_time()
         m = cdmp.fit(demo, n_basis=10, method="nlp", time_scale=KAPPA, limits=lim, envelope=env)
         t_fit, c_fit = time.perf_counter() - t0, time.process_time() - c0
         fi = m.fit_info
         ec = fi["envelope_check"]
+        check_dt = fi.get("check_dt")
         dense = _dense_check(m, env, lim, np.random.default_rng(0))
         dense_ls = _dense_check(lc, env, lim, np.random.default_rng(0))
         t0 = time.perf_counter()
@@ -141,7 +142,7 @@ def envelope_rows():
                       f"time_scale >= {e.feasible_time_scale:.3f}")
     t_inf, c_inf = time.perf_counter() - t0, time.process_time() - c0
     print(f"\npouring demo 0, N = 10, time_scale {KAPPA}; v = 90-93 % and omega = 90 % of the lstsq peaks "
-          f"({v:.4f} m/s, {w:.4f} rad/s)")
+          f"({v:.4f} m/s, {w:.4f} rad/s); grid dt 0.01 s, envelope check dt {check_dt} s, verify dt 0.001 s")
     hdr = (f"{'envelope':<20}{'fit s':>7}{'cpu s':>7}{'rounds':>7}{'added':>6}{'scen':>5}{'dense/lim':>10}"
            f"{'lstsq':>7}{'certify':>8}{'s':>6}{'lstsq':>7}{'rmse mm':>8}{'lstsq':>7}{'mrad':>7}{'lstsq':>7}")
     print(hdr)

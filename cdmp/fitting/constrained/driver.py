@@ -320,6 +320,7 @@ def _report(prob: Problem, new: CompositeDMP, peaks, refinements, info_solver, t
         "method": "nlp", "limits": dict(prob.limits), "time_scale": float(prob.time_scale), "norm": opts.norm,
         "envelope": None if env is None else env.to_dict(),
         "grid_dt": opts.dt, "horizon": opts.horizon, "verify_dt": opts.verify_dt, "trajectory_weight": opts.mu,
+        "check_dt": opts.check_dt if env is not None else None,
         "n_scenarios": len(prob.scenarios), "scenario_names": [s["name"] for s in prob.scenarios],
         "solver": info_solver, "refinements": refinements,
         "margins": prob.margins, "imposed_bounds": prob.bounds, "structure": dict(prob.affine),
