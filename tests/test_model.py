@@ -181,6 +181,24 @@ def test_portable_and_native_builds_are_cached_apart(tmp_path, monkeypatch):
     assert np.isclose(a(0.7)[0].item(), b(0.7)[0].item(), rtol=1e-15)
 
 
+def test_a_function_object_compiled_once_is_not_hashed_again(tmp_path, monkeypatch):
+    """The same casadi.Function object (the lru-cached builders' output) gets the same compiled
+    callable without being serialised and hashed again (that cost ~4 ms per function at every
+    set_obstacles); forget_loaded forgets it; an equal but new object is hashed and finds it."""
+    from cdmp.model import compiled
+    monkeypatch.setenv("CDMP_CACHE_DIR", str(tmp_path))
+    fn = _tiny_function("memo")
+    a = compile_function(fn)
+    calls = []
+    real = compiled.hashlib.sha256
+    monkeypatch.setattr(compiled.hashlib, "sha256", lambda *x: calls.append(1) or real(*x))
+    assert compile_function(fn) is a and not calls
+    assert compile_function(_tiny_function("memo")) is a and len(calls) == 1     # by content
+    compiled.forget_loaded()
+    b = compile_function(fn)
+    assert b is not a and len(calls) >= 2 and b.backend == a.backend == "compiled"
+
+
 def _use_broken_compiler(tmp_path, monkeypatch):
     """CC is a compiler that always fails (saying 'cc: internal error'); a fresh cache."""
     from cdmp.model import compiled

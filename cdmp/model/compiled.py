@@ -65,6 +65,9 @@ def _cpu_id() -> str:
 
 _lock = threading.Lock()
 _loaded: dict[str, CompiledFunction] = {}
+#: id(fn) -> (fn, compiled): a Function object already compiled in this process is not hashed again
+#: (hashing serialises it: ~4 ms for the obstacle stage's functions, paid at every set_obstacles)
+_by_object: dict[int, tuple[ca.Function, CompiledFunction]] = {}
 _warned = False
 
 
@@ -75,6 +78,7 @@ def forget_loaded() -> None:
     global _warned
     with _lock:
         _loaded.clear()
+        _by_object.clear()
         _warned = False
 
 
@@ -325,20 +329,25 @@ def compile_function(fn: ca.Function, compile: bool | None = None) -> CompiledFu
     CompilationError : ``compile=True`` and the code could not be compiled or loaded.
     """
     global _warned
+    forced = compile is True
+    if compile is None:
+        compile = os.environ.get("CDMP_NO_COMPILE", "") not in ("1", "true", "yes")
+    given = fn
+    hit = _by_object.get(id(given)) if compile else None
+    if hit is not None and hit[0] is given and (not forced or hit[1].backend == "compiled"):
+        return hit[1]
     if not all(fn.sparsity_out(i).is_dense() for i in range(fn.n_out())):
         # the output buffers here are dense: structural zeros (e.g. of a diagonal matrix) are
         # written out
         ins = fn.mx_in()
         fn = ca.Function(fn.name(), ins, [ca.densify(o) for o in fn.call(ins)],
                          fn.name_in(), fn.name_out())
-    forced = compile is True
-    if compile is None:
-        compile = os.environ.get("CDMP_NO_COMPILE", "") not in ("1", "true", "yes")
     if not compile:
         return CompiledFunction(fn, None)
     key = fn.name() + ":" + hashlib.sha256(fn.serialize().encode()).hexdigest()
     with _lock:
         if key in _loaded:
+            _by_object[id(given)] = (given, _loaded[key])
             return _loaded[key]
         cc = compiler()
         try:
@@ -355,4 +364,5 @@ def compile_function(fn: ca.Function, compile: bool | None = None) -> CompiledFu
                 _warned = True
             cf = CompiledFunction(fn, None)
         _loaded[key] = cf
+        _by_object[id(given)] = (given, cf)
         return cf

@@ -50,6 +50,19 @@ STOP_TOLERANCE, STOP_ANGLE_TOLERANCE = 1e-3, 1e-2
 REST_SPEED, REST_ANGULAR_SPEED = 1e-3, 1e-2
 
 
+def _hand_over_shapes(old: Planner, new: Planner) -> None:
+    """Give ``new`` the shapes of ``old`` where they are now: in place (their packed data and the
+    time they have moved) when both hold the same shape objects (set through the sequence planner:
+    the common case, O(1)), else by :meth:`Planner.set_obstacles` with the moved shapes."""
+    a = old.obstacle_filter.set
+    b = new.obstacle_filter.set if new.obstacle_filter is not None else None
+    if b is not None and len(a.shapes) == len(b.shapes) and all(x is y for x, y in zip(a.shapes, b.shapes)):
+        b.data[:] = a.data
+        b.elapsed = a.elapsed
+    else:
+        new.set_obstacles(old.obstacles)
+
+
 def _flag(v) -> bool:
     if not isinstance(v, (bool, np.bool_)):
         raise InvalidParameterError(f"stop must be True or False (per segment), got {v!r:.60}")
@@ -259,7 +272,7 @@ class SequencePlanner(Planner):
         q = pose[old._p_ori].copy() if self.orientation else None
         w = tw[old._t_ang].copy() if self.orientation else None
         if old.obstacle_filter is not None:      # the shapes where they are now (moving ones moved on)
-            new.set_obstacles(old.obstacles)
+            _hand_over_shapes(old, new)
         new.reset(p, q, v, w, time_scale=self._kappa(j))
         new._dprev[new._t_lin] = old._dprev[old._t_lin]
         if self.orientation:
