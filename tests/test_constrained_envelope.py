@@ -9,7 +9,10 @@ What is shown here:
   meets the limit;
 - fit and certificate agree over envelopes that mix boxes, time-scale ranges, moving and
   rotating goals and acceleration limits;
-- weights that fail the envelope check are refused, with the task that failed in the message.
+- weights that fail the envelope check are refused, with the task that failed in the message;
+- the envelope check's coarse grid (``check_dt``, default 2 dt): ranking the check's points on
+  rollouts twice as coarse as the constraint grid gives the same verdict and the same weights as
+  ranking them at the grid itself (the slow path); the rechecks at ``verify_dt`` decide in both.
 """
 
 import numpy as np
@@ -17,6 +20,7 @@ import pytest
 
 import cdmp
 from cdmp import quaternion as Q
+from cdmp.fitting.constrained.problem import MAX_GRID_DT, check_options
 
 from conftest import robotasks_path
 
@@ -27,6 +31,7 @@ RTOL = 1e-6
 DENSE_DT = 1e-3          # 10x finer than the constraint grid (dt = 0.01)
 SPEED = 0.05             # m/s, the issue's goal speed
 ROTATION = 0.3           # rad
+SAME = 1e-12             # relative: the same weights (the same tasks added, the same solves)
 
 
 @pytest.fixture(scope="module")
@@ -198,3 +203,51 @@ def test_violating_tasks_that_differ_only_in_when_the_goal_stops_are_added_once(
     pr = Probe(sc, pk, [1.01] * 4, 0, 0, 0)
     kept = _distinct(list(zip(pr.ratios, pr.scenarios)), pr)
     assert [s["name"] for s in kept] == ["a", "c", "d"]
+
+
+# --------------------------------------------------------------------------- check_dt
+def _cases(lstsq, peaks):
+    g = lstsq.goal_position
+    return {
+        "goal_speed": (cdmp.Envelope(goal_speed=0.05, time_scale=KAPPA),
+                       cdmp.Limits(linear_velocity=0.93 * peaks["v"])),
+        "box_speed": (cdmp.Envelope(goal_box=(g - 0.02, g + 0.02), time_scale=KAPPA, goal_speed=0.05),
+                      cdmp.Limits(linear_velocity=0.93 * peaks["v"], angular_velocity=0.9 * peaks["w"])),
+    }
+
+
+@pytest.mark.parametrize("case", ["goal_speed", "box_speed"])
+def test_coarse_check_gives_the_verdict_and_weights_of_the_check_at_the_grid(demo, lstsq, peaks, case):
+    env, lim = _cases(lstsq, peaks)[case]
+    fits = {}
+    for name, opts in (("default", {}), ("at dt", {"check_dt": 0.01})):
+        fits[name] = cdmp.fit(demo, n_basis=N, method="nlp", time_scale=KAPPA, limits=lim, envelope=env,
+                              nlp_options=opts)
+    a, b = fits["default"], fits["at dt"]
+    ea, eb = a.fit_info["envelope_check"], b.fit_info["envelope_check"]
+    # the same verdict, reached the same way: rounds, tasks added, worst dense ratio per round
+    assert len(ea["rounds"]) == len(eb["rounds"]) and ea["added_scenarios"] == eb["added_scenarios"]
+    assert [r["worst_ratio"] for r in ea["rounds"]] == pytest.approx([r["worst_ratio"] for r in eb["rounds"]],
+                                                                      rel=SAME)
+    assert a.fit_info["scenario_names"] == b.fit_info["scenario_names"]
+    for wa, wb in ((a.weights_position, b.weights_position), (a.weights_orientation, b.weights_orientation)):
+        assert np.abs(wa - wb).max() <= SAME * np.abs(wb).max()
+    for k in lim.items():
+        assert a.fit_info["peak_envelope"][k[0]] <= k[1] * (1 + 1e-9)
+
+
+def test_check_dt_is_validated(demo, lstsq, peaks):
+    env, lim = _cases(lstsq, peaks)["goal_speed"]
+
+    def opts(**kw):
+        return check_options(lstsq, demo, lim, KAPPA, env, {}, dt=kw.pop("dt", 0.01), horizon=1.5,
+                             trajectory_weight=0.0, ridge=None, norm="euclidean", solver="auto", verify_dt=None,
+                             tol=1e-9, max_refinements=4, max_iter=500, ipopt_options=None, margins=None,
+                             **kw)[2]
+
+    assert opts().check_dt == 0.02
+    assert opts(dt=0.04).check_dt == 0.04          # 2 dt would be coarser than MAX_GRID_DT
+    assert opts(check_dt=0.03).check_dt == pytest.approx(0.03)
+    for bad in (0.015, 0.005, 2 * MAX_GRID_DT, -0.01):
+        with pytest.raises(cdmp.InvalidParameterError, match="check_dt"):
+            opts(check_dt=bad)
