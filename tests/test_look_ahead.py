@@ -151,8 +151,9 @@ def test_plan_follows_the_goal_still_moving_still(models):
 @pytest.mark.parametrize("task", TASKS)
 def test_plan_made_in_shares_is_the_plan_made_at_once(models, task):
     """A plan made inside the loop (LookAhead.start + one advance per step, after a goal comes to
-    rest) is the one-call plan: the same sigma_min at every phase (its rollout is model.roll's
-    RK4 steps in chunks of SHORT_CHUNK instead of CHUNK: equal to rounding)."""
+    rest) is the plan of the whole path computed at once by the pieces on their own: the model's
+    rollout (CompositeDMP.roll, CHUNK steps per call instead of SHORT_CHUNK: equal to rounding)
+    and speed_profile -- the same sigma_min at every phase."""
     m = models[task]
     pl = Planner(m, cdmp.Limits(0.15, 1.0, 0.5, 4.0), dt=1e-3, filter="temporal", time_scale=0.5)
     pl.reset(m.start_position, m.start_orientation)
@@ -160,8 +161,12 @@ def test_plan_made_in_shares_is_the_plan_made_at_once(models, task):
         pl.step(m.goal_position, m.goal_orientation)
     look, s = pl._look, pl._s.copy()
     s[pl._i_tau] = pl._tau_nom
-    look.plan(s, pl._u, pl._P, pl._tau_nom)
-    at_once = (list(look._neg_phase), list(look._x))
+    U = np.repeat(pl._u.reshape(-1, 1), look._samples(pl._tau_nom), axis=1)
+    Y, _ = m.roll(s, U, look.h, pl._P)
+    O = m.structure.output
+    parts = [(Y[O[v]].T, Y[O[a]].T) + b for (v, a), b in
+             zip((("velocity", "acceleration"), ("angular_velocity", "angular_acceleration")), look.bounds)]
+    at_once = (list(-Y[O.index("phase")]), list(speed_profile(look.h, parts, look.speed_up ** 2)))
     look.start(s, pl._u, pl._P, pl._tau_nom)
     assert look.pending and not look.valid
     shares = 0

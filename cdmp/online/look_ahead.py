@@ -169,14 +169,14 @@ def _profile(h: float, parts, x_max: float, per_yield: int):
 class LookAhead:
     """The plan of one still goal: ``sigma_min`` by phase (see the module docstring).
 
-    :meth:`plan` rolls the model out from a state (compiled, :meth:`CompositeDMP.roll`) at
-    ``sigma = 1`` toward the still goal ``u`` and computes the profile in one call;
-    :meth:`start` begins the same plan and :meth:`advance` does one bounded share of it per
-    control step (``SHORT_CHUNK`` rollout samples, one bisection round or
-    :data:`BACK_PER_STEP` samples of the backward pass), so that a plan made inside the
+    :meth:`start` begins the plan from a state -- a compiled rollout at ``sigma = 1`` toward the
+    still goal ``u`` (the model's RK4 steps, :data:`SHORT_CHUNK` per call), then the profile --
+    and :meth:`advance` does one bounded share of it per control step (one rollout call, one part of
+    the caps, one bisection round or :data:`BACK_PER_STEP` samples of the backward pass), so that a plan made inside the
     control loop never costs one step more than a fraction of a millisecond (until it is
-    done the plan is not ``valid`` and the planner runs without it). :meth:`sigma_min`
-    looks the current phase up (``bisect``, linear interpolation)."""
+    done the plan is not ``valid`` and the planner runs without it); :meth:`plan` does every
+    share at once. :meth:`sigma_min` looks the current phase up (``bisect``, linear
+    interpolation)."""
 
     def __init__(self, model, dt: float, limits, orientation: bool, speed_up: float = 1.0):
         self.model, self.orientation = model, orientation
@@ -204,12 +204,11 @@ class LookAhead:
         return max(2, int(math.ceil(HORIZON_TAUS * tau / self.h)))
 
     def plan(self, s, u, P, tau: float) -> None:
-        """Plan from the state ``s`` (τ at its nominal value ``tau``) toward the still goal ``u``."""
-        self._job = None
-        U = np.repeat(np.asarray(u, float).reshape(-1, 1), self._samples(tau), axis=1)
-        Y, _ = self.model.roll(s, U, self.h, P)
-        for _ in self._profile_of(Y, len(Y[0])):
-            pass
+        """Plan from the state ``s`` (τ at its nominal value ``tau``) toward the still goal ``u``,
+        in one call (every share of :meth:`start` at once)."""
+        self.start(s, u, P, tau)
+        while self._job is not None:
+            self.advance()
 
     def start(self, s, u, P, tau: float) -> None:
         """Begin the plan of :meth:`plan` (same arguments); :meth:`advance` carries it out."""
@@ -236,19 +235,19 @@ class LookAhead:
         S, Yk = np.empty((st.n_state, K), order="F"), np.empty((st.n_out, K), order="F")
         call = self._roll.bind([s, U, np.array([self.h]), P], [S, Yk])
         Y = np.empty((st.n_out, -(-n // K) * K))
-        for a in range(0, n, K):               # model.roll's RK4 steps, K per control step
+        for a in range(0, n, K):               # K RK4 steps per share (as model.roll, in shorter calls)
             call()
             Y[:, a:a + K] = Yk
             s[:] = S[:, -1]
             yield
-        yield from self._profile_of(Y[:, :n], BACK_PER_STEP)
+        yield from self._profile_of(Y[:, :n])
 
-    def _profile_of(self, Y, per_yield: int):
+    def _profile_of(self, Y):
         O = self.model.structure.output
         parts = [(Y[O["velocity"]].T, Y[O["acceleration"]].T) + self.bounds[0]]
         if self.orientation:
             parts.append((Y[O["angular_velocity"]].T, Y[O["angular_acceleration"]].T) + self.bounds[1])
-        self._x = yield from _profile(self.h, parts, self.speed_up ** 2, per_yield)
+        self._x = yield from _profile(self.h, parts, self.speed_up ** 2, BACK_PER_STEP)
         self._neg_phase = (-Y[O.index("phase")]).tolist()
         self.valid = True
         self.plans += 1
