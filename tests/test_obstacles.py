@@ -367,3 +367,20 @@ def test_no_obstacles_is_unchanged(models):
     a, _, _, _ = run(model, None, lim, 1.0)
     b, _, _, _ = run(model, [], lim, 1.0)
     assert np.array_equal(a, b)
+
+
+def test_obstacle_set_follows_another_of_the_same_shapes_only():
+    """ObstacleSet.follow (a sequence's hand-over at a switch): the motion so far of a set of the
+    same shape objects is taken in place; a set of other shapes (even equal ones) is refused and
+    nothing changes."""
+    from cdmp.online.obstacles import ObstacleSet
+    shapes = [cdmp.Sphere([0.3, 0.0, 0.2], 0.02, velocity=[0.0, 0.1, 0.0]), cdmp.HalfSpace([0, 0, -1.0], 0.0)]
+    a, b = ObstacleSet(shapes), ObstacleSet(shapes)
+    for _ in range(250):
+        a.advance(1e-3)
+    before = b.data.copy()
+    other = ObstacleSet([cdmp.Sphere([0.3, 0.0, 0.2], 0.02, velocity=[0.0, 0.1, 0.0]), shapes[1]])
+    assert not other.follow(a) and np.array_equal(other.data, before) and other.elapsed == 0.0
+    assert b.follow(a) and np.array_equal(b.data, a.data) and b.elapsed == a.elapsed
+    np.testing.assert_allclose(b.current()[0].center, [0.3, 0.025, 0.2], atol=1e-12)
+    assert b.clearance_at(np.array([0.3, 0.025, 0.2])) == pytest.approx(-0.02)

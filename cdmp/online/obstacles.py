@@ -408,6 +408,15 @@ class ObstacleSet:
         self._call_at()
         return float(self._at_cmin[0]) if padded else float(self._at_clr[self.real].min())
 
+    def follow(self, other: ObstacleSet) -> bool:
+        """Take the motion of ``other`` -- a set of the same shape objects -- so far (its packed data
+        and elapsed time, in place); False, and nothing changed, if its shapes are not these."""
+        if len(other.shapes) != len(self.shapes) or any(a is not b for a, b in zip(other.shapes, self.shapes)):
+            return False
+        self.data[:] = other.data
+        self.elapsed = other.elapsed
+        return True
+
     def advance(self, dt: float) -> None:
         """Move every moving shape by ``velocity dt`` (the packed data, in place)."""
         if not self.moving:

@@ -51,15 +51,10 @@ REST_SPEED, REST_ANGULAR_SPEED = 1e-3, 1e-2
 
 
 def _hand_over_shapes(old: Planner, new: Planner) -> None:
-    """Give ``new`` the shapes of ``old`` where they are now: in place (their packed data and the
-    time they have moved) when both hold the same shape objects (set through the sequence planner:
-    the common case, O(1)), else by :meth:`Planner.set_obstacles` with the moved shapes."""
-    a = old.obstacle_filter.set
-    b = new.obstacle_filter.set if new.obstacle_filter is not None else None
-    if b is not None and len(a.shapes) == len(b.shapes) and all(x is y for x, y in zip(a.shapes, b.shapes)):
-        b.data[:] = a.data
-        b.elapsed = a.elapsed
-    else:
+    """Give ``new`` the shapes of ``old`` where they are now: in place when both hold the same shape
+    objects (set through the sequence planner: the common case, O(1); ``ObstacleSet.follow``),
+    else by :meth:`Planner.set_obstacles` with the moved shapes."""
+    if new.obstacle_filter is None or not new.obstacle_filter.set.follow(old.obstacle_filter.set):
         new.set_obstacles(old.obstacles)
 
 
