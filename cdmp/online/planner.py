@@ -105,7 +105,7 @@ class Planner(InputHooks, ObstacleHooks, LookAheadHooks):
     robot : cdmp.Robot -- the arm inside the loop (joint limits in the filter; see ``RobotPlanner``)
     look_ahead : ``filter="temporal"`` with a still goal: plan the speed along the path ahead
         (:mod:`cdmp.online.look_ahead`; made by ``reset`` when it is given the goal, else at the
-        first step (10-40 ms), and in shares of <= ~0.3 ms over ~0.2 s of steps whenever the goal
+        first step (10-40 ms), and in shares of <= ~0.5 ms over ~0.2-0.4 s of steps whenever the goal
         has come to rest); False: the per-step choice only
     speed_up : with the look-ahead, how much faster than ``time_scale`` the temporal mode may run
         where the bounds leave room (sigma >= 1 / speed_up; default 1: only ever slower). Above 1

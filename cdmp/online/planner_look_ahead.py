@@ -83,7 +83,7 @@ class LookAheadHooks:
             u0, s0 = self._planned_for
             if np.abs(u0 - u).max() > 1e-12 or np.abs(s0 - self._s).max() > 1e-12:
                 look.cancel()
-        self._planned_for = None
+            self._planned_for = None
         if not look.valid:
             if look.pending:
                 look.advance()
