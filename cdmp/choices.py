@@ -4,7 +4,7 @@ from __future__ import annotations
 
 __all__ = ["SPATIAL_SCALINGS", "BASES", "ORIENTATION_TARGETS", "FIT_METHODS", "OBJECTIVES", "NLP_NORMS",
            "NLP_SOLVERS", "FILTERS", "CERTIFY_METHODS", "VERTEX_MODES", "ROBOT_NAMES", "ROBOT_PLACEMENTS",
-           "TOOL_ORIENTATIONS", "GATINGS", "PRESETS", "ALIGNMENTS"]
+           "TOOL_ORIENTATIONS", "GATINGS", "PRESETS", "ALIGNMENTS", "TAU_REFERENCES"]
 
 #: ``DMPParams.spatial_scaling``: the paper's ``diag(g - p_0)``, the rotation-and-scale option, or none.
 SPATIAL_SCALINGS = ("diagonal", "rotation", "none")
@@ -13,6 +13,9 @@ BASES = ("normalized", "plain")
 #: ``DMPParams.gating``: the forcing term gated by the phase ``x`` (the paper, Ijspeert et al.), or by
 #: ``(x - x_e)/(1 - x_e)`` clipped at 0, ``x_e = exp(-alpha_x)``: no forcing from ``t = tau`` on.
 GATINGS = ("phase", "finite")
+#: ``DMPParams.tau_reference``: what the tau law divides ``|W e(t)|`` by: the demonstrated task
+#: ``|W e_d|`` (the paper's eq. 21), or the larger of it and the task at the start ``|W e(0)|``.
+TAU_REFERENCES = ("demonstration", "initial")
 #: ``cdmp.fit(preset=...)`` / ``[dmp] preset``: cdmp's defaults (chosen on held-out demonstrations), or the paper.
 PRESETS = ("cdmp", "paper")
 #: ``DMPParams.orientation_target``: exact derivatives of ``e_o``, or the paper's eq. 28 (omega).

@@ -80,6 +80,61 @@ def test_new_goals_are_reached_when_the_phase_ends(demos, N):
         assert worst_paper > 1.0       # the paper's forcing term still pushes after tau
 
 
+def _task_norm(m, g, qg):
+    """|W e| of the task from the model's start toward (g, qg) (paper eq. 21)."""
+    e = np.concatenate([g - m.start_position, m.params.rho * Q.log_error(qg, m.start_orientation)])
+    return float(np.linalg.norm(e))
+
+
+def test_static_goals_arrive_by_kappa_tau_d(demos):
+    """The default tau reference ("initial"): for a static goal tau = kappa tau_d min(1, |W e| /
+    |W e_d|) (nearer goals faster, as in the paper; farther ones on time), so every run is at its
+    goal at t = kappa tau_d (<= 1 mm, 10 mrad: what movement_primitives' DMP does); the paper's
+    reference arrives after it, at tau = kappa tau_d |W e| / |W e_d|. Goals nearer and farther
+    than the demonstrated one, kappa 1 and 1.5."""
+    rng = np.random.default_rng(1616)
+    dt = 0.002
+    late = 0
+    for task in TASKS:
+        demo = demos[(task, 1)]
+        models = {ref: cdmp.fit(demo, tau_reference=ref) for ref in ("initial", "demonstration")}
+        nd = _task_norm(models["initial"], demo.position[-1], demo.orientation[-1])
+        for scale, kappa in ((0.5, 1.0), (2.0, 1.0), (3.0, 1.5)):
+            g = demo.position[0] + scale * (demo.position[-1] - demo.position[0]) + 0.05 * rng.normal(size=3)
+            qg = Q.multiply(Q.from_rotation_vector(0.3 * rng.normal(size=3)), demo.orientation[-1])
+            for ref, m in models.items():
+                ratio = _task_norm(m, g, qg) / nd
+                want = kappa * m.tau_d * np.clip(min(1.0, ratio) if ref == "initial" else ratio, 0.1, 10.0)
+                tr = m.rollout(goal_position=g, goal_orientation=qg, time_scale=kappa, dt=dt,
+                               duration=kappa * m.tau_d * max(ratio, 1.0) * 1.2)
+                assert np.allclose(tr.tau, want, rtol=1e-12), (task, ref, scale, tr.tau[0], want)
+                pos, ang = errors_at(tr, int(round(kappa * m.tau_d / dt)), g, qg)
+                if ref == "initial":
+                    assert pos <= 1e-3 and ang <= 10e-3, (task, scale, pos, ang)
+                else:
+                    late += pos > 1e-3
+    assert late >= 3          # the paper's law: every farther goal is still on its way at kappa tau_d
+
+
+def test_a_goal_moving_away_still_slows_the_motion(demos):
+    """With the "initial" reference a goal that moves away from where it was at the start raises
+    tau as in the paper: tau_a = kappa tau_d |W e(t)| / max(|W e_d|, |W e(0)|), followed through
+    tau' = -gamma (tau - tau_a) + tau_a'; the motion still reaches the goal where it stops."""
+    demo = demos[("pouring", 2)]
+    m = cdmp.fit(demo)
+    g0 = demo.position[0] + 2.0 * (demo.position[-1] - demo.position[0])     # farther than demonstrated
+    v = 0.1 * (g0 - demo.position[0]) / np.linalg.norm(g0 - demo.position[0])
+    dt, T = 0.002, 2.0
+    tr = m.rollout(goal_position=g0, goal_orientation=demo.orientation[-1], goal_velocity=v,
+                   goal_motion_duration=T, dt=dt, duration=T + 3 * m.tau_d)
+    n0 = _task_norm(m, g0, demo.orientation[-1])
+    assert abs(tr.tau[0] - m.tau_d) <= 1e-12 * m.tau_d            # on time for the start's task
+    g_end = g0 + T * v
+    assert tr.tau[-1] == pytest.approx(m.tau_d * _task_norm(m, g_end, demo.orientation[-1]) / n0, rel=1e-3)
+    assert tr.tau[-1] > 1.03 * m.tau_d                            # (|W e| is mostly the pour's rotation)
+    assert np.linalg.norm(tr.position[-1] - g_end) <= 1e-3
+
+
 def test_boundary_conditions_hold_on_the_reproduction(demos):
     """The fitted reproduction (from rest, the demonstration's goal and tau_d) has zero
     acceleration at its first sample and is at the goal at rest from t = tau_d on, to rounding;
@@ -190,8 +245,9 @@ def test_presets():
     default = cdmp.fit(demo)
     assert default.fit_info["preset"] == "cdmp" and default.fit_info["boundary"]
     assert cdmp.fit(demo, preset="paper", spatial_scaling="rotation").params.spatial_scaling == "rotation"
+    assert paper.params.tau_reference == "demonstration" and default.params.tau_reference == "initial"
     d = paper.to_dict()
-    for k in ("gating", "goal_filter"):
+    for k in ("gating", "goal_filter", "tau_reference"):
         del d["params"][k]
     old = cdmp.CompositeDMP.from_dict(json.loads(json.dumps(d)))
     assert old.params == paper.params
@@ -202,7 +258,8 @@ def test_presets():
                                       (dict(boundary="yes"), "boundary"),
                                       (dict(goal_filter=-1.0), "goal_filter"),
                                       (dict(gating="finite", basis="plain"), "gating"),
-                                      (dict(gating="soft"), "gating")])
+                                      (dict(gating="soft"), "gating"),
+                                      (dict(tau_reference="goal"), "tau_reference")])
 def test_bad_preset_arguments(kw, match):
     t = np.linspace(0.0, 1.0, 101)
     demo = cdmp.Demonstration(t, np.stack([t, t**2, 0 * t], 1))

@@ -141,10 +141,12 @@ def test_exact_bound_dominates_random_scenarios_at_finer_dt(bottle, scaling):
     assert c.peak["linear_velocity"] * (1 - 1e-3) <= tr.speed.max() <= c.peak["linear_velocity"]
 
 
-def test_adaptive_tau_bound_is_conservative(bottle):
-    """With tau adaptation the corners are rolled out at a lower bound of tau: the exact bound
-    still dominates random scenarios of the adaptive model."""
-    m = cdmp.fit(cdmp.Demonstration(bottle.t, bottle.position), n_basis=30, tau_adaptation=True)
+@pytest.mark.parametrize("reference", ["initial", "demonstration"])
+def test_adaptive_tau_bound_is_conservative(bottle, reference):
+    """With tau adaptation the corners are rolled out at a lower bound of tau (for either tau
+    reference): the exact bound still dominates random scenarios of the adaptive model."""
+    m = cdmp.fit(cdmp.Demonstration(bottle.t, bottle.position), n_basis=30, tau_adaptation=True,
+                 tau_reference=reference)
     env = certify_envelope(m, kappa=(1.0, 1.2))
     c = certify(m, cdmp.Limits(linear_velocity=1.0), env, dt=0.01, samples=0, search_evals=0)
     assert c.method["linear_velocity"] == "exact-vertex" and c.verdict["linear_velocity"] == "proved"

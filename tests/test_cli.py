@@ -288,11 +288,13 @@ def test_plan_with_command_line_task(tmp_path, capsys):
     assert code == 0, err
     tr = Trajectory.from_csv(tmp_path / "t.csv")
     np.testing.assert_allclose(tr.goal_position[-1], [0.6, 0.1, 0.3])
-    # static goal: tau = tau_a = kappa tau_d |g - p0| / |g_d - p0d| (eq. 21) throughout
+    # static goal: tau = tau_a = kappa tau_d min(1, |g - p0| / |g_d - p0d|) throughout (the default
+    # tau_reference="initial"; this goal is farther than the demonstrated one, so tau = kappa tau_d)
     m = cdmp.CompositeDMP.load(model)
     ratio = np.linalg.norm([0.6, 0.1, 0.3] - m.start_position) / np.linalg.norm(
         m.goal_position - m.start_position)
-    np.testing.assert_allclose(tr.tau, 2 * m.tau_d * ratio, rtol=1e-9)
+    assert m.params.tau_reference == "initial" and ratio > 1.05
+    np.testing.assert_allclose(tr.tau, 2 * m.tau_d * min(1.0, ratio), rtol=1e-9)
     assert json.loads(out)["plan"]["final_position_error"] < 1e-3
 
 

@@ -60,12 +60,18 @@ def test_the_nlp_fit_and_certification_report_their_milestones():
     import cdmp
     from cdmp import progress
     from cdmp.app.builtin import demonstration
+    from cdmp.progress import COMPILING
 
     demo = demonstration("paper_fig4")
     said = []
     lims = cdmp.Limits(linear_velocity=0.2)
     env = cdmp.Envelope(goal_box=([0.6, 0.0, 0.3], [0.62, 0.02, 0.32]))
-    with progress.listening(said.append):
+
+    def hear(s):                 # a cold cache adds "compiling ..." lines: not milestones
+        if not s.startswith(COMPILING):
+            said.append(s)
+
+    with progress.listening(hear):
         model = cdmp.fit(demo, n_basis=10, method="nlp", limits=lims, envelope=env, preset="paper")
         n_fit = len(said)
         cdmp.certify(model, lims, env)

@@ -30,6 +30,7 @@ from ..choices import (
     ROBOT_NAMES,
     ROBOT_PLACEMENTS,
     SPATIAL_SCALINGS,
+    TAU_REFERENCES,
     TOOL_ORIENTATIONS,
 )
 from ..errors import ProblemError
@@ -165,7 +166,8 @@ SCHEMA: dict[str, dict[str, Validator]] = {
             "spatial_scaling": one_of(SPATIAL_SCALINGS),
             "basis": one_of(BASES), "gating": one_of(GATINGS), "goal_filter": num(nonneg=True),
             "width_factor": num(positive=True),
-            "tau_adaptation": boolean, "tau_min_ratio": num(positive=True), "tau_max_ratio": num(positive=True),
+            "tau_adaptation": boolean, "tau_reference": one_of(TAU_REFERENCES),
+            "tau_min_ratio": num(positive=True), "tau_max_ratio": num(positive=True),
             "orientation_target": one_of(ORIENTATION_TARGETS),
             "zero_displacement_tol": num(nonneg=True), "ridge": num(nonneg=True)},
     "fit": {"method": one_of(FIT_METHODS), "objective": one_of(OBJECTIVES), "boundary": boolean,

@@ -4,8 +4,9 @@ Only this module knows where an entry sits in a vector. Every other module index
 through a :class:`Layout` (``st.state["e_p"]`` is a ``slice``, ``st.state.index("tau")``
 an ``int``), so adding an entry changes one line here and nothing else.
 
-- state ``s = [x, tau, e_p(3), z_p(3), e_o(3), z_o(3)]`` (14; position-only: 8), with the goal
-  filter also ``[g_f(3), gd_f(3), gdd_f(3), qg_f(4), wg_f(3), wgd_f(3)]`` (33; position-only: 17),
+- state ``s = [x, tau, n_ref, e_p(3), z_p(3), e_o(3), z_o(3)]`` (15; position-only: 9; ``n_ref``
+  is the tau law's reference ``|W e_ref|``, constant along a run), with the goal filter also
+  ``[g_f(3), gd_f(3), gdd_f(3), qg_f(4), wg_f(3), wgd_f(3)]`` (34; position-only: 18),
 - goal input ``u = [g(3), g_dot(3), q_g(4), omega_g(3)]`` (13; position-only: 6),
 - outputs ``y = [position(3), velocity(3), acceleration(3), orientation(4),
   angular_velocity(3), angular_acceleration(3), tau, phase]`` (21; position-only: 11),
@@ -38,7 +39,7 @@ GOAL_FILTER_POSITION = ("g_f", "gd_f", "gdd_f")
 
 #: Scalar gains in the parameter vector, in order.
 SCALARS = ("alpha_z", "beta_z", "alpha_x", "gamma", "rho", "tau_d", "kappa", "tau_min_ratio", "tau_max_ratio",
-           "adapt", "x_end", "goal_filter")
+           "adapt", "x_end", "goal_filter", "ref_initial")
 
 
 class Layout:
@@ -153,7 +154,7 @@ class Structure:
     # ---- layouts (cached per instance; the dataclass is frozen, so they never change)
     @cached_property
     def state(self) -> Layout:
-        items = [("x", 1), ("tau", 1), ("e_p", 3), ("z_p", 3)]
+        items = [("x", 1), ("tau", 1), ("n_ref", 1), ("e_p", 3), ("z_p", 3)]
         if self.orientation:
             items += [("e_o", 3), ("z_o", 3)]
         if self.goal_filter:

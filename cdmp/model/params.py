@@ -7,7 +7,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from ..choices import BASES, GATINGS, ORIENTATION_TARGETS, SPATIAL_SCALINGS
+from ..choices import BASES, GATINGS, ORIENTATION_TARGETS, SPATIAL_SCALINGS, TAU_REFERENCES
 from ..errors import InvalidParameterError
 from ..validate import choice, number
 
@@ -25,12 +25,12 @@ MAX_BASIS = 200
 #: default) was chosen on measurements with held-out demonstrations (docs/defaults.md).
 PRESET_VALUES: dict[str, dict] = {
     "paper": {"n_basis": 10, "spatial_scaling": "diagonal", "gating": "phase", "goal_filter": 0.0,
-              "width_factor": 1.0, "objective": "forcing", "boundary": False},
+              "width_factor": 1.0, "objective": "forcing", "boundary": False, "tau_reference": "demonstration"},
     "cdmp": {"n_basis": 10, "spatial_scaling": "rotation", "gating": "finite", "goal_filter": 20.0,
-             "width_factor": 1.0, "objective": "trajectory", "boundary": True},
+             "width_factor": 1.0, "objective": "trajectory", "boundary": True, "tau_reference": "initial"},
 }
 #: Values of fields that model files written before those fields existed were fitted with.
-LEGACY_DEFAULTS = {"gating": "phase", "goal_filter": 0.0}
+LEGACY_DEFAULTS = {"gating": "phase", "goal_filter": 0.0, "tau_reference": "demonstration"}
 
 
 @dataclass(frozen=True)
@@ -60,6 +60,12 @@ class DMPParams:
         goal moving at constant velocity): a goal that jumps, starts or stops moves ``g_f`` with a
         continuous velocity and acceleration, so the motion has no velocity or acceleration step
     tau_adaptation : adapt tau to the goal distance (eqs. 20-22); False keeps ``tau = kappa tau_d``
+    tau_reference : what the tau law divides ``|W e(t)|`` by: ``"demonstration"`` (``|W e_d|``, the
+        paper's eq. 21: a static goal farther than the demonstrated one slows the motion and it
+        arrives after ``kappa tau_d``) or ``"initial"`` (``max(|W e_d|, |W e(0)|)`` with ``e(0)``
+        the task at the start: a static goal is reached by ``kappa tau_d``, earlier when nearer
+        than the demonstrated one; a goal that moves away from where it was at the start slows
+        the motion as in the paper)
     tau_min_ratio : floor of ``tau_a`` as a fraction of ``kappa tau_d`` (goal back at the start)
     tau_max_ratio : ceiling of ``tau_a`` as a multiple of ``kappa tau_d`` (a goal far away, or an
         outlier: the motion then takes at most this many times the demonstrated duration)
@@ -82,6 +88,7 @@ class DMPParams:
     goal_filter: float = 20.0
     width_factor: float = 1.0
     tau_adaptation: bool = True
+    tau_reference: str = "initial"
     tau_min_ratio: float = 0.1
     tau_max_ratio: float = 10.0
     orientation_target: str = "log"
@@ -108,6 +115,7 @@ class DMPParams:
             raise InvalidParameterError("gating='finite' gates the normalized basis; the plain network "
                                         "(basis='plain') is the paper's and has no gate: use gating='phase'")
         choice(self.orientation_target, ORIENTATION_TARGETS, "orientation_target")
+        choice(self.tau_reference, TAU_REFERENCES, "tau_reference")
         if not isinstance(self.tau_adaptation, (bool, np.bool_)):
             raise InvalidParameterError(f"tau_adaptation must be true or false, got {self.tau_adaptation!r}")
         set_("tau_adaptation", bool(self.tau_adaptation))

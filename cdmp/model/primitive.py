@@ -123,6 +123,7 @@ class CompositeDMP:
                  tau_d=self.tau_d, kappa=k, tau_min_ratio=pr.tau_min_ratio,
                  tau_max_ratio=pr.tau_max_ratio,
                  adapt=1.0 if pr.tau_adaptation else 0.0, x_end=pr.x_end, goal_filter=pr.goal_filter,
+                 ref_initial=1.0 if pr.tau_reference == "initial" else 0.0,
                  p0=self.start_position if start_position is None else start_position,
                  dp_d=dp, mask_p=self.mask_position)
         if self.has_orientation:

@@ -21,7 +21,8 @@ Equations (DESIGN §1; paper eqs. 11, 16, 20–22, 27–28 with its sign errors 
     tau e_o'   = z_o,   tau z_o' = -alpha_z (beta_z e_o + z_o) - S_o f_o(x)
     p = g - e_p,        p'  = g' - z_p / tau,   p'' = -z_p'/tau + z_p tau'/tau²
     q = exp(-e_o/2) * q_g,   omega = 2 vec(q' * conj(q))
-    tau' = -gamma (tau - tau_a) + tau_a',  tau_a = kappa tau_d |W e| / |W e_d|
+    tau' = -gamma (tau - tau_a) + tau_a',  tau_a = kappa tau_d |W e| / n_ref
+    n_ref = |W e_d| (the paper), or max(|W e_d|, |W e(0)|) (DMPParams.tau_reference="initial")
 """
 
 from __future__ import annotations
@@ -107,8 +108,8 @@ class SymbolicModel:
     output: ca.Function         # (s, u, P) -> y
     step: ca.Function           # (s, u, dt, P) -> (s_next, y(s))
     init_state: ca.Function     # (pose, twist, u, P) -> s0       pose = [p, q], twist = [v, w]
-    sync_state: ca.Function     # (s, pose, twist, u, P) -> s     keeps x, tau, goal filter; sets e, z
-    tau_a: ca.Function          # (u, P) -> (tau_a, tau_a_dot)
+    sync_state: ca.Function     # (s, pose, twist, u, P) -> s     keeps x, tau, n_ref, goal filter; sets e, z
+    tau_a: ca.Function          # (u, P) -> (tau_a, tau_a_dot) of a run starting toward u
     goal_at: ca.Function        # (u, h) -> u extrapolated h s ahead at its stated velocity
 
     @property
@@ -288,13 +289,13 @@ class _Equations:
         return self.S_position(p["dp_d"], demo=True), Sod
 
     # ---- temporal scaling law (paper eqs. 20-22)
-    def tau_law(self, G):
+    def _task(self, G):
+        """``(W e, W e')`` of the task toward the goal view ``G`` (paper eq. 21's ``e``)."""
         p, ori = self.p, self.ori
-        rho, kappa, tau_d = p["rho"], p["kappa"], p["tau_d"]
+        rho = p["rho"]
         U, dp, do = self.goal_terms(G)
         w6 = ca.vertcat(1, 1, 1, rho, rho, rho) if ori else ca.SX.ones(3)
         e = ca.vertcat(dp, do) if ori else dp
-        ed = ca.vertcat(p["dp_d"], p["do_d"]) if ori else p["dp_d"]
         if ori:
             # d/dt 2 log(q_g * conj(q_0)) along q_g' = (0, omega_g) * q_g / 2 (q_g may be an
             # expression, the filtered goal: differentiate through a fresh symbol)
@@ -303,13 +304,32 @@ class _Equations:
             edot = ca.vertcat(U["gd"], ca.substitute(dlog, qs, U["qg"]))
         else:
             edot = U["gd"]
-        We, Wed = w6 * e, w6 * ed
-        n = _norm_smooth(We)
+        return w6 * e, w6 * edot
+
+    def tau_reference(self, G):
+        """``n_ref``, the norm the τ law divides by, for a run whose goal view at the start is
+        ``G``: ``|W e_d|`` (``ref_initial = 0``, the paper's eq. 21) or ``max(|W e_d|, |W e(0)|)``
+        (``ref_initial = 1``: a static goal never makes ``tau_a`` exceed ``kappa tau_d``; a goal
+        that moves away from where it was at the start slows the motion as in the paper)."""
+        p, ori = self.p, self.ori
+        rho = p["rho"]
+        w6 = ca.vertcat(1, 1, 1, rho, rho, rho) if ori else ca.SX.ones(3)
+        Wed = w6 * (ca.vertcat(p["dp_d"], p["do_d"]) if ori else p["dp_d"])
         nd2 = ca.dot(Wed, Wed)
-        nd_ok = nd2 > 1e-12
-        nd = ca.sqrt(ca.if_else(nd_ok, nd2, 1.0))
+        nd = ca.if_else(nd2 > 1e-12, ca.sqrt(nd2), 0.0)
+        n0 = _norm_smooth(self._task(G)[0])
+        return ca.if_else(p["ref_initial"] > 0.5, ca.fmax(nd, n0), nd)
+
+    def tau_law(self, G, n_ref):
+        """``(tau_a, tau_a')`` toward the goal view ``G`` with the reference norm ``n_ref``."""
+        p = self.p
+        kappa, tau_d = p["kappa"], p["tau_d"]
+        We, dWe = self._task(G)
+        n = _norm_smooth(We)
+        nd_ok = n_ref > 1e-6
+        nd = ca.if_else(nd_ok, n_ref, 1.0)
         ratio = ca.if_else(nd_ok, n / nd, 1.0)
-        dratio = ca.if_else(nd_ok, ca.dot(We, w6 * edot) / (n * nd), 0.0)
+        dratio = ca.if_else(nd_ok, ca.dot(We, dWe) / (n * nd), 0.0)
         ta = kappa * tau_d * ratio
         dta = kappa * tau_d * dratio
         floor = p["tau_min_ratio"] * kappa * tau_d
@@ -331,9 +351,9 @@ class _Equations:
         dep = S["zp"] / tau
         # W phi = (W psi) * scale: the common factor applied to 3 sums, not to N terms
         dzp = (-az * (bz * S["ep"] + S["zp"]) - Sp @ ((self.Wp @ psi) * scale)) / tau
-        ta, dta = self.tau_law(G)
+        ta, dta = self.tau_law(G, S["n_ref"])
         dtau = p["adapt"] * (-p["gamma"] * (tau - ta) + dta)
-        parts = {"x": dx, "tau": dtau, "e_p": dep, "z_p": dzp}
+        parts = {"x": dx, "tau": dtau, "n_ref": ca.SX(0.0), "e_p": dep, "z_p": dzp}
         if self.ori:
             parts["e_o"] = S["zo"] / tau
             parts["z_o"] = (-az * (bz * S["eo"] + S["zo"]) - So @ ((self.Wo @ psi) * scale)) / tau
@@ -407,7 +427,7 @@ def _rk4_step(eq: _Equations, f_deriv: ca.Function, f_output: ca.Function) -> ca
 
 
 def _kinematic_state_functions(eq: _Equations) -> tuple[ca.Function, ca.Function]:
-    """``sync_state`` (keeps phase, τ and the goal filter of a state, sets e, z from a pose and
+    """``sync_state`` (keeps phase, τ, its reference and the goal filter of a state, sets e, z from a pose and
     twist) and ``init_state`` (x = 1, the τ law's τ_a or κ τ_d without adaptation, the goal
     filter at rest on the goal)."""
     st, P, p = eq.st, eq.P, eq.p
@@ -415,10 +435,12 @@ def _kinematic_state_functions(eq: _Equations) -> tuple[ca.Function, ca.Function
     u, keep = ca.SX.sym("u", st.n_goal), ca.SX.sym("s", st.n_state)
     f_sync = ca.Function("cdmp_sync_state", [keep, pose, twist, u, P],
                          [eq.state_from_kinematics(keep, pose, twist, u)])
-    ta_u, _ = eq.tau_law(eq.goal_input(u))
+    G0 = eq.goal_input(u)
+    n_ref = eq.tau_reference(G0)
+    ta_u, _ = eq.tau_law(G0, n_ref)
     tau0 = p["adapt"] * ta_u + (1 - p["adapt"]) * p["kappa"] * p["tau_d"]
     parts = {k: ca.SX.zeros(st.state.length(k)) for k in st.state}
-    parts.update(x=ca.SX(1.0), tau=tau0)
+    parts.update(x=ca.SX(1.0), tau=tau0, n_ref=n_ref)
     if st.goal_filter:
         parts.update(eq.goal_filter_initial(u))
     s_init = eq.state_from_kinematics(_stack(st.state, parts), pose, twist, u)
@@ -434,7 +456,8 @@ def build(st: Structure) -> SymbolicModel:
     f_basis = ca.Function("cdmp_basis", [xs, P], [_basis(xs, p["centers"], p["widths"], st.basis, p["x_end"])])
     f_scaling = ca.Function("cdmp_scaling", [u, P], list(eq.scaling(eq.goal_input(u))))
     f_scaling_demo = ca.Function("cdmp_scaling_demo", [P], list(eq.scaling_demo()))
-    f_tau_a = ca.Function("cdmp_tau_a", [u, P], list(eq.tau_law(eq.goal_input(u))))
+    G0 = eq.goal_input(u)
+    f_tau_a = ca.Function("cdmp_tau_a", [u, P], list(eq.tau_law(G0, eq.tau_reference(G0))))
     f_deriv = ca.Function("cdmp_deriv", [s, u, P], [eq.deriv(s, u)])
     f_output = ca.Function("cdmp_output", [s, u, P], [eq.outputs(s, u)])
     f_goal_at = ca.Function("cdmp_goal_at", [u, h], [eq.goal_at(u, h)])

@@ -58,7 +58,8 @@ v_ref(t tau_ref/tau)`` and ``a`` scales with ``(tau_ref/tau)^2``. Peaks therefor
 grows and the smallest ``tau`` of the envelope is the worst case (RK4 with step ``dt`` at ``tau``
 is RK4 with the finer step ``dt tau_ref/tau`` at ``tau_ref``, which the inter-sample bound covers).
 Without adaptation ``tau = kappa tau_d``: the worst case is ``kappa_min``. With adaptation and a
-static goal ``tau`` stays at ``tau_a = kappa tau_d max(r_min, |W e|/|W e_d|)``, which depends on
+static goal ``tau`` stays at ``tau_a = kappa tau_d max(r_min, |W e|/|W e_d|)`` (with
+``tau_reference="initial"``: ``min(1, |W e|/|W e_d|)`` in place of the ratio), which depends on
 ``d``; the certificate then rolls out the corners at the lower bound ``tau_lb = kappa_min tau_d
 max(r_min, min |W e| / |W e_d|)`` (minimum over the envelope, computed in closed form). This
 decouples ``d`` from ``tau`` and is conservative: when it fails, a search decides.

@@ -61,9 +61,11 @@ def uses_exact(ctx: Context, todo: list[str]) -> bool:
 def tau_lower_bound(ctx: Context) -> float:
     """s, the smallest tau over the envelope: ``kappa_min tau_d``, times the adaptive ratio bound.
 
-    With adaptation ``tau = kappa tau_d max(r_min, |W e| / |W e_d|)``; the ratio is bounded
-    below in closed form by the distance of the displacement box to the origin and the
-    smallest goal rotation.
+    With adaptation ``tau = kappa tau_d clip(r, r_min, r_max)`` with ``r = |W e| / |W e_d|``
+    (``tau_reference="demonstration"``) or ``r = |W e| / max(|W e_d|, |W e|) = min(1, |W e| /
+    |W e_d|)`` (``"initial"``: for a static goal ``e(0) = e``); the ratio is bounded below in
+    closed form by the distance of the displacement box to the origin and the smallest goal
+    rotation.
     """
     model, env, nom = ctx.model, ctx.env, ctx.nom
     tau_k = ctx.k0 * model.tau_d
@@ -83,6 +85,8 @@ def tau_lower_bound(ctx: Context) -> float:
         do_n = Q.log_error(nom.goal_orientation, nom.start_orientation)
         rot = max(0.0, float(np.linalg.norm(do_n)) - env.goal_rotation)
     r_lb = math.sqrt(dmin ** 2 + rho ** 2 * rot ** 2) / math.sqrt(ed2)
+    if pr.tau_reference == "initial":
+        r_lb = min(1.0, r_lb)
     return tau_k * min(max(pr.tau_min_ratio, r_lb), pr.tau_max_ratio)
 
 
