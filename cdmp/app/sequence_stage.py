@@ -21,6 +21,11 @@ A sequence problem has one ``[[sequence]]`` table per primitive, in execution or
 demonstration stands for the problem's ``[demo]`` wherever one demonstration is read (``cdmp
 check``, unit warnings). See ``docs/sequence.md`` and ``problems/README.md``.
 
+A ``[robot]`` table beside the ``[[sequence]]`` tables runs the sequence with the arm in the
+planner's loop (:mod:`cdmp.app.sequence_robot`: the demonstrations and goals in the robot's base
+frame, the arm starting at rest at the inverse kinematics of the start pose); the report then has
+the ``robot`` section of :func:`cdmp.app.robot_stage.robot_stage` and each switch's joint state.
+
 :func:`check_sequence` validates the tables (:func:`cdmp.app.problem.problem_from_dict` calls it);
 :func:`solve_sequence` fits every segment, plans the whole motion with
 :class:`cdmp.online.sequence.SequencePlanner` and writes the report: the usual ``fit``, ``plan``
@@ -43,6 +48,7 @@ from ..errors import CdmpError, CdmpWarning, ProblemError, one_line
 from ..io import check_output_dir, staged_dir
 from ..online.sequence import SWITCH_ANGLE, SWITCH_RADIUS, Sequence, SequencePlanner
 from .schema import SCHEMA, FieldError, boolean, num, quaternion, vec3
+from .sequence_robot import JointColumns, check_goals, check_sequence_robot, switch_joint_entries
 
 __all__ = ["check_sequence", "solve_sequence", "plan_sequence", "segment_problem", "sequence_lines", "SEGMENT_SCHEMA",
            "SWITCH_WINDOW", "MAX_SEGMENTS", "SEQUENCE_TASK_KEYS"]
@@ -62,8 +68,7 @@ SWITCH_WINDOW = 0.1
 MAX_SEGMENTS = 32
 #: Sections a sequence problem does not take (yet), and why.
 _REFUSED = {"demo": "give each segment's demonstration in its [[sequence]] table (demo = {file = ..., index = ...})",
-            "envelope": "not supported with [[sequence]] yet (each segment is certified at its executed task)",
-            "robot": "not supported with [[sequence]] yet"}
+            "envelope": "not supported with [[sequence]] yet (each segment is certified at its executed task)"}
 
 
 def _err(source: str, fld: str, msg: str) -> ProblemError:
@@ -95,6 +100,7 @@ def check_sequence(data: dict, source: str, base_dir: str | None) -> tuple[dict,
     for k, why in _REFUSED.items():
         if k in data:
             raise _err(source, f"[{k}]", f"with [[sequence]]: {why}")
+    check_sequence_robot(data, source)
     task = data.get("task", {})
     if isinstance(task, dict):
         for k in task:
@@ -184,9 +190,11 @@ def _goal_schedules(models, problem, t: np.ndarray, dt: float) -> list[np.ndarra
     return out
 
 
-def plan_sequence(models, problem, limits) -> tuple:
+def plan_sequence(models, problem, limits, robot=None) -> tuple:
     """Step :class:`SequencePlanner` through the task: ``(trajectory, segment (T,) ints, planner, U)``
-    with ``U`` the per-segment goal schedules; the trajectory's goal is the active segment's."""
+    with ``U`` the per-segment goal schedules; the trajectory's goal is the active segment's.
+    ``robot``: the arm in the loop (every segment's goal checked reachable first; the trajectory
+    then holds the joint reference, as ``planner_planner(..., robot=robot)``'s does)."""
     from .plan_stage import PlannedTrajectory
     task, segs = problem.task, problem.sequence
     dt = task.get("dt", 0.001)
@@ -205,9 +213,14 @@ def plan_sequence(models, problem, limits) -> tuple:
                    switch_radius=[s.get("switch_radius", SWITCH_RADIUS) for s in segs],
                    switch_angle=[s.get("switch_angle", SWITCH_ANGLE) for s in segs])
     filt = task.get("filter", "qp")
-    shapes = problem.make_obstacles() if filt != "none" else []    # (with "none": measured only)
+    shapes = problem.make_obstacles() if filt != "none" and robot is None else []   # (else measured only)
+    if robot is not None:
+        check_goals(robot, models, U)
+        if problem.obstacles:
+            warnings.warn(f"{problem.source}: [[obstacles]] with [robot]: the arm in the loop does not "
+                          "avoid obstacles yet; they are measured only", CdmpWarning, stacklevel=2)
     planner = SequencePlanner(seq, limits=limits, dt=dt, filter=filt, time_scale=task.get("time_scale", 1.0),
-                              obstacles=shapes or None)
+                              obstacles=shapes or None, robot=robot)
     m0 = models[0]
     planner.reset(task.get("start_position", m0.start_position),
                   task.get("start_orientation", m0.start_orientation) if ori else None,
@@ -218,12 +231,17 @@ def plan_sequence(models, problem, limits) -> tuple:
              blocked=np.zeros(n, bool))
     if ori:
         r.update(orientation=np.empty((n, 4)), angular_velocity=np.empty((n, 3)), goal_orientation=np.empty((n, 4)))
+    joints = None if robot is None else JointColumns(n, robot.n)
     for k in range(n):
         i = planner.segment
         G = models[i].structure.goal
         u = U[i][:, k]
+        if joints is not None:
+            joints.start()
         ref = planner.step(u[G["position"]], u[G["orientation"]] if ori else None, u[G["velocity"]],
                            u[G["angular_velocity"]] if ori else None)
+        if joints is not None:
+            joints.record(k, ref, planner)
         r["position"][k], r["velocity"][k], r["goal_position"][k] = ref.position, ref.velocity, u[G["position"]]
         r["tau"][k], r["phase"][k], r["segment"][k], r["feasible"][k] = ref.tau, ref.phase, i, ref.feasible
         r["blocked"][k] = ref.blocked
@@ -236,7 +254,8 @@ def plan_sequence(models, problem, limits) -> tuple:
                              angular_acceleration=grad(r["angular_velocity"]) if ori else None,
                              tau=r["tau"], phase=r["phase"], goal_position=r["goal_position"],
                              goal_orientation=r.get("goal_orientation"), blocked=r["blocked"],
-                             feasible=r["feasible"], obstacles_enforced=bool(shapes))
+                             feasible=r["feasible"], obstacles_enforced=bool(shapes),
+                             **({} if joints is None else joints.fields(planner, robot)))
     return traj, r["segment"], planner, U
 
 
@@ -255,7 +274,7 @@ def _emitted_differences(traj, dt: float) -> dict[str, np.ndarray | None]:
     return out
 
 
-def _segment_entries(problem, models, fits, traj, seg, planner, U) -> list[dict]:
+def _segment_entries(problem, models, fits, traj, seg, planner, U, robot=None) -> list[dict]:
     """The report's ``sequence`` list (see :func:`solve_sequence`)."""
     dt = float(traj.t[1] - traj.t[0]) if traj.t.shape[0] > 1 else problem.task.get("dt", 0.001)
     e = _emitted_differences(traj, dt)
@@ -287,6 +306,8 @@ def _segment_entries(problem, models, fits, traj, seg, planner, U) -> list[dict]
                          peak_linear_speed_at_switch=peak("v", win), peak_angular_speed_at_switch=peak("w", win),
                          peak_linear_acceleration_at_switch=peak("a", win),
                          peak_angular_acceleration_at_switch=peak("alpha", win))
+            if robot is not None:
+                entry.update(switch_joint_entries(traj, nxt, win, dt, robot))
         out.append(entry)
     return out
 
@@ -334,12 +355,20 @@ def solve_sequence(problem, out_dir=None, *, plots: bool = True, planner=None, c
     ``switch_speed``, ``switch_angular_speed`` (the twist handed over) and
     ``peak_{linear,angular}_{speed,acceleration}_at_switch`` (the emitted poses' first and second
     differences within :data:`SWITCH_WINDOW` s of the switch). Files: ``model_<i>.json``.
+
+    With ``[robot]`` (:mod:`cdmp.app.sequence_robot`): the arm in the loop through every switch,
+    the report's ``robot`` section (:func:`cdmp.app.robot_stage.robot_stage`: joint violations
+    read from the joint reference, FK mismatch, ...), per switch ``switch_joint_position``,
+    ``switch_joint_velocity``, ``peak_joint_velocity_ratio_at_switch``,
+    ``peak_joint_acceleration_at_switch``; files ``joint_trajectory.csv`` / ``.json`` (with
+    ``save_trajectory``), figure ``robot.png`` and the arm in ``view.html``.
     """
     from .fit_stage import fit_stage
     from .metrics import trajectory_metrics
     from .obstacle_tables import obstacle_metrics
     from .plot import save_report_figures
     from .report import write_report
+    from .robot_stage import load_robot, robot_stage, write_joint_trajectory
     from .sanity import unit_warnings
     progress = progress or (lambda _m: None)
     if planner is not None:
@@ -364,9 +393,11 @@ def solve_sequence(problem, out_dir=None, *, plots: bool = True, planner=None, c
         Sequence(models, [(m.goal_position, m.goal_orientation) for m in models])
     except CdmpError as e:
         raise problem.error("sequence", str(e)) from e
-    progress(f"planning the sequence of {len(models)} primitives")
+    robot = None if problem.robot is None else load_robot(problem, demos[0])[0]   # (placement: refused)
+    progress(f"planning the sequence of {len(models)} primitives"
+             + ("" if robot is None else f" with {robot.name} in the loop"))
     tp = time.perf_counter()
-    traj, seg, pl, U = plan_sequence(models, problem, limits)
+    traj, seg, pl, U = plan_sequence(models, problem, limits, robot)
     plan = {"method": "sequence", **trajectory_metrics(traj, limits), "seconds": time.perf_counter() - tp,
             "filter": pl.filter, "switch_times": [s["t"] for s in pl.switches]}
     plan.update(obstacle_metrics(problem.make_obstacles(), traj.t - traj.t[0], traj.position, traj.blocked,
@@ -389,7 +420,10 @@ def solve_sequence(problem, out_dir=None, *, plots: bool = True, planner=None, c
               "demo": {"n_samples": d0.n_samples, "duration": d0.duration, "has_orientation": d0.has_orientation,
                        "quaternion_sign_flips": d0.n_flips, "note": "the first segment's demonstration"},
               "fit": fit, "plan": plan, "certificate": cert,
-              "sequence": _segment_entries(problem, models, fits, traj, seg, pl, U), "figures": [], "files": []}
+              "sequence": _segment_entries(problem, models, fits, traj, seg, pl, U, robot), "figures": [], "files": []}
+    execution = None
+    if robot is not None:
+        execution, report["robot"] = robot_stage(robot, problem, traj, limits, progress)
     if out_dir is None:
         report["seconds"] = time.perf_counter() - t0
         return report
@@ -402,13 +436,25 @@ def solve_sequence(problem, out_dir=None, *, plots: bool = True, planner=None, c
         if save_trajectory:
             traj.to_csv(os.path.join(tmp, "trajectory.csv"))
             report["files"].append("trajectory.csv")
+            if robot is not None:                 # what a driver needs, as for one primitive
+                write_joint_trajectory(traj, os.path.join(tmp, "joint_trajectory.csv"),
+                                       os.path.join(tmp, "joint_trajectory.json"))
+                report["files"] += ["joint_trajectory.csv", "joint_trajectory.json"]
         if plots:
             progress("drawing figures")
             report["figures"] = save_report_figures(traj, None, limits, tmp, title=problem.name,
                                                     obstacles=problem.make_obstacles())
             from .viewer import write_view
+            arm = None
+            if execution is not None:
+                from .plot import plot_execution
+                from .viewer import ANIMATION_FRAMES, arm_points
+                plot_execution(execution, traj.goal_position, os.path.join(tmp, "robot.png"),
+                               title=f"{problem.name}: {robot.name}")
+                report["figures"].append("robot.png")
+                arm = arm_points(robot, execution.q[np.linspace(0, len(execution.q) - 1, ANIMATION_FRAMES).astype(int)])
             progress("writing view.html (interactive 3-D, self-contained)")
-            write_view(os.path.join(tmp, "view.html"), traj, title=problem.name)
+            write_view(os.path.join(tmp, "view.html"), traj, arm=arm, title=problem.name)
             report["files"].append("view.html")
         report["seconds"] = time.perf_counter() - t0
         write_report(report, os.path.join(tmp, "report.json"))

@@ -123,7 +123,7 @@ class Planner(InputHooks, ObstacleHooks, LookAheadHooks):
         (the arm in the loop) and ``Planner(sequence, ...)`` :class:`cdmp.online.sequence.SequencePlanner`;
         both are subclasses, so ``isinstance(p, Planner)`` holds."""
         if cls is Planner:
-            if getattr(model, "is_sequence", False):       # (it refuses robot= with a clear error)
+            if getattr(model, "is_sequence", False):       # (with robot=: robot planners per segment)
                 from .sequence import SequencePlanner
                 cls = SequencePlanner
             elif robot is not None:

@@ -27,6 +27,17 @@ less than a quarter of the change of twist the DMP asked for (the DMP follows th
 so what it asks for is a change) for :data:`BLOCKED_AFTER` s in a row, ``ref.blocked`` is set
 (``planner.blocked_steps`` counts such steps). An unreachable *start* raises
 :class:`cdmp.UnreachableError` in :meth:`RobotPlanner.reset`.
+
+**Starting while moving** (:meth:`RobotPlanner.take_over`, used by :class:`cdmp.Sequence`): the
+arm's state is its :class:`~cdmp.online.robot_step.JointStage` (configuration, last joint
+velocity, last executed secant and its change, the second-order prediction). A planner that takes
+over from another *adopts that stage object* -- the same arm, nothing copied, so nothing of the
+joint state can be left behind -- after checking that it enforces the same bounds, and starts its
+DMP from the executed pose ``FK(q)`` and the executed secant (its Cartesian filter from the same
+previous twist and twist difference). Its first step is then constrained exactly as a step inside
+one motion: the joint velocity, position (braking bound) and acceleration boxes are built from the
+carried ``q``, ``q'_prev``; the Cartesian balls from the carried secant and its change; the
+induction that keeps every box non-empty and every bound exact runs on unchanged.
 """
 
 from __future__ import annotations
@@ -74,6 +85,15 @@ def _angle(a, b) -> float:
     z = -aw * bz + az * bw - ax * by + ay * bx
     w = aw * bw + ax * bx + ay * by + az * bz
     return 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
+
+
+def _same_bounds(a: JointStage, b: JointStage) -> bool:
+    """Whether two joint stages enforce the same bounds and solve the same QP."""
+    same = a.robot is b.robot and a.dt == b.dt and (a.a_joint is None) == (b.a_joint is None) \
+        and (a.brake is None) == (b.brake is None)
+    for x, y in ((a.radii, b.radii), (a.a_joint, b.a_joint), (a.brake, b.brake), (a.w, b.w)):
+        same = same and (x is None or np.array_equal(x, y))
+    return same and (a.damping, a.k_post, a.solver, a.box_solver) == (b.damping, b.k_post, b.solver, b.box_solver)
 
 
 class RobotPlanner(Planner):
@@ -139,7 +159,8 @@ class RobotPlanner(Planner):
     # ------------------------------------------------------------------ reset
     def reset(self, position: ArrayLike | None = None, orientation: ArrayLike | None = None,
               velocity: ArrayLike | None = None, angular_velocity: ArrayLike | None = None,
-              time_scale: float | None = None, joint_position: ArrayLike | None = None) -> None:
+              time_scale: float | None = None, joint_position: ArrayLike | None = None,
+              goal_position: ArrayLike | None = None, goal_orientation: ArrayLike | None = None) -> None:
         """Start a new motion at rest, from a joint configuration or a pose.
 
         Parameters
@@ -150,15 +171,16 @@ class RobotPlanner(Planner):
             agree with ``FK(joint_position)`` to :data:`START_TOL` (m, rad).
         joint_position : (n,) rad within the joint limits
         velocity, angular_velocity : must be None or zero (with a robot the motion starts at rest)
-        time_scale : as :meth:`cdmp.Planner.reset`
+        time_scale, goal_position, goal_orientation : as :meth:`cdmp.Planner.reset`
 
-        The planner's start pose is ``FK(q0)`` exactly (the reference is the forward kinematics).
+        To start while the arm moves, see :meth:`take_over`. The planner's start pose is
+        ``FK(q0)`` exactly (the reference is the forward kinematics).
         """
         robot, ori = self.robot, self.orientation
         for name, v in (("velocity", velocity), ("angular_velocity", angular_velocity)):
             if v is not None and np.any(vector(v, 3, name) != 0.0):
-                raise InvalidInputError(f"{name}: with robot= the motion starts at rest; give None "
-                                        "(or reset the planner once the arm has stopped)")
+                raise InvalidInputError(f"{name}: with robot= reset() starts at rest; give None (reset "
+                                        "once the arm has stopped, or continue a moving arm with take_over)")
         if orientation is not None and not ori:
             raise InvalidInputError("orientation given, but this is a position-only model")
         if joint_position is None:
@@ -186,13 +208,57 @@ class RobotPlanner(Planner):
                     f"joint_position puts the tool {ep:.3g} m / {eo:.3g} rad away from the given start pose "
                     f"(tolerance {START_TOL:g}); give matching values, or only joint_position (the pose is "
                     "then its forward kinematics), or only the pose (then its inverse kinematics is used)")
-        super().reset(p0, quat0 if ori else None, None, None, time_scale)
+        super().reset(p0, quat0 if ori else None, None, None, time_scale, goal_position, goal_orientation)
         self.joint_stage.reset(q0)
         self._R_hold = self.joint_stage.R.copy()
         self._stall = 0
         self.blocked_steps = 0
         self.joint_infeasible_steps = 0
         self.deviation = (0.0, 0.0)
+
+    def take_over(self, other: RobotPlanner, time_scale: float | None = None,
+                  goal_position: ArrayLike | None = None, goal_orientation: ArrayLike | None = None) -> None:
+        """Start this planner's motion where ``other``'s arm is now, moving as it moves.
+
+        ``other`` (a RobotPlanner of the same model structure and arm, after its last
+        :meth:`step`) must not be stepped afterwards: this planner adopts its joint stage (the
+        arm's joint state, module docstring), starts its DMP from the executed pose and twist
+        (the last executed secant; :meth:`cdmp.Planner.reset` with ``velocity``) and carries the
+        previous twist difference, so that its first step's acceleration and jerk are bounded
+        against the twists actually emitted. ``time_scale``, ``goal_position``,
+        ``goal_orientation``: as :meth:`cdmp.Planner.reset`.
+
+        Raises
+        ------
+        InvalidParameterError : ``other`` is not a RobotPlanner with the same structure, or its
+            joint stage enforces other bounds (another arm, dt, limits or joint options)
+        InvalidInputError : ``other`` has not been reset
+        """
+        if not isinstance(other, RobotPlanner) or other.structure.twist.size != self.structure.twist.size \
+                or other.orientation != self.orientation:
+            raise InvalidParameterError("take_over needs a RobotPlanner of a model with the same structure "
+                                        "(both with orientation, or both position-only)")
+        if not other._reset_done:
+            raise InvalidInputError("the planner taken over from has not started: reset it (and step it) first")
+        js = other.joint_stage
+        if not _same_bounds(js, self.joint_stage):
+            raise InvalidParameterError("take_over: the other planner's arm is constrained differently (robot, "
+                                        "dt, limits, filter or joint options differ); build both planners with "
+                                        "the same robot= and arguments")
+        pose, tw = other._pose, other._prev
+        q = pose[other._p_ori].copy() if self.orientation else None
+        w = tw[other._t_ang].copy() if self.orientation else None
+        super().reset(pose[other._p_pos].copy(), q, tw[other._t_lin].copy(), w, time_scale,
+                      goal_position, goal_orientation)
+        self._pose[:] = pose                     # bit for bit FK(q) (reset normalises the quaternion)
+        self._prev[:] = tw
+        self._dprev[:] = other._dprev            # the jerk filter's state
+        self.joint_stage = js
+        self._R_hold = other._R_hold             # position-only: the orientation held since the start
+        self._stall = other._stall
+        self.blocked_steps = 0
+        self.joint_infeasible_steps = 0
+        self.deviation = other.deviation
 
     # ------------------------------------------------------------------ step
     def step(self, goal_position: ArrayLike, goal_orientation: ArrayLike | None = None,

@@ -22,6 +22,16 @@ inside one primitive: the executed-reference contract ``p[k+1] = p[k] + dt v[k]`
 velocity, acceleration and jerk bound hold across the switches by the same induction as in
 :mod:`cdmp.online.planner` (the set the filter projects onto contains the braking step from the
 carried state, which the previous segment's filter produced under the same bounds).
+
+**With the arm in the loop** (``cdmp.Planner(sequence, ..., robot=robot)``) every segment is a
+:class:`~cdmp.online.robot_planner.RobotPlanner` and the next one *takes over* the arm
+(:meth:`RobotPlanner.take_over`): it adopts the one joint stage -- the arm's configuration, last
+joint velocity, last executed secant and its change -- and starts its DMP from the executed pose
+``FK(q)`` and that secant. So the emitted pose stays ``FK(q)`` through the switch and the joint
+velocity, position and acceleration boxes and the Cartesian balls of the first step are built from
+the state the previous segment left, exactly as for any step inside one motion: every joint and
+Cartesian bound holds across the switches by the robot planner's own induction. One arm, one joint
+state: nothing is copied between segments, so nothing of it can be left behind.
 """
 
 from __future__ import annotations
@@ -38,12 +48,14 @@ from ..validate import number, unit_quaternion, vector
 from .planner import Planner
 
 __all__ = ["Sequence", "SequencePlanner", "SWITCH_RADIUS", "SWITCH_ANGLE", "STOP_TOLERANCE",
-           "STOP_ANGLE_TOLERANCE", "REST_SPEED", "REST_ANGULAR_SPEED"]
+           "STOP_ANGLE_TOLERANCE", "REST_SPEED", "REST_ANGULAR_SPEED", "ROBOT_OPTIONS"]
 
 #: m: default radius around an intermediate goal within which the next segment takes over.
 SWITCH_RADIUS = 0.02
 #: rad: default angle to an intermediate goal orientation within which the next segment takes over.
 SWITCH_ANGLE = 0.1
+#: Keywords of cdmp.Planner(sequence, robot=robot, ...) passed on to every segment's RobotPlanner.
+ROBOT_OPTIONS = ("damping", "posture_gain", "orientation_weight", "joint_solver", "box_solver")
 #: ``stop=True``: the arm is "at the goal" within these (m, rad) ...
 STOP_TOLERANCE, STOP_ANGLE_TOLERANCE = 1e-3, 1e-2
 #: ... and "at rest" below these speeds (m/s, rad/s) of the executed twist.
@@ -161,26 +173,39 @@ class SequencePlanner(Planner):
     segment : index of the active segment (the one the next :meth:`step` runs)
     switches : list of dicts, one per switch so far: ``segment`` (the one that took over),
         ``t`` (s, time of its first step), ``position``, ``velocity``, ``distance`` (m) and
-        ``angle`` (rad) to the goal handed over from, ``speed``, ``angular_speed``
+        ``angle`` (rad) to the goal handed over from, ``speed``, ``angular_speed``; with a robot
+        also ``joint_position`` and ``joint_velocity`` (the joint state handed over)
+    robot : the cdmp.Robot in the loop, or None
+
+    With ``robot=`` (module docstring) the segments are robot planners sharing the arm; the
+    keywords ``damping``, ``posture_gain``, ``orientation_weight``, ``joint_solver``,
+    ``box_solver`` are those of :class:`~cdmp.online.robot_planner.RobotPlanner` (only with a
+    robot), :meth:`reset` takes ``joint_position`` and the references carry the joint reference.
     """
 
     def __init__(self, model: Sequence, limits: Limits | None = None, dt: float = 0.001,
                  filter: str = "qp", time_scale: float = 1.0, phase_stopping: bool = False,
                  phase_stop_gain: float = 1e4, phase_stop_rho: float | None = None,
                  compile: bool | None = None, obstacles=None, qp_solver: str = "daqp",
-                 obstacle_escape: bool = True, obstacle_horizon: float | None = None, robot=None) -> None:
+                 obstacle_escape: bool = True, obstacle_horizon: float | None = None, robot=None,
+                 **robot_options) -> None:
         if not getattr(model, "is_sequence", False) or not isinstance(model, Sequence):
             raise InvalidParameterError("SequencePlanner needs a cdmp.Sequence (use cdmp.Planner(model) for "
                                         "one primitive)")
-        if robot is not None:
-            raise InvalidParameterError("a robot in the loop is not supported with a cdmp.Sequence yet; "
-                                        "plan the sequence without robot= and execute it with cdmp.execute")
+        odd = sorted(set(robot_options) - set(ROBOT_OPTIONS))
+        if odd:
+            raise InvalidParameterError(f"unknown argument(s) {', '.join(odd)} of cdmp.Planner with a cdmp.Sequence")
+        if robot_options and robot is None:
+            raise InvalidParameterError(f"{', '.join(sorted(robot_options))}: only with robot= (the arm in the loop)")
         self.sequence = model
+        self.robot = robot
         self.time_scale = number(time_scale, "time_scale", positive=True)
         kw = dict(limits=limits, dt=dt, filter=filter, phase_stopping=phase_stopping,
                   phase_stop_gain=phase_stop_gain, phase_stop_rho=phase_stop_rho, compile=compile,
                   obstacles=obstacles, qp_solver=qp_solver, obstacle_escape=obstacle_escape,
                   obstacle_horizon=obstacle_horizon)
+        if robot is not None:          # (RobotPlanner checks robot and refuses obstacles)
+            kw.update(robot=robot, **robot_options)
         self.segments = [Planner(m, time_scale=self._kappa(i), **kw) for i, m in enumerate(model.models)]
         first = self.segments[0]
         self.model, self.limits, self.filter, self.dt = first.model, first.limits, first.filter, first.dt
@@ -194,16 +219,27 @@ class SequencePlanner(Planner):
         return self.time_scale if k is None else k
 
     # ------------------------------------------------------------------ reset / step
-    def reset(self, position: ArrayLike, orientation: ArrayLike | None = None, velocity: ArrayLike | None = None,
-              angular_velocity: ArrayLike | None = None, time_scale: float | None = None) -> None:
+    def reset(self, position: ArrayLike | None = None, orientation: ArrayLike | None = None,
+              velocity: ArrayLike | None = None, angular_velocity: ArrayLike | None = None,
+              time_scale: float | None = None, joint_position: ArrayLike | None = None) -> None:
         """Start segment 0 from a pose (and twist; default at rest); see :meth:`Planner.reset`.
         ``time_scale`` sets the κ of the segments that have none of their own. Segment 0 is told
-        its goal from the sequence (``filter="temporal"`` plans its path here, before the loop)."""
+        its goal from the sequence (``filter="temporal"`` plans its path here, before the loop).
+        With a robot: as :meth:`RobotPlanner.reset` (at rest; the pose, or ``joint_position``)."""
         if time_scale is not None:
             self.time_scale = number(time_scale, "time_scale", positive=True)
         gp, gq = self.sequence.goals[0]
-        self.segments[0].reset(position, orientation, velocity, angular_velocity, time_scale=self._kappa(0),
-                               goal_position=gp, goal_orientation=gq)
+        first = self.segments[0]
+        if self.robot is not None:
+            first.reset(position, orientation, velocity, angular_velocity, time_scale=self._kappa(0),
+                        joint_position=joint_position, goal_position=gp, goal_orientation=gq)
+        elif joint_position is not None:
+            raise InvalidInputError("joint_position: only with robot= (the arm in the loop)")
+        else:
+            if position is None:
+                raise InvalidInputError("give the start position (and orientation) to reset()")
+            first.reset(position, orientation, velocity, angular_velocity, time_scale=self._kappa(0),
+                        goal_position=gp, goal_orientation=gq)
         self._active, self._k, self.switches = 0, 0, []
         self._reset_done = True
 
@@ -266,16 +302,21 @@ class SequencePlanner(Planner):
         p, v = pose[old._p_pos].copy(), tw[old._t_lin].copy()
         q = pose[old._p_ori].copy() if self.orientation else None
         w = tw[old._t_ang].copy() if self.orientation else None
-        if old.obstacle_filter is not None:      # the shapes where they are now (moving ones moved on)
-            _hand_over_shapes(old, new)
-        new.reset(p, q, v, w, time_scale=self._kappa(j))
-        new._dprev[new._t_lin] = old._dprev[old._t_lin]
-        if self.orientation:
-            new._dprev[new._t_ang] = old._dprev[old._t_ang]
+        entry = {"segment": j, "t": self._k * self.dt, "position": p, "velocity": v, "distance": d, "angle": a,
+                 "speed": float(np.linalg.norm(v)), "angular_speed": None if w is None else float(np.linalg.norm(w))}
+        if self.robot is not None:               # the arm: the next segment adopts its joint state
+            js = old.joint_stage
+            entry.update(joint_position=js.q.copy(), joint_velocity=js.x_prev.copy())
+            new.take_over(old, time_scale=self._kappa(j))
+        else:
+            if old.obstacle_filter is not None:  # the shapes where they are now (moving ones moved on)
+                _hand_over_shapes(old, new)
+            new.reset(p, q, v, w, time_scale=self._kappa(j))
+            new._dprev[new._t_lin] = old._dprev[old._t_lin]
+            if self.orientation:
+                new._dprev[new._t_ang] = old._dprev[old._t_ang]
         self._active = j
-        self.switches.append({"segment": j, "t": self._k * self.dt, "position": p, "velocity": v,
-                              "distance": d, "angle": a, "speed": float(np.linalg.norm(v)),
-                              "angular_speed": None if w is None else float(np.linalg.norm(w))})
+        self.switches.append(entry)
 
     # ------------------------------------------------------------------ conveniences
     @property
@@ -297,6 +338,26 @@ class SequencePlanner(Planner):
         return sum(getattr(p, name, 0) for p in self.segments[:self._active + 1])
 
     filter_steps = property(lambda self: self._count("filter_steps"), doc="steps the filter changed, all segments")
+    blocked_steps = property(lambda self: self._count("blocked_steps"), doc="with a robot: steps reported blocked")
+    joint_infeasible_steps = property(lambda self: self._count("joint_infeasible_steps"),
+                                      doc="with a robot: steps on which the joint stage could not meet every bound")
+
+    @property
+    def joint_stage(self):
+        """With a robot: the arm's joint stage (one, shared by the segments; else None)."""
+        return getattr(self.segments[self._active], "joint_stage", None)
+
+    @property
+    def joint_position(self) -> np.ndarray:
+        """With a robot: the joint configuration the next step starts from (rad), a copy."""
+        if self.robot is None:
+            raise InvalidInputError("joint_position: this sequence planner has no robot")
+        return self.segments[self._active].joint_position
+
+    @property
+    def deviation(self) -> tuple[float, float]:
+        """With a robot: the active segment's executed pose against its DMP's (m, rad)."""
+        return getattr(self.segments[self._active], "deviation", (0.0, 0.0))
     goal_holds = property(lambda self: self._count("goal_holds"), doc="steps with a held (non-finite) goal")
     goal_velocity_distrusted = property(lambda self: self._count("goal_velocity_distrusted"))
     path_left = property(lambda self: self._count("path_left"))
