@@ -203,6 +203,20 @@ def test_bad_robot_sequences_are_refused(models, panda):
     a.step(models[0].goal_position, models[0].goal_orientation)
     with pytest.raises(cdmp.InvalidParameterError, match="constrained differently"):
         b.take_over(a)
+    # what take_over carries: the arm (the joint stage itself), the executed pose, twist and twist
+    # difference (the jerk filter's state: with a jerk bound that binds at a switch its loss breaks
+    # the bound, docs/sequence.md)
+    for _ in range(300):
+        a.step(models[0].goal_position, models[0].goal_orientation)
+    c = cdmp.Planner(models[1], limits=LIMITS, dt=DT, robot=panda)
+    c.take_over(a)
+    assert c.joint_stage is a.joint_stage and np.any(a._dprev != 0.0) and np.any(a._prev != 0.0)
+    for name in ("_pose", "_prev", "_dprev"):
+        np.testing.assert_array_equal(getattr(c, name), getattr(a, name))
+    q0, xp = a.joint_stage.q.copy(), a.joint_stage.x_prev.copy()
+    ref = c.step(models[1].goal_position, models[1].goal_orientation)
+    np.testing.assert_array_equal(ref.joint_position, q0)       # the first step starts where a left the arm
+    assert np.abs(ref.joint_velocity - xp).max() <= 0.5 * DT * (1 + REL)      # joint_acceleration = 0.5
 
 
 def test_problem_file_runs_the_sequence_with_the_arm(tmp_path, capsys):
