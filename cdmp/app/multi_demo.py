@@ -45,13 +45,19 @@ def check_demo_table(demo: dict, src: str, err: Callable[[str, str], ProblemErro
     return True
 
 
-def check_fit_and_robot(demo: dict, fit: dict, robot: dict | None, err: Callable[[str, str], ProblemError]) -> None:
-    """``[fit] align`` / ``max_misalignment`` need several demonstrations; ``[robot]`` takes one."""
-    multi = is_multi(demo)
+def check_fit_and_robot(demo: dict, fit: dict, robot: dict | None, err: Callable[[str, str], ProblemError],
+                        sequence=()) -> None:
+    """``[fit] align`` / ``max_misalignment`` need several demonstrations; ``[robot]`` takes one.
+
+    With ``[[sequence]]`` tables (``sequence``, validated): the ``[fit]`` keys need one segment
+    with several demonstrations (they apply to those segments), and ``[robot]`` is allowed (a
+    sequence's demonstrations are used as given, in the robot's base frame: nothing is placed)."""
+    multi = any(is_multi(s["demo"]) for s in sequence) if sequence else is_multi(demo)
     for k in MULTI_FIT_KEYS:
         if k in fit and not multi:
-            raise err(f"fit.{k}", "only for several demonstrations (demo.indices or demo.files)")
-    if multi and robot is not None:
+            what = "sequence[i].demo" if sequence else "demo"
+            raise err(f"fit.{k}", f"only for several demonstrations ({what}.indices or {what}.files)")
+    if multi and robot is not None and not sequence:
         raise err("robot", "not supported with several demonstrations (demo.indices / demo.files) yet; "
                   "use one demonstration (demo.index) with [robot]")
 

@@ -378,7 +378,7 @@ def problem_from_dict(data: dict, source: str = "<problem>", base_dir: str | Non
     demo = _check_demo(out.get("demo"), base_dir, err)
     task = _check_task(out.get("task", {}), err)
     robot = _check_robot(out.get("robot"), base_dir, err)
-    multi_demo.check_fit_and_robot(demo, out.get("fit", {}), robot, err)
+    multi_demo.check_fit_and_robot(demo, out.get("fit", {}), robot, err, sequence)
     top = out[""]
     name = top.get("name") or (os.path.splitext(os.path.basename(source))[0] if source else "problem")
     return Problem(name=name, source=source, base_dir=base_dir, demo=demo, dmp=out.get("dmp", {}),

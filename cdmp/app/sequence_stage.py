@@ -14,10 +14,12 @@ A sequence problem has one ``[[sequence]]`` table per primitive, in execution or
     switch_angle = 0.1                         # rad: ... and within this angle
     time_scale = 1.0                           # κ of this primitive (default: task.time_scale)
 
-``demo`` takes the keys of ``[demo]`` (one demonstration: ``file``/``builtin``/``lasa``, ``index``,
-``position_scale``, ``duration``, ``window``). ``[task]`` keeps ``start_position``,
-``start_orientation``, ``start_velocity``, ``start_angular_velocity``, ``time_scale``, ``duration``,
-``dt``, ``filter``; its goal keys are refused (each segment has its own). The first segment's
+``demo`` takes the keys of ``[demo]`` (``file``/``builtin``/``lasa``, ``index``,
+``position_scale``, ``duration``, ``window``; several demonstrations of one skill with
+``indices = [...]`` or ``files = [...]``, fitted together as for one primitive,
+:mod:`cdmp.app.multi_demo`). ``[task]`` keeps ``start_position``, ``start_orientation``,
+``start_velocity``, ``start_angular_velocity``, ``time_scale``, ``duration``, ``dt``, ``filter``;
+its goal keys are refused (each segment has its own). The first segment's
 demonstration stands for the problem's ``[demo]`` wherever one demonstration is read (``cdmp
 check``, unit warnings). See ``docs/sequence.md`` and ``problems/README.md``.
 
@@ -34,6 +36,7 @@ and ``certificate`` sections for the whole motion plus a ``sequence`` list, one 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import difflib
 import os
@@ -47,6 +50,7 @@ from .. import __version__, quaternion as Q
 from ..errors import CdmpError, CdmpWarning, ProblemError, one_line
 from ..io import check_output_dir, staged_dir
 from ..online.sequence import SWITCH_ANGLE, SWITCH_RADIUS, Sequence, SequencePlanner
+from .multi_demo import MULTI_FIT_KEYS, is_multi
 from .schema import SCHEMA, FieldError, boolean, num, quaternion, vec3
 from .sequence_robot import JointColumns, check_goals, check_sequence_robot, switch_joint_entries
 
@@ -141,9 +145,6 @@ def _check_segment_demo(v, fld: str, source: str, base: str, check_demo) -> dict
     for k, x in v.items():
         if k not in spec:
             raise _err(source, f"{fld}.{k}", f"unknown key{_near(k, spec)}")
-        if k in ("indices", "files"):
-            raise _err(source, f"{fld}.{k}", "one demonstration per segment (demo.index); several "
-                       "demonstrations per segment are not supported yet")
         try:
             demo[k] = spec[k](x)
         except FieldError as e:
@@ -169,11 +170,32 @@ def sequence_lines(entries) -> list[str]:
 # =========================================================================== fitting and planning
 def segment_problem(problem, i: int, task: dict | None = None):
     """The single-primitive :class:`~cdmp.app.problem.Problem` of segment ``i`` (its demonstration,
-    the shared ``[dmp]``, ``[fit]``, ``[limits]``, and ``task``): for fitting and certifying it."""
+    the shared ``[dmp]``, ``[fit]``, ``[limits]``, and ``task``): for fitting and certifying it.
+    A segment with several demonstrations (``demo.indices`` / ``demo.files``) is then fitted as
+    the single-primitive path fits ``[demo] indices`` (:func:`cdmp.app.fit_stage.fit_stage`:
+    ``cdmp.fit`` of all of them, aligned; its nominal task their mean); ``[fit] align`` and
+    ``max_misalignment`` apply to such segments only."""
     seg = problem.sequence[i]
     t = {"time_scale": seg.get("time_scale", problem.task.get("time_scale", 1.0))}
     t.update(task or {})
-    return dataclasses.replace(problem, demo=seg["demo"], task=t, envelope=None, sequence=[])
+    fit = problem.fit
+    if not is_multi(seg["demo"]):            # [fit] align / max_misalignment: the segments with several
+        fit = {k: v for k, v in fit.items() if k not in MULTI_FIT_KEYS}
+    return dataclasses.replace(problem, demo=seg["demo"], task=t, envelope=None, sequence=[], fit=fit)
+
+
+@contextlib.contextmanager
+def _segment_errors(source: str, i: int):
+    """A :class:`ProblemError` of segment ``i``'s own problem names ``sequence[i].demo...``, not ``demo...``
+    (e.g. an index of ``demo.indices`` beyond the file, found when the demonstrations are read)."""
+    try:
+        yield
+    except ProblemError as e:
+        head = f"{source}: demo"
+        msg = str(e)
+        if not msg.startswith(head):
+            raise
+        raise ProblemError(f"{source}: sequence[{i}].demo{msg[len(head):]}") from e
 
 
 def _goal_schedules(models, problem, t: np.ndarray, dt: float) -> list[np.ndarray]:
@@ -286,7 +308,8 @@ def _segment_entries(problem, models, fits, traj, seg, planner, U, robot=None) -
         run = np.flatnonzero(seg >= i)
         entry = {"index": i, "demo": dict(problem.sequence[i]["demo"]), "stop": planner.sequence.stop[i],
                  "time_scale": planner._kappa(i), "goal_position": gp[0].tolist(),
-                 "fit": {k: fit[k] for k in ("method", "rmse_position", "rmse_orientation", "seconds", "n_basis")},
+                 "fit": {k: fit[k] for k in ("method", "rmse_position", "rmse_orientation", "seconds", "n_basis",
+                                            "n_demonstrations")},
                  "start_time": float(starts[i]["t"]) if i in starts else (0.0 if i == 0 else None)}
         if m.has_orientation:
             entry["goal_orientation"] = U[i][G["orientation"], 0].tolist()
@@ -381,11 +404,13 @@ def solve_sequence(problem, out_dir=None, *, plots: bool = True, planner=None, c
     models, fits, demos = [], [], []
     for i in range(len(problem.sequence)):
         sp = segment_problem(problem, i)
-        demo = sp.load_demonstration()
+        with _segment_errors(problem.source, i):
+            demo = sp.load_demonstration()
         for w in unit_warnings(demo, limits):
             warnings.warn(f"sequence[{i}]: {w}", CdmpWarning, stacklevel=2)
         progress(f"segment {i}:")
-        model, sec = fit_stage(sp, demo, progress)
+        with _segment_errors(problem.source, i):
+            model, sec = fit_stage(sp, demo, progress)
         models.append(model)
         fits.append(sec)
         demos.append(demo)
