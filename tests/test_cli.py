@@ -84,6 +84,7 @@ def test_solve_without_argument_reaches_moving_goal(tmp_path):
 # --------------------------------------------------------------------------- must show 2
 FAST = {  # fast settings for the test suite (the files themselves stay as documented)
     "robotasks_pouring_safe.toml": ["task.dt=0.002"],
+    "panda_reach_pour_sequence.toml": ["certify.effort=0.1"],   # (its certificate is robotasks_reach_pour_sequence's)
 }
 
 

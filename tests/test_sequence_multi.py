@@ -27,7 +27,8 @@ def test_segment_with_several_demonstrations_is_their_fit(tmp_path, capsys):
     path = tmp_path / "multi.toml"
     path.write_text(MULTI.replace('method = "lstsq"', 'method = "lstsq"\nalign = "dtw"'))
     out = tmp_path / "out"
-    assert cli.main(["solve", str(path), "--out", str(out), "--no-plots", "--quiet"]) == 0, capsys.readouterr().err
+    argv = ["solve", str(path), "--out", str(out), "--no-plots", "--quiet", "--set", "certify.effort=0.1"]
+    assert cli.main(argv) == 0, capsys.readouterr().err          # (the certificate is not what is tested here)
     report = json.loads((out / "report.json").read_text())
     seq, plan = report["sequence"], report["plan"]
     assert seq[0]["fit"]["n_demonstrations"] == len(INDICES) and seq[1]["fit"]["n_demonstrations"] == 1

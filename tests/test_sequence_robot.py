@@ -223,7 +223,8 @@ def test_problem_file_runs_the_sequence_with_the_arm(tmp_path, capsys):
     """``[robot]`` beside ``[[sequence]]``: the report's robot section (joint violations read from
     the joint reference: 0), each switch's joint state, the joint trajectory files and robot.png;
     the written joint reference is the report's (FK = the written poses, the bounds on it hold)."""
-    code = cli.main(["solve", str(PROBLEM), "--out", str(tmp_path), "--save-trajectory", "--quiet"])
+    code = cli.main(["solve", str(PROBLEM), "--out", str(tmp_path), "--save-trajectory", "--quiet",
+                     "--set", "certify.effort=0.1"])          # (the certificate is test_sequence.py's)
     assert code == 0, capsys.readouterr().err
     report = json.loads((tmp_path / "report.json").read_text())
     rob, plan, seq = report["robot"], report["plan"], report["sequence"]
