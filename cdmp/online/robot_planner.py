@@ -37,7 +37,10 @@ DMP from the executed pose ``FK(q)`` and the executed secant (its Cartesian filt
 previous twist and twist difference). Its first step is then constrained exactly as a step inside
 one motion: the joint velocity, position (braking bound) and acceleration boxes are built from the
 carried ``q``, ``q'_prev``; the Cartesian balls from the carried secant and its change; the
-induction that keeps every box non-empty and every bound exact runs on unchanged.
+induction that keeps every box non-empty and every bound exact runs on unchanged. (The other
+design, one RobotPlanner whose DMP is swapped, would re-bind a planner's compiled functions,
+layouts and buffers to another model inside one object; a planner per primitive that adopts the
+arm keeps both classes as they are, and the public :meth:`reset` keeps starting at rest.)
 """
 
 from __future__ import annotations
