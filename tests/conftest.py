@@ -57,6 +57,17 @@ def certify_envelope(model, dp=0.01, dg=0.05, kappa=(1.0, 1.5), **kw):
 
 
 # ---------------------------------------------------------------- planner tests
+def position_only_pair(tasks=("matfolding", "bottle2shelf"), n_basis=20):
+    """Position-only models of demo 0 of two RoboTasks9 tasks and a cdmp.Sequence of them that
+    passes the second one's start on the way to its goal: ``(models, sequence)``."""
+    import cdmp
+    ms = []
+    for t in tasks:
+        d = cdmp.Demonstration.from_robotasks(robotasks_path(t), index=0)
+        ms.append(cdmp.fit(cdmp.Demonstration(d.t, d.position), n_basis=n_basis))
+    return ms, cdmp.Sequence(ms, [(ms[1].start_position, None), (ms[1].goal_position, None)])
+
+
 def random_direction(rng):
     d = rng.normal(size=3)
     return d / np.linalg.norm(d)

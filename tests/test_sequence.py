@@ -21,7 +21,7 @@ from cdmp.app import cli
 from cdmp.model.trajectory import Trajectory
 from cdmp.online.sequence import REST_SPEED, STOP_TOLERANCE, SequencePlanner
 
-from conftest import pose_differences, robotasks_path
+from conftest import pose_differences, position_only_pair, robotasks_path
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PROBLEM = ROOT / "problems" / "robotasks_reach_pour_sequence.toml"
@@ -368,11 +368,7 @@ def test_position_only_sequence_keeps_the_contract():
     """Position-only models chain the same way (goals (position, None)); the contract and the
     linear bounds hold across the switch."""
     lin = cdmp.Limits(linear_velocity=0.25, linear_acceleration=1.0, linear_jerk=20.0)
-    ms = []
-    for t in ("matfolding", "bottle2shelf"):
-        d = cdmp.Demonstration.from_robotasks(robotasks_path(t), index=0)
-        ms.append(cdmp.fit(cdmp.Demonstration(d.t, d.position), n_basis=20))
-    seq = cdmp.Sequence(ms, [(ms[1].start_position, None), (ms[1].goal_position, None)])
+    ms, seq = position_only_pair()
     p = cdmp.Planner(seq, limits=lin, dt=DT)
     p.reset(ms[0].start_position)
     refs = [p.step() for _ in range(int(25.0 / DT))]

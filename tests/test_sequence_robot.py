@@ -19,7 +19,7 @@ from cdmp.online.robot import Robot
 from cdmp.online.robot_planner import RobotPlanner
 from cdmp.online.sequence import REST_SPEED
 
-from conftest import ROOT, pose_differences, robotasks_path
+from conftest import ROOT, pose_differences, position_only_pair, robotasks_path
 
 DT = 0.001
 EPS = np.finfo(float).eps
@@ -164,11 +164,7 @@ def test_position_only_sequence_with_the_arm_holds_the_tool_orientation(panda):
     """Position-only models with the arm: the tool keeps the start orientation through the switch
     (the held rotation is carried over), the linear bounds hold on the emitted positions."""
     lin = cdmp.Limits(linear_velocity=0.25, linear_acceleration=1.0, linear_jerk=20.0)
-    ms = []
-    for t in ("matfolding", "bottle2shelf"):
-        d = cdmp.Demonstration.from_robotasks(robotasks_path(t), index=0)
-        ms.append(cdmp.fit(cdmp.Demonstration(d.t, d.position), n_basis=20))
-    seq = cdmp.Sequence(ms, [(ms[1].start_position, None), (ms[1].goal_position, None)])
+    ms, seq = position_only_pair()
     p = cdmp.Planner(seq, limits=lin, dt=DT, robot=panda)
     q0 = panda.inverse_kinematics(ms[0].start_position, None, q0=panda.home)
     p.reset(joint_position=q0)
