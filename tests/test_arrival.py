@@ -292,11 +292,17 @@ def test_planner_goal_jump_is_smooth(demos):
 
 
 def test_problem_file_preset(tmp_path):
-    """``[dmp] preset`` selects the preset; ``[fit] boundary`` overrides it."""
+    """``[dmp] preset`` selects the preset; ``[fit] boundary`` and ``[dmp] tau_reference``
+    override it; an unknown reference is refused with the choices."""
     from cdmp.app.fit_stage import fit_stage
     from cdmp.app.problem import builtin_problem
-    for sets, want in ((["dmp.preset=\"paper\""], ("diagonal", False)), ([], ("rotation", True)),
-                       (["dmp.preset=\"paper\"", "fit.boundary=true"], ("diagonal", True))):
+    for sets, want in ((["dmp.preset=\"paper\""], ("diagonal", False, "demonstration")),
+                       ([], ("rotation", True, "initial")),
+                       (["dmp.preset=\"paper\"", "fit.boundary=true"], ("diagonal", True, "demonstration")),
+                       (["dmp.tau_reference=\"demonstration\""], ("rotation", True, "demonstration"))):
         p = builtin_problem("paper_fig4", sets)
         model, section = fit_stage(p, p.load_demonstration())
-        assert (model.params.spatial_scaling, model.fit_info["boundary"]) == want, sets
+        got = (model.params.spatial_scaling, model.fit_info["boundary"], model.params.tau_reference)
+        assert got == want, sets
+    with pytest.raises(cdmp.ProblemError, match="tau_reference.*initial"):
+        builtin_problem("paper_fig4", ["dmp.tau_reference=\"goal\""])
