@@ -39,6 +39,8 @@ __all__ = ["plot_path", "plot_positions", "plot_velocities", "plot_speeds", "plo
 
 #: Trajectories are thinned to at most this many points per curve (the figures look the same).
 MAX_PLOT_POINTS = 4000
+#: m: a goal that moves further than this in one sample starts a new line in the robot figure.
+GOAL_JUMP = 0.01
 AXES = ("x", "y", "z")
 COLORS = ("tab:red", "tab:green", "tab:blue", "tab:purple")
 
@@ -317,9 +319,11 @@ def _cartesian_path_panel(ax: Axes, r: ExecutionReport, goal_position: np.ndarra
     P, Pr = r.position, r.reference_position
     ax.plot(*Pr.T, "k--", lw=1.5, label="DMP reference")
     ax.plot(*P.T, color="C0", lw=1, label=f"{r.robot_name} (FK of executed q)")
-    if goal_position is not None:
-        G = np.asarray(goal_position)
-        ax.plot(*G.T, color="C3", lw=3, alpha=0.6, label="goal (conveyor)")
+    if goal_position is not None:        # one line per stretch the goal moves along (a sequence's
+        G = np.asarray(goal_position)    # next goal, or a goal jump, starts a new one)
+        cut = np.flatnonzero(np.linalg.norm(np.diff(G, axis=0), axis=1) > GOAL_JUMP) + 1
+        for k, piece in enumerate(np.split(G, cut)):
+            ax.plot(*piece.T, color="C3", lw=3, alpha=0.6, label="goal" if k == 0 else None)
     ax.scatter(*P[0], color="g", s=30, label="start")
     ax.scatter(*P[-1], color="C3", s=30, marker="x", label="end")
     ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="Cartesian path vs reference")
