@@ -13,15 +13,22 @@ the speed there, the lowest speed within 1 s of the switch, the closest approach
 angular acceleration within 0.1 s of the switch, the peak jerk over the whole motion, and the
 steps over any bound (relative 1e-9 plus the rounding of a difference of positions).
 
+With ``--robot`` the comparison runs with a Franka Emika Panda (example-robot-data) in the
+planner's loop (``robot=``, the demonstrations in its base frame as recorded, plus a joint
+acceleration bound of ``JOINT_ACCELERATION``): the emitted pose is FK of the emitted joints, and
+the joint velocities and accelerations are read from the emitted joint positions as well.
+
 Run (from the repository root)::
 
     python benchmarks/bench_sequence.py            # 4 pairs, the comparison and the radius sweep (~2 min)
     python benchmarks/bench_sequence.py --quick    # one pair, the comparison only
+    python benchmarks/bench_sequence.py --robot    # 4 pairs, the comparison with the arm in the loop
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -44,6 +51,8 @@ PAIRS = [("pan2stove", "pouring"), ("matfolding", "bottle2shelf"), ("obstaclerot
 LIMITS = cdmp.Limits(linear_velocity=0.25, angular_velocity=1.0, linear_acceleration=1.0,
                      angular_acceleration=5.0, linear_jerk=20.0, angular_jerk=100.0)
 DT, N, WINDOW = 0.001, 20, 0.1
+#: rad/s², every joint, with --robot
+JOINT_ACCELERATION = 2.0
 EPS = np.finfo(float).eps
 
 
@@ -54,19 +63,29 @@ def models_of(a, b):
     return [cdmp.fit(d, n_basis=N) for d in demos]
 
 
-def run(models, stop, radius=SWITCH_RADIUS, angle=SWITCH_ANGLE, seconds=45.0):
-    """Emitted positions, orientations, the planner and the wall time of one sequence."""
+def run(models, stop, radius=SWITCH_RADIUS, angle=SWITCH_ANGLE, seconds=45.0, robot=None):
+    """Emitted positions, orientations, the planner and the wall time of one sequence (with a
+    robot: ``planner.joints`` holds the emitted joint positions)."""
     ma, mb = models
     goals = [(mb.start_position, mb.start_orientation), (mb.goal_position, mb.goal_orientation)]
     seq = cdmp.Sequence(models, goals, stop=stop, switch_radius=radius, switch_angle=angle)
-    planner = cdmp.Planner(seq, limits=LIMITS, dt=DT)
-    planner.reset(ma.start_position, ma.start_orientation)
+    if robot is None:
+        planner = cdmp.Planner(seq, limits=LIMITS, dt=DT)
+        planner.reset(ma.start_position, ma.start_orientation)
+    else:
+        lim = dataclasses.replace(LIMITS, joint_acceleration=JOINT_ACCELERATION)
+        planner = cdmp.Planner(seq, limits=lim, dt=DT, robot=robot)
+        planner.reset(ma.start_position, ma.start_orientation)
     n = int(round(seconds / DT))
     P, Qs = np.empty((n, 3)), np.empty((n, 4))
+    J = np.empty((n, robot.n)) if robot is not None else None
     t0 = time.perf_counter()
     for k in range(n):
         ref = planner.step()
         P[k], Qs[k] = ref.position, ref.orientation
+        if J is not None:
+            J[k] = ref.joint_position
+    planner.joints = J
     return P, Qs, planner, goals, time.perf_counter() - t0
 
 
@@ -94,6 +113,12 @@ def measure(P, Qs, planner, goals):
         for order, (s, name) in enumerate(zip(d[part], names), start=1):
             slack = 4.0 * 2 ** order * EPS * max(1.0, np.abs(P).max()) / DT ** order * (1 if part == "linear" else 4)
             over += int(np.count_nonzero(s > getattr(LIMITS, name) * (1 + 1e-9) + slack))
+    if not planner.switches:          # never came near the intermediate goal (e.g. an arm's joint limits)
+        nan = float("nan")
+        return {"total": total, "switch": nan, "speed": nan, "v_min": nan,
+                "pass": float(np.linalg.norm(P - inter[0], axis=1).min()),
+                "pass_angle": float(Q.angle_between(Qs, inter[1]).min()), "a_sw": nan, "alpha_sw": nan,
+                "a_max": float(d["linear"][1].max()), "j_max": float(d["linear"][2].max()), "over": over}
     sw = planner.switches[0]
     ks = int(round(sw["t"] / DT))
     w = slice(max(ks - int(WINDOW / DT), 0), ks + int(WINDOW / DT))
@@ -105,22 +130,40 @@ def measure(P, Qs, planner, goals):
             "a_max": float(d["linear"][1].max()), "j_max": float(d["linear"][2].max()), "over": over}
 
 
-def comparison(pairs):
+def joint_measure(planner, robot, P):
+    """With a robot: steps over a joint velocity or acceleration bound (from the emitted joint
+    positions, at rest before the first) and the largest distance of the emitted pose from FK of
+    the emitted joints."""
+    J = planner.joints
+    v = np.diff(np.vstack([J[:1], J]), axis=0) / DT          # v[k]: from step k-1 to k
+    a = np.diff(np.vstack([np.zeros((1, J.shape[1])), v]), axis=0) / DT
+    over = int(np.count_nonzero((np.abs(v) > robot.velocity_limits * (1 + 1e-9) + 1e-9).any(axis=1)))
+    over += int(np.count_nonzero((np.abs(a) > JOINT_ACCELERATION * (1 + 1e-9) + 1e-6).any(axis=1)))
+    fk = max(float(np.linalg.norm(robot.forward_kinematics(J[k])[0] - P[k])) for k in range(0, len(J), 97))
+    return over, fk
+
+
+def comparison(pairs, robot=None):
+    extra = " joint steps over a bound | \\|p − FK(q)\\| (m) |" if robot is not None else ""
     rows = ["| pair | mode | total time (s) | switch at (s) | speed at switch (m/s) | min speed ±1 s (m/s) | "
             "pass (mm) | pass (rad) | "
             "peak \\|a\\| at switch (m/s²) | peak \\|α\\| at switch (rad/s²) | peak \\|a\\| (m/s²) | "
-            "peak \\|j\\| (m/s³) | steps over a bound | µs/step |",
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+            "peak \\|j\\| (m/s³) | steps over a bound | µs/step |" + extra,
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|" if extra else "")]
     for a, b in pairs:
         models = models_of(a, b)
         res = {}
         for mode, stop in (("stop-and-go", True), ("sequence", False)):
-            P, Qs, pl, goals, wall = run(models, stop)
+            P, Qs, pl, goals, wall = run(models, stop, robot=robot)
             m = res[mode] = measure(P, Qs, pl, goals)
-            rows.append(f"| {a} → {b} | {mode} | {m['total']:.3f} | {m['switch']:.3f} | {m['speed']:.4f} | "
-                        f"{m['v_min']:.4f} | "
-                        f"{m['pass'] * 1e3:.1f} | {m['pass_angle']:.3f} | {m['a_sw']:.3f} | {m['alpha_sw']:.3f} | "
-                        f"{m['a_max']:.3f} | {m['j_max']:.2f} | {m['over']} | {wall / len(P) * 1e6:.1f} |")
+            row = (f"| {a} → {b} | {mode} | {m['total']:.3f} | {m['switch']:.3f} | {m['speed']:.4f} | "
+                   f"{m['v_min']:.4f} | "
+                   f"{m['pass'] * 1e3:.1f} | {m['pass_angle']:.3f} | {m['a_sw']:.3f} | {m['alpha_sw']:.3f} | "
+                   f"{m['a_max']:.3f} | {m['j_max']:.2f} | {m['over']} | {wall / len(P) * 1e6:.1f} |")
+            if robot is not None:
+                over, fk = joint_measure(pl, robot, P)
+                row += f" {over} | {fk:.1e} |"
+            rows.append(row)
         saved = res["stop-and-go"]["total"] - res["sequence"]["total"]
         print(f"  {a} -> {b}: {saved:.3f} s saved", file=sys.stderr, flush=True)
     return rows
@@ -143,8 +186,15 @@ def sweep(pairs, radii=(0.005, 0.01, 0.02, 0.05), angles=(0.1, 0.3)):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="one pair, the comparison only")
+    ap.add_argument("--robot", action="store_true", help="the comparison with a Panda in the planner's loop")
     args = ap.parse_args(argv)
     pairs = PAIRS[:1] if args.quick else PAIRS
+    if args.robot:
+        robot = cdmp.Robot.load("panda")
+        print(f"## Sequencing against stop-and-go with a Panda in the loop (dt = {DT * 1e3:g} ms, N = {N}, "
+              f"joint acceleration <= {JOINT_ACCELERATION:g} rad/s²)\n")
+        print("\n".join(comparison(pairs, robot)))
+        return
     print(f"## Sequencing against stop-and-go (dt = {DT * 1e3:g} ms, N = {N}, switch_radius = "
           f"{SWITCH_RADIUS:g} m, switch_angle = {SWITCH_ANGLE:g} rad)\n")
     print("\n".join(comparison(pairs)))

@@ -7,9 +7,12 @@ configuration is scored on the new-goal runs of :mod:`new_goals` at N = 10 and N
 movement_primitives on the same runs, by a criterion fixed before the run:
 
     score = share of runs no worse than movement_primitives in the position error at the end
-            of the phase, the shape error and the reproduction RMSE (from rest); ties broken by
-            the median shape error;
+            of the phase, the position error at t = tau_d, the shape error and the reproduction
+            RMSE (from rest); ties broken by the median shape error;
             configurations whose worst peak-speed ratio exceeds 2 are out.
+
+(The error at tau_d, issue #16's own target, and the tau law's reference joined the criterion
+and the grid on 2026-12-20; before, the grid had no tau reference and the paper's was used.)
 
 Run (minutes on 2 cores)::
 
@@ -35,11 +38,15 @@ FITS = {"forcing": dict(objective="forcing", boundary=False, gating="phase"),
         "trajectory": dict(objective="trajectory", boundary=False, gating="phase"),
         "trajectory+bc": dict(objective="trajectory", boundary=True, gating="finite")}
 WIDTHS = (0.35, 0.5, 1.0)
+REFERENCES = ("demonstration", "initial")
+#: record keys compared with movement_primitives' (benchmarks/new_goals.py)
+CRITERIA = ("p_phase", "p_tau_d", "shape", "repro")
 
 
 def configs(quick: bool):
-    grid = itertools.product(SCALINGS, FITS, WIDTHS if not quick else (1.0,))
-    return {f"{s}, {f}, width {w:g}": dict(spatial_scaling=s, width_factor=w, **FITS[f]) for s, f, w in grid}
+    grid = itertools.product(SCALINGS, FITS, WIDTHS if not quick else (1.0,), REFERENCES)
+    return {f"{s}, {f}, width {w:g}, tau ref {t}": dict(spatial_scaling=s, width_factor=w, tau_reference=t, **FITS[f])
+            for s, f, w, t in grid}
 
 
 def score(rows, label):
@@ -54,7 +61,7 @@ def score(rows, label):
         b = ref.get((r["demo"], r["N"], i))
         if b is None:
             continue
-        part = [r[k] <= b[k] * (1 + 1e-9) + 1e-12 for k in ("p_phase", "shape", "repro")]
+        part = [r[k] <= b[k] * (1 + 1e-9) + 1e-12 for k in CRITERIA]
         parts.append(part)
         ok.append(all(part))
         shapes.append(r["shape"])
@@ -78,7 +85,7 @@ def main(argv=None):
     for k in cfg:
         res.append((k, *score(rows, f"| {k}")))
     res.sort(key=lambda r: (-(r[3] <= 2.0), -r[1], r[2]))
-    print("| configuration | no worse than mp (phase-end error, shape, reproduction) | each alone | "
+    print("| configuration | no worse than mp (phase-end error, error at tau_d, shape, reproduction) | each alone | "
           "median shape mm | worst peak ratio |")
     print("|---|---|---|---|---|")
     for k, s, sh, pk, n, parts in res:

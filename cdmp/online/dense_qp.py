@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import InvalidParameterError
 
-__all__ = ["box_qp", "sphere_directions"]
+__all__ = ["box_qp", "sphere_directions", "perpendicular_reach"]
 
 
 def sphere_directions() -> np.ndarray:
@@ -82,3 +82,13 @@ def box_qp(H: np.ndarray, g: np.ndarray, lb: np.ndarray, ub: np.ndarray,
         at_lo &= ~bad_lo
         at_hi &= ~bad_hi
     return None
+
+
+def perpendicular_reach(Jp: np.ndarray, rp: np.ndarray, d: np.ndarray, dJ: np.ndarray, lb: np.ndarray,
+                        ub: np.ndarray) -> float:
+    """Largest ``|P (Jp y + rp)|`` over the box ``lb <= y <= ub``, ``P = I - d dᵀ``, ``dJ = dᵀ Jp``
+    (an upper bound: the centre's value plus each joint's half-width times its column's norm)."""
+    c, h = 0.5 * (lb + ub), 0.5 * (ub - lb)
+    PJ = Jp - np.outer(d, dJ)
+    u0 = PJ @ c + rp - d * (d @ rp)
+    return float(np.sqrt(u0 @ u0) + np.sqrt((PJ * PJ).sum(axis=0)) @ h)

@@ -59,7 +59,7 @@ from ..errors import InvalidParameterError
 from ..limits import Limits
 from ..model.compiled import compile_function
 from ..validate import number
-from .dense_qp import box_qp, sphere_directions
+from .dense_qp import box_qp, perpendicular_reach, sphere_directions
 from .robot import Robot, pinocchio
 from .robot_functions import SOLVE_CONSTANTS, braking_rates, check_function, solve_function
 
@@ -430,22 +430,16 @@ class JointStage:
         sa, _, qa = self._evaluate(a)
         return a, sa, qa
 
-    @staticmethod
-    def _perpendicular_reach(Jp, rp, d, dJ, lb, ub):
-        """Largest ``|P (Jp y + rp)|`` over the box ``lb <= y <= ub``, ``P = I - d dᵀ`` (an upper bound:
-        the centre's value plus each joint's half-width times its column's norm)."""
-        c, h = 0.5 * (lb + ub), 0.5 * (ub - lb)
-        PJ = Jp - np.outer(d, dJ)
-        u0 = PJ @ c + rp - d * (d @ rp)
-        return float(np.sqrt(u0 @ u0) + np.sqrt((PJ * PJ).sum(axis=0)) @ h)
-
     def _polytope_qp(self, x, s, lb, ub, shrink=1.0):
         """The QP with the balls linearised at ``J x + r`` (``r = S(x) - J x``) as polytopes: outer
-        (``shrink`` 1) or inner (``shrink`` :data:`INNER`, inside the balls; a speed ball near which
-        the previous twist lies, so that the feasible set pokes out of its inner polytope, is
-        replaced by the slab along the previous twist ``|d . u| <= sqrt(v_max² - rho²)``, ``rho``
-        the acceleration ball's radius or the joint box's reach orthogonal to ``d``, whichever is
-        smaller); None if it fails."""
+        (``shrink`` 1) or inner (``shrink`` :data:`INNER`, inside the balls); None if it fails. In
+        the inner QP a speed (acceleration) ball that the previous twist (twist change ``dprev``)
+        nearly reaches, so that the feasible set pokes out of its inner polytope, is replaced by the
+        slab ``|d . (u - c)| <= sqrt(r² - rho²)`` along ``d``, that twist (change), with ``c`` the
+        ball's centre and ``rho`` a bound on the part of ``u - c`` orthogonal to ``d`` over the
+        feasible set: the next ball's radius (the acceleration ball around ``prev``; the jerk ball
+        around ``prev + dprev``, whose centre is on ``d``) or the joint box's reach, whichever is
+        smaller; then ``|u - c|² <= (d . (u - c))² + rho² <= r²``."""
         J, H, g = self._J, np.ascontiguousarray(self._H), self._g
         r = s - J @ x
         D = self._D
@@ -454,29 +448,25 @@ class JointStage:
         for part in (0, 1):
             sl = slice(3 * part, 3 * part + 3)
             DJ = D @ J[sl]
-            pv = self.prev[sl]
-            ra = rad[3 * part + 1]
+            pv, dpv = self.prev[sl], self.dprev[sl]
             for k in range(3):
                 rk = rad[3 * part + k]
                 if rk >= _BIG:
                     continue
-                npv = float(np.sqrt(pv @ pv))
-                if k == 0 and shrink < 1.0 and npv > 0:
-                    # inner, near the speed bound: the slab |d . u| <= sqrt(rk² - rho²) along
-                    # d = prev/|prev|, rho a bound on the part of u = J y + r orthogonal to d over
-                    # the feasible set (the acceleration ball: its radius; the joint box: its
-                    # image), so that |u|² <= (d . u)² + rho² <= rk²
-                    d = pv / npv
+                w, c0 = (pv, np.zeros(3)) if k == 0 else (dpv, pv)
+                nw = float(np.sqrt(w @ w))
+                if k < 2 and shrink < 1.0 and nw > 0:
+                    d = w / nw
                     dJ = d @ J[sl]
-                    rho = min(ra, self._perpendicular_reach(J[sl], r[sl], d, dJ, lb, ub))
-                    if npv + rho > shrink * rk and rho < rk:
-                        c = np.sqrt(rk * rk - rho * rho)
+                    rho = min(rad[3 * part + k + 1], perpendicular_reach(J[sl], r[sl] - c0, d, dJ, lb, ub))
+                    if nw + rho > shrink * rk and rho < rk:
+                        c, base = np.sqrt(rk * rk - rho * rho), d @ (r[sl] - c0)
                         rows.append(dJ[None])
-                        lo.append(np.array([-c - d @ r[sl]]))
-                        hi.append(np.array([c - d @ r[sl]]))
+                        lo.append(np.array([-c - base]))
+                        hi.append(np.array([c - base]))
                         continue
                 rk = rk * shrink
-                ctr = np.zeros(3) if k == 0 else (pv if k == 1 else pv + self.dprev[sl])
+                ctr = np.zeros(3) if k == 0 else (pv if k == 1 else pv + dpv)
                 off = D @ (ctr - r[sl])
                 rows.append(DJ)
                 lo.append(off - rk)
