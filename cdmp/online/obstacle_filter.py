@@ -122,17 +122,22 @@ class ObstacleFilter(BrakingStage):
     active_set : try the closed-form active-set candidates first (:mod:`cdmp.online.obstacle_active`);
         False runs the cutting-plane QP on every QP step (the reference the candidates are tested against)
     compile : passed to :func:`cdmp.model.compiled.compile_function`
+    inflate, aim : m added to every shape's margin, and the fraction the velocity, acceleration and
+        jerk radii are shrunk by: this stage then aims inside a later stage that checks the true
+        shapes and bounds exactly (the arm in the loop, :mod:`cdmp.online.robot_obstacles`)
     """
 
     def __init__(self, obstacles, limits: Limits, dt: float, qp_solver: str = "daqp", escape: bool = True,
                  horizon: float | None = None, blocked_after: float = BLOCKED_AFTER, warm_start: bool = False,
-                 active_set: bool = True, compile: bool | None = None) -> None:
+                 active_set: bool = True, compile: bool | None = None, inflate: float = 0.0,
+                 aim: float = 0.0) -> None:
         self.dt = number(dt, "dt", positive=True, unit="s")
         self.H = barrier_horizon(limits, self.dt, horizon)
-        L = limits
-        self.v_max = L.linear_velocity
-        self.r2 = None if L.linear_acceleration is None else L.linear_acceleration * self.dt
-        self.r3 = None if L.linear_jerk is None else L.linear_jerk * self.dt ** 2
+        L, k = limits, 1.0 - number(aim, "aim", nonneg=True)
+        self.inflate = number(inflate, "inflate", nonneg=True, unit="m")
+        self.v_max = None if L.linear_velocity is None else L.linear_velocity * k
+        self.r2 = None if L.linear_acceleration is None else L.linear_acceleration * self.dt * k
+        self.r3 = None if L.linear_jerk is None else L.linear_jerk * self.dt ** 2 * k
         self.qp = QPBackend(qp_solver)
         self.escape, self.warm_start, self._compile = bool(escape), bool(warm_start), compile
         self.active_set = bool(active_set)
@@ -154,7 +159,7 @@ class ObstacleFilter(BrakingStage):
     # ------------------------------------------------------------------ set-up
     def set_obstacles(self, obstacles) -> None:
         """Replace the shapes (from the next step on)."""
-        self.set = S = ObstacleSet(as_obstacles(obstacles), compile=self._compile)
+        self.set = S = ObstacleSet(as_obstacles(obstacles), compile=self._compile, inflate=self.inflate)
         m = S.size
         if not m:
             return

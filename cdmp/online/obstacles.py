@@ -301,28 +301,33 @@ class ObstacleSet:
     (:data:`CAPACITY_STEP`). Row ``i`` of the constraints belongs to ``owner[i]`` (the index in
     ``shapes``; -1 for padding); ``keep_out[i]`` says whether it is a keep-out row.
 
+    ``inflate`` (m) is added to every shape's margin (the packed data only; :attr:`shapes` and
+    :meth:`current` are the shapes as given): the rows keep their normals, and ``h`` is the true
+    shapes' ``h`` minus ``inflate / horizon``.
+
     :meth:`evaluate` runs the compiled :func:`barrier_function` into preallocated buffers;
     moving shapes are advanced in place by :meth:`advance` (the planner calls it once per step).
     """
 
-    def __init__(self, shapes: Sequence[Shape], compile: bool | None = None) -> None:
+    def __init__(self, shapes: Sequence[Shape], compile: bool | None = None, inflate: float = 0.0) -> None:
         self.shapes = list(shapes)
+        self.inflate = d = float(inflate)          # m added to every margin (same normals: h + d / H)
         cap, box, hs = [], [], []
         for i, s in enumerate(self.shapes):
             if isinstance(s, Sphere):
-                cap.append((i, [*s.center, *s.center, s.radius + s.margin, *s.velocity]))
+                cap.append((i, [*s.center, *s.center, s.radius + s.margin + d, *s.velocity]))
             elif isinstance(s, Capsule):
-                cap.append((i, [*s.a, *s.b, s.radius + s.margin, *s.velocity]))
+                cap.append((i, [*s.a, *s.b, s.radius + s.margin + d, *s.velocity]))
             elif isinstance(s, Box) and s.keep == "out":
-                box.append((i, [*s.lower, *s.upper, s.margin, *s.velocity]))
+                box.append((i, [*s.lower, *s.upper, s.margin + d, *s.velocity]))
             elif isinstance(s, Box):
                 for ax in range(3):
                     e = np.zeros(3)
                     e[ax] = 1.0
-                    hs.append((i, [*e, s.upper[ax] - s.margin, *s.velocity]))
-                    hs.append((i, [*(-e), -s.lower[ax] - s.margin, *s.velocity]))
+                    hs.append((i, [*e, s.upper[ax] - s.margin - d, *s.velocity]))
+                    hs.append((i, [*(-e), -s.lower[ax] - s.margin - d, *s.velocity]))
             else:
-                hs.append((i, [*s.normal, s.offset - s.margin, *s.velocity]))
+                hs.append((i, [*s.normal, s.offset - s.margin - d, *s.velocity]))
         pads = ([_FAR] * 3 + [_FAR] * 3 + [0.0] * 4, [_FAR] * 3 + [_FAR] * 3 + [0.0] * 4,
                 [0.0, 0.0, 1.0, _FAR, 0.0, 0.0, 0.0])
         owner, keep_out, blocks = [], [], []
@@ -411,7 +416,8 @@ class ObstacleSet:
     def follow(self, other: ObstacleSet) -> bool:
         """Take the motion of ``other`` -- a set of the same shape objects -- so far (its packed data
         and elapsed time, in place); False, and nothing changed, if its shapes are not these."""
-        if len(other.shapes) != len(self.shapes) or any(a is not b for a, b in zip(other.shapes, self.shapes)):
+        if len(other.shapes) != len(self.shapes) or other.inflate != self.inflate \
+                or any(a is not b for a, b in zip(other.shapes, self.shapes)):
             return False
         self.data[:] = other.data
         self.elapsed = other.elapsed

@@ -58,6 +58,7 @@ from .filter import NO_BOUND
 from .planner import Planner
 from .reference import Reference
 from .robot import Robot
+from .robot_obstacles import KEEP_OUT_AIM, ObstacleJointStage, robot_horizon
 from .robot_step import JointStage
 from .step_functions import POST_INFO
 
@@ -135,23 +136,31 @@ class RobotPlanner(Planner):
         if not isinstance(robot, Robot):
             raise InvalidParameterError(f"robot must be a cdmp.Robot (cdmp.Robot.load('panda')), got "
                                         f"{type(robot).__name__}")
-        if obstacles:
-            raise InvalidParameterError("obstacles together with robot= are not supported yet: the barrier "
-                                        "constraints act on the Cartesian twist, not through the joint QP; "
-                                        "plan without robot= to avoid obstacles")
+        if obstacles and obstacle_horizon is None:
+            obstacle_horizon = robot_horizon(limits, dt)
         super().__init__(model, limits, dt, filter, time_scale, phase_stopping, phase_stop_gain, phase_stop_rho,
                          compile, None, qp_solver, obstacle_escape, obstacle_horizon)
         self.robot = robot
+        # the Cartesian obstacle stage aims inside the shapes and balls the joint stage checks exactly
+        self._obstacle_options.update(inflate=KEEP_OUT_AIM, aim=RADIUS_MARGIN)
         lim = self.limits
         self.limits.joint_acceleration_array(robot.n)          # checks the number of entries
         if self.filter == "none":                # joint limits only
             lim = Limits(joint_acceleration=self.limits.joint_acceleration)
-        self.joint_stage = JointStage(robot, self.dt, lim, damping=damping, posture_gain=posture_gain,
-                                      orientation_weight=orientation_weight, solver=joint_solver,
-                                      box_solver=box_solver, compile=compile)
+        self.joint_stage = ObstacleJointStage(robot, self.dt, lim, damping=damping, posture_gain=posture_gain,
+                                              orientation_weight=orientation_weight, solver=joint_solver,
+                                              box_solver=box_solver, compile=compile)
         self._t6 = np.zeros(6)
         self._ntw = self.structure.twist.size
         self.deviation = (0.0, 0.0)
+        if obstacles is not None:
+            self.set_obstacles(obstacles)
+
+    def set_obstacles(self, obstacles) -> None:
+        """As :meth:`cdmp.Planner.set_obstacles`; the shapes are kept out of by the Cartesian stage
+        and by the joint stage's rows on ``FK`` (:mod:`cdmp.online.robot_obstacles`)."""
+        super().set_obstacles(obstacles)
+        self.joint_stage.keep_out = self._obstacles
 
     def _set_bounds(self):
         super()._set_bounds()
@@ -257,6 +266,7 @@ class RobotPlanner(Planner):
         self._prev[:] = tw
         self._dprev[:] = other._dprev            # the jerk filter's state
         self.joint_stage = js
+        js.keep_out = self._obstacles            # this planner's shapes (the sequence hands them over)
         self._R_hold = other._R_hold             # position-only: the orientation held since the start
         self._stall = other._stall
         self.blocked_steps = 0
@@ -274,6 +284,12 @@ class RobotPlanner(Planner):
         sigma, info, held = self._prepare(goal_position, goal_orientation, goal_velocity, goal_angular_velocity,
                                           measured_position, measured_orientation)
         q_now = self.joint_stage.q
+        if self._obstacles is not None:          # the Cartesian obstacle stage, at p = FK(q)
+            feasible = info[_FEASIBLE]
+            self._filter_obstacles(info)
+            # (it aims at inflated shapes: whether the true ones are kept out is the joint stage's
+            # exact check, which decides ``feasible``)
+            info[_FEASIBLE] = feasible
         moved = self._joint_step(info)
         ref = self._reference(sigma, info, held)
         js = self.joint_stage
@@ -281,7 +297,9 @@ class RobotPlanner(Planner):
         ref.joint_acceleration = (js.x - js.x_prev) * (1.0 / self.dt)
         if moved is not None:
             self._stall = 0 if moved else self._stall + 1
-        ref.blocked = self._stall * self.dt >= BLOCKED_AFTER
+        ref.blocked = self._stall * self.dt >= BLOCKED_AFTER or ref.blocked
+        if self._obstacles is not None:          # the clearance of FK(q) to the shapes as given
+            ref.obstacle_clearance += KEEP_OUT_AIM
         self.blocked_steps += ref.blocked
         dirty = info[_ACTIVE] != 0.0 or max(self.deviation) > DEVIATION_TOL
         self._advance(sigma, info)

@@ -252,13 +252,10 @@ class JointStage:
         :attr:`y_quat` (the DMP's pose after the step) and :attr:`q_now` (the current quaternion).
         Sets :attr:`x`, :attr:`executed_twist`, :attr:`q_next`, :attr:`pn`, :attr:`Rn`,
         :attr:`quat_next`, :attr:`dev` and :attr:`info`."""
-        info = self.info
+        info, q = self.info, self.q
         info.qp_calls = info.fk_calls = 0
-        q = self.q
         self._J[:] = self._jac(self._model, self._data, q, self._fid, self._lwa)
-        self._t[:] = t
-        self._q[:] = q
-        self._xp[:] = self.x_prev
+        self._t[:], self._q[:], self._xp[:] = t, q, self.x_prev
         self._call_solve()
         self.n_steps += 1
         status, joint_active = "free", False
@@ -283,8 +280,7 @@ class JointStage:
                     self._evaluate(x)          # (restore the pose buffers of x)
         if viol > CHECK_TOL:
             x, s, qn, status, feasible = self._constrained(x, s, viol, qn)
-        if status != "free":
-            self.n_active += 1
+        self.n_active += status != "free"
         # the next step's prediction of S(x) - target: this step's whole miss when nothing bound
         # (second-order term, damping and posture bias), else the second-order term alone
         if status == "free":
@@ -430,6 +426,9 @@ class JointStage:
         sa, _, qa = self._evaluate(a)
         return a, sa, qa
 
+    def _more_rows(self, J, r, shrink, rows, lo, hi):
+        """Further rows of the linearised QP on ``y`` (a hook: :mod:`cdmp.online.robot_obstacles`)."""
+
     @staticmethod
     def _perpendicular_reach(Jp, rp, d, dJ, lb, ub):
         """Largest ``|P (Jp y + rp)|`` over the box ``lb <= y <= ub``, ``P = I - d dᵀ`` (an upper bound:
@@ -481,6 +480,7 @@ class JointStage:
                 rows.append(DJ)
                 lo.append(off - rk)
                 hi.append(off + rk)
+        self._more_rows(J, r, shrink, rows, lo, hi)
         if not rows:
             return None
         A = np.ascontiguousarray(np.vstack(rows))
