@@ -321,8 +321,8 @@ def test_planner_with_robot_is_a_planner_and_validates(robots, free_runs):
         cdmp.Planner(model, limits=cdmp.Limits(joint_acceleration=[1, 2, 3]), dt=DT, robot=robot)
     with pytest.raises(cdmp.InvalidParameterError, match="robot must be a cdmp.Robot"):
         RobotPlanner(model, limits=LIMITS, dt=DT, robot="panda")
-    with pytest.raises(cdmp.InvalidParameterError, match="obstacles together with robot"):
-        cdmp.Planner(model, limits=LIMITS, dt=DT, robot=robot, obstacles=[cdmp.Sphere([1, 1, 1], 0.1)])
+    with pytest.raises(cdmp.InvalidParameterError, match="obstacles need a safety filter"):
+        cdmp.Planner(model, limits=LIMITS, dt=DT, filter="none", robot=robot, obstacles=[cdmp.Sphere([1, 1, 1], 0.1)])
     with pytest.raises(cdmp.InvalidParameterError, match="joint_solver"):
         cdmp.Planner(model, limits=LIMITS, dt=DT, robot=robot, joint_solver="gurobi")
     # the default start is the IK of the pose (seeded at home), and the pose is then FK(q0) exactly

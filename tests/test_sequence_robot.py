@@ -185,8 +185,8 @@ def test_bad_robot_sequences_are_refused(models, panda):
         cdmp.Planner(seq, limits=LIMITS, damping=1e-4)
     with pytest.raises(cdmp.InvalidParameterError, match="unknown argument"):
         cdmp.Planner(seq, limits=LIMITS, robot=panda, dampin=1e-4)
-    with pytest.raises(cdmp.InvalidParameterError, match="obstacles together with robot"):
-        cdmp.Planner(seq, limits=LIMITS, robot=panda, obstacles=[cdmp.Sphere([1, 1, 1], 0.1)])
+    with pytest.raises(cdmp.InvalidParameterError, match="obstacles need a safety filter"):
+        cdmp.Planner(seq, limits=LIMITS, filter="none", robot=panda, obstacles=[cdmp.Sphere([1, 1, 1], 0.1)])
     p = cdmp.Planner(seq, limits=LIMITS, dt=DT, robot=panda)
     with pytest.raises(cdmp.InvalidInputError, match="starts at rest"):
         p.reset(models[0].start_position, models[0].start_orientation, velocity=[0.1, 0.0, 0.0])

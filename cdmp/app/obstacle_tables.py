@@ -34,7 +34,12 @@ from ..online.obstacles import Box, Capsule, HalfSpace, Shape, Sphere
 from .schema import MAX_OBSTACLES, OBSTACLE_REQUIRED, OBSTACLE_SCHEMA, FieldError
 
 __all__ = ["check_obstacles", "make_shapes", "obstacles_override", "check_obstacle_task", "signed_distances",
-           "obstacle_metrics", "OBSTACLE_TOLERANCE", "SHAPE_CLASSES"]
+           "obstacle_metrics", "OBSTACLE_TOLERANCE", "SHAPE_CLASSES", "ROBOT_OBSTACLES_NOTE"]
+
+#: The warning of ``[[obstacles]]`` with ``[robot]``: what is kept out of the shapes, and what is not.
+ROBOT_OBSTACLES_NOTE = ("{source}: [[obstacles]] with [robot]: the shapes are kept away from the tool frame's "
+                        "point (the forward kinematics of the emitted joint positions), not from the arm's "
+                        "links or the tool's extent; add a margin to the shapes for those")
 
 #: A pose counts as inside an obstacle when its signed distance is below ``-OBSTACLE_TOLERANCE`` (m):
 #: round-off only (the filter keeps the clearance >= 0 exactly, docs/obstacles.md).

@@ -29,7 +29,7 @@ from ..model.primitive import CompositeDMP
 from ..model.trajectory import Trajectory
 from ..online.planner import Planner
 from .metrics import trajectory_metrics
-from .obstacle_tables import obstacle_metrics
+from .obstacle_tables import ROBOT_OBSTACLES_NOTE, obstacle_metrics
 from .problem import Problem, no_progress
 
 __all__ = ["plan_stage", "planner_planner", "rollout_planner", "planner_method", "goal_schedule",
@@ -148,7 +148,9 @@ def planner_planner(model: CompositeDMP, problem: Problem, limits: Limits, *,
     (``Planner(..., robot=robot)``, :mod:`cdmp.online.robot_planner`), started at the inverse
     kinematics of the start pose; the final goal pose is checked by inverse kinematics first
     (:class:`cdmp.UnreachableError`, like :func:`cdmp.execute`). The trajectory then also holds the
-    joint reference. With a robot, ``[[obstacles]]`` are measured only (a :class:`cdmp.CdmpWarning`).
+    joint reference. With a robot, ``[[obstacles]]`` are kept out of by the tool frame's point (the
+    forward kinematics of the emitted joint positions, :mod:`cdmp.online.robot_obstacles`); the
+    arm's links are not checked against them (a :class:`cdmp.CdmpWarning` says so).
     """
     kw = problem.rollout_kwargs(model)
     ori = model.has_orientation
@@ -159,10 +161,9 @@ def planner_planner(model: CompositeDMP, problem: Problem, limits: Limits, *,
     if robot is not None:
         extra["robot"] = robot
         _check_goal(robot, model, U)
-        if problem.obstacles:
-            warnings.warn(f"{problem.source}: [[obstacles]] with [robot]: the arm in the loop does not "
-                          "avoid obstacles yet; they are measured only", CdmpWarning, stacklevel=2)
-    elif problem.obstacles and filt != "none":
+        if problem.obstacles and filt != "none":
+            warnings.warn(ROBOT_OBSTACLES_NOTE.format(source=problem.source), CdmpWarning, stacklevel=2)
+    if problem.obstacles and filt != "none":
         extra["obstacles"] = problem.make_obstacles()
     elif problem.obstacles:
         warnings.warn(f"{problem.source}: task.filter = 'none': the [[obstacles]] are measured but not "
@@ -183,7 +184,7 @@ def planner_planner(model: CompositeDMP, problem: Problem, limits: Limits, *,
                       angular_acceleration=np.gradient(r["angular_velocity"], dt, axis=0) if ori else None,
                       tau=r["tau"], phase=r["phase"], goal_position=U[G["position"]].T.copy(),
                       goal_orientation=U[G["orientation"]].T.copy() if ori else None,
-                      blocked=r["blocked"], feasible=r["feasible"], obstacles_enforced=bool(extra))
+                      blocked=r["blocked"], feasible=r["feasible"], obstacles_enforced="obstacles" in extra)
 
 
 planner_planner.method = "planner"

@@ -51,6 +51,7 @@ from ..errors import CdmpError, CdmpWarning, ProblemError, one_line
 from ..io import check_output_dir, staged_dir
 from ..online.sequence import SWITCH_ANGLE, SWITCH_RADIUS, Sequence, SequencePlanner
 from .multi_demo import MULTI_FIT_KEYS, is_multi
+from .obstacle_tables import ROBOT_OBSTACLES_NOTE
 from .schema import SCHEMA, FieldError, boolean, num, quaternion, vec3
 from .sequence_robot import JointColumns, check_goals, check_sequence_robot, switch_joint_entries
 
@@ -235,12 +236,11 @@ def plan_sequence(models, problem, limits, robot=None) -> tuple:
                    switch_radius=[s.get("switch_radius", SWITCH_RADIUS) for s in segs],
                    switch_angle=[s.get("switch_angle", SWITCH_ANGLE) for s in segs])
     filt = task.get("filter", "qp")
-    shapes = problem.make_obstacles() if filt != "none" and robot is None else []   # (else measured only)
+    shapes = problem.make_obstacles() if filt != "none" else []   # (else measured only)
     if robot is not None:
         check_goals(robot, models, U)
-        if problem.obstacles:
-            warnings.warn(f"{problem.source}: [[obstacles]] with [robot]: the arm in the loop does not "
-                          "avoid obstacles yet; they are measured only", CdmpWarning, stacklevel=2)
+        if shapes:
+            warnings.warn(ROBOT_OBSTACLES_NOTE.format(source=problem.source), CdmpWarning, stacklevel=2)
     planner = SequencePlanner(seq, limits=limits, dt=dt, filter=filt, time_scale=task.get("time_scale", 1.0),
                               obstacles=shapes or None, robot=robot)
     m0 = models[0]

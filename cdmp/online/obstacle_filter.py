@@ -210,6 +210,7 @@ class ObstacleFilter(BrakingStage):
         if not self.set.size:
             return
         _, _, clr = self.set.constraints(p, self.H)
+        clr = clr + self.inflate                  # inside the shapes as given (not the aim's layer)
         i = int(np.argmin(clr))
         if clr[i] < 0:
             raise InvalidInputError(f"the start position {np.round(p, 6).tolist()} is inside "

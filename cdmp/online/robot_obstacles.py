@@ -114,7 +114,7 @@ class ObstacleJointStage(JointStage):
             if self._set_id is not S:
                 self._set_id = S
                 self._u_max = max((float(np.linalg.norm(s.velocity)) for s in S.shapes), default=0.0)
-            self._lift = S.inflate / f.H      # the rows of the true shapes: h + inflate / H
+                self._lift = S.inflate / f.H      # the rows of the true shapes: h + inflate / H
             far = self.radii[0] < 1e29 and S.min_clearance + S.inflate >= 1.01 * f.H * (self.v_scale + self._u_max)
             self._rows = not far
             self.n_row_steps += self._rows
@@ -152,7 +152,13 @@ class ObstacleJointStage(JointStage):
         lo.append(np.full(int(sel.sum()), -1e30))
 
     def _constrained(self, x, s, viol, qn):
-        """The joint stage's step 3; then, if its answer misses a row, :meth:`_keep_out`."""
+        """The joint stage's step 3 (with the rows on whenever there are shapes: its fallbacks may
+        leave the speed balls, which the far test relies on); then, if its answer misses a row,
+        :meth:`_keep_out`."""
+        f = self.keep_out
+        if not self._rows and f is not None and f.set.size:
+            self._rows = True
+            viol = max(viol, self.row_violation(s))
         out = super()._constrained(x, s, viol, qn)
         if self._rows and self.row_violation(out[1]) > CHECK_TOL:
             return self._keep_out(out)

@@ -20,6 +20,14 @@ Each :meth:`RobotPlanner.step`
    executed pose and twist (phase and τ kept): when a joint limit releases there is no jump and
    no catching up.
 
+**Obstacles** (``obstacles=``, :meth:`set_obstacles`): between 2 and 3 the planner's obstacle
+stage changes the target twist as without a robot (aiming 1e-6 m outside the shapes), and the
+joint QP of 3 carries the same barrier rows on the executed secant of ``FK``, checked exactly:
+the keep-out is stated and checked on ``FK`` of the emitted joint positions
+(:mod:`cdmp.online.robot_obstacles`, which also says what is guaranteed and what is not).
+``ref.obstacle_clearance`` is the clearance of ``FK(q)`` to the shapes as given;
+``planner.joint_stage.n_keep_out`` / ``n_unsafe`` count the keep-out fallbacks.
+
 Singularities: the QP is damped (``damping``), so ``q'`` stays bounded (and the box bounds it
 anyway): never a NaN. Unreachable goals (also a goal that leaves the workspace mid-run): the arm
 goes as far as its limits let it and stays there, every bound holding; when the arm has moved
@@ -104,7 +112,9 @@ class RobotPlanner(Planner):
     """:class:`cdmp.Planner` with the arm in the loop (module docstring).
 
     Built by ``cdmp.Planner(model, limits=..., dt=..., filter=..., robot=robot)``; takes the
-    :class:`cdmp.Planner` arguments (except ``obstacles``) and
+    :class:`cdmp.Planner` arguments (``obstacles``: kept out of by ``FK(q)``, the tool frame's
+    point, :mod:`cdmp.online.robot_obstacles`; the default ``obstacle_horizon`` is twice the
+    braking horizon there) and
 
     Parameters
     ----------
@@ -136,13 +146,14 @@ class RobotPlanner(Planner):
         if not isinstance(robot, Robot):
             raise InvalidParameterError(f"robot must be a cdmp.Robot (cdmp.Robot.load('panda')), got "
                                         f"{type(robot).__name__}")
-        if obstacles and obstacle_horizon is None:
-            obstacle_horizon = robot_horizon(limits, dt)
         super().__init__(model, limits, dt, filter, time_scale, phase_stopping, phase_stop_gain, phase_stop_rho,
                          compile, None, qp_solver, obstacle_escape, obstacle_horizon)
         self.robot = robot
         # the Cartesian obstacle stage aims inside the shapes and balls the joint stage checks exactly
+        # and, by default, with twice the braking horizon (robot_obstacles.robot_horizon)
         self._obstacle_options.update(inflate=KEEP_OUT_AIM, aim=RADIUS_MARGIN)
+        if obstacle_horizon is None:
+            self._obstacle_options["horizon"] = robot_horizon(self.limits, self.dt)
         lim = self.limits
         self.limits.joint_acceleration_array(robot.n)          # checks the number of entries
         if self.filter == "none":                # joint limits only

@@ -204,7 +204,7 @@ class SequencePlanner(Planner):
                   phase_stop_gain=phase_stop_gain, phase_stop_rho=phase_stop_rho, compile=compile,
                   obstacles=obstacles, qp_solver=qp_solver, obstacle_escape=obstacle_escape,
                   obstacle_horizon=obstacle_horizon)
-        if robot is not None:          # (RobotPlanner checks robot and refuses obstacles)
+        if robot is not None:          # (RobotPlanner checks robot)
             kw.update(robot=robot, **robot_options)
         self.segments = [Planner(m, time_scale=self._kappa(i), **kw) for i, m in enumerate(model.models)]
         first = self.segments[0]
@@ -307,6 +307,8 @@ class SequencePlanner(Planner):
         if self.robot is not None:               # the arm: the next segment adopts its joint state
             js = old.joint_stage
             entry.update(joint_position=js.q.copy(), joint_velocity=js.x_prev.copy())
+            if old.obstacle_filter is not None:  # the shapes where they are now, then the arm
+                _hand_over_shapes(old, new)
             new.take_over(old, time_scale=self._kappa(j))
         else:
             if old.obstacle_filter is not None:  # the shapes where they are now (moving ones moved on)
