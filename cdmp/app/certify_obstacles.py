@@ -14,6 +14,9 @@ library_certifier` when the problem has obstacles; every sentence it adds is dec
   (:mod:`cdmp.online.obstacle_brake`, :data:`BRAKING_STATEMENT`). Otherwise (a moving shape, no
   velocity bound) the obstacle stage may drop it when no jerk-feasible step meets the barrier, its
   verdict becomes ``"relaxed near obstacles"`` and the certificate does not hold for it.
+  With ``[robot]`` (the arm in the loop) the statement is :data:`ROBOT_STATEMENT` (the rows on
+  FK's executed secant); with a ``joint_acceleration`` bound the verdict is ``"checked per step"``
+  (:data:`ROBOT_JOINT_ACCELERATION`) and the certificate does not hold for it.
 - **For the unfiltered DMP** (``certificate.dmp``, or the certificate itself under
   ``filter = "none"``): seeded sampling of the envelope -- the nominal task, the corners of its
   boxes at the smallest and largest time scale, and ``samples`` random tasks -- rolled out at the
@@ -35,7 +38,7 @@ from ..verification.scenarios import EnvelopeSpace, nominal_task
 from .obstacle_tables import OBSTACLE_TOLERANCE, signed_distances
 
 __all__ = ["add_obstacle_verdicts", "sampled_penetration", "KEEP_OUT_STATEMENT", "JERK_STATEMENT",
-           "BRAKING_STATEMENT"]
+           "BRAKING_STATEMENT", "ROBOT_STATEMENT", "ROBOT_JOINT_ACCELERATION"]
 
 KEEP_OUT_STATEMENT = (
     "The planner emits p_k+1 = p_k + dt v_k. For each convex shape with clearance h (distance to its "
@@ -66,9 +69,31 @@ BRAKING_STATEMENT = (
     "distance (cdmp/online/obstacle_brake.py).")
 
 
+ROBOT_STATEMENT = (
+    "With the arm in the planner's loop the keep-out is on the tool frame's point FK(q) of the emitted "
+    "joint positions (not on the arm's links). The Cartesian obstacle stage aims at the shapes inflated "
+    "by 1e-6 m; the joint QP carries the barrier rows on the executed secant S = (FK(q + dt q') - "
+    "FK(q))/dt, n.S >= -h(FK(q))/H, checked exactly with forward kinematics before a step is emitted; "
+    "convexity of each clearance gives h(FK(q_k+1)) >= h(FK(q_k))(1 - dt/H) >= 0 for any FK(q_k+1). "
+    "For static shapes without a joint acceleration bound a step meeting the rows always exists: "
+    "q' = 0 lies in the joint box (velocity limits, position limits over the step, braking bound), "
+    "its secant is 0 and G 0 = 0 <= h = c/H; it also meets the speed bounds. So the keep-out, the "
+    "joint bounds and the speed bounds hold on every step, by induction from a start outside the "
+    "shapes; the Cartesian acceleration and jerk bounds may give way on steps the planner reports "
+    "(feasible = False), as without obstacles (cdmp/online/robot_obstacles.py).")
+ROBOT_JOINT_ACCELERATION = (
+    "Checked per step, not certified: with the arm in the loop and a joint acceleration bound, q' = 0 "
+    "may lie outside the joint box, and no step meeting the barrier rows is known to exist by "
+    "construction. Every emitted step's rows are checked exactly on FK of the joint positions; "
+    "a step where no candidate meets them is reported (feasible = False; "
+    "planner.joint_stage.n_unsafe) (cdmp/online/robot_obstacles.py).")
+
+
 def add_obstacle_verdicts(section: dict, model: CompositeDMP, limits: Limits, shapes: Sequence[Shape],
-                          filt: str, env: Envelope, kw: dict, samples: int = 64, seed: int = 0) -> dict:
-    """``section`` (a certificate dict) with the obstacle verdicts of the module docstring."""
+                          filt: str, env: Envelope, kw: dict, samples: int = 64, seed: int = 0,
+                          robot: bool = False) -> dict:
+    """``section`` (a certificate dict) with the obstacle verdicts of the module docstring;
+    ``robot``: the arm is in the planner's loop (:data:`ROBOT_STATEMENT`)."""
     if not shapes:
         return section
     section = dict(section)
@@ -79,6 +104,12 @@ def add_obstacle_verdicts(section: dict, model: CompositeDMP, limits: Limits, sh
         section["verdict"]["obstacles"] = "by construction" if static else "not certified"
         section["method"]["obstacles"] = "filter"
         section["statements"]["obstacles"] = KEEP_OUT_STATEMENT if static else _MOVING
+        per_step = robot and static and limits.joint_acceleration is not None
+        if per_step:
+            section["verdict"]["obstacles"] = "checked per step"
+            section["statements"]["obstacles"] = ROBOT_JOINT_ACCELERATION
+        elif robot and static:
+            section["statements"]["obstacles"] = ROBOT_STATEMENT
         jerk_relaxed = limits.linear_jerk is not None and (limits.linear_velocity is None or not static)
         if jerk_relaxed:
             section["verdict"]["linear_jerk"] = "relaxed near obstacles"
@@ -86,9 +117,9 @@ def add_obstacle_verdicts(section: dict, model: CompositeDMP, limits: Limits, sh
         elif limits.linear_jerk is not None:
             section["statements"]["linear_jerk"] = (section["statements"].get("linear_jerk", "") + " "
                                                     + BRAKING_STATEMENT).strip()
-            if static:
+            if static and not robot:
                 section["statements"]["obstacles"] += " " + BRAKING_STATEMENT
-        section["holds"] = bool(section.get("holds")) and static and not jerk_relaxed
+        section["holds"] = bool(section.get("holds")) and static and not jerk_relaxed and not per_step
         raw = section.get("dmp")
         if isinstance(raw, dict):
             section["dmp"] = _sampled_section(raw, model, shapes, env, kw, samples, seed)

@@ -131,7 +131,8 @@ def library_certifier(model: CompositeDMP, limits: Limits, envelope: Envelope | 
         plain = library_certifier(model, limits, envelope, trajectory=trajectory, certify_fn=certify_fn,
                                   problem=_without_obstacles(problem))
         return add_obstacle_verdicts(certificate_section(plain), model, limits, shapes, filt, env, kw,
-                                     samples=min(int(kw.get("samples") or 64), 64))
+                                     samples=min(int(kw.get("samples") or 64), 64),
+                                     robot=problem.robot is not None)
     # the open-loop DMP is certified without jerk bounds (only the filter enforces those)
     open_loop = Limits(**{k: v for k, v in limits.to_dict().items() if k not in FILTER_ONLY_LIMITS})
     jerk = [k for k in FILTER_ONLY_LIMITS if k in limits.to_dict()]

@@ -103,6 +103,11 @@ class ObstacleJointStage(JointStage):
         self._rows = False
         self._set_id, self._u_max, self._lift = None, 0.0, 0.0
         self.n_keep_out = self.n_unsafe = self.n_row_steps = 0
+        self._H_last = None                       # the previous step's horizon (horizon())
+
+    def reset(self, q0: np.ndarray) -> None:
+        super().reset(q0)
+        self._H_last = None
 
     # ------------------------------------------------------------------ per step
     def step(self, t: np.ndarray) -> np.ndarray:
@@ -114,11 +119,26 @@ class ObstacleJointStage(JointStage):
             if self._set_id is not S:
                 self._set_id = S
                 self._u_max = max((float(np.linalg.norm(s.velocity)) for s in S.shapes), default=0.0)
-                self._lift = S.inflate / f.H      # the rows of the true shapes: h + inflate / H
+            self._lift = S.inflate / f.H          # the rows of the true shapes: h + inflate / H
             far = self.radii[0] < 1e29 and S.min_clearance + S.inflate >= 1.01 * f.H * (self.v_scale + self._u_max)
             self._rows = not far
             self.n_row_steps += self._rows
         return super().step(t)
+
+    def horizon(self, H0: float) -> float:
+        """The barrier horizon ``H`` (s) of this step: ``H0`` (the obstacle stage's), or, with a joint
+        acceleration bound, ``dt + HORIZON_FACTOR max_i |q'_i| / a_i`` (twice the time the joints
+        need to stop from the previous ``q'`` at their bounds) when that is longer, growing by at
+        most ``dt`` per step: the rows then slow the tool early enough for the *joints* to brake
+        (without it, a joint acceleration bound with no Cartesian one let the tool reach a shape in
+        3 of 100 seeded trials: the Cartesian stage braked at once, the joints could not). The
+        growth limit keeps the rows from tightening faster than the braking step meets them (the
+        induction of docs/obstacles.md allows ``H_k <= H_k-1 + dt`` at twice the braking horizon)."""
+        if self.a_joint is None:
+            return H0
+        want = max(H0, self.dt + HORIZON_FACTOR * float(np.max(np.abs(self.x_prev) / self.a_joint)))
+        H = self._H_last = want if self._H_last is None else min(want, self._H_last + self.dt)
+        return H
 
     def row_violation(self, s: np.ndarray) -> float:
         """``max_i (G_i S_v - h_i) / v_scale`` of a secant ``s`` (6,) (<= 0: every row met)."""

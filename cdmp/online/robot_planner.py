@@ -164,6 +164,7 @@ class RobotPlanner(Planner):
         self._t6 = np.zeros(6)
         self._ntw = self.structure.twist.size
         self.deviation = (0.0, 0.0)
+        self._H0 = None
         if obstacles is not None:
             self.set_obstacles(obstacles)
 
@@ -172,6 +173,8 @@ class RobotPlanner(Planner):
         and by the joint stage's rows on ``FK`` (:mod:`cdmp.online.robot_obstacles`)."""
         super().set_obstacles(obstacles)
         self.joint_stage.keep_out = self._obstacles
+        if self._H0 is None:
+            self._H0 = self._obstacles.H          # (the horizon of each step: JointStage.horizon)
 
     def _set_bounds(self):
         super()._set_bounds()
@@ -297,6 +300,7 @@ class RobotPlanner(Planner):
         q_now = self.joint_stage.q
         if self._obstacles is not None:          # the Cartesian obstacle stage, at p = FK(q)
             feasible = info[_FEASIBLE]
+            self._obstacles.H = self.joint_stage.horizon(self._H0)
             self._filter_obstacles(info)
             # (it aims at inflated shapes: whether the true ones are kept out is the joint stage's
             # exact check, which decides ``feasible``)
