@@ -72,8 +72,9 @@ def run(model, robot, limits, shapes, seconds=5.0):
         clr[k] = ref.obstacle_clearance
         feas += not ref.feasible
     js = planner.joint_stage
-    return (np.percentile(ts, 50) * 1e6, np.percentile(ts, 99) * 1e6, js.n_row_steps, js.n_segment, js.n_keep_out,
-            js.n_unsafe, feas, float(clr.min()), float(np.linalg.norm(ref.position - g)))
+    counts = [getattr(js, k, 0) for k in ("n_row_steps", "n_segment", "n_keep_out", "n_unsafe")]
+    return (np.percentile(ts, 50) * 1e6, np.percentile(ts, 99) * 1e6, *counts, feas, float(clr.min()),
+            float(np.linalg.norm(ref.position - g)))
 
 
 def main(argv=None) -> int:

@@ -13,7 +13,7 @@ import warnings
 
 import numpy as np
 import pytest
-from test_robot_loop import FK_TOL, fk_mismatch, violations
+from test_robot_loop import FK_TOL, TRIAL_DT, fk_mismatch, run as run_goals, seeded_trials, trial_models, violations
 
 import cdmp
 from cdmp.app.certify_obstacles import add_obstacle_verdicts
@@ -162,6 +162,43 @@ def test_the_joint_rows_keep_out_where_the_cartesian_stage_alone_does_not(panda,
     r = run(model, robot, SPEED_ONLY, shapes)
     assert_kept_out_and_bounded(r, robot, SPEED_ONLY)
     assert r["planner"].joint_stage.n_segment > 0                  # the rows decided some steps
+
+
+#: seeded trials here (benchmark-sized runs: 100 trials, ~90 s, docs/robot.md)
+TRIALS = 12
+
+
+def test_seeded_trials_with_a_sphere_on_the_path(panda):
+    """The seeded trials of tests/test_robot_loop.py item 3 (both arms, three demos, random Cartesian,
+    joint velocity and joint acceleration limits, moving goals), each with a 2-5 cm sphere on its
+    unobstructed path, a third of them moving across it: no emitted pose inside, 0 samples over any
+    bound, no step reported. (Trials 4 and 11 -- a joint acceleration bound without a Cartesian one --
+    entered the sphere before the barrier horizon followed the joints' braking time.)"""
+    robots = {"panda": panda, "ur5": Robot.load("ur5")}
+    models = trial_models(robots)
+    rng = np.random.default_rng(7)
+    done = 0
+    for i, model, robot, limits, U, kw in seeded_trials(robots, models, TRIALS):
+        P = run_goals(model, robot, limits, U, dt=TRIAL_DT, **kw)["position"]
+        k = int(rng.integers(len(P) // 4, len(P) // 2))
+        r_s = rng.uniform(0.02, 0.05)
+        if rng.random() < 0.3:
+            side = np.cross(P[k + 1] - P[k], rng.normal(size=3))
+            u = side / np.linalg.norm(side) * rng.uniform(0.02, 0.08)
+            shape = cdmp.Sphere(P[k] - u * k * TRIAL_DT, r_s, velocity=u)
+        else:
+            shape = cdmp.Sphere(P[k] + rng.uniform(-0.5, 0.5, 3) * r_s, r_s)
+        if clearance(shape, P[:1]).min() <= 0.005:
+            continue
+        r = run_goals(model, robot, limits, U, dt=TRIAL_DT, obstacles=[shape], **kw)
+        t = np.arange(len(r["position"]))[:, None] * TRIAL_DT
+        c = np.linalg.norm(r["position"] - (shape.center + t * shape.velocity), axis=1) - shape.radius
+        assert c.min() >= -CLEAR_TOL, (i, c.min())
+        v = violations(r, robot, limits, TRIAL_DT)
+        assert sum(v.values()) == 0 and r["feasible"].all(), (i, v)
+        assert r["planner"].joint_stage.n_keep_out == 0, i
+        done += 1
+    assert done >= TRIALS - 3
 
 
 def test_sequence_with_robot_hands_the_shapes_over(panda, task):

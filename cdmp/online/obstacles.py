@@ -349,6 +349,18 @@ class ObstacleSet:
         self.velocity = np.zeros((self.size, 3))
         self.moving = any(np.any(s.velocity != 0) for s in self.shapes)
         self.elapsed = 0.0
+        # advance(): the entries of the data vector that move and their rates (m/s), one indexed update
+        idx, rate = [], []
+        for v, o in ((self._cv, 0), (self._bv, o1)):
+            for r in range(v.shape[0]):
+                b = o + r * v.shape[1]
+                idx += list(range(b, b + 6))
+                rate += [*v[r, 7:10], *v[r, 7:10]]
+        for r in range(self._hv.shape[0]):
+            idx.append(o2 + r * _NCOL[2] + 3)
+            rate.append(float(self._hv[r, 0:3] @ self._hv[r, 4:7]))
+        mv = np.array(rate, float) != 0.0
+        self._adv_idx, self._adv_rate = np.array(idx, int)[mv], np.array(rate, float)[mv]
         m = self.size
         self._p, self._v0, self._ih = np.zeros(3), np.zeros(3), np.zeros(1)
         self._G = np.zeros(3 * m)
@@ -428,11 +440,7 @@ class ObstacleSet:
         if not self.moving:
             return
         self.elapsed += dt
-        for v in (self._cv, self._bv):
-            v[:, 0:3] += dt * v[:, 7:10]
-            v[:, 3:6] += dt * v[:, 7:10]
-        hv = self._hv
-        hv[:, 3] += dt * (hv[:, 0:3] * hv[:, 4:7]).sum(1)
+        self.data[self._adv_idx] += dt * self._adv_rate       # positions (+ u dt), offsets (+ n.u dt)
 
     def current(self) -> list[Shape]:
         """The shapes where they are now (moved by their velocity since this set was made)."""
