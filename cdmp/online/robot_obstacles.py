@@ -45,9 +45,23 @@ braking argument for an FK curve (the braking anchors are tried and checked); sh
 toward the tool can outrun the limits (as without a robot). Reaching the goal is not
 guaranteed (``ref.blocked``).
 
+**Horizon and aim.** The Cartesian stage aims at the shapes inflated by :data:`KEEP_OUT_AIM`
+and inside the balls by the planner's ``RADIUS_MARGIN``, so that its twist lies strictly inside
+what the joint stage checks; its horizon defaults to :data:`HORIZON_FACTOR` braking horizons
+(:func:`robot_horizon`) and, with a joint acceleration bound, follows the joints' braking time
+(:meth:`ObstacleJointStage.horizon`). Both were measured necessary (docs/robot.md): at one
+braking horizon the joint stage reported 10 of 3000 steps of a sphere run; without the joint
+braking time a joint acceleration bound with no Cartesian one let the tool into the sphere in 3
+of 100 seeded trials.
+
+Checked (tests/test_robot_obstacles.py, 100 seeded trials with a sphere in docs/robot.md): no
+emitted pose inside a shape, 0 samples over any bound, no reported step, no keep-out fallback
+outside the test that sets a shape onto the tool.
+
 Cost: one extra NumPy product per step near a shape (``m`` rows x 3), none far away: the rows
 are skipped when every shape is farther than ``1.01 H (v_max + u_max)`` (then the speed ball,
-which every emitted step meets, implies them).
+which every emitted step meets, implies them; the fallbacks of 3 always check them). Measured
+~5-10 us per step on the Panda over the same run without obstacles (benchmarks/bench_robot_obstacles.py).
 """
 
 from __future__ import annotations
