@@ -50,7 +50,8 @@ and inside the balls by the planner's ``RADIUS_MARGIN``, so that its twist lies 
 what the joint stage checks; its horizon defaults to :data:`HORIZON_FACTOR` braking horizons
 (:func:`robot_horizon`) and, with a joint acceleration bound, follows the joints' braking time
 (:meth:`ObstacleJointStage.horizon`). Both were measured necessary (docs/robot.md): at one
-braking horizon the joint stage reported 10 of 3000 steps of a sphere run; without the joint
+braking horizon the joint stage reported 13 of 5000 steps of a sphere run with a joint velocity
+limit binding; without the joint
 braking time a joint acceleration bound with no Cartesian one let the tool into the sphere in 3
 of 100 seeded trials.
 
@@ -96,8 +97,9 @@ def robot_horizon(limits, dt: float) -> float | None:
     horizon ``v_max / a_max``, with no room to spare at full speed: the rows and the acceleration
     ball then touch. The joint stage must hit that sliver with the secant of FK (second order in
     dt) and misses it; with twice the horizon the rows ask at most half the acceleration bound for
-    braking and the sliver is a set with interior (measured: 10 reported steps of 3000 at the
-    braking horizon on bottle2shelf, 0 at twice it)."""
+    braking and the sliver is a set with interior (measured on bottle2shelf, 5000 steps, with the
+    aim of :data:`KEEP_OUT_AIM`: with joint 5 limited to half of its need 13 reported steps at the
+    braking horizon, 0 at twice it; the unlimited arm 0 either way, 10 before the aim)."""
     if limits is None or limits.linear_acceleration is None or limits.linear_velocity is None:
         return None
     return HORIZON_FACTOR * (barrier_horizon(limits, dt) - dt)
