@@ -1,13 +1,14 @@
 """Step times and fallback counts of obstacles with the arm in the planner's loop.
 
-``python benchmarks/bench_robot_obstacles.py [--rounds N]``: the Panda on RoboTasks9
+``python benchmarks/bench_robot_obstacles.py [--rounds N] [--trials N]``: the Panda on RoboTasks9
 ``bottle2shelf`` (demo 0 on a 3 s grid, N = 20, placed at home; 5 s at 1 ms), the scenes of
 tests/test_robot_obstacles.py; every ``Planner.step`` timed with ``time.thread_time`` (CPU time
 of this thread: preemption by other processes is not counted, their cache effects are). Scenes
 run interleaved, ``--rounds`` times (default 3); per scene the median over rounds of each run's
 p50 / p99, and the counts of the joint stage (steps with the rows on, step-3 steps, keep-out
 fallbacks, steps without an anchor meeting the rows, reported steps) and the smallest clearance
-of FK(q) (the same every round: the runs are deterministic).
+of FK(q) (the same every round: the runs are deterministic). ``--trials N`` first runs the
+seeded trials of tests/test_robot_obstacles.py with a sphere each (both arms; ~1 s per trial).
 """
 
 from __future__ import annotations
@@ -77,10 +78,39 @@ def run(model, robot, limits, shapes, seconds=5.0):
             float(np.linalg.norm(ref.position - g)))
 
 
+def trials(n: int) -> None:
+    """The seeded trials of tests/test_robot_obstacles.py with a sphere each: collisions, bounds,
+    reported steps, keep-out fallbacks, goals reached (within 2 mm, of the trials whose goal is
+    outside the sphere)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_robot_loop import trial_models
+    from test_robot_obstacles import check_sphere_trial, sphere_trials
+    robots = {k: Robot.load(k) for k in ("panda", "ur5")}
+    tot = dict(trials=0, collided=0, over_a_bound=0, reported=0, keep_out_fallbacks=0, reached=0)
+    worst = np.inf
+    t0 = time.perf_counter()
+    for i, model, robot, limits, U, kw, shape in sphere_trials(robots, trial_models(robots), n):
+        c, v, rep, ko, err, _ = check_sphere_trial(model, robot, limits, U, kw, shape)
+        tot["trials"] += 1
+        tot["collided"] += c < -1e-12
+        tot["over_a_bound"] += sum(v.values()) > 0
+        tot["reported"] += rep > 0
+        tot["keep_out_fallbacks"] += ko > 0
+        tot["reached"] += err <= 2e-3
+        worst = min(worst, c)
+        if c < -1e-12 or sum(v.values()) or rep or ko:
+            print(f"trial {i} ({robot.name}): clearance {c:.3g} m, {v}, {rep} reported, {ko} fallbacks")
+    print(f"{tot}; smallest clearance {worst:.3g} m; {time.perf_counter() - t0:.0f} s")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--trials", type=int, default=0,
+                    help="also run N seeded trials with a sphere (tests/test_robot_obstacles.sphere_trials)")
     args = ap.parse_args(argv)
+    if args.trials:
+        trials(args.trials)
     model, sc = scenes()
     res = {k: [] for k in sc}
     for _ in range(args.rounds):

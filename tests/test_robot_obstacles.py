@@ -168,17 +168,13 @@ def test_the_joint_rows_keep_out_where_the_cartesian_stage_alone_does_not(panda,
 TRIALS = 12
 
 
-def test_seeded_trials_with_a_sphere_on_the_path(panda):
-    """The seeded trials of tests/test_robot_loop.py item 3 (both arms, three demos, random Cartesian,
-    joint velocity and joint acceleration limits, moving goals), each with a 2-5 cm sphere on its
-    unobstructed path, a third of them moving across it: no emitted pose inside, 0 samples over any
-    bound, no step reported. (Trials 4 and 11 -- a joint acceleration bound without a Cartesian one --
-    entered the sphere before the barrier horizon followed the joints' braking time.)"""
-    robots = {"panda": panda, "ur5": Robot.load("ur5")}
-    models = trial_models(robots)
+def sphere_trials(robots, models, n):
+    """The seeded trials of tests/test_robot_loop.py item 3, each with a 2-5 cm sphere on its
+    unobstructed path (a third of them moving across it at 2-8 cm/s, timed to meet the arm); also run
+    by ``benchmarks/bench_robot_obstacles.py --trials``. Yields ``(i, model, robot, limits, U, kw,
+    shape)``; trials whose start is within 5 mm of their sphere are skipped."""
     rng = np.random.default_rng(7)
-    done = 0
-    for i, model, robot, limits, U, kw in seeded_trials(robots, models, TRIALS):
+    for i, model, robot, limits, U, kw in seeded_trials(robots, models, n):
         P = run_goals(model, robot, limits, U, dt=TRIAL_DT, **kw)["position"]
         k = int(rng.integers(len(P) // 4, len(P) // 2))
         r_s = rng.uniform(0.02, 0.05)
@@ -188,15 +184,31 @@ def test_seeded_trials_with_a_sphere_on_the_path(panda):
             shape = cdmp.Sphere(P[k] - u * k * TRIAL_DT, r_s, velocity=u)
         else:
             shape = cdmp.Sphere(P[k] + rng.uniform(-0.5, 0.5, 3) * r_s, r_s)
-        if clearance(shape, P[:1]).min() <= 0.005:
-            continue
-        r = run_goals(model, robot, limits, U, dt=TRIAL_DT, obstacles=[shape], **kw)
-        t = np.arange(len(r["position"]))[:, None] * TRIAL_DT
-        c = np.linalg.norm(r["position"] - (shape.center + t * shape.velocity), axis=1) - shape.radius
-        assert c.min() >= -CLEAR_TOL, (i, c.min())
-        v = violations(r, robot, limits, TRIAL_DT)
-        assert sum(v.values()) == 0 and r["feasible"].all(), (i, v)
-        assert r["planner"].joint_stage.n_keep_out == 0, i
+        if clearance(shape, P[:1]).min() > 0.005:
+            yield i, model, robot, limits, U, kw, shape
+
+
+def check_sphere_trial(model, robot, limits, U, kw, shape):
+    """One trial with its sphere: ``(smallest clearance (m), violations per bound, reported steps,
+    keep-out fallbacks, final distance to the goal (m), the run)``."""
+    r = run_goals(model, robot, limits, U, dt=TRIAL_DT, obstacles=[shape], **kw)
+    t = np.arange(len(r["position"]))[:, None] * TRIAL_DT
+    c = np.linalg.norm(r["position"] - (shape.center + t * shape.velocity), axis=1) - shape.radius
+    return (float(c.min()), violations(r, robot, limits, TRIAL_DT), int(np.count_nonzero(~r["feasible"])),
+            r["planner"].joint_stage.n_keep_out, float(np.linalg.norm(r["position"][-1] - r["goal"])), r)
+
+
+def test_seeded_trials_with_a_sphere_on_the_path(panda):
+    """:func:`sphere_trials` (both arms, three demos, random Cartesian, joint velocity and joint
+    acceleration limits, moving goals): no emitted pose inside, 0 samples over any bound, no step
+    reported, no keep-out fallback. (Trials 4 and 11 -- a joint acceleration bound without a
+    Cartesian one -- entered the sphere before the barrier horizon followed the joints' braking time.)"""
+    robots = {"panda": panda, "ur5": Robot.load("ur5")}
+    done = 0
+    for i, model, robot, limits, U, kw, shape in sphere_trials(robots, trial_models(robots), TRIALS):
+        c, v, reported, fallbacks, _, _ = check_sphere_trial(model, robot, limits, U, kw, shape)
+        assert c >= -CLEAR_TOL, (i, c)
+        assert sum(v.values()) == 0 and reported == 0 and fallbacks == 0, (i, v, reported, fallbacks)
         done += 1
     assert done >= TRIALS - 3
 
