@@ -301,28 +301,33 @@ class ObstacleSet:
     (:data:`CAPACITY_STEP`). Row ``i`` of the constraints belongs to ``owner[i]`` (the index in
     ``shapes``; -1 for padding); ``keep_out[i]`` says whether it is a keep-out row.
 
+    ``inflate`` (m) is added to every shape's margin (the packed data only; :attr:`shapes` and
+    :meth:`current` are the shapes as given): the rows keep their normals, and ``h`` is the true
+    shapes' ``h`` minus ``inflate / horizon``.
+
     :meth:`evaluate` runs the compiled :func:`barrier_function` into preallocated buffers;
     moving shapes are advanced in place by :meth:`advance` (the planner calls it once per step).
     """
 
-    def __init__(self, shapes: Sequence[Shape], compile: bool | None = None) -> None:
+    def __init__(self, shapes: Sequence[Shape], compile: bool | None = None, inflate: float = 0.0) -> None:
         self.shapes = list(shapes)
+        self.inflate = d = float(inflate)          # m added to every margin (same normals: h + d / H)
         cap, box, hs = [], [], []
         for i, s in enumerate(self.shapes):
             if isinstance(s, Sphere):
-                cap.append((i, [*s.center, *s.center, s.radius + s.margin, *s.velocity]))
+                cap.append((i, [*s.center, *s.center, s.radius + s.margin + d, *s.velocity]))
             elif isinstance(s, Capsule):
-                cap.append((i, [*s.a, *s.b, s.radius + s.margin, *s.velocity]))
+                cap.append((i, [*s.a, *s.b, s.radius + s.margin + d, *s.velocity]))
             elif isinstance(s, Box) and s.keep == "out":
-                box.append((i, [*s.lower, *s.upper, s.margin, *s.velocity]))
+                box.append((i, [*s.lower, *s.upper, s.margin + d, *s.velocity]))
             elif isinstance(s, Box):
                 for ax in range(3):
                     e = np.zeros(3)
                     e[ax] = 1.0
-                    hs.append((i, [*e, s.upper[ax] - s.margin, *s.velocity]))
-                    hs.append((i, [*(-e), -s.lower[ax] - s.margin, *s.velocity]))
+                    hs.append((i, [*e, s.upper[ax] - s.margin - d, *s.velocity]))
+                    hs.append((i, [*(-e), -s.lower[ax] - s.margin - d, *s.velocity]))
             else:
-                hs.append((i, [*s.normal, s.offset - s.margin, *s.velocity]))
+                hs.append((i, [*s.normal, s.offset - s.margin - d, *s.velocity]))
         pads = ([_FAR] * 3 + [_FAR] * 3 + [0.0] * 4, [_FAR] * 3 + [_FAR] * 3 + [0.0] * 4,
                 [0.0, 0.0, 1.0, _FAR, 0.0, 0.0, 0.0])
         owner, keep_out, blocks = [], [], []
@@ -344,6 +349,18 @@ class ObstacleSet:
         self.velocity = np.zeros((self.size, 3))
         self.moving = any(np.any(s.velocity != 0) for s in self.shapes)
         self.elapsed = 0.0
+        # advance(): the entries of the data vector that move and their rates (m/s), one indexed update
+        idx, rate = [], []
+        for v, o in ((self._cv, 0), (self._bv, o1)):
+            for r in range(v.shape[0]):
+                b = o + r * v.shape[1]
+                idx += list(range(b, b + 6))
+                rate += [*v[r, 7:10], *v[r, 7:10]]
+        for r in range(self._hv.shape[0]):
+            idx.append(o2 + r * _NCOL[2] + 3)
+            rate.append(float(self._hv[r, 0:3] @ self._hv[r, 4:7]))
+        mv = np.array(rate, float) != 0.0
+        self._adv_idx, self._adv_rate = np.array(idx, int)[mv], np.array(rate, float)[mv]
         m = self.size
         self._p, self._v0, self._ih = np.zeros(3), np.zeros(3), np.zeros(1)
         self._G = np.zeros(3 * m)
@@ -411,7 +428,8 @@ class ObstacleSet:
     def follow(self, other: ObstacleSet) -> bool:
         """Take the motion of ``other`` -- a set of the same shape objects -- so far (its packed data
         and elapsed time, in place); False, and nothing changed, if its shapes are not these."""
-        if len(other.shapes) != len(self.shapes) or any(a is not b for a, b in zip(other.shapes, self.shapes)):
+        if len(other.shapes) != len(self.shapes) or other.inflate != self.inflate \
+                or any(a is not b for a, b in zip(other.shapes, self.shapes)):
             return False
         self.data[:] = other.data
         self.elapsed = other.elapsed
@@ -422,11 +440,7 @@ class ObstacleSet:
         if not self.moving:
             return
         self.elapsed += dt
-        for v in (self._cv, self._bv):
-            v[:, 0:3] += dt * v[:, 7:10]
-            v[:, 3:6] += dt * v[:, 7:10]
-        hv = self._hv
-        hv[:, 3] += dt * (hv[:, 0:3] * hv[:, 4:7]).sum(1)
+        self.data[self._adv_idx] += dt * self._adv_rate       # positions (+ u dt), offsets (+ n.u dt)
 
     def current(self) -> list[Shape]:
         """The shapes where they are now (moved by their velocity since this set was made)."""
