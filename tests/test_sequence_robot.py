@@ -7,6 +7,7 @@ velocity, acceleration; at rest before the first step), the joint limits, and th
 differences (:func:`conftest.pose_differences`); the emitted pose is FK of the emitted joints.
 """
 
+import dataclasses
 import json
 
 import numpy as np
@@ -49,18 +50,19 @@ def goals_of(models):
     return [(pour.start_position, pour.start_orientation), (pour.goal_position, pour.goal_orientation)]
 
 
-def run(models, robot, limits=LIMITS, seconds=22.0, goal_velocity=GOAL_VELOCITY, **kw):
+def run(models, robot, limits=LIMITS, seconds=22.0, goal_velocity=GOAL_VELOCITY, dt=DT, goal_motion=GOAL_MOTION,
+        **kw):
     """The sequence with the arm in the loop; the intermediate goal moves (given to step with its
     velocity) while segment 0 runs. Arrays of the emitted samples, the goals given, the planner."""
     goals = goals_of(models)
-    planner = cdmp.Planner(cdmp.Sequence(models, goals, **kw), limits=limits, dt=DT, robot=robot)
+    planner = cdmp.Planner(cdmp.Sequence(models, goals, **kw), limits=limits, dt=dt, robot=robot)
     planner.reset(models[0].start_position, models[0].start_orientation)
     refs, G = [], []
-    for k in range(int(round(seconds / DT))):
+    for k in range(int(round(seconds / dt))):
         if planner.segment == 0:
-            t = k * DT
-            g = goals[0][0] + goal_velocity * min(t, GOAL_MOTION)
-            refs.append(planner.step(g, goals[0][1], goal_velocity=goal_velocity if t < GOAL_MOTION else np.zeros(3)))
+            t = k * dt
+            g = goals[0][0] + goal_velocity * min(t, goal_motion)
+            refs.append(planner.step(g, goals[0][1], goal_velocity=goal_velocity if t < goal_motion else np.zeros(3)))
         else:
             g = goals[1][0]
             refs.append(planner.step())
@@ -72,35 +74,36 @@ def run(models, robot, limits=LIMITS, seconds=22.0, goal_velocity=GOAL_VELOCITY,
     return out, np.array(G), planner
 
 
-def rounding(X, order):
-    return 4.0 * 2 ** order * EPS * max(1.0, np.abs(X).max()) / DT ** order
+def rounding(X, order, dt=DT):
+    return 4.0 * 2 ** order * EPS * max(1.0, np.abs(X).max()) / dt ** order
 
 
-def check_bounds(r, robot, limits):
+def check_bounds(r, robot, limits, dt=DT):
     """Every joint and Cartesian bound on the emitted samples; the per-step norms."""
+    rounding_ = lambda X, order: rounding(X, order, dt)  # noqa: E731
     q = r["q"]
-    qd = np.diff(q, axis=0) / DT
-    qdd = np.diff(np.vstack([np.zeros(robot.n), qd]), axis=0) / DT
-    assert (np.abs(qd) <= robot.velocity_limits * (1 + REL) + rounding(q, 1)).all()
+    qd = np.diff(q, axis=0) / dt
+    qdd = np.diff(np.vstack([np.zeros(robot.n), qd]), axis=0) / dt
+    assert (np.abs(qd) <= robot.velocity_limits * (1 + REL) + rounding_(q, 1)).all()
     assert all(robot.within_limits(x) for x in q)
     a_j = limits.joint_acceleration_array(robot.n)
     if a_j is not None:
-        assert (np.abs(qdd) <= a_j * (1 + REL) + rounding(q, 2)).all(), np.abs(qdd).max()
+        assert (np.abs(qdd) <= a_j * (1 + REL) + rounding_(q, 2)).all(), np.abs(qdd).max()
     P, O = r["position"], r["orientation"]
     Pf, Of = robot.forward_kinematics_path(r["joint_position"])
     assert np.abs(Pf - P).max() <= FK_TOL and Q.angle_between(Of, O).max() <= FK_TOL
-    gap = np.linalg.norm(P[1:] - (P[:-1] + DT * r["velocity"][:-1]), axis=1)
-    assert gap.max() <= 1e-12 * limits.linear_velocity * DT + 2 * EPS * np.abs(P).max(), gap.max()
+    gap = np.linalg.norm(P[1:] - (P[:-1] + dt * r["velocity"][:-1]), axis=1)
+    assert gap.max() <= 1e-12 * limits.linear_velocity * dt + 2 * EPS * np.abs(P).max(), gap.max()
     names = {"linear": ("linear_velocity", "linear_acceleration", "linear_jerk"),
              "angular": ("angular_velocity", "angular_acceleration", "angular_jerk")}
     norms = {"joint_acceleration": np.abs(qdd).max(axis=1)}
-    for part, series in pose_differences(P, O, DT).items():
+    for part, series in pose_differences(P, O, dt).items():
         for order, (name, s) in enumerate(zip(names[part], series), start=1):
             n = np.linalg.norm(s, axis=1)
             norms[name] = n
             bound = getattr(limits, name)
             if bound is not None:
-                slack = rounding(P, order) * (1.0 if part == "linear" else 4.0)
+                slack = rounding_(P, order) * (1.0 if part == "linear" else 4.0)
                 assert n.max() <= bound * (1 + REL) + slack, (name, n.max())
     return norms
 
@@ -261,3 +264,18 @@ def test_bad_robot_sequence_problems_exit_1_with_one_line(tmp_path, capsys):
         code = cli.main(["solve", str(path), "--out", str(tmp_path / name), "--no-plots", "--quiet"])
         out, err = capsys.readouterr()
         assert code == 1 and what in err and "\n" not in err.strip(), (name, err)
+
+
+def test_feasible_is_the_joint_stages_verdict_on_the_emitted_step(models, panda):
+    """``ref.feasible`` with the arm in the loop says whether the emitted step met every bound (the
+    joint stage's exact check). The settings of problems/panda_reach_pour_sequence.toml (dt = 2 ms,
+    the intermediate goal moving 2 cm/s for 2 s, joint acceleration 2 rad/s², jerk bounds): the
+    Cartesian filter's own flag (on its margin-shrunk radii, from the executed twist) fired on 190
+    steps near the speed bound that met every bound; none is reported now, and every bound holds."""
+    lim = dataclasses.replace(LIMITS, joint_acceleration=2.0)
+    r, _, planner = run(models, panda, limits=lim, seconds=24.0, goal_velocity=np.array([0.0, 0.02, 0.0]),
+                        dt=0.002, goal_motion=2.0)
+    norms = check_bounds(r, panda, lim, dt=0.002)
+    assert norms["linear_velocity"].max() >= 0.25 * (1 - 1e-4)         # the speed bound binds (to the margin)
+    assert planner.joint_infeasible_steps == 0
+    assert r["feasible"].all(), np.flatnonzero(~r["feasible"])[:5]

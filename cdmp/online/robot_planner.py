@@ -353,10 +353,13 @@ class RobotPlanner(Planner):
         else:
             self._vw[:3] = s[:3]
             self._acc[:] = js.acceleration[:3]
+        # the joint stage's exact check of the emitted step decides ``feasible`` (the Cartesian
+        # filter's own flag is on its margin-shrunk radii from the executed twist: not a bound on
+        # what is emitted; with jerk bounds it fired on steps that met every bound)
+        info[_FEASIBLE] = 1.0 if st.feasible else 0.0
         if st.status != "free":
             info[_ACTIVE] = 1.0
             if not st.feasible:
-                info[_FEASIBLE] = 0.0
                 self.joint_infeasible_steps += 1
         aa, ag = js.stall.tolist()           # |asked change of twist|², asked . realised
         if aa <= STALL_FLOOR:
