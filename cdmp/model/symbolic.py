@@ -316,7 +316,8 @@ class _Equations:
         w6 = ca.vertcat(1, 1, 1, rho, rho, rho) if ori else ca.SX.ones(3)
         Wed = w6 * (ca.vertcat(p["dp_d"], p["do_d"]) if ori else p["dp_d"])
         nd2 = ca.dot(Wed, Wed)
-        nd = ca.if_else(nd2 > 1e-12, ca.sqrt(nd2), 0.0)
+        ok = nd2 > 1e-12
+        nd = ca.if_else(ok, ca.sqrt(ca.if_else(ok, nd2, 1.0)), 0.0)     # (no sqrt'(0) in derivatives)
         n0 = _norm_smooth(self._task(G)[0])
         return ca.if_else(p["ref_initial"] > 0.5, ca.fmax(nd, n0), nd)
 
