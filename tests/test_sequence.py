@@ -381,3 +381,32 @@ def test_position_only_sequence_keeps_the_contract():
                                           ("linear_velocity", "linear_acceleration", "linear_jerk")), start=1):
         assert np.linalg.norm(s, axis=1).max() <= getattr(lin, name) * (1 + 1e-9) + rounding(P, order), name
     assert np.linalg.norm(P[-1] - ms[1].goal_position) <= GOAL_TOL
+
+
+def test_a_shape_on_the_tool_at_the_switch_does_not_stop_the_loop(models):
+    """A shape that has reached the tool when the next segment takes over (here set onto it just
+    before the switch, as a moving obstacle's latest estimate may be) is handled as it is inside one
+    primitive: the step reports it (``feasible`` False) and the motion moves out of it as fast as
+    the bounds allow -- the switch must not raise as ``reset`` does at the start of a motion."""
+    goals = goals_of(models)
+    planner = cdmp.Planner(cdmp.Sequence(models, goals), limits=LIMITS, dt=DT, obstacles=[])
+    planner.reset(models[0].start_position, models[0].start_orientation)
+    refs, placed = [], None
+    for _ in range(int(14.0 / DT)):
+        ref = planner.step()
+        refs.append(ref)
+        if placed is None and np.linalg.norm(ref.position - goals[0][0]) < 0.0205:   # (switch radius 0.02)
+            placed = cdmp.Sphere(ref.position + ref.velocity * DT, 0.01)
+            planner.set_obstacles([placed])
+    assert placed is not None and len(planner.switches) == 1
+    P = np.array([r.position for r in refs])
+    inside = np.linalg.norm(P - placed.center, axis=1) < placed.radius
+    ks = int(round(planner.switches[0]["t"] / DT))
+    assert inside[ks] and not inside[-1]          # on the tool at the switch; the tool left it
+    assert not all(r.feasible for r in refs)
+    with pytest.raises(cdmp.InvalidInputError, match="inside"):     # a *start* inside is still refused
+        planner.reset(placed.center, models[0].start_orientation)
+    # the speed and acceleration bounds hold throughout (inside a shape the jerk bound gives way to
+    # leaving it, as inside one primitive: docs/obstacles.md)
+    check_emitted(refs, cdmp.Limits(linear_velocity=0.25, angular_velocity=1.0, linear_acceleration=1.0,
+                                    angular_acceleration=5.0))

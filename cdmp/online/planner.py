@@ -118,6 +118,10 @@ class Planner(InputHooks, ObstacleHooks, LookAheadHooks):
     >>> ref = planner.step(goal_position, goal_orientation, goal_velocity)
     """
 
+    #: ``reset`` refuses a start inside an obstacle (False for a sequence's later segments, whose
+    #: reset continues the motion: a shape that reached the tool is then handled as mid-motion)
+    starts_motions = True
+
     def __new__(cls, model=None, *args, robot=None, **kwargs):
         """``Planner(model, robot=robot)`` builds :class:`cdmp.online.robot_planner.RobotPlanner`
         (the arm in the loop) and ``Planner(sequence, ...)`` :class:`cdmp.online.sequence.SequencePlanner`;
@@ -313,7 +317,8 @@ class Planner(InputHooks, ObstacleHooks, LookAheadHooks):
             self._plan_before(goal_position, goal_orientation)
         if self._obstacles is not None:
             self._obstacles.reset()
-            self._obstacles.check_start(p)
+            if self.starts_motions:      # (a sequence's next segment continues one: not a start)
+                self._obstacles.check_start(p)
 
     def _check_stability(self):
         """Refuse a ``dt`` at which one RK4 step of the DMP's spring (double eigenvalue

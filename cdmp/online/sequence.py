@@ -207,6 +207,8 @@ class SequencePlanner(Planner):
         if robot is not None:          # (RobotPlanner checks robot)
             kw.update(robot=robot, **robot_options)
         self.segments = [Planner(m, time_scale=self._kappa(i), **kw) for i, m in enumerate(model.models)]
+        for later in self.segments[1:]:      # their reset continues the motion at a switch
+            later.starts_motions = False
         first = self.segments[0]
         self.model, self.limits, self.filter, self.dt = first.model, first.limits, first.filter, first.dt
         self.structure, self.orientation, self.backend = first.structure, first.orientation, first.backend
