@@ -299,12 +299,10 @@ class RobotPlanner(Planner):
                                           measured_position, measured_orientation)
         q_now = self.joint_stage.q
         if self._obstacles is not None:          # the Cartesian obstacle stage, at p = FK(q)
-            feasible = info[_FEASIBLE]
+            # (it aims at inflated shapes; whether the true ones are kept out is the joint stage's
+            # exact check, which decides ``feasible`` in _joint_step)
             self._obstacles.H = self.joint_stage.horizon(self._H0)
             self._filter_obstacles(info)
-            # (it aims at inflated shapes: whether the true ones are kept out is the joint stage's
-            # exact check, which decides ``feasible``)
-            info[_FEASIBLE] = feasible
         moved = self._joint_step(info)
         ref = self._reference(sigma, info, held)
         js = self.joint_stage
