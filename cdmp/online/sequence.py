@@ -306,15 +306,13 @@ class SequencePlanner(Planner):
         w = tw[old._t_ang].copy() if self.orientation else None
         entry = {"segment": j, "t": self._k * self.dt, "position": p, "velocity": v, "distance": d, "angle": a,
                  "speed": float(np.linalg.norm(v)), "angular_speed": None if w is None else float(np.linalg.norm(w))}
+        if old.obstacle_filter is not None:      # the shapes where they are now (moving ones moved on)
+            _hand_over_shapes(old, new)
         if self.robot is not None:               # the arm: the next segment adopts its joint state
             js = old.joint_stage
             entry.update(joint_position=js.q.copy(), joint_velocity=js.x_prev.copy())
-            if old.obstacle_filter is not None:  # the shapes where they are now, then the arm
-                _hand_over_shapes(old, new)
             new.take_over(old, time_scale=self._kappa(j))
         else:
-            if old.obstacle_filter is not None:  # the shapes where they are now (moving ones moved on)
-                _hand_over_shapes(old, new)
             new.reset(p, q, v, w, time_scale=self._kappa(j))
             new._dprev[new._t_lin] = old._dprev[old._t_lin]
             if self.orientation:
