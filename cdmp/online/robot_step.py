@@ -452,20 +452,20 @@ class JointStage:
                 rk = rad[3 * part + k]
                 if rk >= _BIG:
                     continue
-                w, c0 = (pv, np.zeros(3)) if k == 0 else (dpv, pv)
-                nw = float(np.sqrt(w @ w))
-                if k < 2 and shrink < 1.0 and nw > 0:
+                ctr = np.zeros(3) if k == 0 else (pv if k == 1 else pv + dpv)
+                w = pv if k == 0 else dpv         # (k < 2) the previous twist (change) from the centre
+                nw = float(np.sqrt(w @ w)) if k < 2 and shrink < 1.0 else 0.0
+                if nw > 0:
                     d = w / nw
                     dJ = d @ J[sl]
-                    rho = min(rad[3 * part + k + 1], perpendicular_reach(J[sl], r[sl] - c0, d, dJ, lb, ub))
+                    rho = min(rad[3 * part + k + 1], perpendicular_reach(J[sl], r[sl] - ctr, d, dJ, lb, ub))
                     if nw + rho > shrink * rk and rho < rk:
-                        c, base = np.sqrt(rk * rk - rho * rho), d @ (r[sl] - c0)
+                        c, base = np.sqrt(rk * rk - rho * rho), d @ (r[sl] - ctr)
                         rows.append(dJ[None])
                         lo.append(np.array([-c - base]))
                         hi.append(np.array([c - base]))
                         continue
                 rk = rk * shrink
-                ctr = np.zeros(3) if k == 0 else (pv if k == 1 else pv + dpv)
                 off = D @ (ctr - r[sl])
                 rows.append(DJ)
                 lo.append(off - rk)
