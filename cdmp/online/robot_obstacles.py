@@ -206,10 +206,7 @@ class ObstacleJointStage(JointStage):
         self.n_keep_out += 1
         lb, ub = self._lb, self._ub
         xp = self.x_prev
-        sig = 0.0
-        m = np.abs(xp) > 0
-        if self.a_joint is not None and m.any():
-            sig = max(0.0, 1.0 - float(np.min(self.a_joint[m] * self.dt / np.abs(xp[m]))))
+        sig = self.joint_slowdown(xp)
         S = self.keep_out.set
         best, best_c = out, S.clearance_at(self.pn)       # (pn is the pose of out's answer)
         for a in (np.minimum(np.maximum(0.0, lb), ub), np.minimum(np.maximum(sig * xp, lb), ub),

@@ -373,16 +373,21 @@ class JointStage:
             return y
         return self._box(y, g)
 
+    def joint_slowdown(self, xp):
+        """The smallest ``sigma >= 0`` with ``sigma xp`` within the joint acceleration box around
+        ``xp`` (0 without a joint acceleration bound, or at rest)."""
+        m = np.abs(xp) > 0
+        if self.a_joint is None or not m.any():
+            return 0.0
+        return max(0.0, 1.0 - float(np.min(self.a_joint[m] * self.dt / np.abs(xp[m]))))
+
     def _slowdowns(self, xp):
         """Factors ``sigma < 1`` for the anchors ``sigma x_prev``: the previous motion slowed by half
         the Cartesian acceleration bound, and as far as the joint acceleration box allows."""
         out = []
-        m = np.abs(xp) > 0
-        if not m.any():
+        if not (np.abs(xp) > 0).any():
             return out
-        sig_j = 0.0
-        if self.a_joint is not None:
-            sig_j = max(0.0, 1.0 - float(np.min(self.a_joint[m] * self.dt / np.abs(xp[m]))))
+        sig_j = self.joint_slowdown(xp)
         cut = 1.0
         for part in (0, 1):
             sp = float(np.linalg.norm(self.prev[3 * part:3 * part + 3]))
