@@ -91,9 +91,41 @@ def goal_schedule(model: CompositeDMP, kw: dict) -> tuple[np.ndarray, np.ndarray
     return t, model.goal_sequence(t, g0, qg0, gv, wg, tm, dt)
 
 
+class JointColumns:
+    """The joint reference of a robot planner (one primitive or a sequence), one row per step: what
+    :class:`PlannedTrajectory` holds with ``robot=`` (and :func:`cdmp.online.execution.loop_report`
+    reads)."""
+
+    def __init__(self, n: int, nj: int) -> None:
+        z = np.empty
+        self.joint_position, self.joint_velocity, self.joint_acceleration = z((n, nj)), z((n, nj)), z((n, nj))
+        self.joint_active, self.step_seconds, self.deviation = np.zeros(n, bool), z(n), z(n)
+        self._clock = time.perf_counter
+        self._t0 = 0.0
+
+    def start(self) -> None:
+        """Call just before a step (its time is measured from here)."""
+        self._t0 = self._clock()
+
+    def record(self, k: int, ref, planner) -> None:
+        """Row ``k`` from the step's reference and the planner after it."""
+        self.step_seconds[k] = self._clock() - self._t0
+        self.joint_position[k], self.joint_velocity[k] = ref.joint_position, ref.joint_velocity
+        self.joint_acceleration[k] = ref.joint_acceleration
+        self.joint_active[k] = planner.joint_stage.info.status != "free"
+        self.deviation[k] = planner.deviation[0]
+
+    def fields(self, planner) -> dict:
+        """Keyword arguments of :class:`PlannedTrajectory` (after the last step)."""
+        return {"joint_position": self.joint_position, "joint_velocity": self.joint_velocity,
+                "joint_acceleration": self.joint_acceleration, "joint_position_end": planner.joint_position,
+                "joint_names": list(planner.robot.joint_names), "joint_active": self.joint_active,
+                "step_seconds": self.step_seconds, "deviation": self.deviation}
+
+
 def _step_through(planner, model: CompositeDMP, U: np.ndarray) -> dict[str, np.ndarray]:
     """Step ``planner`` once per column of ``U``; the references stacked along axis 0 (with a
-    robot planner also the joint reference, the joint QP's activity and the step times)."""
+    robot planner also ``"joints"``, its :class:`JointColumns`; else None)."""
     G = model.structure.goal
     ori = model.has_orientation
     n = U.shape[1]
@@ -102,32 +134,22 @@ def _step_through(planner, model: CompositeDMP, U: np.ndarray) -> dict[str, np.n
     if ori:
         out["orientation"], out["angular_velocity"] = np.empty((n, 4)), np.empty((n, 3))
     stage = getattr(planner, "joint_stage", None)
-    if stage is not None:
-        nj = stage.n
-        for k in ("joint_position", "joint_velocity", "joint_acceleration"):
-            out[k] = np.empty((n, nj))
-        out["joint_active"], out["step_seconds"], out["deviation"] = np.zeros(n, bool), np.empty(n), np.empty(n)
-    clock = time.perf_counter
+    joints = out["joints"] = None if stage is None else JointColumns(n, stage.n)
     for k in range(n):
         u = G.split(U[:, k])
-        c0 = clock()
+        if joints is not None:
+            joints.start()
         if ori:
             ref = planner.step(u["position"], u["orientation"], goal_velocity=u["velocity"],
                                goal_angular_velocity=u["angular_velocity"])
             out["orientation"][k], out["angular_velocity"][k] = ref.orientation, ref.angular_velocity
         else:
             ref = planner.step(u["position"], None, goal_velocity=u["velocity"])
-        if stage is not None:
-            out["step_seconds"][k] = clock() - c0
-            out["joint_position"][k], out["joint_velocity"][k] = ref.joint_position, ref.joint_velocity
-            out["joint_acceleration"][k] = ref.joint_acceleration
-            out["joint_active"][k] = stage.info.status != "free"
-            out["deviation"][k] = planner.deviation[0]
+        if joints is not None:
+            joints.record(k, ref, planner)
         out["position"][k], out["velocity"][k] = ref.position, ref.velocity
         out["tau"][k], out["phase"][k] = ref.tau, ref.phase
         out["blocked"][k], out["feasible"][k] = getattr(ref, "blocked", False), getattr(ref, "feasible", True)
-    if stage is not None:
-        out["joint_position_end"] = planner.joint_position
     return out
 
 
@@ -174,10 +196,7 @@ def planner_planner(model: CompositeDMP, problem: Problem, limits: Limits, *,
                   kw.get("start_orientation", model.start_orientation) if ori else None)
     r = _step_through(planner, model, U)
     G = model.structure.goal
-    joints = {k: r.get(k) for k in ("joint_position", "joint_velocity", "joint_acceleration", "joint_position_end",
-                                    "joint_active", "step_seconds", "deviation")}
-    if robot is not None:
-        joints["joint_names"] = list(robot.joint_names)
+    joints = {} if r["joints"] is None else r["joints"].fields(planner)
     return PlannedTrajectory(**joints, t=t, position=r["position"], velocity=r["velocity"],
                       acceleration=np.gradient(r["velocity"], dt, axis=0),
                       orientation=r.get("orientation"), angular_velocity=r.get("angular_velocity"),

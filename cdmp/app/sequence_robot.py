@@ -7,7 +7,7 @@ the single-primitive robot stage does (:func:`cdmp.app.robot_stage.robot_stage`:
 ``robot`` section, ``robot.png``, ``joint_trajectory.csv`` / ``.json``, the arm in ``view.html``).
 This module holds the parts that are the sequence's own: the validation of ``[robot]`` beside
 ``[[sequence]]`` (:func:`check_sequence_robot`), the reachability of every segment's goal
-(:func:`check_goals`), the per-step joint columns (:class:`JointColumns`) and the joint state at
+(:func:`check_goals`) and the joint state at
 each switch in the report's ``sequence`` entries (:func:`switch_joint_entries`).
 
 The demonstrations and goals of a sequence are taken as given in the robot's base frame: one
@@ -17,13 +17,11 @@ by its own offset and break the chain, so those keys are refused here.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from ..errors import ProblemError, UnreachableError, one_line
 
-__all__ = ["check_sequence_robot", "check_goals", "JointColumns", "switch_joint_entries"]
+__all__ = ["check_sequence_robot", "check_goals", "switch_joint_entries"]
 
 
 def check_sequence_robot(data: dict, source: str) -> None:
@@ -57,38 +55,6 @@ def check_goals(robot, models, U) -> None:
             robot.inverse_kinematics(G["position"], G.get("orientation"), restarts=4)
         except UnreachableError as e:
             raise UnreachableError(f"sequence[{i}] goal pose: {e}", distance=e.distance) from e
-
-
-class JointColumns:
-    """The joint reference of a robot sequence planner, one row per step: what
-    :class:`cdmp.app.plan_stage.PlannedTrajectory` holds with ``robot=`` (and
-    :func:`cdmp.online.execution.loop_report` reads)."""
-
-    def __init__(self, n: int, nj: int) -> None:
-        z = np.empty
-        self.joint_position, self.joint_velocity, self.joint_acceleration = z((n, nj)), z((n, nj)), z((n, nj))
-        self.joint_active, self.step_seconds, self.deviation = np.zeros(n, bool), z(n), z(n)
-        self._clock = time.perf_counter
-        self._t0 = 0.0
-
-    def start(self) -> None:
-        """Call just before a step (its time is measured from here)."""
-        self._t0 = self._clock()
-
-    def record(self, k: int, ref, planner) -> None:
-        """Row ``k`` from the step's reference and the planner after it."""
-        self.step_seconds[k] = self._clock() - self._t0
-        self.joint_position[k], self.joint_velocity[k] = ref.joint_position, ref.joint_velocity
-        self.joint_acceleration[k] = ref.joint_acceleration
-        self.joint_active[k] = planner.joint_stage.info.status != "free"
-        self.deviation[k] = planner.deviation[0]
-
-    def fields(self, planner, robot) -> dict:
-        """Keyword arguments of :class:`~cdmp.app.plan_stage.PlannedTrajectory`."""
-        return {"joint_position": self.joint_position, "joint_velocity": self.joint_velocity,
-                "joint_acceleration": self.joint_acceleration, "joint_position_end": planner.joint_position,
-                "joint_names": list(robot.joint_names), "joint_active": self.joint_active,
-                "step_seconds": self.step_seconds, "deviation": self.deviation}
 
 
 def switch_joint_entries(traj, switch: dict, window: slice, dt: float, robot) -> dict:

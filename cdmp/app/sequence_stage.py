@@ -53,7 +53,7 @@ from ..online.sequence import SWITCH_ANGLE, SWITCH_RADIUS, Sequence, SequencePla
 from .multi_demo import MULTI_FIT_KEYS, is_multi
 from .obstacle_tables import ROBOT_OBSTACLES_NOTE
 from .schema import SCHEMA, FieldError, boolean, num, quaternion, vec3
-from .sequence_robot import JointColumns, check_goals, check_sequence_robot, switch_joint_entries
+from .sequence_robot import check_goals, check_sequence_robot, switch_joint_entries
 
 __all__ = ["check_sequence", "solve_sequence", "plan_sequence", "segment_problem", "sequence_lines", "SEGMENT_SCHEMA",
            "SWITCH_WINDOW", "MAX_SEGMENTS", "SEQUENCE_TASK_KEYS"]
@@ -218,7 +218,7 @@ def plan_sequence(models, problem, limits, robot=None) -> tuple:
     with ``U`` the per-segment goal schedules; the trajectory's goal is the active segment's.
     ``robot``: the arm in the loop (every segment's goal checked reachable first; the trajectory
     then holds the joint reference, as ``planner_planner(..., robot=robot)``'s does)."""
-    from .plan_stage import PlannedTrajectory
+    from .plan_stage import JointColumns, PlannedTrajectory
     task, segs = problem.task, problem.sequence
     dt = task.get("dt", 0.001)
     ori = models[0].has_orientation
@@ -277,7 +277,7 @@ def plan_sequence(models, problem, limits, robot=None) -> tuple:
                              tau=r["tau"], phase=r["phase"], goal_position=r["goal_position"],
                              goal_orientation=r.get("goal_orientation"), blocked=r["blocked"],
                              feasible=r["feasible"], obstacles_enforced=bool(shapes),
-                             **({} if joints is None else joints.fields(planner, robot)))
+                             **({} if joints is None else joints.fields(planner)))
     return traj, r["segment"], planner, U
 
 
