@@ -56,6 +56,19 @@ def certify_envelope(model, dp=0.01, dg=0.05, kappa=(1.0, 1.5), **kw):
     return cdmp.Envelope(start_box=(p0 - dp, p0 + dp), goal_box=(g - dg, g + dg), time_scale=kappa, **kw)
 
 
+# ---------------------------------------------------------------- problem files
+def assert_solve_refuses(cases: dict, tmp_path, capsys, *flags: str) -> None:
+    """``cases``: name -> (problem-file text, what the error must name). ``cdmp solve`` of each
+    exits 1 with a one-line error that names it."""
+    from cdmp.app import cli
+    for name, (body, what) in cases.items():
+        path = tmp_path / f"{name}.toml"
+        path.write_text(body)
+        code = cli.main(["solve", str(path), "--out", str(tmp_path / name), "--no-plots", *flags])
+        _, err = capsys.readouterr()
+        assert code == 1 and what in err and "\n" not in err.strip(), (name, err)
+
+
 # ---------------------------------------------------------------- planner tests
 def position_only_pair(tasks=("matfolding", "bottle2shelf"), n_basis=20):
     """Position-only models of demo 0 of two RoboTasks9 tasks and a cdmp.Sequence of them that

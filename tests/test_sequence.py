@@ -21,7 +21,7 @@ from cdmp.app import cli
 from cdmp.model.trajectory import Trajectory
 from cdmp.online.sequence import REST_SPEED, STOP_TOLERANCE, SequencePlanner
 
-from conftest import pose_differences, position_only_pair, robotasks_path
+from conftest import assert_solve_refuses, pose_differences, position_only_pair, robotasks_path
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PROBLEM = ROOT / "problems" / "robotasks_reach_pour_sequence.toml"
@@ -353,12 +353,7 @@ def test_bad_sequence_problems_exit_1_with_one_line(tmp_path, capsys):
         "task_goal": (text.replace("dt = 0.002", "dt = 0.002\ngoal_position = [0, 0, 0]"), "task.goal_position"),
         "bad_radius": (text.replace("switch_radius = 0.02", "switch_radius = -1"), "sequence[0].switch_radius"),
     }
-    for name, (body, field) in cases.items():
-        path = tmp_path / f"{name}.toml"
-        path.write_text(body)
-        code = cli.main(["solve", str(path), "--out", str(tmp_path / name), "--no-plots"])
-        out, err = capsys.readouterr()
-        assert code == 1 and field in err and "\n" not in err.strip(), (name, err)
+    assert_solve_refuses(cases, tmp_path, capsys)
     code = cli.main(["fit", str(PROBLEM), "--out", str(tmp_path / "m.json")])
     out, err = capsys.readouterr()
     assert code == 1 and "cdmp solve" in err

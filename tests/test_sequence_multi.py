@@ -14,7 +14,7 @@ import pytest
 import cdmp
 from cdmp.app import cli
 
-from conftest import ROOT, robotasks_path
+from conftest import ROOT, assert_solve_refuses, robotasks_path
 
 PROBLEM = ROOT / "problems" / "robotasks_reach_pour_sequence.toml"
 INDICES = [0, 1, 2]
@@ -58,9 +58,4 @@ def test_bad_multi_demo_segments_exit_1_with_one_line(tmp_path, capsys):
                         "sequence[i].demo.indices"),
         "bad_index": (MULTI.replace("indices = [0, 1, 2]", "indices = [0, 1, 99]"), "sequence[0].demo"),
     }
-    for name, (body, what) in cases.items():
-        path = tmp_path / f"{name}.toml"
-        path.write_text(body)
-        code = cli.main(["solve", str(path), "--out", str(tmp_path / name), "--no-plots", "--quiet"])
-        _, err = capsys.readouterr()
-        assert code == 1 and what in err and "\n" not in err.strip(), (name, err)
+    assert_solve_refuses(cases, tmp_path, capsys, "--quiet")

@@ -20,7 +20,7 @@ from cdmp.online.robot import Robot
 from cdmp.online.robot_planner import RobotPlanner
 from cdmp.online.sequence import REST_SPEED
 
-from conftest import ROOT, pose_differences, position_only_pair, robotasks_path
+from conftest import ROOT, assert_solve_refuses, pose_differences, position_only_pair, robotasks_path
 
 DT = 0.001
 EPS = np.finfo(float).eps
@@ -258,12 +258,7 @@ def test_bad_robot_sequence_problems_exit_1_with_one_line(tmp_path, capsys):
              "moving_start": (text.replace("dt = 0.002", "dt = 0.002\nstart_velocity = [0.1, 0, 0]"),
                               "task.start_velocity"),
              "far_goal": (text.replace("[0.360, -0.415, 0.254]", "[2.5, -0.415, 0.254]"), "sequence[1] goal pose")}
-    for name, (body, what) in cases.items():
-        path = tmp_path / f"{name}.toml"
-        path.write_text(body)
-        code = cli.main(["solve", str(path), "--out", str(tmp_path / name), "--no-plots", "--quiet"])
-        out, err = capsys.readouterr()
-        assert code == 1 and what in err and "\n" not in err.strip(), (name, err)
+    assert_solve_refuses(cases, tmp_path, capsys, "--quiet")
 
 
 def test_feasible_is_the_joint_stages_verdict_on_the_emitted_step(models, panda):
