@@ -289,12 +289,16 @@ class _Equations:
         return self.S_position(p["dp_d"], demo=True), Sod
 
     # ---- temporal scaling law (paper eqs. 20-22)
+    def _w(self):
+        """The diagonal of ``W`` (paper eq. 21): 1 for metres, ``rho`` for radians."""
+        rho = self.p["rho"]
+        return ca.vertcat(1, 1, 1, rho, rho, rho) if self.ori else ca.SX.ones(3)
+
     def _task(self, G):
         """``(W e, W e')`` of the task toward the goal view ``G`` (paper eq. 21's ``e``)."""
         p, ori = self.p, self.ori
-        rho = p["rho"]
         U, dp, do = self.goal_terms(G)
-        w6 = ca.vertcat(1, 1, 1, rho, rho, rho) if ori else ca.SX.ones(3)
+        w6 = self._w()
         e = ca.vertcat(dp, do) if ori else dp
         if ori:
             # d/dt 2 log(q_g * conj(q_0)) along q_g' = (0, omega_g) * q_g / 2 (q_g may be an
@@ -312,9 +316,7 @@ class _Equations:
         (``ref_initial = 1``: a static goal never makes ``tau_a`` exceed ``kappa tau_d``; a goal
         that moves away from where it was at the start slows the motion as in the paper)."""
         p, ori = self.p, self.ori
-        rho = p["rho"]
-        w6 = ca.vertcat(1, 1, 1, rho, rho, rho) if ori else ca.SX.ones(3)
-        Wed = w6 * (ca.vertcat(p["dp_d"], p["do_d"]) if ori else p["dp_d"])
+        Wed = self._w() * (ca.vertcat(p["dp_d"], p["do_d"]) if ori else p["dp_d"])
         nd2 = ca.dot(Wed, Wed)
         ok = nd2 > 1e-12
         nd = ca.if_else(ok, ca.sqrt(ca.if_else(ok, nd2, 1.0)), 0.0)     # (no sqrt'(0) in derivatives)
